@@ -1,0 +1,285 @@
+"""Pieces shared by every method: the uncertainty margins, the variable layout, the sparse
+dynamics and contact blocks, and the Lemma IV.1 precheck.
+
+A method's compiler calls :func:`prepare` once, then assembles its own constraints from the
+blocks returned by :func:`linear_blocks`.  Nothing here depends on a solver.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import InfeasibleTaskError
+from ..miqp import Block
+from ..propagation import contact_std, propagate_covariance
+from ..risk import complementarity_margins, lemma_iv1, state_margin
+from ..system import SDLCS
+from ..task import StateInequalities, Task
+
+__all__ = ["Margins", "prepare", "layout", "linear_blocks", "interval_gap_bounds", "precheck"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class Margins:
+    """Everything about uncertainty a compiler needs, computed before any solve.
+
+    Attributes
+    ----------
+    stochastic : bool
+        False for the deterministic twin (Σ = 0, ψ = 0, all margins 0).
+    Sigma_x : ndarray (N + 1, nx, nx)
+        State covariances, eq. (13b).
+    psi : ndarray (N, nc)
+        Std of y_{k+1,i}.
+    theta : float
+        Risk of one complementarity pair.
+    zeta, eta : float
+        Φ⁻¹(1 − θ/2) and Φ⁻¹(1 − θ), eq. (14h)-(14i).
+    ineq : StateInequalities
+        The one-sided state inequalities.
+    alpha : ndarray (L,)
+        Φ⁻¹(1 − r_l), eq. (14e).
+    kappa : ndarray (L,)
+        sqrt(a_l' Σ_{x,k_l} a_l).
+    tightening : ndarray (L,)
+        α κ, subtracted from b_l.
+    u_min, u_max, lambda_u, lambda_wc : ndarray
+        Bounds sized to the system.
+    """
+
+    stochastic: bool
+    Sigma_x: np.ndarray
+    psi: np.ndarray
+    theta: float
+    zeta: float
+    eta: float
+    ineq: StateInequalities
+    alpha: np.ndarray
+    kappa: np.ndarray
+    tightening: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    lambda_u: np.ndarray
+    lambda_wc: np.ndarray
+    eps: float
+
+    @property
+    def b_tight(self) -> np.ndarray:
+        """Tightened right-hand sides ``b_l − α_l κ_l`` of eq. (14e)."""
+        return self.ineq.b - self.tightening
+
+    @property
+    def contact_lo(self) -> np.ndarray:
+        """Lower bound of ȳ in contact mode, ζψ (eq. 14h with z = 1)."""
+        return self.zeta * self.psi
+
+    @property
+    def contact_hi(self) -> np.ndarray:
+        """Upper bound of ȳ in contact mode, ε − ζψ (eq. 14i with z = 1)."""
+        return self.eps - self.zeta * self.psi
+
+    @property
+    def free_lo(self) -> np.ndarray:
+        """Lower bound of ȳ in no-contact mode, ε + ηψ (eq. 14h with z = 0)."""
+        return self.eps + self.eta * self.psi
+
+
+def prepare(system: SDLCS, task: Task, *, stochastic: bool = True) -> Margins:
+    """Validate ``task`` against ``system`` and compute all margins of eq. (14).
+
+    Parameters
+    ----------
+    system, task
+    stochastic : bool
+        False gives the deterministic problem (2): Σ = 0 and ψ = 0.
+    """
+    task.check_against(system)
+    u_min, u_max, lam_u, lam_wc = task.bounds(system)
+    ineq = task.inequalities()
+    N, nc = task.N, system.nc
+    theta = task.theta(system)
+    if stochastic:
+        Sigma = propagate_covariance(system, task.Sigma0, N, lam_wc)
+        psi = contact_std(system, Sigma, lam_wc, task.psi_model)
+        zeta, eta = (float(v) for v in complementarity_margins(theta))
+        alpha = state_margin(ineq.share * task.delta) if len(ineq) else np.zeros(0)
+        kappa = np.sqrt(np.maximum(np.einsum("lj,ljm,lm->l", ineq.a, Sigma[ineq.k], ineq.a), 0.0)) if len(ineq) else np.zeros(0)
+    else:
+        Sigma = np.zeros((N + 1, system.nx, system.nx))
+        psi = np.zeros((N, nc))
+        zeta = eta = 0.0
+        alpha = np.zeros(len(ineq))
+        kappa = np.zeros(len(ineq))
+    m = Margins(stochastic=stochastic, Sigma_x=Sigma, psi=psi, theta=theta, zeta=zeta, eta=eta, ineq=ineq,
+                alpha=alpha, kappa=kappa, tightening=alpha * kappa, u_min=u_min, u_max=u_max,
+                lambda_u=lam_u, lambda_wc=lam_wc, eps=task.eps)
+    return m
+
+
+def layout(system: SDLCS, N: int) -> dict[str, Block]:
+    """The variable layout shared by the compilers: x̄_0..x̄_N, u_0..u_{N-1}, λ_1..λ_N, z."""
+    nx, nu, nc = system.nx, system.nu, system.nc
+    sizes = [("x", (N + 1, nx)), ("u", (N, nu)), ("lam", (N, nc)), ("z", (N, nc))]
+    out, off = {}, 0
+    for name, shape in sizes:
+        out[name] = Block(off, shape)
+        off += int(np.prod(shape))
+    return out
+
+
+def linear_blocks(system: SDLCS, N: int, lay: dict[str, Block]) -> dict[str, Any]:
+    """Sparse rows over the full variable vector for the dynamics and the contact gaps.
+
+    Returns
+    -------
+    dict with
+        ``dyn``: (N nx, n) matrix with ``dyn @ v = g`` ⇔ eq. (14b) for k = 0..N-1;
+        ``dyn_rhs``: tiled g;
+        ``Y``: (N nc, n) matrix with ``ȳ_{k+1} = (Y @ v)[k] + h``, eq. (1b);
+        ``h``: tiled h;
+        ``Z``: (N nc, n) selector of z; ``L``: selector of λ;
+        ``X``: function(k_array, rows (L, nx)) -> (L, n) matrix of a_l' x̄_{k_l}.
+    """
+    nx, nu, nc = system.nx, system.nu, system.nc
+    n = sum(b.size for b in lay.values())
+
+    def place(block: sp.spmatrix, name: str) -> sp.csr_matrix:
+        b = lay[name]
+        pre = sp.csr_matrix((block.shape[0], b.offset))
+        post = sp.csr_matrix((block.shape[0], n - b.offset - block.shape[1]))
+        return sp.hstack([pre, block, post], format="csr")
+
+    I_N = sp.identity(N, format="csr")
+    shift = sp.eye(N, N + 1, k=1, format="csr")
+    diag0 = sp.eye(N, N + 1, k=0, format="csr")
+    dyn = (place(sp.kron(shift, sp.identity(nx)) - sp.kron(diag0, system.A), "x")
+           - place(sp.kron(I_N, system.B), "u") - place(sp.kron(I_N, system.C), "lam"))
+    Y = place(sp.kron(diag0, system.D), "x") + place(sp.kron(I_N, system.E), "u") + place(sp.kron(I_N, system.F), "lam")
+    Z = place(sp.identity(N * nc, format="csr"), "z")
+    L = place(sp.identity(N * nc, format="csr"), "lam")
+
+    def X(k: np.ndarray, rows: np.ndarray) -> sp.csr_matrix:
+        k = np.asarray(k, dtype=int)
+        Lr = k.shape[0]
+        cols = lay["x"].offset + (k[:, None] * nx + np.arange(nx)[None, :])
+        r = np.repeat(np.arange(Lr), nx)
+        return sp.csr_matrix((rows.ravel(), (r, cols.ravel())), shape=(Lr, n))
+
+    return {"dyn": dyn.tocsr(), "dyn_rhs": np.tile(system.g, N), "Y": Y.tocsr(), "h": np.tile(system.h, N),
+            "Z": Z, "L": L, "X": X, "n": n}
+
+
+def interval_gap_bounds(system: SDLCS, task: Task, m: Margins) -> tuple[np.ndarray, np.ndarray]:
+    """Valid bounds on ȳ_{k+1,i} when λ_{k+1,i} = 0, by interval arithmetic.
+
+    x̄_0 is fixed; x̄_k is bounded by propagating the input box and λ ∈ [0, λ_u] through
+    the dynamics.  The bound on ȳ uses x̄_k, u_k and the other contacts' λ.
+
+    Returns
+    -------
+    y_lo, y_hi : ndarray (N, nc)
+        May be ±inf where the inputs are unbounded.
+    """
+    N, nc = task.N, system.nc
+    A, B, C, D, E, F = system.A, system.B, system.C, system.D, system.E, system.F
+    lam_lo, lam_hi = np.zeros(nc), m.lambda_u
+
+    def imul(M_: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Mp, Mn = np.maximum(M_, 0), np.minimum(M_, 0)
+        with np.errstate(invalid="ignore", over="ignore"):
+            a = np.nan_to_num(_safe(Mp, lo) + _safe(Mn, hi), nan=-np.inf)
+            b = np.nan_to_num(_safe(Mp, hi) + _safe(Mn, lo), nan=np.inf)
+        return a, b
+
+    x_lo = np.empty((N + 1, system.nx))
+    x_hi = np.empty((N + 1, system.nx))
+    x_lo[0] = x_hi[0] = task.x0
+    u_lo, u_hi = m.u_min, m.u_max
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(N):
+            a1, b1 = imul(A, x_lo[k], x_hi[k])
+            a2, b2 = imul(B, u_lo, u_hi)
+            a3, b3 = imul(C, lam_lo, lam_hi)
+            x_lo[k + 1] = np.nan_to_num(a1 + a2 + a3 + system.g, nan=-np.inf)
+            x_hi[k + 1] = np.nan_to_num(b1 + b2 + b3 + system.g, nan=np.inf)
+    y_lo = np.empty((N, nc))
+    y_hi = np.empty((N, nc))
+    for k in range(N):
+        a1, b1 = imul(D, x_lo[k], x_hi[k])
+        a2, b2 = imul(E, u_lo, u_hi)
+        for i in range(nc):
+            Fi = F[i].copy()
+            Fi[i] = 0.0  # λ_i = 0 in the no-contact mode
+            a3, b3 = imul(Fi[None, :], lam_lo, lam_hi)
+            y_lo[k, i] = a1[i] + a2[i] + a3[0] + system.h[i]
+            y_hi[k, i] = b1[i] + b2[i] + b3[0] + system.h[i]
+    return y_lo, y_hi
+
+
+def _safe(M_: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Matrix-vector product in which 0 · inf counts as 0 (interval arithmetic)."""
+    prod = M_ * v[None, :]
+    prod[M_ == 0] = 0.0
+    return prod.sum(axis=1)
+
+
+def precheck(system: SDLCS, task: Task, m: Margins) -> dict[str, np.ndarray]:
+    """Lemma IV.1 before any solver runs: can each pair (k, i) meet at least one mode?
+
+    Raises
+    ------
+    InfeasibleTaskError
+        If some (k, i) can meet neither mode; the message names k, i, ψ, ε and the smallest
+        Δ that would make every pair feasible.
+
+    Returns
+    -------
+    dict with boolean arrays (N, nc) ``contact_ok`` and ``free_ok``.
+    """
+    N, nc = task.N, system.nc
+    _, y_hi = interval_gap_bounds(system, task, m)
+    ymax = np.minimum(y_hi, task.M)
+    th_c, th_f = lemma_iv1(task.eps, m.psi, ymax)
+    theta = m.theta
+    if m.stochastic:
+        contact_ok = theta >= th_c
+        free_ok = theta >= th_f
+    else:
+        contact_ok = np.ones((N, nc), bool)
+        free_ok = ymax >= task.eps
+    bad = ~(contact_ok | free_ok)
+    share = theta / task.delta
+    if bad.any():
+        need = np.minimum(th_c, th_f) / share
+        delta_min = float(need[bad].max())
+        ks, is_ = np.nonzero(bad)
+        details = [{"k": int(k), "i": int(i), "contact": system.contact_names[i], "psi": float(m.psi[k, i]),
+                    "eps": task.eps, "delta_min": float(need[k, i])} for k, i in zip(ks, is_)]
+        first = details[0]
+        pairs = ", ".join(f"(k={d['k']}, i={d['i']} {d['contact']})" for d in details[:5])
+        more = f" and {len(details) - 5} more" if len(details) > 5 else ""
+        if delta_min <= 0.5:
+            fix = f"use Δ >= {delta_min:.4g}"
+        else:
+            fix = (f"no Δ in (0, 0.5] is enough (it would take Δ >= {delta_min:.4g}); lower ψ (a smaller "
+                   f"lambda_wc, another psi_model) or raise ε")
+        msg = (f"precheck (Lemma IV.1): {len(details)} complementarity pair(s) can meet neither mode: {pairs}{more}. "
+               f"At (k={first['k']}, i={first['i']}): ψ={first['psi']:.4g}, ε={task.eps:g}, Δ={task.delta:g} "
+               f"(θ={theta:.3g}); contact needs ε >= 2ζψ and no contact needs ȳ >= ε+ηψ with ȳ <= "
+               f"{ymax[first['k'], first['i']]:.4g}. The smallest Δ that gives every pair a mode is "
+               f"{delta_min:.4g}: {fix}.")
+        raise InfeasibleTaskError(msg, details=details, delta_min=delta_min)
+    only = contact_ok ^ free_ok
+    if only.any():
+        log.info("precheck: %d of %d complementarity pairs can meet only one mode (%d contact only, %d no-contact only)",
+                 int(only.sum()), N * nc, int((only & contact_ok).sum()), int((only & free_ok).sum()))
+        for k, i in zip(*np.nonzero(only)):
+            log.debug("precheck: (k=%d, i=%d) only %s mode feasible", k, i, "contact" if contact_ok[k, i] else "no-contact")
+    return {"contact_ok": contact_ok, "free_ok": free_ok}

@@ -1,0 +1,118 @@
+"""A solver-neutral mixed-integer quadratic program.
+
+.. math::
+
+    \\min_v \\tfrac12 v^\\top P v + q^\\top v + c \\quad \\text{s.t.}\\quad
+    A_{eq} v = b_{eq},\\; A_{in} v \\le b_{in},\\; lb \\le v \\le ub,\\; v_j \\in \\mathbb{Z}\\ (j \\in I)
+
+The compilers of :mod:`sdlcs.formulations` build this value; the backends of
+:mod:`sdlcs.solvers` consume it.  ``layout`` maps the flat vector back to the named blocks
+(x̄, u, λ, z).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["MIQP", "Block"]
+
+
+@dataclass(frozen=True)
+class Block:
+    """A named block of the variable vector: ``v[offset : offset + prod(shape)]`` reshaped."""
+
+    offset: int
+    shape: tuple[int, ...]
+
+    @property
+    def size(self) -> int:
+        """Number of entries."""
+        return int(np.prod(self.shape))
+
+    @property
+    def slice(self) -> slice:
+        """The slice of the flat vector."""
+        return slice(self.offset, self.offset + self.size)
+
+
+@dataclass(frozen=True, eq=False)
+class MIQP:
+    """Data of a mixed-integer QP with sparse matrices (see the module docstring).
+
+    Attributes
+    ----------
+    P : scipy.sparse.csc_matrix, shape (n, n)
+        Symmetric PSD Hessian (objective ``½ v'Pv + q'v + c``).
+    q : ndarray (n,)
+    c : float
+    A_eq, A_in : scipy.sparse.csr_matrix
+    b_eq, b_in : ndarray
+    lb, ub : ndarray (n,)
+        May hold ±inf.
+    integer : ndarray of bool (n,)
+        Integer variables (all binaries here, with bounds 0..1).
+    layout : dict of str to Block
+        Named blocks, at least "x", "u", "lam", "z".
+    row_names_in : tuple of str
+        A label per inequality row family, used in diagnostics (one per row).
+    priority : ndarray of int (n,), optional
+        Branching priorities (higher first), for backends that support them.
+    start : ndarray (n,), optional
+        A MIP start (NaN where not given).
+    """
+
+    P: sp.csc_matrix
+    q: np.ndarray
+    c: float
+    A_eq: sp.csr_matrix
+    b_eq: np.ndarray
+    A_in: sp.csr_matrix
+    b_in: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    integer: np.ndarray
+    layout: dict[str, Block]
+    row_names_in: tuple[str, ...] = ()
+    priority: np.ndarray | None = None
+    start: np.ndarray | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        """Number of variables."""
+        return int(self.q.shape[0])
+
+    @property
+    def n_integer(self) -> int:
+        """Number of integer variables."""
+        return int(self.integer.sum())
+
+    @property
+    def n_quadratic(self) -> int:
+        """Number of variables that appear in the quadratic part of the objective."""
+        P = self.P.tocsc()
+        return int(np.count_nonzero(np.diff(P.indptr)))
+
+    def objective(self, v: np.ndarray) -> float:
+        """Objective value at ``v``."""
+        return float(0.5 * v @ (self.P @ v) + self.q @ v + self.c)
+
+    def extract(self, v: np.ndarray) -> dict[str, np.ndarray]:
+        """Split a flat solution into its named blocks."""
+        return {name: np.asarray(v[b.slice], dtype=float).reshape(b.shape) for name, b in self.layout.items()}
+
+    def residuals(self, v: np.ndarray) -> dict[str, float]:
+        """Largest violation of each constraint class at ``v`` (0 when satisfied)."""
+        req = self.A_eq @ v - self.b_eq
+        rin = self.A_in @ v - self.b_in
+        ints = v[self.integer]
+        return {
+            "eq": float(np.abs(req).max(initial=0.0)),
+            "ineq": float(np.maximum(rin, 0.0).max(initial=0.0)),
+            "bounds": float(max(np.maximum(self.lb - v, 0.0).max(initial=0.0), np.maximum(v - self.ub, 0.0).max(initial=0.0))),
+            "integrality": float(np.abs(ints - np.round(ints)).max(initial=0.0)),
+        }

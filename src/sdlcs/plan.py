@@ -1,0 +1,244 @@
+"""The Plan: what a solve produces, with its provenance; saved as ``.npz`` + JSON manifest.
+
+No pickle is used: arrays go into the ``.npz`` (loaded with ``allow_pickle=False``) and
+everything else into a JSON manifest stored inside it (and beside it as ``PLAN.json`` for
+people and tools).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import PlanFileError
+from .system import SDLCS
+from .task import Task
+
+__all__ = ["Plan", "PLAN_FORMAT", "library_version"]
+
+#: Version of the plan file layout; a file with another major version is refused.
+PLAN_FORMAT = "1.0"
+
+_ARRAYS = ("x", "u", "lam", "z", "y", "Sigma_x", "psi", "tightening", "alpha", "kappa")
+
+
+def library_version() -> str:
+    """The installed version of sdlcs."""
+    from . import __version__
+
+    return __version__
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A verified open-loop plan.
+
+    Attributes
+    ----------
+    method : str
+        "miqpcc", "deterministic", "erm" or "ccc-nlp".
+    x : ndarray (N + 1, nx)
+        Mean states x̄.
+    u : ndarray (N, nu)
+        Inputs.
+    lam : ndarray (N, nc)
+        Planned λ_1..λ_N.
+    z : ndarray (N, nc)
+        Modes, 1 = contact (for NLP methods: 1 where λ > 0).
+    y : ndarray (N, nc)
+        Planned mean gaps ȳ_{k+1}.
+    Sigma_x : ndarray (N + 1, nx, nx)
+        Covariances of eq. (13b) (zeros for the deterministic twin).
+    psi : ndarray (N, nc)
+        Std of y used by the margins.
+    tightening, alpha, kappa : ndarray (L,)
+        State margins of eq. (14e), one per one-sided inequality.
+    zeta, eta, theta : float
+        Complementarity margins and the risk of one pair.
+    status : str
+        Termination: "optimal" or "feasible" (with ``gap``).
+    objective, bound, gap : float
+    nodes : int
+    build_time, solve_time : float
+        Seconds: compile + solver model building, and solving.
+    solver, solver_version, library_version : str
+    system : SDLCS
+    task : Task
+    options : dict
+        The method's options.
+    settings : dict
+        The solver settings.
+    verification : dict
+        Largest scaled violation per check family and the tolerance.
+    info : dict
+        Method- or solver-specific extras (IPOPT iterations, certificate, ...).
+    """
+
+    method: str
+    x: np.ndarray
+    u: np.ndarray
+    lam: np.ndarray
+    z: np.ndarray
+    y: np.ndarray
+    Sigma_x: np.ndarray
+    psi: np.ndarray
+    tightening: np.ndarray
+    alpha: np.ndarray
+    kappa: np.ndarray
+    zeta: float
+    eta: float
+    theta: float
+    status: str
+    objective: float
+    bound: float
+    gap: float
+    nodes: int
+    build_time: float
+    solve_time: float
+    solver: str
+    solver_version: str
+    system: SDLCS
+    task: Task
+    library_version: str = field(default_factory=library_version)
+    options: dict[str, Any] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
+    verification: dict[str, Any] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def N(self) -> int:
+        """Horizon."""
+        return int(self.u.shape[0])
+
+    @property
+    def delta(self) -> float:
+        """The Δ the plan was made for."""
+        return self.task.delta
+
+    def summary(self) -> dict[str, Any]:
+        """Scalars for tables and ``--json``."""
+        def f(v: float) -> float | None:
+            return None if v is None or not np.isfinite(v) else float(v)
+        return {"system": self.system.name, "method": self.method, "delta": self.task.delta, "status": self.status,
+                "objective": f(self.objective), "bound": f(self.bound), "gap": f(self.gap), "nodes": self.nodes,
+                "solver": self.solver, "solver_version": self.solver_version, "build_time": self.build_time,
+                "solve_time": self.solve_time}
+
+    def __repr__(self) -> str:
+        return (f"Plan(system={self.system.name!r}, method={self.method!r}, Δ={self.task.delta:g}, "
+                f"status={self.status!r}, objective={self.objective:.6g}, gap={self.gap:.2g}, solver={self.solver!r})")
+
+    def _repr_html_(self) -> str:
+        rows = "".join(f"<tr><th style='text-align:left'>{k}</th><td>{v}</td></tr>" for k, v in self.summary().items())
+        return f"<table><caption>sdlcs Plan</caption>{rows}</table>"
+
+    # ------------------------------------------------------------------ I/O
+    def manifest(self) -> dict[str, Any]:
+        """The JSON manifest (everything but the arrays)."""
+        return {
+            "format": PLAN_FORMAT, "kind": "sdlcs.plan", "method": self.method, "status": self.status,
+            "objective": _num(self.objective), "bound": _num(self.bound), "gap": _num(self.gap), "nodes": self.nodes,
+            "build_time": self.build_time, "solve_time": self.solve_time, "solver": self.solver,
+            "solver_version": self.solver_version, "library_version": self.library_version,
+            "python": platform.python_version(), "zeta": self.zeta, "eta": self.eta, "theta": self.theta,
+            "system": self.system.to_dict(), "task": self.task.to_dict(), "options": _jsonable(self.options),
+            "settings": _jsonable(self.settings), "verification": _jsonable(self.verification),
+            "info": _jsonable(self.info),
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``path`` (.npz, arrays and embedded manifest) and ``path`` with suffix .json.
+
+        Returns the path of the ``.npz``.
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        man = json.dumps(self.manifest(), indent=1, sort_keys=True)
+        arrays = {k: np.asarray(getattr(self, k)) for k in _ARRAYS}
+        arrays.update({f"system.{k}": v for k, v in self.system.arrays().items()})
+        arrays["__manifest__"] = np.frombuffer(man.encode("utf-8"), dtype=np.uint8)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez_compressed(tmp, **arrays)
+        tmp.replace(path)
+        path.with_suffix(".json").write_text(man + "\n", encoding="utf-8")
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Plan":
+        """Read a plan written by :meth:`save`.
+
+        Raises
+        ------
+        PlanFileError
+            Missing or corrupt file, or a plan of an incompatible format version.
+        """
+        path = Path(path)
+        if not path.exists():
+            raise PlanFileError(f"plan file {str(path)!r} does not exist; create one with 'sdlcs solve SYSTEM --out {path}'")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except Exception as exc:  # zipfile/format errors from numpy
+            raise PlanFileError(f"{str(path)!r} is not a readable sdlcs plan (.npz): {exc}") from None
+        if "__manifest__" not in arrays:
+            raise PlanFileError(f"{str(path)!r} has no sdlcs manifest; it was not written by sdlcs")
+        try:
+            man = json.loads(arrays.pop("__manifest__").tobytes().decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise PlanFileError(f"{str(path)!r}: the manifest is corrupt ({exc})") from None
+        if man.get("kind") != "sdlcs.plan":
+            raise PlanFileError(f"{str(path)!r} is a {man.get('kind')!r} file, not a plan")
+        fmt = str(man.get("format", "?"))
+        if fmt.split(".")[0] != PLAN_FORMAT.split(".")[0]:
+            raise PlanFileError(f"{str(path)!r} has plan format {fmt}, this sdlcs ({library_version()}) reads "
+                                f"format {PLAN_FORMAT}; re-create the plan with this version")
+        missing = [k for k in _ARRAYS if k not in arrays]
+        if missing:
+            raise PlanFileError(f"{str(path)!r} lacks arrays {missing}; the file is truncated or corrupt")
+        sd = man["system"]
+        sys_arrays = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith("system.")}
+        system = SDLCS(**sys_arrays, shared=[[tuple(e) for e in g] for g in sd.get("shared", [])],
+                       state_names=sd.get("state_names"), input_names=sd.get("input_names"),
+                       contact_names=sd.get("contact_names"), name=sd.get("name", "system"))
+        task = Task.from_dict(man["task"])
+        return cls(method=man["method"], **{k: arrays[k] for k in _ARRAYS}, zeta=man["zeta"], eta=man["eta"],
+                   theta=man["theta"], status=man["status"], objective=_unnum(man["objective"]),
+                   bound=_unnum(man["bound"]), gap=_unnum(man["gap"]), nodes=int(man["nodes"]),
+                   build_time=man["build_time"], solve_time=man["solve_time"], solver=man["solver"],
+                   solver_version=man["solver_version"], system=system, task=task,
+                   library_version=man["library_version"], options=man.get("options", {}),
+                   settings=man.get("settings", {}), verification=man.get("verification", {}),
+                   info=man.get("info", {}))
+
+
+def _num(v: float) -> float | None:
+    return None if v is None or not np.isfinite(v) else float(v)
+
+
+def _unnum(v: float | None) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if obj is None or isinstance(obj, (str, int, bool)):
+        return obj
+    return str(obj)
