@@ -1189,6 +1189,30 @@ def certify(F: Any, q: Any, lam: Any, tol: float = 1e-9) -> LCPCertificate:
                           float(np.abs(lam * w).max(initial=0.0)), float(tol), s_lam, s_w)
 
 
+def _farkas_check(F: np.ndarray, q: np.ndarray, y: np.ndarray, tol: float) -> bool:
+    """The test of :func:`_lemke_one`: ``y >= 0``, ``F' y <= tol max(1,|F|) sum(y)``, ``q' y < -tol s_q sum(y)``."""
+    if not np.isfinite(y).all() or (y < 0).any() or y.max(initial=0.0) <= 0.0:
+        return False
+    y1 = float(y.sum())
+    sq = max(1.0, float(np.abs(q).max()))
+    fmax = max(1.0, float(np.abs(F).max()))
+    return bool(float((F.T @ y).max()) <= tol * fmax * y1 and float(q @ y) < -tol * sq * y1)
+
+
+def _farkas_lp(F: np.ndarray, q: np.ndarray, tol: float) -> np.ndarray | None:
+    """Look for ``y in [0, 1]^n`` with ``F' y <= 0`` and ``q' y < 0`` by an LP; verified y or None."""
+    from scipy.optimize import linprog
+
+    res = linprog(q, A_ub=F.T, b_ub=np.zeros(q.size), bounds=(0.0, 1.0), method="highs")
+    if res.status != 0 or res.x is None:
+        return None
+    y = np.maximum(res.x, 0.0)
+    if y.max(initial=0.0) <= 0.0:
+        return None
+    y = y / y.max()
+    return y if _farkas_check(F, q, y, tol) else None
+
+
 def _rule_key(lam: np.ndarray, prefer_bits: int, tol: float) -> tuple[int, float]:
     s_lam = max(1.0, float(lam.max(initial=0.0)))
     act = int(((lam > tol * s_lam).astype(np.int64) << np.arange(lam.size)).sum())
@@ -1317,6 +1341,14 @@ def _run_lemke(F3: np.ndarray, q: np.ndarray, warm: np.ndarray, tol: float, max_
                  o["lam_min"], o["w_min"], o["comp_max"], o["lam_scale"], o["w_scale"], o["farkas"])
     o["n_solutions"][:] = (o["status"] == _SOLVED)
     o["solver"] = np.full(S, LCPSolver.LEMKE, np.int8)
+    # Lemke gave up (ray without certificate, iteration cap): is the LCP even feasible?
+    for s in np.flatnonzero(o["status"] == _FAILED):
+        Fs = F3[s if F3.shape[0] > 1 else 0]
+        y = _farkas_lp(Fs, q[s], tol)
+        if y is not None:
+            o["status"][s] = _NO_SOLUTION
+            o["farkas"][s] = y
+            o["solver"][s] = LCPSolver.LP
     return o
 
 

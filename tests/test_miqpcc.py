@@ -1,0 +1,145 @@
+"""End-to-end: the MIQPCC on every preset at every Δ of Tables I-III, on every installed backend."""
+
+import numpy as np
+import pytest
+
+import sdlcs
+from sdlcs.api import compile as compile_
+from sdlcs.api import plan_from_result
+from sdlcs.errors import InfeasibleTaskError, SolverLicenseError, VerificationError
+from sdlcs.solvers.base import BACKENDS, SolverResult, SolverSettings, Termination, _load, get_backend
+from sdlcs.verify import verify_point
+
+CASES = [(name, d) for name in ("cartpole", "sliding_box", "dual_manipulators")
+         for d in (*sdlcs.get_preset(name).table_deltas, None)]
+
+
+def _id(case):
+    return f"{case[0]}-{'det' if case[1] is None else case[1]}"
+
+
+@pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
+def test_scip_proves_optimality(case, solved):
+    c, r = solved(*case)
+    assert r.termination is Termination.OPTIMAL, r.message
+    assert r.gap <= 1e-6, f"gap {r.gap}"
+    plan = plan_from_result(c, r)
+    assert plan.status == "optimal"
+    assert plan.verification["dynamics (14b)"] < 1e-8
+
+
+OTHER = [b for b in BACKENDS if b != "scip"]
+
+
+@pytest.mark.parametrize("backend", OTHER)
+@pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
+def test_cross_check_other_backends(backend, case, solved):
+    b = _load(backend)
+    if not b.available():
+        pytest.skip(f"{backend} is not installed ({b.install_hint})")
+    c, ref = solved(*case)
+    try:
+        r = b.solve(c.problem, SolverSettings(mip_gap=1e-6))
+    except SolverLicenseError as exc:
+        pytest.skip(f"{backend} licence refuses {case[0]}: {exc}")
+    assert r.termination is Termination.OPTIMAL
+    assert r.objective == pytest.approx(ref.objective, rel=1e-5)
+    plan_from_result(c, r)
+
+
+def test_cost_rises_as_delta_falls(solved):
+    for name in ("cartpole", "sliding_box"):
+        p = sdlcs.get_preset(name)
+        objs = [solved(name, d)[1].objective for d in p.table_deltas]
+        det = solved(name, None)[1].objective
+        assert det <= objs[0] + 1e-9
+        assert all(a <= b + 1e-7 * abs(b) for a, b in zip(objs, objs[1:])), objs
+
+
+def test_full_psi_with_lambda_wc_M_is_caught_by_precheck():
+    p = sdlcs.get_preset("cartpole", psi_model="full", lambda_wc=100.0)
+    with pytest.raises(InfeasibleTaskError) as e:
+        compile_(p.system, p.task.with_delta(0.1))
+    err = e.value
+    msg = str(err)
+    assert "k=0" in msg and "ψ=" in msg and "ε=0.002" in msg
+    assert err.delta_min is not None and err.delta_min > 0.5
+    assert f"{err.delta_min:.4g}" in msg
+    # the named Δ is right: every pair has a mode at delta_min (checked with the lemma directly)
+    from sdlcs.formulations.common import interval_gap_bounds, prepare
+    from sdlcs.risk import lemma_iv1
+
+    m = prepare(p.system, p.task.with_delta(0.1))
+    _, yhi = interval_gap_bounds(p.system, p.task, m)
+    th_c, th_f = lemma_iv1(p.task.eps, m.psi, np.minimum(yhi, p.task.M))
+    share = m.theta / 0.1
+    need = np.minimum(th_c, th_f) / share
+    assert err.delta_min == pytest.approx(need.max())
+    assert {(d["k"], d["i"]) for d in err.details} == set(zip(*np.nonzero(need > 0.1)))
+
+
+def test_precheck_names_feasible_delta_when_in_range():
+    # with the state part of ψ, the pair (k=1, wall 2) must be in contact and needs Δ >~ 6e-4
+    p = sdlcs.get_preset("cartpole", psi_model="full", lambda_wc=1.0)
+    m_task = p.task.replace(delta=1e-4)
+    with pytest.raises(InfeasibleTaskError) as e:
+        compile_(p.system, m_task)
+    assert e.value.delta_min <= 0.5
+    assert f"use Δ >= {e.value.delta_min:.4g}" in str(e.value)
+    ok = compile_(p.system, m_task.with_delta(min(0.5, e.value.delta_min * 1.01)))
+    assert ok.problem.n > 0
+
+
+def test_verification_rejects_corrupted_solution(solved):
+    c, r = solved("cartpole", 0.1)
+    bad = r.x.copy()
+    bad[c.problem.layout["u"].slice][3] += 1e-3          # breaks dynamics
+    with pytest.raises(VerificationError, match="dynamics"):
+        plan_from_result(c, SolverResult(**{**r.__dict__, "x": bad}))
+    z = c.problem.extract(r.x)
+    # flip a no-contact mode to contact while keeping λ = 0: breaks the gap bound (14i)
+    k, i = np.argwhere(z["z"] < 0.5)[0]
+    bad2 = r.x.copy()
+    bad2[c.problem.layout["z"].offset + k * 2 + i] = 1.0
+    with pytest.raises(VerificationError, match="14i"):
+        plan_from_result(c, SolverResult(**{**r.__dict__, "x": bad2}))
+    # violate a tightened state constraint by moving x̄ without fixing the dynamics check order
+    sol = c.problem.extract(r.x)
+    sol["x"] = sol["x"] + np.array([0.05, 0, 0, 0])
+    v = verify_point(c.system, c.task, c.margins, sol)
+    assert not v.ok and v.violations["state chance constraints (14e)"] > 1e-3
+
+
+def test_time_limit_reports_gap_not_plan():
+    p = sdlcs.get_preset("dual_manipulators")
+    c = compile_(p.system, p.task.with_delta(0.4))
+    r = get_backend("scip").solve(c.problem, SolverSettings(time_limit=0.05))
+    assert r.termination in (Termination.FEASIBLE, Termination.TIME_LIMIT_NO_INCUMBENT)
+    if r.termination is Termination.FEASIBLE:
+        assert r.gap > 1e-6
+        plan = plan_from_result(c, r)
+        assert plan.status == "feasible" and plan.gap == r.gap
+    else:
+        with pytest.raises(sdlcs.NoPlanError):
+            plan_from_result(c, r)
+
+
+def test_infeasible_is_reported():
+    p = sdlcs.get_preset("cartpole", u_max=0.5)
+    c = compile_(p.system, p.task)
+    r = get_backend("scip").solve(c.problem, SolverSettings())
+    assert r.termination is Termination.INFEASIBLE
+    with pytest.raises(sdlcs.NoPlanError, match="infeasible"):
+        plan_from_result(c, r)
+
+
+def test_compile_is_sparse_and_sized():
+    p = sdlcs.get_preset("cartpole")
+    c = compile_(p.system, p.task)
+    prob = c.problem
+    N, nx, nu, nc = 20, 4, 1, 2
+    assert prob.n == (N + 1) * nx + N * nu + 2 * N * nc
+    assert prob.n_integer == N * nc
+    assert prob.A_eq.shape == (N * nx, prob.n)
+    assert prob.A_in.shape[0] == 3 * N * nc + len(c.margins.ineq)
+    assert prob.A_in.nnz < 0.1 * prob.A_in.shape[0] * prob.n
