@@ -191,6 +191,56 @@ def cmd_solvers(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress_bar(enabled: bool):
+    """A one-line progress bar on stderr (only on a terminal)."""
+    if not enabled:
+        return None
+    import time as _t
+
+    t0 = _t.perf_counter()
+
+    def show(done: int, total: int) -> None:
+        frac = done / max(total, 1)
+        bar = "#" * int(30 * frac)
+        el = _t.perf_counter() - t0
+        sys.stderr.write(f"\r  [{bar:<30}] {done}/{total} samples, {el:.1f} s")
+        if done >= total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+    return show
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from .montecarlo import evaluate
+    from .plan import Plan
+
+    plan = Plan.load(args.plan)
+    show = _progress_bar(sys.stderr.isatty() and not args.json)
+    ev = evaluate(plan, args.samples, seed=args.seed, replay=args.replay, per_step_params=args.per_step_params,
+                  confidence=args.confidence, jobs=args.jobs, progress=show,
+                  keep_trajectories=args.keep_trajectories)
+    out = {"system": plan.system.name, "method": plan.method, **ev.summary()}
+    if args.out:
+        out["out"] = str(ev.save(args.out))
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    verdict = "within" if ev.ci_high <= ev.delta else ("above" if ev.ci_low > ev.delta else "not distinguishable from")
+    print(f"{plan.system.name}: {plan.method} plan, Δ = {ev.delta:g}, {ev.replay} replay, seed {ev.seed}")
+    print(f"  violation rate  {ev.rate:.4g}  ({ev.violations}/{ev.samples}), "
+          f"{ev.confidence:.0%} CI [{ev.ci_low:.4g}, {ev.ci_high:.4g}]: {verdict} Δ")
+    worst = np.argsort(ev.first_failure)[::-1][:3]
+    for l in worst:
+        if ev.first_failure[l] > 0:
+            print(f"  first failure   {ev.inequality_names[l]}: {ev.first_failure[l]:.4g}")
+    print(f"  LCP             {ev.lcp_unsolved} unsolved, {ev.lcp_choices} sample-steps with several solutions "
+          f"({ev.lcp_ambiguous} differ in Cλ)")
+    print(f"  speed           {ev.samples_per_second:,.0f} samples/s ({ev.elapsed:.2f} s)")
+    if "out" in out:
+        print(f"  saved           {out['out']}")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -218,6 +268,18 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--verbose", action="store_true", help="show the solver's log")
     s.set_defaults(func=cmd_solve)
+    e = sub.add_parser("evaluate", help="Monte Carlo evaluation of a plan by exact LCP rollouts")
+    e.add_argument("plan", help="a plan file written by 'sdlcs solve --out'")
+    e.add_argument("--samples", type=int, default=1000)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--replay", choices=("exact", "eps-consistent"), default="exact")
+    e.add_argument("--per-step-params", action="store_true", help="draw C, F, h at every step")
+    e.add_argument("--confidence", type=float, default=0.95, help="level of the Clopper-Pearson interval")
+    e.add_argument("--jobs", type=int, default=1, help="worker processes (results do not depend on it)")
+    e.add_argument("--keep-trajectories", action="store_true", help="store every trajectory in --out")
+    e.add_argument("--out", help="write the evaluation to EVAL.npz (+ EVAL.json)")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.set_defaults(func=cmd_evaluate)
     sy = sub.add_parser("systems", help="list the benchmark presets")
     sy.add_argument("--json", action="store_true")
     sy.set_defaults(func=cmd_systems)

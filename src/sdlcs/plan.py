@@ -7,7 +7,6 @@ people and tools).
 
 from __future__ import annotations
 
-import json
 import platform
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,11 +14,12 @@ from typing import Any
 
 import numpy as np
 
+from ._io import jsonable, load_npz, save_npz
 from .errors import PlanFileError
 from .system import SDLCS
 from .task import Task
 
-__all__ = ["Plan", "PLAN_FORMAT", "library_version"]
+__all__ = ["Plan", "PLAN_FORMAT", "library_version", "system_from_arrays"]
 
 #: Version of the plan file layout; a file with another major version is refused.
 PLAN_FORMAT = "1.0"
@@ -146,9 +146,9 @@ class Plan:
             "build_time": self.build_time, "solve_time": self.solve_time, "solver": self.solver,
             "solver_version": self.solver_version, "library_version": self.library_version,
             "python": platform.python_version(), "zeta": self.zeta, "eta": self.eta, "theta": self.theta,
-            "system": self.system.to_dict(), "task": self.task.to_dict(), "options": _jsonable(self.options),
-            "settings": _jsonable(self.settings), "verification": _jsonable(self.verification),
-            "info": _jsonable(self.info),
+            "system": self.system.to_dict(), "task": self.task.to_dict(), "options": jsonable(self.options),
+            "settings": jsonable(self.settings), "verification": jsonable(self.verification),
+            "info": jsonable(self.info),
         }
 
     def save(self, path: str | Path) -> Path:
@@ -156,19 +156,9 @@ class Plan:
 
         Returns the path of the ``.npz``.
         """
-        path = Path(path)
-        if path.suffix != ".npz":
-            path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        man = json.dumps(self.manifest(), indent=1, sort_keys=True)
         arrays = {k: np.asarray(getattr(self, k)) for k in _ARRAYS}
         arrays.update({f"system.{k}": v for k, v in self.system.arrays().items()})
-        arrays["__manifest__"] = np.frombuffer(man.encode("utf-8"), dtype=np.uint8)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(path)
-        path.with_suffix(".json").write_text(man + "\n", encoding="utf-8")
-        return path
+        return save_npz(path, arrays, self.manifest())
 
     @classmethod
     def load(cls, path: str | Path) -> "Plan":
@@ -179,43 +169,31 @@ class Plan:
         PlanFileError
             Missing or corrupt file, or a plan of an incompatible format version.
         """
-        path = Path(path)
-        if not path.exists():
-            raise PlanFileError(f"plan file {str(path)!r} does not exist; create one with 'sdlcs solve SYSTEM --out {path}'")
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except Exception as exc:  # zipfile/format errors from numpy
-            raise PlanFileError(f"{str(path)!r} is not a readable sdlcs plan (.npz): {exc}") from None
-        if "__manifest__" not in arrays:
-            raise PlanFileError(f"{str(path)!r} has no sdlcs manifest; it was not written by sdlcs")
-        try:
-            man = json.loads(arrays.pop("__manifest__").tobytes().decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise PlanFileError(f"{str(path)!r}: the manifest is corrupt ({exc})") from None
-        if man.get("kind") != "sdlcs.plan":
-            raise PlanFileError(f"{str(path)!r} is a {man.get('kind')!r} file, not a plan")
-        fmt = str(man.get("format", "?"))
-        if fmt.split(".")[0] != PLAN_FORMAT.split(".")[0]:
-            raise PlanFileError(f"{str(path)!r} has plan format {fmt}, this sdlcs ({library_version()}) reads "
-                                f"format {PLAN_FORMAT}; re-create the plan with this version")
+        arrays, man = load_npz(path, "plan", PLAN_FORMAT, f"create one with 'sdlcs solve SYSTEM --out {path}'")
         missing = [k for k in _ARRAYS if k not in arrays]
         if missing:
             raise PlanFileError(f"{str(path)!r} lacks arrays {missing}; the file is truncated or corrupt")
-        sd = man["system"]
-        sys_arrays = {k.split(".", 1)[1]: v for k, v in arrays.items() if k.startswith("system.")}
-        system = SDLCS(**sys_arrays, shared=[[tuple(e) for e in g] for g in sd.get("shared", [])],
-                       state_names=sd.get("state_names"), input_names=sd.get("input_names"),
-                       contact_names=sd.get("contact_names"), name=sd.get("name", "system"))
-        task = Task.from_dict(man["task"])
-        return cls(method=man["method"], **{k: arrays[k] for k in _ARRAYS}, zeta=man["zeta"], eta=man["eta"],
-                   theta=man["theta"], status=man["status"], objective=_unnum(man["objective"]),
-                   bound=_unnum(man["bound"]), gap=_unnum(man["gap"]), nodes=int(man["nodes"]),
-                   build_time=man["build_time"], solve_time=man["solve_time"], solver=man["solver"],
-                   solver_version=man["solver_version"], system=system, task=task,
-                   library_version=man["library_version"], options=man.get("options", {}),
-                   settings=man.get("settings", {}), verification=man.get("verification", {}),
-                   info=man.get("info", {}))
+        try:
+            system = system_from_arrays(man["system"], arrays)
+            task = Task.from_dict(man["task"])
+            return cls(method=man["method"], **{k: arrays[k] for k in _ARRAYS}, zeta=man["zeta"], eta=man["eta"],
+                       theta=man["theta"], status=man["status"], objective=_unnum(man["objective"]),
+                       bound=_unnum(man["bound"]), gap=_unnum(man["gap"]), nodes=int(man["nodes"]),
+                       build_time=man["build_time"], solve_time=man["solve_time"], solver=man["solver"],
+                       solver_version=man["solver_version"], system=system, task=task,
+                       library_version=man["library_version"], options=man.get("options", {}),
+                       settings=man.get("settings", {}), verification=man.get("verification", {}),
+                       info=man.get("info", {}))
+        except (KeyError, TypeError) as exc:
+            raise PlanFileError(f"{str(path)!r}: the manifest lacks or garbles {exc}; the file is corrupt") from None
+
+
+def system_from_arrays(sd: dict[str, Any], arrays: dict[str, np.ndarray], prefix: str = "system.") -> SDLCS:
+    """Rebuild an :class:`SDLCS` from its saved arrays and its ``to_dict`` description."""
+    sys_arrays = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+    return SDLCS(**sys_arrays, shared=[[tuple(e) for e in g] for g in sd.get("shared", [])],
+                 state_names=sd.get("state_names"), input_names=sd.get("input_names"),
+                 contact_names=sd.get("contact_names"), name=sd.get("name", "system"))
 
 
 def _num(v: float) -> float | None:
@@ -224,21 +202,3 @@ def _num(v: float) -> float | None:
 
 def _unnum(v: float | None) -> float:
     return float("nan") if v is None else float(v)
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if np.isfinite(obj) else None
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.bool_,)):
-        return bool(obj)
-    if obj is None or isinstance(obj, (str, int, bool)):
-        return obj
-    return str(obj)

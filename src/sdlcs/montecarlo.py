@@ -1,0 +1,494 @@
+"""Monte Carlo evaluation of a plan by exact LCP rollouts (paper Sec. V-D).
+
+Each sample draws the uncertain entries of C, F and h (once per trajectory by default, or
+at every step) and the noise w_k (and v_k) at every step, then rolls the plan's open-loop u
+forward, solving the contact LCP ``0 <= λ ⊥ F_s λ + D x + E u + h_s + v >= 0`` exactly
+(ε = 0) at each step with the certified solvers of :mod:`sdlcs.lcp`.  A sample *violates*
+if any untightened state inequality ``a_l' x_k <= b_l`` of the task fails at any of its
+steps (BENCHMARKS.md); ``a' x > b + 1e-9 max(1, |b|)`` counts as a failure.
+
+Replays
+-------
+``"exact"``
+    The LCP as it is: what a physical simulator with exact contact does.
+``"eps-consistent"``
+    The LCP shifted by the plan's slack: ``0 <= λ ⊥ y − s_k >= 0`` with ``s_{k,i} = ȳ_{k+1,i}``
+    where the plan is in contact (z = 1) and 0 elsewhere.  With no noise it reproduces the
+    plan's x̄ exactly (BENCHMARKS.md, last section).
+
+Choice among several LCP solutions
+----------------------------------
+Where F is not a P-matrix the LCP may have several solutions; the solver's documented rule
+(:mod:`sdlcs.lcp`) picks the one whose active set is closest to the plan's active set at
+that step, then the smallest total force.  The evaluation counts the sample-steps where a
+choice was made and those where the candidates differ in ``C λ`` (which drives the state).
+A sample whose LCP could not be solved at some step is counted as a violation (the
+conservative reading) and reported in ``lcp_unsolved``.
+
+Randomness and determinism
+--------------------------
+Samples are grouped in blocks of :data:`BLOCK` samples.  Block ``b`` draws its numbers from
+``numpy.random.default_rng(SeedSequence(seed, spawn_key=(b,)))`` in a fixed order: the
+parameter draws, then the noise w, then v.  Every block is rolled out alone and partial
+sums are combined in block order, so the numbers for a seed are bit-for-bit the same for
+any chunk size and any number of workers.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+from scipy.stats import binomtest
+
+from ._io import load_npz, save_npz
+from .errors import TaskError
+from .lcp import LCPStatus, solve_lcp_batch
+from .plan import Plan, system_from_arrays
+from .system import SDLCS
+
+__all__ = ["BLOCK", "REPLAYS", "Evaluation", "evaluate", "clopper_pearson", "RolloutModel"]
+
+log = logging.getLogger(__name__)
+
+#: Samples per random-number block (fixed: changing it changes the numbers of a seed).
+BLOCK = 4096
+REPLAYS = ("exact", "eps-consistent")
+EVAL_FORMAT = "1.0"
+_VIOL_TOL = 1e-9
+
+
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) two-sided confidence interval of a binomial proportion."""
+    if n == 0:
+        return 0.0, 1.0
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="exact")
+    return float(ci.low), float(ci.high)
+
+
+def _factor(cov: np.ndarray) -> np.ndarray:
+    """L with L L' = cov for a PSD cov, keeping only the non-zero directions."""
+    if not np.any(cov):
+        return np.zeros((cov.shape[0], 0))
+    vals, vecs = np.linalg.eigh(cov)
+    keep = vals > 1e-14 * max(1.0, float(vals.max()))
+    return vecs[:, keep] * np.sqrt(vals[keep])[None, :]
+
+
+@dataclass(frozen=True, eq=False)
+class RolloutModel:
+    """Everything a rollout needs, precomputed once from a plan.
+
+    Attributes
+    ----------
+    system : SDLCS
+    u : ndarray (N, nu)
+    x0 : ndarray (nx,)
+    shift : ndarray (N, nc)
+        The slack subtracted from y in the ε-consistent replay (zeros for "exact").
+    prefer : ndarray of bool (N, nc)
+        The plan's active set, used to choose among several LCP solutions.
+    a, b, k : ndarray
+        The untightened state inequalities a_l' x_{k_l} <= b_l.
+    Lw, Lv : ndarray
+        Factors of W and V (nx × rw, nc × rv).
+    draw_target, draw_index, draw_std, draw_id : ndarray
+        The uncertain entries: target (0 = C, 1 = F, 2 = h), flat index, std, and which
+        standard-normal draw drives it.
+    n_draws : int
+    per_step_params : bool
+    """
+
+    system: SDLCS
+    u: np.ndarray
+    x0: np.ndarray
+    shift: np.ndarray
+    prefer: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    k: np.ndarray
+    Lw: np.ndarray
+    Lv: np.ndarray
+    draw_target: np.ndarray
+    draw_index: np.ndarray
+    draw_std: np.ndarray
+    draw_id: np.ndarray
+    n_draws: int
+    per_step_params: bool
+
+    @classmethod
+    def from_plan(cls, plan: Plan, replay: str = "exact", per_step_params: bool = False,
+                  system: SDLCS | None = None) -> "RolloutModel":
+        """Build the rollout model of ``plan`` (optionally against another ``system``)."""
+        if replay not in REPLAYS:
+            raise TaskError(f"replay must be one of {REPLAYS}, got {replay!r}")
+        s = system or plan.system
+        N = plan.N
+        if replay == "eps-consistent":
+            shift = np.where(plan.z > 0.5, plan.y, 0.0)
+        else:
+            shift = np.zeros((N, s.nc))
+        scale = np.maximum(1.0, np.abs(plan.lam).max(axis=1, keepdims=True))
+        prefer = plan.lam > 1e-9 * scale
+        ineq = plan.task.inequalities()
+        draws, stds = s.uncertain_entries()
+        tgt, idx, did = [], [], []
+        for d, group in enumerate(draws):
+            for e in group:
+                t = {"C": 0, "F": 1, "h": 2}[e[0]]
+                shape = {0: s.C.shape, 1: s.F.shape, 2: s.h.shape}[t]
+                tgt.append(t)
+                idx.append(int(np.ravel_multi_index(e[1:], shape)))
+                did.append(d)
+        return cls(system=s, u=np.asarray(plan.u, float), x0=plan.task.x0.copy(), shift=shift, prefer=prefer,
+                   a=ineq.a, b=ineq.b, k=ineq.k, Lw=_factor(s.W), Lv=_factor(s.V),
+                   draw_target=np.array(tgt, int), draw_index=np.array(idx, int), draw_std=stds,
+                   draw_id=np.array(did, int), n_draws=len(draws), per_step_params=per_step_params)
+
+    @property
+    def N(self) -> int:
+        """Horizon."""
+        return int(self.u.shape[0])
+
+    def draw(self, seed: int | np.random.SeedSequence, block: int, size: int) -> dict[str, np.ndarray]:
+        """The random numbers of one block, in the documented order (params, w, v)."""
+        entropy = seed.entropy if isinstance(seed, np.random.SeedSequence) else int(seed)
+        key = (tuple(seed.spawn_key) if isinstance(seed, np.random.SeedSequence) else ()) + (int(block),)
+        rng = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=key))
+        N = self.N
+        pshape = (size, N, self.n_draws) if self.per_step_params else (size, self.n_draws)
+        xi = rng.standard_normal(pshape)
+        wn = rng.standard_normal((N, size, self.Lw.shape[1]))
+        vn = rng.standard_normal((N, size, self.Lv.shape[1]))
+        return {"xi": xi, "w": wn, "v": vn}
+
+    def params(self, xi: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray]:
+        """Per-sample C (S, nx, nc) or None, F (S, nc, nc) or None, and h (S, nc)."""
+        s = self.system
+        S = xi.shape[0]
+        C = F = None
+        h = np.broadcast_to(s.h, (S, s.nc)).copy()
+        if self.n_draws == 0:
+            return C, F, h
+        val = xi[:, self.draw_id] * self.draw_std[None, :]
+        if np.any(self.draw_target == 0):
+            C = np.broadcast_to(s.C, (S, *s.C.shape)).copy().reshape(S, -1)
+            m = self.draw_target == 0
+            C[:, self.draw_index[m]] += val[:, m]
+            C = C.reshape(S, *s.C.shape)
+        if np.any(self.draw_target == 1):
+            F = np.broadcast_to(s.F, (S, *s.F.shape)).copy().reshape(S, -1)
+            m = self.draw_target == 1
+            F[:, self.draw_index[m]] += val[:, m]
+            F = F.reshape(S, *s.F.shape)
+        m = self.draw_target == 2
+        if np.any(m):
+            h[:, self.draw_index[m]] += val[:, m]
+        return C, F, h
+
+
+def rollout_block(model: RolloutModel, rnd: dict[str, np.ndarray], keep_lcp: bool = False) -> dict[str, np.ndarray]:
+    """Roll out one block of samples with the exact LCP at every step.
+
+    Returns
+    -------
+    dict with ``x`` (S, N+1, nx), ``lam`` (S, N, nc), ``unsolved`` (S,) bool, ``choices``
+    (S,) number of steps with several LCP solutions, ``ambiguous`` (S,) steps where they
+    differ in Cλ, and the worst certificate values ``lam_min``, ``w_min``, ``comp_max``.
+    """
+    s = model.system
+    N, nx, nc = model.N, s.nx, s.nc
+    S = rnd["w"].shape[1]
+    x = np.empty((S, N + 1, nx))
+    lam_all = np.zeros((S, N, nc))
+    x[:, 0] = model.x0
+    unsolved = np.zeros(S, bool)
+    choices = np.zeros(S, np.int32)
+    ambiguous = np.zeros(S, np.int32)
+    lam_min = np.full(S, np.inf)
+    w_min = np.full(S, np.inf)
+    comp_max = np.zeros(S)
+    basis = np.full(S, -1, dtype=np.int64)
+    xi = rnd["xi"]
+    if not model.per_step_params:
+        Cs, Fs, hs = model.params(xi)
+    for k in range(N):
+        if model.per_step_params:
+            Cs, Fs, hs = model.params(xi[:, k])
+        xk = x[:, k]
+        q = xk @ s.D.T + model.u[k] @ s.E.T + hs - model.shift[k]
+        if model.Lv.shape[1]:
+            q = q + rnd["v"][k] @ model.Lv.T
+        res = solve_lcp_batch(s.F if Fs is None else Fs, q, warm=basis, prefer=model.prefer[k],
+                              C=s.C if Cs is None else None)
+        ok = res.status == LCPStatus.SOLVED
+        lam = np.where(ok[:, None], res.lam, 0.0)
+        basis = np.where(ok, res.basis, -1)
+        unsolved |= ~ok
+        choices += res.n_solutions > 1
+        ambiguous += res.ambiguous_Clam
+        lam_min = np.minimum(lam_min, np.where(ok, res.lam_min, np.inf))
+        w_min = np.minimum(w_min, np.where(ok, res.w_min, np.inf))
+        comp_max = np.maximum(comp_max, np.where(ok, res.comp_max, 0.0))
+        lam_all[:, k] = lam
+        Clam = lam @ s.C.T if Cs is None else np.einsum("sij,sj->si", Cs, lam)
+        xn = xk @ s.A.T + model.u[k] @ s.B.T + Clam + s.g
+        if model.Lw.shape[1]:
+            xn = xn + rnd["w"][k] @ model.Lw.T
+        x[:, k + 1] = xn
+    return {"x": x, "lam": lam_all, "unsolved": unsolved, "choices": choices, "ambiguous": ambiguous,
+            "lam_min": lam_min, "w_min": w_min, "comp_max": comp_max}
+
+
+def _violations(model: RolloutModel, x: np.ndarray) -> np.ndarray:
+    """(S, L) bool: inequality l fails at its step."""
+    vals = np.einsum("slj,lj->sl", x[:, model.k, :], model.a)
+    return vals > model.b + _VIOL_TOL * np.maximum(1.0, np.abs(model.b))
+
+
+def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bool) -> dict[str, Any]:
+    rnd = model.draw(seed, block, size)
+    out = rollout_block(model, rnd)
+    x = out["x"]
+    viol = _violations(model, x)
+    bad = viol.any(axis=1) | out["unsolved"]
+    L = model.a.shape[0]
+    # first failure: the earliest step, then the first inequality in task order at that step
+    kk = np.where(viol, model.k[None, :], np.iinfo(np.int64).max)
+    first_k = kk.min(axis=1)
+    first_l = np.where(viol & (kk == first_k[:, None]), np.arange(L)[None, :], L).min(axis=1)
+    first_l = np.where(viol.any(axis=1), first_l, -1)
+    first_k = np.where(viol.any(axis=1), first_k, -1)
+    res = {
+        "n": size, "violations": int(bad.sum()), "per_ineq": viol.sum(axis=0).astype(np.int64),
+        "first_counts": np.bincount(first_l[first_l >= 0], minlength=L).astype(np.int64),
+        "step_counts": np.bincount(first_k[first_k >= 0], minlength=model.N + 1).astype(np.int64),
+        "unsolved": int(out["unsolved"].sum()), "choices": int(out["choices"].sum()),
+        "choice_samples": int((out["choices"] > 0).sum()), "ambiguous": int(out["ambiguous"].sum()),
+        "ambiguous_samples": int((out["ambiguous"] > 0).sum()),
+        "lam_min": float(out["lam_min"].min(initial=np.inf)), "w_min": float(out["w_min"].min(initial=np.inf)),
+        "comp_max": float(out["comp_max"].max(initial=0.0)),
+        "sum_x": x.sum(axis=0), "sum_xx": np.einsum("ski,skj->kij", x, x),
+    }
+    if keep:
+        res["x"] = x
+        res["first_k"] = first_k
+        res["first_l"] = first_l
+    return res
+
+
+def _run_blocks(args: tuple) -> list[dict[str, Any]]:
+    model, seed, blocks, keep = args
+    return [_block_stats(model, seed, b, n, keep) for b, n in blocks]
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """The Monte Carlo verdict on a plan.
+
+    Attributes
+    ----------
+    samples, seed, replay, per_step_params, confidence
+        What was run.
+    violations : int
+        Samples with at least one failed inequality (or an unsolved LCP).
+    rate, ci_low, ci_high : float
+        Violation rate and its exact Clopper-Pearson interval at ``confidence``.
+    delta : float
+        The plan's Δ, for comparison.
+    per_inequality : ndarray (L,)
+        Fraction of samples failing each one-sided inequality (at its step).
+    first_failure : ndarray (L,)
+        Fraction of samples whose first failure was that inequality.
+    per_step : ndarray (N + 1,)
+        Fraction of samples whose first failure was at that step.
+    inequality_names : tuple of str
+    lcp_unsolved, lcp_choices, lcp_choice_samples, lcp_ambiguous, lcp_ambiguous_samples : int
+        LCP diagnostics: samples with an unsolved LCP; sample-steps (and samples) where
+        several solutions existed; those where they differed in Cλ.
+    certificate : dict
+        Worst ``lam_min``, ``w_min`` and ``comp_max`` over all solved LCPs.
+    mean, cov : ndarray (N + 1, nx), (N + 1, nx, nx)
+        Empirical mean and covariance of x_k.
+    plan_mean, plan_cov : ndarray
+        The plan's x̄ and Σ_x, for comparison.
+    elapsed, samples_per_second : float
+    trajectories : ndarray (samples, N + 1, nx) or None
+    first_k, first_l : ndarray or None
+        Per-sample first failure (step, inequality), -1 for none, when trajectories are kept.
+    plan_summary : dict
+    """
+
+    samples: int
+    seed: int
+    replay: str
+    per_step_params: bool
+    confidence: float
+    violations: int
+    rate: float
+    ci_low: float
+    ci_high: float
+    delta: float
+    per_inequality: np.ndarray
+    first_failure: np.ndarray
+    per_step: np.ndarray
+    inequality_names: tuple[str, ...]
+    lcp_unsolved: int
+    lcp_choices: int
+    lcp_choice_samples: int
+    lcp_ambiguous: int
+    lcp_ambiguous_samples: int
+    certificate: dict[str, float]
+    mean: np.ndarray
+    cov: np.ndarray
+    plan_mean: np.ndarray
+    plan_cov: np.ndarray
+    elapsed: float
+    samples_per_second: float
+    trajectories: np.ndarray | None = None
+    first_k: np.ndarray | None = None
+    first_l: np.ndarray | None = None
+    plan_summary: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        """Scalars for tables and ``--json``."""
+        return {"violation_rate": self.rate, "ci_low": self.ci_low, "ci_high": self.ci_high,
+                "confidence": self.confidence, "violations": self.violations, "samples": self.samples,
+                "seed": self.seed, "replay": self.replay, "per_step_params": self.per_step_params,
+                "delta": self.delta, "samples_per_second": self.samples_per_second, "elapsed": self.elapsed,
+                "lcp_unsolved": self.lcp_unsolved, "lcp_choices": self.lcp_choices,
+                "lcp_choice_samples": self.lcp_choice_samples, "lcp_ambiguous": self.lcp_ambiguous,
+                "lcp_ambiguous_samples": self.lcp_ambiguous_samples, **{f"lcp_{k}": v for k, v in self.certificate.items()}}
+
+    def __repr__(self) -> str:
+        return (f"Evaluation({self.replay}, samples={self.samples}, rate={self.rate:.4g} "
+                f"[{self.ci_low:.4g}, {self.ci_high:.4g}] at {self.confidence:.0%}, Δ={self.delta:g})")
+
+    def _repr_html_(self) -> str:
+        rows = "".join(f"<tr><th style='text-align:left'>{k}</th><td>{v}</td></tr>" for k, v in self.summary().items())
+        return f"<table><caption>sdlcs Evaluation</caption>{rows}</table>"
+
+    _ARRAYS = ("per_inequality", "first_failure", "per_step", "mean", "cov", "plan_mean", "plan_cov")
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``.npz`` + ``.json`` (trajectories included when kept)."""
+        arrays = {k: np.asarray(getattr(self, k)) for k in self._ARRAYS}
+        for k in ("trajectories", "first_k", "first_l"):
+            if getattr(self, k) is not None:
+                arrays[k] = getattr(self, k)
+        man = {"kind": "sdlcs.evaluation", "format": EVAL_FORMAT, **self.summary(),
+               "inequality_names": list(self.inequality_names), "certificate": self.certificate,
+               "plan": self.plan_summary}
+        return save_npz(path, arrays, man)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Evaluation":
+        """Read an evaluation written by :meth:`save`."""
+        arrays, m = load_npz(path, "evaluation", EVAL_FORMAT, "create one with 'sdlcs evaluate PLAN.npz --out FILE'")
+        return cls(samples=m["samples"], seed=m["seed"], replay=m["replay"], per_step_params=m["per_step_params"],
+                   confidence=m["confidence"], violations=m["violations"], rate=m["violation_rate"],
+                   ci_low=m["ci_low"], ci_high=m["ci_high"], delta=m["delta"],
+                   inequality_names=tuple(m["inequality_names"]), lcp_unsolved=m["lcp_unsolved"],
+                   lcp_choices=m["lcp_choices"], lcp_choice_samples=m["lcp_choice_samples"],
+                   lcp_ambiguous=m["lcp_ambiguous"], lcp_ambiguous_samples=m["lcp_ambiguous_samples"],
+                   certificate=m["certificate"], elapsed=m["elapsed"], samples_per_second=m["samples_per_second"],
+                   plan_summary=m.get("plan", {}), **{k: arrays[k] for k in cls._ARRAYS},
+                   trajectories=arrays.get("trajectories"), first_k=arrays.get("first_k"),
+                   first_l=arrays.get("first_l"))
+
+
+def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSequence = 0, replay: str = "exact",
+             per_step_params: bool = False, confidence: float = 0.95, keep_trajectories: bool = False,
+             chunk_blocks: int = 4, jobs: int = 1, system: SDLCS | None = None,
+             progress: Callable[[int, int], None] | None = None) -> Evaluation:
+    """Monte Carlo evaluation of ``plan`` (see the module docstring).
+
+    Parameters
+    ----------
+    plan : Plan
+    samples : int
+        Number of rollouts.
+    seed : int or SeedSequence
+        The only source of randomness.
+    replay : {"exact", "eps-consistent"}
+    per_step_params : bool
+        Draw C, F, h at every step instead of once per trajectory.
+    confidence : float
+        Level of the Clopper-Pearson interval.
+    keep_trajectories : bool
+        Keep every sampled trajectory (memory: samples × (N+1) × nx × 8 bytes).
+    chunk_blocks : int
+        Blocks of :data:`BLOCK` samples handed to a worker at once (does not change results).
+    jobs : int
+        Worker processes (does not change results).
+    system : SDLCS, optional
+        Roll out against another system than the one planned for (model mismatch studies).
+    progress : callable(done, total), optional
+        Called after every chunk.
+    """
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+        raise TaskError(f"samples must be a positive integer, got {samples!r}")
+    if not 0 < confidence < 1:
+        raise TaskError(f"confidence must be in (0, 1), got {confidence!r}")
+    if int(jobs) < 1 or int(chunk_blocks) < 1:
+        raise TaskError("jobs and chunk_blocks must be at least 1")
+    model = RolloutModel.from_plan(plan, replay, per_step_params, system)
+    nblocks = -(-int(samples) // BLOCK)
+    blocks = [(b, min(BLOCK, samples - b * BLOCK)) for b in range(nblocks)]
+    chunks = [blocks[i:i + chunk_blocks] for i in range(0, nblocks, chunk_blocks)]
+    seed_v: Any = seed if isinstance(seed, np.random.SeedSequence) else int(seed)
+    t0 = time.perf_counter()
+    results: list[dict[str, Any]] = []
+    done = 0
+    if jobs == 1 or len(chunks) == 1:
+        for ch in chunks:
+            results.extend(_run_blocks((model, seed_v, ch, keep_trajectories)))
+            done += sum(n for _, n in ch)
+            if progress:
+                progress(done, samples)
+    else:
+        with ProcessPoolExecutor(max_workers=int(jobs)) as ex:
+            for ch, res in zip(chunks, ex.map(_run_blocks, [(model, seed_v, ch, keep_trajectories) for ch in chunks])):
+                results.extend(res)
+                done += sum(n for _, n in ch)
+                if progress:
+                    progress(done, samples)
+    elapsed = time.perf_counter() - t0
+    return _combine(plan, model, results, samples, seed_v, replay, per_step_params, confidence, elapsed,
+                    keep_trajectories)
+
+
+def _combine(plan: Plan, model: RolloutModel, results: Sequence[dict[str, Any]], samples: int, seed: Any,
+             replay: str, per_step_params: bool, confidence: float, elapsed: float, keep: bool) -> Evaluation:
+    """Add the per-block partials in block order (so the sums do not depend on chunking)."""
+    tot: dict[str, Any] = {}
+    for r in results:
+        for key in ("violations", "per_ineq", "first_counts", "step_counts", "unsolved", "choices", "choice_samples",
+                    "ambiguous", "ambiguous_samples", "sum_x", "sum_xx"):
+            tot[key] = r[key] if key not in tot else tot[key] + r[key]
+    n = samples
+    mean = tot["sum_x"] / n
+    cov = (tot["sum_xx"] - n * np.einsum("ki,kj->kij", mean, mean)) / max(n - 1, 1)
+    lo, hi = clopper_pearson(tot["violations"], n, confidence)
+    seed_int = seed.entropy if isinstance(seed, np.random.SeedSequence) else int(seed)
+    return Evaluation(
+        samples=n, seed=int(seed_int), replay=replay, per_step_params=per_step_params, confidence=confidence,
+        violations=int(tot["violations"]), rate=tot["violations"] / n, ci_low=lo, ci_high=hi, delta=plan.task.delta,
+        per_inequality=tot["per_ineq"] / n, first_failure=tot["first_counts"] / n, per_step=tot["step_counts"] / n,
+        inequality_names=plan.task.inequalities().names, lcp_unsolved=int(tot["unsolved"]),
+        lcp_choices=int(tot["choices"]), lcp_choice_samples=int(tot["choice_samples"]),
+        lcp_ambiguous=int(tot["ambiguous"]), lcp_ambiguous_samples=int(tot["ambiguous_samples"]),
+        certificate={"lam_min": min(r["lam_min"] for r in results), "w_min": min(r["w_min"] for r in results),
+                     "comp_max": max(r["comp_max"] for r in results)},
+        mean=mean, cov=cov, plan_mean=plan.x, plan_cov=plan.Sigma_x, elapsed=elapsed,
+        samples_per_second=n / max(elapsed, 1e-12),
+        trajectories=np.concatenate([r["x"] for r in results]) if keep else None,
+        first_k=np.concatenate([r["first_k"] for r in results]) if keep else None,
+        first_l=np.concatenate([r["first_l"] for r in results]) if keep else None,
+        plan_summary=plan.summary())
