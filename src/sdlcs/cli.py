@@ -241,6 +241,26 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
+    from .systems import PRESETS
+
+    systems = tuple(s.strip() for s in args.systems.split(",") if s.strip()) if args.systems else PRESETS
+    from .systems import get_preset
+
+    for s in systems:
+        get_preset(s)  # unknown names fail here, before any work
+    res = reproduce(systems, samples=args.samples, seed=args.seed, out=args.out, quick=args.quick, jobs=args.jobs,
+                    force=args.force, baselines=not args.no_baselines,
+                    progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)))
+    if args.json:
+        print(json.dumps({"report": str(res["report"]), "elapsed": res["elapsed"], "figures": res["figures"],
+                          "rows": len(res["rows"])}))
+    else:
+        print(f"report: {res['report']} ({res['elapsed']:.0f} s)")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -280,6 +300,17 @@ def make_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", help="write the evaluation to EVAL.npz (+ EVAL.json)")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=cmd_evaluate)
+    r = sub.add_parser("reproduce", help="rebuild the paper's Tables I-III and Figs. 3-8")
+    r.add_argument("--systems", help="comma-separated presets (default: all three)")
+    r.add_argument("--samples", type=int, default=1000)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--out", default="reproduce-out", help="output directory (default reproduce-out)")
+    r.add_argument("--quick", action="store_true", help="the cartpole only, 200 samples")
+    r.add_argument("--jobs", type=int, default=1, help="worker processes")
+    r.add_argument("--force", action="store_true", help="recompute everything, ignoring the cache")
+    r.add_argument("--no-baselines", action="store_true", help="skip ERM and [14]")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=cmd_reproduce)
     sy = sub.add_parser("systems", help="list the benchmark presets")
     sy.add_argument("--json", action="store_true")
     sy.set_defaults(func=cmd_systems)

@@ -94,8 +94,8 @@ class RolloutModel:
         The slack subtracted from y in the ε-consistent replay (zeros for "exact").
     prefer : ndarray of bool (N, nc)
         The plan's active set, used to choose among several LCP solutions.
-    a, b, k : ndarray
-        The untightened state inequalities a_l' x_{k_l} <= b_l.
+    a, b, k, names : ndarray
+        The untightened state inequalities a_l' x_{k_l} <= b_l that count.
     Lw, Lv : ndarray
         Factors of W and V (nx × rw, nc × rv).
     draw_target, draw_index, draw_std, draw_id : ndarray
@@ -113,6 +113,7 @@ class RolloutModel:
     a: np.ndarray
     b: np.ndarray
     k: np.ndarray
+    names: tuple[str, ...]
     Lw: np.ndarray
     Lv: np.ndarray
     draw_target: np.ndarray
@@ -124,8 +125,12 @@ class RolloutModel:
 
     @classmethod
     def from_plan(cls, plan: Plan, replay: str = "exact", per_step_params: bool = False,
-                  system: SDLCS | None = None) -> "RolloutModel":
-        """Build the rollout model of ``plan`` (optionally against another ``system``)."""
+                  system: SDLCS | None = None, terminal_only: bool = False) -> "RolloutModel":
+        """Build the rollout model of ``plan`` (optionally against another ``system``).
+
+        ``terminal_only`` counts only the inequalities at k = N, the paper's rule for the
+        baselines (Sec. V-D).
+        """
         if replay not in REPLAYS:
             raise TaskError(f"replay must be one of {REPLAYS}, got {replay!r}")
         s = system or plan.system
@@ -137,6 +142,7 @@ class RolloutModel:
         scale = np.maximum(1.0, np.abs(plan.lam).max(axis=1, keepdims=True))
         prefer = plan.lam > 1e-9 * scale
         ineq = plan.task.inequalities()
+        sel = ineq.k == N if terminal_only else np.ones(len(ineq), bool)
         draws, stds = s.uncertain_entries()
         tgt, idx, did = [], [], []
         for d, group in enumerate(draws):
@@ -147,7 +153,8 @@ class RolloutModel:
                 idx.append(int(np.ravel_multi_index(e[1:], shape)))
                 did.append(d)
         return cls(system=s, u=np.asarray(plan.u, float), x0=plan.task.x0.copy(), shift=shift, prefer=prefer,
-                   a=ineq.a, b=ineq.b, k=ineq.k, Lw=_factor(s.W), Lv=_factor(s.V),
+                   a=ineq.a[sel], b=ineq.b[sel], k=ineq.k[sel], names=tuple(np.array(ineq.names)[sel]),
+                   Lw=_factor(s.W), Lv=_factor(s.V),
                    draw_target=np.array(tgt, int), draw_index=np.array(idx, int), draw_std=stds,
                    draw_id=np.array(did, int), n_draws=len(draws), per_step_params=per_step_params)
 
@@ -309,6 +316,8 @@ class Evaluation:
     per_step : ndarray (N + 1,)
         Fraction of samples whose first failure was at that step.
     inequality_names : tuple of str
+    terminal_only : bool
+        Whether only the terminal inequalities counted.
     lcp_unsolved, lcp_choices, lcp_choice_samples, lcp_ambiguous, lcp_ambiguous_samples : int
         LCP diagnostics: samples with an unsolved LCP; sample-steps (and samples) where
         several solutions existed; those where they differed in Cλ.
@@ -339,6 +348,7 @@ class Evaluation:
     first_failure: np.ndarray
     per_step: np.ndarray
     inequality_names: tuple[str, ...]
+    terminal_only: bool
     lcp_unsolved: int
     lcp_choices: int
     lcp_choice_samples: int
@@ -361,6 +371,7 @@ class Evaluation:
         return {"violation_rate": self.rate, "ci_low": self.ci_low, "ci_high": self.ci_high,
                 "confidence": self.confidence, "violations": self.violations, "samples": self.samples,
                 "seed": self.seed, "replay": self.replay, "per_step_params": self.per_step_params,
+                "terminal_only": self.terminal_only,
                 "delta": self.delta, "samples_per_second": self.samples_per_second, "elapsed": self.elapsed,
                 "lcp_unsolved": self.lcp_unsolved, "lcp_choices": self.lcp_choices,
                 "lcp_choice_samples": self.lcp_choice_samples, "lcp_ambiguous": self.lcp_ambiguous,
@@ -394,7 +405,7 @@ class Evaluation:
         return cls(samples=m["samples"], seed=m["seed"], replay=m["replay"], per_step_params=m["per_step_params"],
                    confidence=m["confidence"], violations=m["violations"], rate=m["violation_rate"],
                    ci_low=m["ci_low"], ci_high=m["ci_high"], delta=m["delta"],
-                   inequality_names=tuple(m["inequality_names"]), lcp_unsolved=m["lcp_unsolved"],
+                   inequality_names=tuple(m["inequality_names"]), terminal_only=m["terminal_only"], lcp_unsolved=m["lcp_unsolved"],
                    lcp_choices=m["lcp_choices"], lcp_choice_samples=m["lcp_choice_samples"],
                    lcp_ambiguous=m["lcp_ambiguous"], lcp_ambiguous_samples=m["lcp_ambiguous_samples"],
                    certificate=m["certificate"], elapsed=m["elapsed"], samples_per_second=m["samples_per_second"],
@@ -405,7 +416,7 @@ class Evaluation:
 
 def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSequence = 0, replay: str = "exact",
              per_step_params: bool = False, confidence: float = 0.95, keep_trajectories: bool = False,
-             chunk_blocks: int = 4, jobs: int = 1, system: SDLCS | None = None,
+             chunk_blocks: int = 4, jobs: int = 1, system: SDLCS | None = None, terminal_only: bool = False,
              progress: Callable[[int, int], None] | None = None) -> Evaluation:
     """Monte Carlo evaluation of ``plan`` (see the module docstring).
 
@@ -429,6 +440,8 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
         Worker processes (does not change results).
     system : SDLCS, optional
         Roll out against another system than the one planned for (model mismatch studies).
+    terminal_only : bool
+        Count only the terminal inequalities (k = N), the paper's rule for the baselines.
     progress : callable(done, total), optional
         Called after every chunk.
     """
@@ -438,7 +451,7 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
         raise TaskError(f"confidence must be in (0, 1), got {confidence!r}")
     if int(jobs) < 1 or int(chunk_blocks) < 1:
         raise TaskError("jobs and chunk_blocks must be at least 1")
-    model = RolloutModel.from_plan(plan, replay, per_step_params, system)
+    model = RolloutModel.from_plan(plan, replay, per_step_params, system, terminal_only)
     nblocks = -(-int(samples) // BLOCK)
     blocks = [(b, min(BLOCK, samples - b * BLOCK)) for b in range(nblocks)]
     chunks = [blocks[i:i + chunk_blocks] for i in range(0, nblocks, chunk_blocks)]
@@ -461,11 +474,12 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
                     progress(done, samples)
     elapsed = time.perf_counter() - t0
     return _combine(plan, model, results, samples, seed_v, replay, per_step_params, confidence, elapsed,
-                    keep_trajectories)
+                    keep_trajectories, terminal_only)
 
 
 def _combine(plan: Plan, model: RolloutModel, results: Sequence[dict[str, Any]], samples: int, seed: Any,
-             replay: str, per_step_params: bool, confidence: float, elapsed: float, keep: bool) -> Evaluation:
+             replay: str, per_step_params: bool, confidence: float, elapsed: float, keep: bool,
+             terminal_only: bool = False) -> Evaluation:
     """Add the per-block partials in block order (so the sums do not depend on chunking)."""
     tot: dict[str, Any] = {}
     for r in results:
@@ -481,7 +495,7 @@ def _combine(plan: Plan, model: RolloutModel, results: Sequence[dict[str, Any]],
         samples=n, seed=int(seed_int), replay=replay, per_step_params=per_step_params, confidence=confidence,
         violations=int(tot["violations"]), rate=tot["violations"] / n, ci_low=lo, ci_high=hi, delta=plan.task.delta,
         per_inequality=tot["per_ineq"] / n, first_failure=tot["first_counts"] / n, per_step=tot["step_counts"] / n,
-        inequality_names=plan.task.inequalities().names, lcp_unsolved=int(tot["unsolved"]),
+        inequality_names=model.names, terminal_only=terminal_only, lcp_unsolved=int(tot["unsolved"]),
         lcp_choices=int(tot["choices"]), lcp_choice_samples=int(tot["choice_samples"]),
         lcp_ambiguous=int(tot["ambiguous"]), lcp_ambiguous_samples=int(tot["ambiguous_samples"]),
         certificate={"lam_min": min(r["lam_min"] for r in results), "w_min": min(r["w_min"] for r in results),
