@@ -26,10 +26,13 @@ import platform
 import time
 from typing import Any, Callable
 
-import numba
-import numpy as np
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # single core, also for the NumPy baseline
 
-from sdlcs.lcp import solve_lcp_batch
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+
+from sdlcs.lcp import solve_lcp_batch  # noqa: E402
 
 BOX = np.array([[0.0, -1.0, -1.0], [1.0, 1.0, -1.0], [1.0, -1.0, 1.0]])
 

@@ -29,7 +29,8 @@ Methods
     complementary basis is re-solved directly (``F_BB lam_B = -q_B``) to remove pivoting
     round-off.  On secondary-ray termination the ray's lambda part ``y >= 0`` is tested as a
     Farkas certificate (``F' y <= 0``, ``q' y < 0``) of the infeasibility of
-    ``{lam >= 0, F lam + q >= 0}``: verified -> NO_SOLUTION, otherwise FAILED.
+    ``{lam >= 0, F lam + q >= 0}``: verified -> NO_SOLUTION; otherwise an LP looks for such
+    a vector (``solver == LCPSolver.LP`` if found), else FAILED.
 ``"auto"``
     ``"enum"`` for n <= 8, else ``"lemke"``; samples Lemke FAILED on are retried by
     enumeration when n <= 12.
@@ -52,9 +53,12 @@ Status
     ``lam`` is certified.
 ``NO_SOLUTION`` (1)
     Proved, at tolerance ``tol``: enumeration examined all 2^n bases (every nonsingular
-    one gives a point that violates the sign conditions by more than tol, every singular
-    block F_BB is inconsistent with q_B, or the LP over that block is infeasible), or
-    Lemke found a verified Farkas certificate.  Never claimed when F is a P-matrix.
+    one gives a point that violates a sign condition by more than ``max(tol, 1e3 eps
+    cond(F_BB))`` times its scale, every singular block F_BB is inconsistent with q_B, or
+    the LP over that block is infeasible), or a Farkas vector ``y >= 0`` with
+    ``F' y <= tol max(1, max|F|) sum(y)`` and ``q' y < -tol max(1, max|q|) sum(y)`` was
+    verified (from Lemke's ray, or from an LP after Lemke gave up).  Never claimed when F
+    is a P-matrix.
 ``FAILED`` (2)
     Not solved and not proved unsolvable (Lemke ray without certificate, iteration cap,
     numerical trouble).  ``lam`` and ``w`` are NaN whenever the status is not SOLVED.
@@ -91,13 +95,28 @@ is split, and the shared-F and per-sample-F paths give bit-identical results for
 
 Speed
 -----
-Measured with ``benchmarks/lcp_kernel.py`` (one core of an AMD EPYC, 2 vCPU VM, numba
-0.61, S = 200 000 samples per call, end to end through :func:`solve_lcp_batch`):
-n=2 P-matrix ~5e6 solves/s, n=3 sliding box (non-P, full enumeration, with C) ~2e6/s,
-n=5 P-matrix ~2e6/s, n=5 non-P full enumeration ~4e5/s; per-sample F (n=3) ~1e6/s; a
-numpy-vectorised enumeration with the same precomputed inverses is 10-40x slower, which
-is why the kernels are numba.  See the benchmark's JSON for the figures of the machine at
-hand.
+Measured with ``benchmarks/lcp_kernel.py`` (one core of a 2-vCPU AMD EPYC VM shared with
+other jobs, numba 0.68, numpy 2.4, S = 200 000 samples per call, end to end through
+:func:`solve_lcp_batch`, best of 7; runs differ by about +-20 %):
+
+=====================================  =========  ======  ============  =====  ==========
+case                                   enum       warm    per-sample F  lemke  numpy enum
+=====================================  =========  ======  ============  =====  ==========
+n=2 cartpole, P-matrix                 3.5e6/s    3.9e6   2.5e6         5.0e6  2.7e6
+n=3 sliding box, not P, full enum + C  1.8e6/s    1.8e6   9.3e5         3.6e6  1.8e6
+n=5 coupled soft contacts, P-matrix    3.2e6/s    3.6e6   2.6e5         3.2e6  3.1e5
+n=5 box + 2 contacts, not P, full      6.5e5/s    6.6e5   2.0e5         1.8e6  2.4e5
+=====================================  =========  ======  ============  =====  ==========
+
+"numpy enum" is a vectorised NumPy enumeration with the same precomputed inverses that
+only keeps the first certified basis (no counting, no C, no degeneracy handling, no
+scaled certificate).  The numba kernels do more work and are on par with it at n <= 3
+(1.0-1.3x) and 3-10x faster at n = 5, and they need no (S, n) temporaries per basis; that
+is why the kernels are numba.  Lemke is faster than full enumeration on non-P matrices
+because it stops at one solution; use it when ``n_solutions`` is not needed.  One
+:func:`solve_lcp` call costs ~40 us (Python overhead); batches of 1 000 already reach
+~3e6/s for n = 2.  For the sliding box ``degenerate`` is True on every sample (its block
+{t+, t-} is singular and q_t+ = -q_t- exactly), which is expected.
 """
 
 from __future__ import annotations
@@ -166,17 +185,19 @@ class LCPSolver(IntEnum):
 
 
 @njit(cache=True)
-def _fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, W, X, cperm):  # pragma: no cover - numba
+def _fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm):  # pragma: no cover - numba
     """Factor every principal block F_BB; return whether F is a P-matrix.
 
     For a nonsingular block the inverse is stored row-major at ``inv[off[b]:]``; for a
     singular one (complete-pivoting rank < |B|) the ``nnull[b]`` left null vectors
-    (max-norm 1) are stored there instead.
+    (max-norm 1) are stored there instead.  ``cond[b]`` is the infinity-norm condition
+    number of a nonsingular block (inf for a singular one).
     """
     nb = kk.shape[0]
     is_p = True
     regular[0] = True
     nnull[0] = 0
+    cond[0] = 1.0
     for b in range(1, nb):
         k = kk[b]
         amax = 0.0
@@ -247,7 +268,19 @@ def _fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, W, X, cp
                 row = cperm[j]
                 for c in range(k):
                     inv[base + row * k + c] = X[j, c]
+            na = 0.0
+            ni = 0.0
+            for a in range(k):
+                sa = 0.0
+                si = 0.0
+                for c in range(k):
+                    sa += abs(F[members[b, a], members[b, c]])
+                    si += abs(inv[base + a * k + c])
+                na = max(na, sa)
+                ni = max(ni, si)
+            cond[b] = na * ni
         else:
+            cond[b] = np.inf
             regular[b] = False
             nnull[b] = k - r
             is_p = False
@@ -283,6 +316,7 @@ def _certify_kernel(F, fmax, sq, q, lam, tol, w):  # pragma: no cover - numba
     s_w = max(sq, fmax * lmax)
     wmin = np.inf
     comp = 0.0
+    finite = True
     for i in range(n):
         s = q[i]
         for j in range(n):
@@ -293,20 +327,25 @@ def _certify_kernel(F, fmax, sq, q, lam, tol, w):  # pragma: no cover - numba
         c = abs(lam[i] * s)
         if c > comp:
             comp = c
-    if n == 0:
-        lmin = 0.0
-        wmin = 0.0
+        if not (np.isfinite(s) and np.isfinite(lam[i])):
+            finite = False
     code = _OK
-    if lmin < -tol * s_lam or wmin < -tol * s_w:
+    if not finite or not (lmin >= -tol * s_lam and wmin >= -tol * s_w):
         code = _REJECT
-    elif comp > tol * s_lam * s_w:
+    elif not (comp <= tol * s_lam * s_w):
         code = _UNCLEAN
     return code, lmin, wmin, comp, s_lam, s_w
 
 
 @njit(cache=True)
-def _try_basis(b, F, fmax, sq, kk, members, off, inv, q, tol, lam, w):  # pragma: no cover - numba
-    """Evaluate the regular basis b: lam_B = -F_BB^-1 q_B, lam_N = 0, then certify."""
+def _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w):  # pragma: no cover - numba
+    """Evaluate the regular basis b: lam_B = -F_BB^-1 q_B, lam_N = 0, then certify.
+
+    A sign violation counts as a clean rejection (_REJECT) only if it exceeds
+    ``max(tol, 1e3 eps cond(F_BB))`` times its scale, i.e. clearly more than the round-off of
+    the block solve; smaller violations are _UNCLEAN (undecided).
+    """
+    margin = max(tol, 2.3e-13 * cond[b])
     n = q.shape[0]
     k = kk[b]
     base = off[b]
@@ -326,12 +365,17 @@ def _try_basis(b, F, fmax, sq, kk, members, off, inv, q, tol, lam, w):  # pragma
         if abs(v) > vmax:
             vmax = abs(v)
     if vmin < -tol * max(1.0, vmax):
-        return _REJECT, 0.0, 0.0, 0.0, 0.0, 0.0
+        if vmin < -margin * max(1.0, vmax):
+            return _REJECT, 0.0, 0.0, 0.0, 0.0, 0.0
+        return _UNCLEAN, 0.0, 0.0, 0.0, 0.0, 0.0
     for a in range(k):
         i = members[b, a]
         if lam[i] <= 0.0:
             lam[i] = 0.0
-    return _certify_kernel(F, fmax, sq, q, lam, tol, w)
+    code, lmin, wmin, comp, s_lam, s_w = _certify_kernel(F, fmax, sq, q, lam, tol, w)
+    if code == _REJECT and wmin >= -margin * s_w:
+        code = _UNCLEAN
+    return code, lmin, wmin, comp, s_lam, s_w
 
 
 @njit(cache=True)
@@ -358,7 +402,7 @@ def _popcount(x):  # pragma: no cover - numba
 
 
 @njit(cache=True)
-def _enum_one(F, fmax, is_p, kk, members, off, inv, regular, nnull, q, warm, prefer, C, has_c, tol,
+def _enum_one(F, fmax, is_p, kk, members, off, inv, regular, nnull, cond, q, warm, prefer, C, has_c, tol,
               lam, w, best_lam, cand, cslam, csum, cact, clo, chi):  # pragma: no cover - numba
     """Solve one LCP by basis enumeration; the chosen solution is left in ``best_lam``."""
     n = q.shape[0]
@@ -366,6 +410,8 @@ def _enum_one(F, fmax, is_p, kk, members, off, inv, regular, nnull, q, warm, pre
     m = C.shape[0]
     sq = 1.0
     for i in range(n):
+        if not np.isfinite(q[i]):
+            return _FAILED, -1, 0, False, False, 0  # never "proved" on non-finite data
         if abs(q[i]) > sq:
             sq = abs(q[i])
     undecided = False
@@ -389,7 +435,7 @@ def _enum_one(F, fmax, is_p, kk, members, off, inv, regular, nnull, q, warm, pre
                 if b == warm or b == guess:
                     continue
             ntest += 1
-            code, lmin, wmin, comp, s_lam, s_w = _try_basis(b, F, fmax, sq, kk, members, off, inv, q, tol, lam, w)
+            code, lmin, wmin, comp, s_lam, s_w = _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w)
             if code == _OK:
                 for i in range(n):
                     best_lam[i] = lam[i]
@@ -410,7 +456,7 @@ def _enum_one(F, fmax, is_p, kk, members, off, inv, regular, nnull, q, warm, pre
             if _consistent(b, kk, members, off, inv, nnull, q, ctol):
                 undecided = True
             continue
-        code, lmin, wmin, comp, s_lam, s_w = _try_basis(b, F, fmax, sq, kk, members, off, inv, q, tol, lam, w)
+        code, lmin, wmin, comp, s_lam, s_w = _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w)
         if code == _UNCLEAN:
             undecided = True
             continue
@@ -519,6 +565,7 @@ def _enum_batch(F3, F3bits, kk, members, off, q, warm, prefer, C, has_c, tol, ra
     inv = np.empty(off[nb])
     regular = np.empty(nb, np.bool_)
     nnull = np.empty(nb, np.int64)
+    cond = np.empty(nb)
     W = np.empty((n, n))
     X = np.empty((n, n))
     cperm = np.empty(n, np.int64)
@@ -538,12 +585,12 @@ def _enum_batch(F3, F3bits, kk, members, off, q, warm, prefer, C, has_c, tol, ra
     for s in range(S):
         fi = s if per else 0
         if have < 0 or (fi != have and not _same_bits(F3bits, fi, have)):
-            is_p = _fill_structure(F3[fi], kk, members, off, rank_tol, inv, regular, nnull, W, X, cperm)
+            is_p = _fill_structure(F3[fi], kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm)
             fmax = _fmax(F3[fi])
         have = fi
         Fs = F3[fi]
         qs = q[s]
-        st, b, ns, am, dg, nt = _enum_one(Fs, fmax, is_p, kk, members, off, inv, regular, nnull, qs,
+        st, b, ns, am, dg, nt = _enum_one(Fs, fmax, is_p, kk, members, off, inv, regular, nnull, cond, qs,
                                           warm[s], prefer[s], C, has_c, tol,
                                           lam, w, best_lam, cand, cslam, csum, cact, clo, chi)
         status[s] = st
@@ -575,6 +622,36 @@ def _enum_batch(F3, F3bits, kk, members, off, q, warm, prefer, C, has_c, tol, ra
             comp_o[s] = np.nan
             slam_o[s] = np.nan
             sw_o[s] = np.nan
+
+
+@njit(cache=True)
+def _undecided_bases(F, kk, members, off, rank_tol, q, tol):  # pragma: no cover - numba
+    """Bases of one sample that enumeration could not decide (consistent singular / unclean)."""
+    n = q.shape[0]
+    nb = kk.shape[0]
+    inv = np.empty(off[nb])
+    regular = np.empty(nb, np.bool_)
+    nnull = np.empty(nb, np.int64)
+    cond = np.empty(nb)
+    W = np.empty((n, n))
+    X = np.empty((n, n))
+    cperm = np.empty(n, np.int64)
+    lam = np.empty(n)
+    w = np.empty(n)
+    is_p = _fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm)
+    fmax = _fmax(F)
+    sq = 1.0
+    for i in range(n):
+        if abs(q[i]) > sq:
+            sq = abs(q[i])
+    out = np.zeros(nb, np.bool_)
+    for b in range(nb):
+        if regular[b]:
+            code = _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w)[0]
+            out[b] = code != _REJECT
+        else:
+            out[b] = _consistent(b, kk, members, off, inv, nnull, q, tol * sq)
+    return out, is_p
 
 
 @njit(cache=True)
@@ -655,7 +732,8 @@ def _pivot(T, bv, r, e):  # pragma: no cover - numba
 
 
 @njit(cache=True)
-def _lemke_one(F, fmax, q, warm, tol, max_iter, T, bv, basic, tied, lam, lam2, w, ray, A, rhs):  # pragma: no cover - numba
+def _lemke_one(F, fmax, q, warm, tol, max_iter, T, bv, basic, tied, lam, lam2, w, ray, A,
+               rhs):  # pragma: no cover - numba
     """Lemke's method for one LCP.
 
     Returns (status, basis_mask, iterations, farkas_ok, code-values...) and leaves the
@@ -666,31 +744,36 @@ def _lemke_one(F, fmax, q, warm, tol, max_iter, T, bv, basic, tied, lam, lam2, w
     sq = 1.0
     qmin = np.inf
     for i in range(n):
+        ray[i] = np.nan
+    for i in range(n):
+        if not np.isfinite(q[i]):
+            return _FAILED, -1, 0
         if abs(q[i]) > sq:
             sq = abs(q[i])
         if q[i] < qmin:
             qmin = q[i]
-    for i in range(n):
-        ray[i] = np.nan
     # warm basis, then the trivial solution
     if warm >= 0 and warm < (1 << n):
         if _solve_block(F, q, warm, A, rhs, lam):
             code = _certify_kernel(F, fmax, sq, q, lam, tol, w)[0]
             if code == _OK:
                 return _SOLVED, warm, 0
-    if qmin >= 0.0:
-        for i in range(n):
-            lam[i] = 0.0
+    for i in range(n):
+        lam[i] = 0.0
+    if qmin >= 0.0 or _certify_kernel(F, fmax, sq, q, lam, tol, w)[0] == _OK:
         return _SOLVED, 0, 0
+    # pivot on the problem scaled by 1/max|F| (same lam; w and z0 scaled), so that the
+    # pivot and tie tolerances below are relative to the data
+    alpha = fmax if fmax > 0.0 else 1.0
     ncol = 2 * n + 1
     for i in range(n):
         for c in range(ncol):
             T[i, c] = 0.0
         T[i, i] = 1.0
         for j in range(n):
-            T[i, n + j] = -F[i, j]
+            T[i, n + j] = -F[i, j] / alpha
         T[i, z0] = -1.0
-        bv[i] = q[i]
+        bv[i] = q[i] / alpha
         basic[i] = i
     r = 0
     for i in range(n):
@@ -918,7 +1001,8 @@ class LCPResult:
     basis : int
         Basis index ``sum_{i in B} 2^i`` of the solution (usable as ``warm``), -1 if none.
     n_solutions : int
-        Distinct vertex solutions found (1 for a P-matrix or for Lemke).
+        Distinct vertex solutions found (1 for a P-matrix; 1 for Lemke, which does not
+        look for others).
     ambiguous_Clam : bool
         Whether the solutions found differ in ``C @ lam``.
     degenerate : bool
@@ -965,7 +1049,8 @@ class LCPBatchResult:
     basis : ndarray of int64, shape (S,)
         Basis index of each solution (feed back as ``warm``), -1 if none.
     n_solutions : ndarray of int32, shape (S,)
-        Number of distinct vertex solutions found (0 if none; 1 for a P-matrix or Lemke).
+        Number of distinct vertex solutions found (0 if none; 1 for a P-matrix; 1 for Lemke,
+        which does not look for others, so its ``ambiguous_Clam`` is always False).
     ambiguous_Clam : ndarray of bool, shape (S,)
         The solutions found differ in ``C @ lam`` (without C: ``n_solutions > 1``).
     degenerate : ndarray of bool, shape (S,)
@@ -1060,7 +1145,8 @@ def _as_float(name: str, value: Any) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ModelTypeError(f"solve_lcp: {name} must be an array of numbers, got {type(value).__name__} ({exc})") from None
+        raise ModelTypeError(f"solve_lcp: {name} must be an array of numbers, "
+                             f"got {type(value).__name__} ({exc})") from None
     return arr
 
 
@@ -1203,7 +1289,13 @@ def _farkas_lp(F: np.ndarray, q: np.ndarray, tol: float) -> np.ndarray | None:
     """Look for ``y in [0, 1]^n`` with ``F' y <= 0`` and ``q' y < 0`` by an LP; verified y or None."""
     from scipy.optimize import linprog
 
-    res = linprog(q, A_ub=F.T, b_ub=np.zeros(q.size), bounds=(0.0, 1.0), method="highs")
+    if not (np.isfinite(F).all() and np.isfinite(q).all()):
+        return None
+    try:
+        res = linprog(q, A_ub=F.T, b_ub=np.zeros(q.size), bounds=(0.0, 1.0), method="highs")
+    except (ValueError, RuntimeError) as exc:  # solver exceptions never leak: inconclusive
+        logger.debug("solve_lcp: Farkas LP failed (%s)", exc)
+        return None
     if res.status != 0 or res.x is None:
         return None
     y = np.maximum(res.x, 0.0)
@@ -1229,10 +1321,13 @@ def _lp_decide(F: np.ndarray, q: np.ndarray, tol: float, prefer_bits: int,
     from scipy.optimize import linprog
 
     n = q.size
-    kk, members, _ = _basis_tables(n)
+    kk, members, off = _basis_tables(n)
     proved = True
     cands: list[tuple[int, np.ndarray]] = []
-    for b in range(1 << n):
+    # every other basis was rejected by a clean sign violation: only these need an LP
+    mask, is_p = _undecided_bases(F, kk, members, off, _RANK_TOL, q, tol)
+    todo = np.flatnonzero(mask)
+    for b in todo:
         B = members[b, :kk[b]]
         N = np.setdiff1d(np.arange(n), B)
         if B.size == 0:
@@ -1240,8 +1335,14 @@ def _lp_decide(F: np.ndarray, q: np.ndarray, tol: float, prefer_bits: int,
             if cert.passed:
                 cands.append((b, np.zeros(n)))
             continue
-        res = linprog(np.ones(B.size), A_ub=-F[np.ix_(N, B)] if N.size else None, b_ub=q[N] if N.size else None,
-                      A_eq=F[np.ix_(B, B)], b_eq=-q[B], bounds=(0, None), method="highs")
+        try:
+            res = linprog(np.ones(B.size), A_ub=-F[np.ix_(N, B)] if N.size else None,
+                          b_ub=q[N] if N.size else None, A_eq=F[np.ix_(B, B)], b_eq=-q[B], bounds=(0, None),
+                          method="highs")
+        except (ValueError, RuntimeError) as exc:  # solver exceptions never leak: inconclusive
+            logger.debug("solve_lcp: face LP for basis %d failed (%s)", b, exc)
+            proved = False
+            continue
         if res.status == 2:
             continue
         if res.status != 0 or res.x is None:
@@ -1264,7 +1365,8 @@ def _lp_decide(F: np.ndarray, q: np.ndarray, tol: float, prefer_bits: int,
         if not found:
             proved = False
     if not cands:
-        return (_NO_SOLUTION if proved else _FAILED), None, -1, 0, False
+        # a P-matrix LCP always has a solution: numerical trouble, never NO_SOLUTION
+        return (_NO_SOLUTION if proved and not is_p else _FAILED), None, -1, 0, False
     distinct: list[tuple[int, np.ndarray]] = []
     for b, lam in cands:
         s = max(1.0, float(lam.max()))
@@ -1457,6 +1559,8 @@ def solve_lcp(F: Any, q: Any, *, method: str = "auto", tol: float = 1e-9, warm: 
     qa = _as_float("q", q)
     if qa.ndim != 1:
         raise ShapeError(f"solve_lcp: q must have shape (n,), got {qa.shape}; for batches use solve_lcp_batch")
+    if Fa.shape[0] != Fa.shape[1]:
+        raise ShapeError(f"solve_lcp: F must be square (n, n), got shape {Fa.shape}")
     if Fa.shape != (qa.size, qa.size):
         raise ShapeError(f"solve_lcp: F must be ({qa.size}, {qa.size}) to match q of length {qa.size}, got {Fa.shape}")
     pref = None if prefer is None else np.asarray(prefer).reshape(1, -1) if np.ndim(prefer) == 1 else prefer
