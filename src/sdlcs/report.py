@@ -17,7 +17,7 @@ import numpy as np
 from ._io import jsonable
 from .errors import SdlcsError
 
-__all__ = ["table_markdown", "write_tables", "plot_plans", "plot_samples", "claims_paragraph", "BAND_Z"]
+__all__ = ["table_markdown", "write_tables", "plot_plans", "plot_samples", "plot_pareto", "claims_paragraph", "BAND_Z"]
 
 #: z-score of the two-sided 99 % band drawn in Figs. 6-8.
 BAND_Z = 2.5758293035489004
@@ -262,3 +262,44 @@ def claims_paragraph(system: str, rows: Sequence[dict[str, Any]], plans: Sequenc
                          + f": the closest approach of x{state + 1} to its running bound is "
                          + ", ".join(f"{s:.4g}" for s in sl) + ".")
     return " ".join(parts)
+
+
+def plot_pareto(rows: Sequence[dict[str, Any]], path: str | Path, title: str = "") -> list[Path]:
+    """Cost against measured violation, one series per method, with the Δ of each point.
+
+    The paper's method ("miqpcc") is drawn as the reference; the line y = x marks where the
+    measured violation equals Δ on the second panel.
+    """
+    plt = _plt()
+    path = Path(path)
+    fig, axes = plt.subplots(1, 2, figsize=(7.0, 3.0))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for m in methods:
+        pts = sorted(((float(r["violation"]), float(r["objective"]), float(r["delta"])) for r in rows
+                      if r["method"] == m and r.get("violation") not in (None, "") and r.get("objective") not in (None, "")),
+                     key=lambda t: t[2])
+        if not pts:
+            continue
+        v, c, d = zip(*pts)
+        style = dict(marker="o", lw=1.5 if m == "miqpcc" else 1.0, color="k" if m == "miqpcc" else None)
+        axes[0].plot(v, c, label=m, **style)
+        axes[1].plot(d, v, label=m, **style)
+        for vi, ci, di in pts:
+            axes[0].annotate(f"{di:g}", (vi, ci), fontsize=5, xytext=(2, 2), textcoords="offset points")
+    lim = max([float(r["delta"]) for r in rows] + [0.0])
+    axes[1].plot([0, lim], [0, lim], color="gray", ls=":", lw=1, label="violation = Δ")
+    axes[0].set_xlabel("measured violation rate")
+    axes[0].set_ylabel("plan cost (objective)")
+    axes[1].set_xlabel("Δ asked for")
+    axes[1].set_ylabel("measured violation rate")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=6)
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    out = [path.with_suffix(".png"), path.with_suffix(".pdf")]
+    for f in out:
+        fig.savefig(f, dpi=200)
+    plt.close(fig)
+    return out

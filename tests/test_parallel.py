@@ -1,0 +1,88 @@
+"""The parallel layer: same numbers on any number of workers and on Dask; lost work is rerun."""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sdlcs
+from sdlcs.montecarlo import BLOCK, evaluate
+from sdlcs.parallel import ParallelError, run_units
+
+
+def _die_once(arg):
+    """Kill the worker process the first time a unit runs; succeed on the rerun."""
+    i, marker_dir = arg
+    marker = Path(marker_dir) / f"unit-{i}"
+    if i == 1 and not marker.exists():
+        marker.write_text("died")
+        os._exit(17)
+    (Path(marker_dir) / f"done-{i}-{os.getpid()}").write_text("x")
+    return i * i
+
+
+def _always_die(arg):
+    os._exit(3)
+
+
+def test_local_worker_death_reruns_the_lost_unit(tmp_path):
+    seen = []
+    res = run_units(_die_once, [(i, str(tmp_path)) for i in range(6)], jobs=2, on_result=lambda i, r: seen.append(i))
+    assert res == [i * i for i in range(6)]
+    assert sorted(seen) == list(range(6))  # every unit reported exactly once
+    assert (tmp_path / "unit-1").exists()  # the worker really died once
+
+
+def test_local_gives_up_after_retries(tmp_path):
+    with pytest.raises(ParallelError, match="died"):
+        run_units(_always_die, [1, 2], jobs=2, retries=1)
+
+
+@pytest.fixture(scope="module")
+def plan():
+    p = sdlcs.get_preset("sliding_box")
+    return sdlcs.solve(p.system, p.task, delta=0.1)
+
+
+def test_evaluation_identical_for_1_and_2_workers(plan):
+    n = 3 * BLOCK + 11
+    a = evaluate(plan, n, seed=5, jobs=1, chunk_blocks=1)
+    b = evaluate(plan, n, seed=5, jobs=2, chunk_blocks=1)
+    assert a.violations == b.violations
+    np.testing.assert_array_equal(a.mean, b.mean)
+    np.testing.assert_array_equal(a.cov, b.cov)
+
+
+def test_dask_local_cluster_identical_and_survives_a_killed_worker(plan, tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=40) as cluster, distributed.Client(cluster) as client:
+        n = 2 * BLOCK + 5
+        a = evaluate(plan, n, seed=9, jobs=1, chunk_blocks=1)
+        b = evaluate(plan, n, seed=9, scheduler=client, chunk_blocks=1)
+        assert a.violations == b.violations
+        np.testing.assert_array_equal(a.mean, b.mean)
+        np.testing.assert_array_equal(a.cov, b.cov)
+        res = run_units(_die_once, [(i, str(tmp_path)) for i in range(4)], scheduler=client)
+        assert res == [0, 1, 4, 9]
+        assert (tmp_path / "unit-1").exists()
+
+
+def test_sweep_resumes_and_is_independent_of_workers(tmp_path):
+    from sdlcs.sweep import SweepPoint, read_table, sweep
+
+    pts = [SweepPoint("cartpole", "miqpcc", d, (), 300, 0, "eps-consistent") for d in (0.5, 0.1)]
+    first = sweep(pts[:1], tmp_path / "s.parquet")                       # "interrupted" after one point
+    assert len(first) == 1
+    calls = []
+    rows = sweep(pts, tmp_path / "s.parquet", jobs=2, progress=calls.append)
+    assert "1 already in" in calls[0] and "1 to run" in calls[0]
+    assert [r["delta"] for r in rows] == [0.5, 0.1]
+    assert rows[0]["violation"] == first[0]["violation"] and rows[0]["elapsed"] == first[0]["elapsed"]
+    again = sweep(pts, tmp_path / "s.csv", jobs=1)                        # fresh table, other engine
+    for a, b in zip(rows, again):
+        for k in ("objective", "violation", "ci_low", "ci_high", "violations", "key", "system_hash", "task"):
+            assert str(a[k]) == str(b[k]), k
+    stored = read_table(tmp_path / "s.parquet")
+    assert {"sdlcs", "solver_version", "system_hash", "task", "machine", "seed", "samples"} <= set(stored[0])
