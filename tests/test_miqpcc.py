@@ -28,7 +28,7 @@ def test_scip_proves_optimality(case, solved):
     assert plan.verification["dynamics (14b)"] < 1e-8
 
 
-OTHER = [b for b in BACKENDS if b != "scip"]
+OTHER = [b for b in BACKENDS if b != "scip" and "miqp" in _load(b).kinds]
 
 
 @pytest.mark.parametrize("backend", OTHER)

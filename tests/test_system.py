@@ -106,3 +106,4 @@ def test_presets_match_benchmarks_md():
     assert d.system.shared == ((("F", 0, 0), ("F", 1, 1)),)
     assert d.system.C[1, 0] == pytest.approx(dt / 4)
     assert d.task.M == 50 and d.task.eps == 0.0042
+    np.testing.assert_allclose(d.system.std_h, [0, 0, 9.81e-4, 0, 0])  # μ enters h_γ = μ m g

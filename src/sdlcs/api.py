@@ -42,6 +42,11 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
     VerificationError
         When the point fails re-verification against the model.
     """
+    if not result.has_solution and compiled.kind == "nlp":
+        notes = compiled.info.get("notes") or []
+        extra = "".join(f" Note: {nt}." for nt in notes)
+        raise NoPlanError(f"no plan for {compiled.system.name} ({compiled.method}): {result.message}.{extra}",
+                          result=result)
     if not result.has_solution:
         what = {Termination.INFEASIBLE: "the solver proved the problem infeasible; relax the state chance "
                                         "constraints (their bounds or Δ), raise ε, or widen the input box",
@@ -58,6 +63,18 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
         raise VerificationError(
             f"the {result.solver} point for {compiled.system.name} ({compiled.method}) fails re-verification: "
             f"{ver.worst} exceeds the tolerance {tol:g}; it is not returned as a plan", )
+    violations = dict(ver.violations)
+    extra_info: dict[str, Any] = {}
+    if compiled.kind == "nlp":
+        # The NLP's own checks: gap definition and lower bounds, variable bounds, and the final
+        # relaxed complementarity within s_final + comp_tol (sdlcs.nlp.NLP.check).
+        ok, nlp_viol, worst = prob.check(result.x, tol=tol)
+        if not ok:
+            raise VerificationError(
+                f"the {result.solver} point for {compiled.system.name} ({compiled.method}) fails re-verification: "
+                f"{worst}; it is not returned as a plan")
+        violations.update(nlp_viol)
+        extra_info = {k: v for k, v in compiled.info.items() if k not in ("precheck",)}
     s, t, m = compiled.system, compiled.task, compiled.margins
     x, u, lam = sol["x"], sol["u"], sol["lam"]
     z = np.round(sol["z"]) if has_modes else (lam > tol).astype(float)
@@ -69,8 +86,8 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
                 solver=result.solver, solver_version=result.solver_version, system=s, task=t,
                 options=dict(compiled.options),
                 settings={} if settings is None else {k: v for k, v in vars(settings).items()},
-                verification={"tol": ver.tol, **ver.violations},
-                info={k: v for k, v in result.info.items() if k != "solution"})
+                verification={"tol": ver.tol, **violations},
+                info={**extra_info, **{k: v for k, v in result.info.items() if k != "solution"}})
 
 
 def solve_compiled(compiled: Compiled, solver: str | None = None, settings: SolverSettings | None = None) -> Plan:

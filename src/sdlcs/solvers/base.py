@@ -149,6 +149,7 @@ class Backend(Protocol):
 BACKENDS: dict[str, str] = {
     "scip": "sdlcs.solvers.scip:ScipBackend",
     "gurobi": "sdlcs.solvers.gurobi:GurobiBackend",
+    "ipopt": "sdlcs.solvers.ipopt:IpoptBackend",
 }
 
 

@@ -56,7 +56,7 @@ def dual_manipulators(delta: float = 0.3, *, alpha: float = 4.0, u_max: float = 
     std_F[0, 0] = std_F[1, 1] = inv_k_std
     shared = ((("F", 0, 0), ("F", 1, 1)),) if share_stiffness_draw else ()
     system = SDLCS.from_continuous(Ac, Bc, Cc, np.zeros(6), D, E, F, h, dt, W=W, std_F=std_F,
-                                   std_h=[m * g * mu_std, 0.0, 0.0, 0.0, 0.0], shared=shared,
+                                   std_h=[0.0, 0.0, m * g * mu_std, 0.0, 0.0], shared=shared,
                                    name="dual_manipulators",
                                    state_names=("box position", "box velocity", "left arm position",
                                                 "left arm velocity", "right arm position", "right arm velocity"),
