@@ -80,8 +80,9 @@ def as_vector(name: str, value: Any, n: int, *, where: str = "", fix: str = "",
 
 def check_symmetric(name: str, arr: np.ndarray, *, where: str = "", error: type[Exception] = ModelError) -> None:
     """Raise if ``arr`` is not symmetric to a relative 1e-9."""
-    scale = max(1.0, float(np.abs(arr).max(initial=0.0)))
-    asym = float(np.abs(arr - arr.T).max(initial=0.0))
+    with np.errstate(over="ignore", invalid="ignore"):
+        scale = max(1.0, float(np.abs(arr).max(initial=0.0)))
+        asym = float(np.abs(arr - arr.T).max(initial=0.0))
     if asym > 1e-9 * scale:
         i, j = (int(v) for v in np.unravel_index(np.argmax(np.abs(arr - arr.T)), arr.shape))
         raise error(
@@ -93,6 +94,9 @@ def check_symmetric(name: str, arr: np.ndarray, *, where: str = "", error: type[
 def check_psd(name: str, arr: np.ndarray, *, where: str = "", error: type[Exception] = ModelError) -> np.ndarray:
     """Raise unless ``arr`` is symmetric positive semidefinite; return its symmetrized copy."""
     check_symmetric(name, arr, where=where, error=error)
+    if arr.size and float(np.abs(arr).max()) > 1e150:
+        raise error(f"{where}{name} has entries of size {float(np.abs(arr).max()):.3g}; rescale the problem "
+                    "(entries above 1e150 cannot be checked for definiteness)")
     sym = 0.5 * (arr + arr.T)
     if sym.size:
         lam_min = float(np.linalg.eigvalsh(sym).min())

@@ -7,6 +7,8 @@ people and tools).
 
 from __future__ import annotations
 
+import html
+
 import platform
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -134,7 +136,8 @@ class Plan:
                 f"status={self.status!r}, objective={self.objective:.6g}, gap={self.gap:.2g}, solver={self.solver!r})")
 
     def _repr_html_(self) -> str:
-        rows = "".join(f"<tr><th style='text-align:left'>{k}</th><td>{v}</td></tr>" for k, v in self.summary().items())
+        rows = "".join(f"<tr><th style='text-align:left'>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>"
+                       for k, v in self.summary().items())
         return f"<table><caption>sdlcs Plan</caption>{rows}</table>"
 
     # ------------------------------------------------------------------ I/O

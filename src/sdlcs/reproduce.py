@@ -187,19 +187,20 @@ def reproduce(systems: Sequence[str] = PRESETS, samples: int = 1000, seed: int =
             say(f"{name}: {spec.method} {spec.parameter}: {row['status']}, exact {row['exact']:.3f}, "
                 f"ε-consistent {row['eps']:.3f}")
         all_rows.extend(rows)
-        dt = 0.033
+        dt = float(preset.choices.get("dt", 0.033))
         fig_dir = out / "figures"
         fig_dir.mkdir(parents=True, exist_ok=True)
         fig_no = {"cartpole": (3, 6), "sliding_box": (4, 7), "dual_manipulators": (5, 8)}.get(name, (0, 0))
+        tag = Path(name).stem if name.endswith(".toml") else name
         if miq_plans:
             say(f"{name}: figures")
-            p1 = plot_plans(miq_plans, dt, f"Fig. {fig_no[0]}: {name}, MIQPCC plans for each Δ", fig_dir / f"fig{fig_no[0]}_{name}_plans")
+            p1 = plot_plans(miq_plans, dt, f"Fig. {fig_no[0]}: {name}, MIQPCC plans for each Δ", fig_dir / f"fig{fig_no[0]}_{tag}_plans")
             dmin, dmax = min(p.task.delta for p in miq_plans), max(p.task.delta for p in miq_plans)
             panels = [(f"{rp}, Δ = {d:g}", pl, ev) for d0 in (dmax, dmin) for (d, rp, pl, ev) in miq_evals if d == d0]
             panels = sorted(panels, key=lambda t: (0 if t[0].startswith("exact") else 1, -t[1].task.delta))
             p2 = plot_samples(panels, preset.constrained_state, dt,
                               f"Fig. {fig_no[1]}: {name}, {samples} sampled trajectories (rows: exact, ε-consistent replay)",
-                              fig_dir / f"fig{fig_no[1]}_{name}_samples")
+                              fig_dir / f"fig{fig_no[1]}_{tag}_samples")
             figures += [str(p) for p in p1 + p2]
         sections.append(table_markdown(rows, f"{preset.table}: {name} ({samples} samples, seed {seed})"))
         if miq_plans:

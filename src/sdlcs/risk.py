@@ -80,7 +80,7 @@ def lemma_iv1(eps: float, psi: Any, ybar_max: Any = np.inf) -> tuple[np.ndarray,
     """
     psi = np.asarray(psi, dtype=float)
     ybar_max = np.broadcast_to(np.asarray(ybar_max, dtype=float), psi.shape)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         th_c = np.where(psi > 0, 2.0 * norm.sf(eps / (2.0 * np.where(psi > 0, psi, 1.0))), 0.0)
         z = (ybar_max - eps) / np.where(psi > 0, psi, 1.0)
         th_f = np.where(psi > 0, norm.sf(z), np.where(ybar_max >= eps, 0.0, 1.0))

@@ -19,7 +19,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from ._validate import as_matrix, as_vector, check_nonneg, check_psd
-from .errors import ModelError, ModelTypeError
+from .errors import ModelError, ModelTypeError, ShapeError
 
 __all__ = ["SDLCS", "SharedEntry"]
 
@@ -130,11 +130,15 @@ class SDLCS:
     def _check_shared(self, groups: Iterable[Any], where: str) -> tuple[tuple[tuple[Any, ...], ...], ...]:
         seen: set[tuple[Any, ...]] = set()
         out = []
-        if isinstance(groups, (str, bytes)):
+        if isinstance(groups, (str, bytes)) or not hasattr(groups, "__iter__"):
             raise ModelTypeError(f"{where}shared must be a list of groups of entries like [('F', 0, 0), ('F', 1, 1)]")
         for gi, group in enumerate(groups):
             entries = []
+            if not hasattr(group, "__iter__") or isinstance(group, (str, bytes)):
+                raise ModelTypeError(f"{where}shared group {gi} must be a list of entries like ('F', 0, 0), got {group!r}")
             for entry in group:
+                if not hasattr(entry, "__iter__") or isinstance(entry, (str, bytes)):
+                    raise ModelTypeError(f"{where}shared group {gi}: entry {entry!r} must look like ('F', i, j) or ('h', i)")
                 e = tuple(entry)
                 if not e or e[0] not in ("C", "F", "h"):
                     raise ModelError(f"{where}shared group {gi}: entry {entry!r} must start with 'C', 'F' or 'h'")
@@ -255,5 +259,5 @@ def _as_2d(name: str, value: Any, where: str, rows: int | None = None) -> np.nda
     if arr.ndim != 2:
         raise ModelError(f"{where}{name} must be a 2-D matrix, got {arr.ndim}-D with shape {arr.shape}")
     if rows is not None and arr.shape[0] != rows:
-        raise ModelError(f"{where}{name} must have {rows} rows (one per state, nx={rows}), got shape {arr.shape}")
+        raise ShapeError(f"{where}{name} must have {rows} rows (one per state, nx={rows}), got shape {arr.shape}")
     return arr

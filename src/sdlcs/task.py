@@ -192,6 +192,8 @@ class Task:
             raise ModelTypeError(f"{where}N must be an integer horizon, got {self.N!r}")
         if self.N < 1:
             raise TaskError(f"{where}the horizon N must be at least 1, got {self.N}; an empty horizon has nothing to plan")
+        if self.N > 10_000:
+            raise TaskError(f"{where}the horizon N={self.N} is above 10000 steps; shorten it or use a coarser dt")
         set_(self, "N", int(self.N))
         x0 = as_array("x0", self.x0, where=where).ravel()
         if x0.size == 0 or not np.all(np.isfinite(x0)):
@@ -236,7 +238,10 @@ class Task:
                 raise TaskError(f"{where}chance constraint '{c.name}' uses steps {c.steps[0]}..{c.steps[-1]}, outside 0..N={self.N}")
         set_(self, "constraints", cons)
         if self.comp_share is not None:
-            cs = float(self.comp_share)
+            try:
+                cs = float(self.comp_share)
+            except (TypeError, ValueError):
+                raise ModelTypeError(f"{where}comp_share must be a number (a fraction of Δ), got {self.comp_share!r}") from None
             if not np.isfinite(cs) or not 0 < cs <= 1:
                 raise TaskError(f"{where}comp_share must be in (0, 1], got {self.comp_share!r}")
             set_(self, "comp_share", cs)

@@ -66,11 +66,18 @@ PRESETS: tuple[str, ...] = ("cartpole", "sliding_box", "dual_manipulators")
 def get_preset(name: str, **choices: Any) -> Preset:
     """Build the preset ``name`` with optional interpretation overrides.
 
+    ``name`` may also be the path of a system file (``*.toml``); then ``choices`` override
+    its ``[parameters]`` and the preset comes from :func:`sdlcs.files.load_preset`.
+
     Raises
     ------
     TaskError
         For an unknown name (the message lists the known ones) or an unknown keyword.
     """
+    if str(name).lower().endswith(".toml") or "/" in str(name) or "\\" in str(name):
+        from ..files import load_preset  # a system file (see sdlcs.files.is_problem_file)
+
+        return load_preset(name, **choices)
     reg = _registry()
     key = name.replace("-", "_")
     if key == "cartpole_softwalls":

@@ -1,0 +1,64 @@
+"""`sdlcs reproduce --quick`: the files appear, every cell is filled, reruns give identical tables."""
+
+import csv
+import json
+
+import pytest
+
+from sdlcs.cli import main
+
+TIME_COLUMNS = {"solve_time", "build_time"}
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("repro")
+    assert main(["reproduce", "--quick", "--out", str(out), "--json"]) == 0
+    return out
+
+
+def rows(path):
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def test_files_exist_and_are_not_trivial(quick_run):
+    report = (quick_run / "report.md").read_text()
+    assert "Table I" in report and "Fig. 3" in report and "Fig. 6" in report
+    for stem in ("fig3_cartpole_plans", "fig6_cartpole_samples"):
+        for ext in (".png", ".pdf"):
+            f = quick_run / "figures" / f"{stem}{ext}"
+            assert f.exists() and f.stat().st_size > 10_000, f
+    man = json.loads((quick_run / "manifest.json").read_text())
+    assert man["quick"] and man["samples"] == 200
+
+
+def test_every_table_cell_is_filled(quick_run):
+    table = rows(quick_run / "tables.csv")
+    methods = [r["method"] for r in table]
+    assert methods.count("miqpcc") == 4 and methods.count("erm") == 3 and methods.count("ccc-nlp") == 1
+    for r in table:
+        assert r["status"], r
+        if r["status"] in ("optimal", "feasible", "not converged"):
+            for col in ("objective", "solve_time", "solver", "exact", "exact_ci_low", "exact_ci_high", "eps",
+                        "eps_ci_low", "eps_ci_high", "paper"):
+                assert r[col] != "", (col, r)
+        else:
+            assert r["error"], r  # a failed baseline says why
+    md = (quick_run / "report.md").read_text()
+    table_lines = [ln for ln in md.splitlines() if ln.startswith("| miqpcc")]
+    assert len(table_lines) == 4 and all("| |" not in ln for ln in table_lines)
+
+
+def test_rerun_gives_identical_tables(quick_run):
+    before = (quick_run / "tables.csv").read_text()
+    assert main(["reproduce", "--quick", "--out", str(quick_run), "--json"]) == 0  # from the cache
+    assert (quick_run / "tables.csv").read_text() == before
+    a = rows(quick_run / "tables.csv")
+    assert main(["reproduce", "--quick", "--out", str(quick_run), "--force", "--json"]) == 0  # recomputed
+    b = rows(quick_run / "tables.csv")
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b):
+        for k in ra:
+            if k not in TIME_COLUMNS:
+                assert ra[k] == rb[k], (k, ra[k], rb[k])
