@@ -1,13 +1,30 @@
-"""Build and solve times of every preset x Δ (Tables I-III + deterministic) on every installed backend.
+"""Build and solve times of every preset x Δ (Tables I-III + deterministic) on every installed
+backend and formulation variant.
 
 Usage::
 
-    python benchmarks/solve_times.py [--repeats 3] [--systems cartpole,sliding_box] [--out benchmarks/results/solve_times.json]
+    python benchmarks/solve_times.py [--repeats 3] [--systems cartpole,sliding_box]
+        [--variants core|all|paper,default,...] [--solvers scip,gurobi] [--time-limit 60]
+        [--out benchmarks/results/solve_times.json]
 
-One thread per solve; the median of ``--repeats`` runs is reported.  Writes JSON (with the
-machine) and a Markdown table of ratios against Gurobi on the paper's formulation, measured
-in the same run.  Gurobi's size-limited pip licence refuses the dual manipulators; such
-cells are recorded as "licence".
+One thread per solve, relative gap 1e-6.  Every case runs all its (variant, solver) pairs
+in turn, ``--repeats`` times over (interleaved, so that load on a shared machine hits every
+variant alike); the median of the runs is reported.  The JSON has every run (build time =
+compile + the backend's model build, solve time, nodes, objective, bound, gap, solver
+version) and the machine; the Markdown file has the per-case table, the ratio of each
+solve time to the paper's formulation on Gurobi *measured in the same run*, and per-preset
+medians of those ratios.  Gurobi's size-limited pip licence refuses the dual manipulators;
+such cells are recorded as "licence".
+
+Variants
+--------
+``paper``      the formulation exactly as the paper writes it (one M, nothing added);
+``default``    the compiler's defaults (see ``docs/solve_speed.md``);
+``sweep``      the defaults, solving the Δ of a table from the smallest Δ up with each plan
+               as the MIP start of the next (feasible, since the feasible set grows with Δ),
+               and the deterministic twin last;
+``paper+X``    the paper's formulation with one option X switched on;
+``default-X``  the defaults with one option X switched off.
 """
 
 from __future__ import annotations
@@ -17,68 +34,208 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 import sdlcs
 from sdlcs._bench import write_json
 from sdlcs.api import compile as compile_
 from sdlcs.errors import SolverLicenseError
+from sdlcs.formulations.miqpcc import DEFAULT_OPTIONS
 from sdlcs.solvers.base import SolverSettings, available_backends, get_backend
 
-VARIANTS = {"paper": {}}
+#: option sets; "formulation" selects the preset, the rest override it
+VARIANTS: dict[str, dict[str, Any]] = {
+    "paper": {"formulation": "paper"},
+    "default": {},
+    "sweep": {},
+    "paper+tight": {"formulation": "paper", "big_m": "tight", "bounds": "lp", "bound_rounds": 2},
+    "paper+interval": {"formulation": "paper", "big_m": "tight", "bounds": "interval"},
+    "paper+fix": {"formulation": "paper", "fix_modes": True, "bounds": "lp", "bound_rounds": 2},
+    "paper+hull": {"formulation": "paper", "cuts": "hull"},
+    "paper+prio": {"formulation": "paper", "priorities": True},
+    "paper+ind": {"formulation": "paper", "indicators": True},
+    "default-tight": {"big_m": "paper"},
+    "default-lp": {"bounds": "interval"},
+    "default-round2": {"bound_rounds": 1},
+    "default-fix": {"fix_modes": False},
+    "default-hull": {"cuts": None},
+    "default+prio": {"priorities": True},
+    "default+ind": {"indicators": True},
+}
+CORE = ("paper", "default", "sweep")
+#: backends that run only the core variants (slow or experimental)
+CORE_ONLY_SOLVERS = ("highs",)
 
 
-def run(systems: list[str], repeats: int, backends: list[str], variants: dict[str, dict]) -> list[dict]:
-    rows = []
+def _cases(systems: list[str]) -> list[tuple[str, float | None]]:
+    out = []
     for name in systems:
         p = sdlcs.get_preset(name)
-        for delta in (*p.table_deltas, None):
-            method = "deterministic" if delta is None else "miqpcc"
-            task = p.task if delta is None else p.task.with_delta(delta)
-            for vname, opts in variants.items():
-                for bname in backends:
-                    b = get_backend(bname, kind="miqp")
-                    builds, solves, res = [], [], None
-                    status = "ok"
-                    for _ in range(repeats):
-                        t0 = time.perf_counter()
-                        c = compile_(p.system, task, method, **opts)
-                        compile_time = time.perf_counter() - t0
-                        try:
-                            res = b.solve(c.problem, SolverSettings(mip_gap=1e-6, threads=1))
-                        except SolverLicenseError:
-                            status = "licence"
-                            break
-                        builds.append(compile_time + res.build_time)
-                        solves.append(res.solve_time)
-                    row = {"system": name, "delta": delta, "method": method, "variant": vname, "solver": bname,
-                           "status": status}
-                    if status == "ok" and res is not None:
-                        row.update(termination=res.termination.value, objective=res.objective, bound=res.bound,
-                                   gap=res.gap, nodes=res.nodes, solver_version=res.solver_version,
-                                   build_time=statistics.median(builds), solve_time=statistics.median(solves),
-                                   build_fraction=statistics.median(builds) / max(statistics.median(solves), 1e-12),
-                                   runs=len(solves))
-                    rows.append(row)
-                    print(f"{name:<18} {('det' if delta is None else delta)!s:<6} {vname:<8} {bname:<7} "
-                          f"{row.get('termination', status):<10} obj={row.get('objective', float('nan')):.8g} "
-                          f"solve={row.get('solve_time', float('nan')):.3f}s", file=sys.stderr)
-    return rows
+        out += [(name, d) for d in (*p.table_deltas, None)]
+    return out
 
 
-def markdown(rows: list[dict]) -> str:
+def _run_one(name: str, delta: float | None, opts: dict[str, Any], solver: str, time_limit: float,
+             start: Any = None) -> dict[str, Any]:
+    p = sdlcs.get_preset(name)
+    method = "deterministic" if delta is None else "miqpcc"
+    task = p.task if delta is None else p.task.with_delta(delta)
+    kw = dict(opts)
+    if start is not None:
+        kw["start"] = start
+    t0 = time.perf_counter()
+    c = compile_(p.system, task, method, **kw)
+    compile_time = time.perf_counter() - t0
+    b = get_backend(solver, kind="miqp")
+    try:
+        res = b.solve(c.problem, SolverSettings(mip_gap=1e-6, threads=1, time_limit=time_limit))
+    except SolverLicenseError:
+        return {"status": "licence"}
+    return {"status": "ok", "termination": res.termination.value, "objective": res.objective, "bound": res.bound,
+            "gap": res.gap, "nodes": res.nodes, "solver_version": res.solver_version, "compile_time": compile_time,
+            "backend_build_time": res.build_time, "build_time": compile_time + res.build_time,
+            "solve_time": res.solve_time, "bounds_time": c.info.get("build_breakdown", {}).get("bounds", 0.0),
+            "x": res.x, "compiled": c}
+
+
+def run(systems: list[str], repeats: int, solvers: list[str], variants: list[str], time_limit: float,
+        log=sys.stderr) -> list[dict[str, Any]]:
+    rows: dict[tuple, dict[str, Any]] = {}
+    runs: dict[tuple, list[dict[str, Any]]] = {}
+    pairs = [(v, s) for v in variants for s in solvers
+             if v in CORE or s not in CORE_ONLY_SOLVERS]
+    refused: set[tuple] = set()
+    by_system: dict[str, list] = {}
+    for case in _cases(systems):
+        by_system.setdefault(case[0], []).append(case)
+    for name, cases in by_system.items():
+        # the sweep: smallest Δ first (its plan is feasible for every larger Δ), the deterministic twin last
+        order = sorted([c for c in cases if c[1] is not None], key=lambda c: c[1]) + [c for c in cases if c[1] is None]
+        for rep in range(repeats):
+            prev: dict[str, Any] = {}
+            for case in order:
+                for v, s in pairs:
+                    key = (case[0], case[1], v, s)
+                    if (case[0], s) in refused:
+                        rows[key] = {"status": "licence"}
+                        continue
+                    start = prev.get(s) if v == "sweep" else None
+                    r = _run_one(case[0], case[1], VARIANTS[v], s, time_limit, start=start)
+                    if r["status"] == "licence":
+                        refused.add((case[0], s))
+                        rows[key] = {"status": "licence"}
+                        print(f"{case[0]:<18} {'det' if case[1] is None else case[1]!s:<6} {v:<15} {s:<7} licence",
+                              file=log)
+                        continue
+                    if v == "sweep" and r.get("x") is not None:
+                        from sdlcs.api import plan_from_result  # noqa: F401  (the plan is the next start)
+                        prev[s] = r["x"]
+                    r.pop("x", None)
+                    r.pop("compiled", None)
+                    runs.setdefault(key, []).append(r)
+                    print(f"{case[0]:<18} {'det' if case[1] is None else case[1]!s:<6} {v:<15} {s:<7} "
+                          f"{r['termination']:<10} obj={r['objective']:.10g} build={r['build_time']:.3f}s "
+                          f"solve={r['solve_time']:.3f}s nodes={r['nodes']}", file=log, flush=True)
+    out = []
+    for name, cases in by_system.items():
+        for case in cases:
+            for v, s in pairs:
+                key = (case[0], case[1], v, s)
+                base = {"system": case[0], "delta": case[1], "method": "deterministic" if case[1] is None else "miqpcc",
+                        "variant": v, "solver": s}
+                if key in rows and key not in runs:
+                    out.append({**base, **rows[key]})
+                    continue
+                rs = runs.get(key, [])
+                if not rs:
+                    continue
+                med = lambda k: statistics.median(r[k] for r in rs)  # noqa: E731
+                last = rs[-1]
+                out.append({**base, "status": "ok", "termination": last["termination"],
+                            "terminations": [r["termination"] for r in rs],
+                            "objective": last["objective"], "bound": last["bound"], "gap": last["gap"],
+                            "nodes": int(med("nodes")), "solver_version": last["solver_version"],
+                            "compile_time": med("compile_time"), "backend_build_time": med("backend_build_time"),
+                            "bounds_time": med("bounds_time"), "build_time": med("build_time"),
+                            "solve_time": med("solve_time"),
+                            "build_fraction": med("build_time") / max(med("solve_time"), 1e-12),
+                            "solve_times": [r["solve_time"] for r in rs], "runs": len(rs)})
+    return out
+
+
+def _ratio_table(rows: list[dict[str, Any]]) -> tuple[dict, dict]:
     ref = {(r["system"], r["delta"]): r for r in rows
-           if r["solver"] == "gurobi" and r["variant"] == "paper" and r["status"] == "ok"}
-    lines = ["| system | Δ | variant | solver | status | objective | build s | solve s | vs Gurobi (paper) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+           if r["solver"] == "gurobi" and r["variant"] == "paper" and r.get("status") == "ok"}
+    ratios: dict[tuple, list[float]] = {}
+    totals: dict[tuple, list[float]] = {}
+    for r in rows:
+        g = ref.get((r["system"], r["delta"]))
+        if r.get("status") != "ok" or g is None:
+            continue
+        ratios.setdefault((r["system"], r["variant"], r["solver"]), []).append(r["solve_time"] / g["solve_time"])
+        totals.setdefault((r["system"], r["variant"], r["solver"]), []).append(
+            (r["solve_time"] + r["build_time"]) / (g["solve_time"] + g["build_time"]))
+    return ratios, totals
+
+
+def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
+    ratios, totals = _ratio_table(rows)
+    ref = {(r["system"], r["delta"]): r for r in rows
+           if r["solver"] == "gurobi" and r["variant"] == "paper" and r.get("status") == "ok"}
+    lines = [f"# Solve times ({meta['date']}, {meta['cpu']}, {meta['cores']} cores, 1 thread per solve, "
+             f"gap 1e-6, median of {meta['repeats']} runs)", ""]
+    lines += ["The default open-source path is **default / scip**. \"vs Gurobi\" is the solve time over that of "
+              "the paper's formulation on Gurobi in the same run; \"total\" adds the build time on both sides.", ""]
+    # summary per preset
+    lines += ["## Median ratio to Gurobi on the paper's formulation, per preset", "",
+              "| system | variant | solver | median solve ratio | median total ratio | max solve s | max build fraction |",
+              "|---|---|---|---|---|---|---|"]
+    systems = list(dict.fromkeys(r["system"] for r in rows))
+    for sysname in systems:
+        combos = list(dict.fromkeys((r["variant"], r["solver"]) for r in rows if r["system"] == sysname))
+        for v, s in combos:
+            rs = [r for r in rows if r["system"] == sysname and r["variant"] == v and r["solver"] == s
+                  and r.get("status") == "ok"]
+            if not rs:
+                lines.append(f"| {sysname} | {v} | {s} | licence | | | |")
+                continue
+            rat = ratios.get((sysname, v, s))
+            tot = totals.get((sysname, v, s))
+            mr = f"{statistics.median(rat):.2f}" if rat else "n/a"
+            mt = f"{statistics.median(tot):.2f}" if tot else "n/a"
+            mark = " **" if (v, s) == ("default", "scip") else ""
+            lines.append(f"| {sysname} | {v}{mark} | {s} | {mr} | {mt} | {max(r['solve_time'] for r in rs):.3f} | "
+                         f"{max(r['build_fraction'] for r in rs):.1%} |")
+    lines += ["", "## Per case", "",
+              "| system | Δ | variant | solver | status | objective | nodes | build s | solve s | build/solve | vs Gurobi (paper) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         d = "det" if r["delta"] is None else f"{r['delta']:g}"
-        if r["status"] != "ok":
-            lines.append(f"| {r['system']} | {d} | {r['variant']} | {r['solver']} | {r['status']} | | | | |")
+        if r.get("status") != "ok":
+            lines.append(f"| {r['system']} | {d} | {r['variant']} | {r['solver']} | {r.get('status')} | | | | | | |")
             continue
         g = ref.get((r["system"], r["delta"]))
         ratio = f"{r['solve_time'] / g['solve_time']:.2f}" if g else "n/a"
-        lines.append(f"| {r['system']} | {d} | {r['variant']} | {r['solver']} | {r['termination']} | "
-                     f"{r['objective']:.8g} | {r['build_time']:.4f} | {r['solve_time']:.3f} | {ratio} |")
+        term = r["termination"] if len(set(r["terminations"])) == 1 else "/".join(r["terminations"])
+        lines.append(f"| {r['system']} | {d} | {r['variant']} | {r['solver']} | {term} | {r['objective']:.10g} | "
+                     f"{r['nodes']} | {r['build_time']:.4f} | {r['solve_time']:.3f} | {r['build_fraction']:.1%} | {ratio} |")
+    # objective check: every variant against the paper's formulation on the same solver
+    lines += ["", "## Objective check (relative difference to the paper's formulation, same solver)", ""]
+    worst: dict[tuple, float] = {}
+    for r in rows:
+        if r.get("status") != "ok" or r["variant"] == "paper":
+            continue
+        p = next((q for q in rows if q["system"] == r["system"] and q["delta"] == r["delta"] and q["variant"] == "paper"
+                  and q["solver"] == r["solver"] and q.get("status") == "ok"), None)
+        if p is None:
+            continue
+        rel = abs(r["objective"] - p["objective"]) / max(abs(p["objective"]), 1e-12)
+        k = (r["variant"], r["solver"])
+        worst[k] = max(worst.get(k, 0.0), rel)
+    lines += ["| variant | solver | max relative difference |", "|---|---|---|"]
+    lines += [f"| {v} | {s} | {w:.1e} |" for (v, s), w in worst.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -87,12 +244,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--systems", default="cartpole,sliding_box,dual_manipulators")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--solvers", default=",".join(available_backends("miqp")))
+    ap.add_argument("--variants", default="all", help="core, all, or a comma-separated list of " + ", ".join(VARIANTS))
+    ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per solve")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "solve_times.json"))
     args = ap.parse_args(argv)
-    rows = run(args.systems.split(","), args.repeats, args.solvers.split(","), VARIANTS)
-    out = write_json(args.out, {"benchmark": "solve_times", "repeats": args.repeats, "threads": 1,
-                                "mip_gap": 1e-6, "rows": rows})
-    md = markdown(rows)
+    if args.variants == "all":
+        variants = list(VARIANTS)
+    elif args.variants == "core":
+        variants = list(CORE)
+    else:
+        variants = args.variants.split(",")
+        bad = [v for v in variants if v not in VARIANTS]
+        if bad:
+            ap.error(f"unknown variants {bad}; choose from {', '.join(VARIANTS)}")
+    solvers = [s for s in args.solvers.split(",") if s]
+    rows = run(args.systems.split(","), args.repeats, solvers, variants, args.time_limit)
+    payload = {"benchmark": "solve_times", "repeats": args.repeats, "threads": 1, "mip_gap": 1e-6,
+               "time_limit": args.time_limit, "solvers": solvers, "variants": {v: VARIANTS[v] for v in variants},
+               "default_options": {k: v for k, v in DEFAULT_OPTIONS.items()}, "rows": rows}
+    out = write_json(args.out, payload)
+    import json
+
+    meta = json.loads(Path(out).read_text())["machine"]
+    meta["repeats"] = args.repeats
+    md = markdown(rows, meta)
     Path(out).with_suffix(".md").write_text(md, encoding="utf-8")
     print(md)
     return 0

@@ -40,10 +40,12 @@ def _parse_value(text: str) -> Any:
 
 
 def build_problem(system_name: str, sets: Sequence[str], delta: float | None, eps: float | None):
-    """Build (preset, system, task) from a preset name and ``--set KEY=VALUE`` overrides.
+    """Build (preset, system, task) from a preset name or a system file and ``--set KEY=VALUE`` overrides.
 
-    Keys may be preset choices (e.g. ``u_max``), fields of the system (``W``, ``std_F``...)
-    or fields of the task (``x0``, ``N``...).  Values are JSON.
+    ``system_name`` is a preset name or the path of a system file (``*.toml``, see
+    docs/files.md).  Keys may be preset choices (e.g. ``u_max``) or, for a file, its
+    ``[parameters]``; fields of the system (``W``, ``std_F``...) or fields of the task
+    (``x0``, ``N``...).  Values are JSON.
     """
     from .system import SDLCS
     from .systems import _registry, get_preset
@@ -59,6 +61,10 @@ def build_problem(system_name: str, sets: Sequence[str], delta: float | None, ep
     key = system_name.replace("-", "_")
     fn = reg.get(key)
     choice_names = set(inspect.signature(fn).parameters) - {"delta"} if fn else set()
+    if _is_file(system_name):
+        from .files import parameter_names
+
+        choice_names = set(parameter_names(system_name))
     sys_fields = {f.name for f in fields(SDLCS)}
     task_fields = {f.name for f in fields(Task)} - {"delta", "eps"}
     pre_kw = {k: v for k, v in overrides.items() if k in choice_names}
@@ -74,15 +80,61 @@ def build_problem(system_name: str, sets: Sequence[str], delta: float | None, ep
         hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(known)}"
         raise TaskError(f"--set {k}: unknown key{hint}")
     if sys_kw:
-        system = system.replace(**{k: (np.array(v, dtype=float) if isinstance(v, list) else v) for k, v in sys_kw.items()})
+        system = system.replace(**{k: _set_value(k, v) for k, v in sys_kw.items()})
+    task_kw = {k: _set_value(k, v) for k, v in task_kw.items()}
     if delta is not None:
         task_kw["delta"] = delta
     if eps is not None:
         task_kw["eps"] = eps
     if task_kw:
-        task = task.replace(**{k: (np.array(v, dtype=float) if isinstance(v, list) and k != "constraints" else v)
-                               for k, v in task_kw.items()})
+        task = task.replace(**task_kw)
     return preset, system, task
+
+
+_SET_NUMBERS = {"delta", "eps", "M", "comp_share"}
+_SET_TEXT = {"psi_model", "name"}
+_SET_NAMES = {"state_names", "input_names", "contact_names"}
+_SET_NULLABLE = {"W", "V", "std_C", "std_F", "std_h", "Sigma0", "lambda_wc", "comp_share"} | _SET_NAMES
+
+
+def _set_value(key: str, value: Any) -> Any:
+    """Check the JSON value of ``--set key=value`` for a system or task field and convert lists to arrays."""
+    from ._validate import as_array
+
+    where = f"--set {key}: "
+    shown = json.dumps(value)[:40]
+    if key in ("constraints", "shared"):
+        raise TaskError(f"{where}cannot be set on the command line; write it in a system file (docs/files.md)")
+    if value is None:
+        if key in _SET_NULLABLE:
+            return None
+        raise TaskError(f"{where}expected a value, got null")
+    if key in _SET_TEXT:
+        if not isinstance(value, str):
+            raise TaskError(f"{where}expected a string, e.g. --set {key}='\"full\"', got {shown}")
+        return value
+    if key in _SET_NAMES:
+        if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+            raise TaskError(f"{where}expected a JSON list of names, got {shown}")
+        return value
+    if isinstance(value, (bool, str, dict)):
+        raise TaskError(f"{where}expected a number or a JSON list of numbers, got {shown}")
+    if key == "N":
+        if not isinstance(value, int):
+            raise TaskError(f"{where}expected an integer horizon, got {shown}")
+        return value
+    if key in _SET_NUMBERS and not isinstance(value, (int, float)):
+        raise TaskError(f"{where}expected a number, got {shown}")
+    arr = as_array(f"--set {key}", value) if isinstance(value, list) else np.asarray(float(value))
+    if np.any(np.abs(np.nan_to_num(arr, nan=0.0, posinf=0.0, neginf=0.0)) > 1e100):
+        raise TaskError(f"{where}entries larger than 1e100 in size are refused (check the units)")
+    return arr if isinstance(value, list) else value
+
+
+def _is_file(name: str) -> bool:
+    from .files import is_problem_file
+
+    return is_problem_file(name)
 
 
 def _fmt(v: Any) -> str:
@@ -123,9 +175,26 @@ def cmd_solve(args: argparse.Namespace) -> int:
         out["error"] = str(exc)
         _emit(args, out, ok=False)
         return 1
+    cert = None
+    if getattr(args, "certify", False):
+        from .certify import certificate_of, certify
+
+        plan = certify(system, task, method=method, samples=args.samples, tune_samples=args.tune_samples,
+                       confidence=args.confidence, max_iter=args.max_iter, seed=args.seed, solver=args.solver,
+                       settings=settings, initial=plan, jobs=args.jobs,
+                       progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)),
+                       **options)
+        cert = certificate_of(plan)
+        out.update(method=plan.method, objective=_num(plan.objective), bound=_num(plan.bound), gap=_num(plan.gap),
+                   status=plan.status, nodes=plan.nodes, build_time=plan.build_time, solve_time=plan.solve_time,
+                   certificate=cert.to_dict())
     if args.out:
         out["out"] = str(plan.save(args.out))
     _emit(args, out, ok=True)
+    if cert is not None:
+        if not args.json:
+            print("\n".join(cert.lines()))
+        return 0 if cert.certified else 1
     return 0
 
 
@@ -217,7 +286,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     plan = Plan.load(args.plan)
     show = _progress_bar(sys.stderr.isatty() and not args.json)
     ev = evaluate(plan, args.samples, seed=args.seed, replay=args.replay, per_step_params=args.per_step_params,
-                  confidence=args.confidence, jobs=args.jobs, progress=show,
+                  confidence=args.confidence, jobs=args.jobs, scheduler=args.scheduler, progress=show,
                   keep_trajectories=args.keep_trajectories)
     out = {"system": plan.system.name, "method": plan.method, **ev.summary()}
     if args.out:
@@ -261,6 +330,197 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _floats(text: str, what: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise TaskError(f"{what}: give comma-separated numbers, got {text!r}") from None
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from . import certify, closedloop, riskalloc  # noqa: F401  (register the sweep variants)
+    from .sweep import SweepPoint, sweep
+    from .systems import get_preset
+
+    preset = get_preset(args.system)
+    deltas = _floats(args.deltas, "--deltas") if args.deltas else list(preset.table_deltas)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    seeds = [int(v) for v in _floats(args.seeds, "--seeds")] if args.seeds else [args.seed]
+    for d in deltas:
+        preset.task.with_delta(d)  # validates Δ before any work
+    points = [SweepPoint(args.system, m, d, (), args.samples, sd, args.replay)
+              for m in methods for d in deltas for sd in seeds]
+    rows = sweep(points, args.out, jobs=args.jobs, scheduler=args.scheduler,
+                 progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)))
+    if args.plot:
+        from .report import plot_pareto
+
+        plot_pareto(rows, args.plot, title=f"{preset.name}: cost against measured violation ({args.replay} replay)")
+    if args.json:
+        print(json.dumps({"out": str(args.out), "rows": len(rows), "plot": args.plot}))
+    else:
+        for r in rows:
+            v = r.get("violation")
+            print(f"{r['method']:<14} Δ={float(r['delta']):<7g} {r.get('status', ''):<10} "
+                  f"objective={r.get('objective')}  violation={v}  {r.get('error') or ''}")
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    """Validate a system file (or preset) and run the Lemma IV.1 precheck, without solving."""
+    from .formulations.common import precheck, prepare
+
+    overrides = bool(args.set) or args.delta is not None or args.eps is not None
+    if _is_file(args.file):
+        from .files import load
+
+        problem = load(args.file)  # every error of the file surfaces here, before --set
+        system, task = problem.system, problem.task
+        if task is not None and overrides:
+            _, system, task = build_problem(args.file, args.set or [], args.delta, args.eps)
+    else:
+        _, system, task = build_problem(args.file, args.set or [], args.delta, args.eps)
+    out: dict[str, Any] = {"file": args.file, "ok": True,
+                           "system": {"name": system.name, "nx": system.nx, "nu": system.nu, "nc": system.nc,
+                                      "states": list(system.state_names), "inputs": list(system.input_names),
+                                      "contacts": list(system.contact_names),
+                                      "uncertain_draws": len(system.uncertain_entries()[0])}}
+    notes: list[str] = []
+    if task is not None:
+        m = prepare(system, task, stochastic=not args.deterministic)
+        bad = [nm for nm, v in (("covariances", m.Sigma_x), ("psi", m.psi), ("margins", m.tightening))
+               if not np.all(np.isfinite(v))]
+        if bad:
+            from .errors import ModelError
+
+            raise ModelError(f"{args.file}: the propagation of eq. (13) overflows over N={task.N} steps "
+                             f"({', '.join(bad)} are not finite); the system is far too unstable or the "
+                             "uncertainty too large for this horizon")
+        pre = precheck(system, task, m)
+        total = task.total_risk(system)
+        only_c = int((pre["contact_ok"] & ~pre["free_ok"]).sum())
+        only_f = int((pre["free_ok"] & ~pre["contact_ok"]).sum())
+        out["task"] = {"N": task.N, "delta": task.delta, "eps": task.eps, "M": task.M, "psi_model": task.psi_model,
+                       "constraints": len(task.constraints), "inequalities": len(m.ineq), "total_risk": total,
+                       "theta": m.theta}
+        out["precheck"] = {"ok": True, "pairs": int(task.N * system.nc), "contact_only": only_c,
+                           "no_contact_only": only_f, "stochastic": not args.deterministic}
+        if total > 1 + 1e-9:
+            notes.append(f"the individual risks add up to {total:.4g} Δ > Δ, so Boole's inequality no longer "
+                         "guarantees the joint constraint (5c); lower some shares")
+    else:
+        notes.append("the file has no [task]; only the system was checked")
+    out["notes"] = notes
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    s = out["system"]
+    print(f"{args.file}: OK")
+    print(f"  system    {s['name']}: nx={s['nx']} nu={s['nu']} nc={s['nc']}, {s['uncertain_draws']} uncertain "
+          "parameter draw(s)")
+    print(f"  states    {', '.join(s['states'])}")
+    print(f"  inputs    {', '.join(s['inputs'])}")
+    print(f"  contacts  {', '.join(s['contacts'])}")
+    if task is not None:
+        t, p = out["task"], out["precheck"]
+        print(f"  task      N={t['N']}, Δ={t['delta']:g}, ε={t['eps']:g}, M={t['M']:g}, ψ model {t['psi_model']}; "
+              f"{t['constraints']} chance constraint(s) = {t['inequalities']} one-sided inequalities; "
+              f"risks add up to {t['total_risk']:.4g} Δ")
+        print(f"  precheck  Lemma IV.1: all {p['pairs']} complementarity pairs (k, i) can meet a mode "
+              f"({p['contact_only']} only in contact, {p['no_contact_only']} only without)")
+    for n in notes:
+        print(f"  note      {n}")
+    return 0
+
+
+def cmd_schema(args: argparse.Namespace) -> int:
+    """Print (or write) the JSON Schema of system files."""
+    from .files import json_schema
+
+    text = json.dumps(json_schema(), indent=2, ensure_ascii=False)
+    if args.out:
+        from pathlib import Path
+
+        try:
+            Path(args.out).write_text(text + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise TaskError(f"--out {args.out!r}: cannot write: {exc.strerror or exc}") from None
+        print(f"wrote {args.out}", file=sys.stderr)
+    else:
+        try:
+            print(text)
+            sys.stdout.flush()
+        except BrokenPipeError:  # e.g. 'sdlcs schema | head'
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """Draw a plan (and its evaluation) into one figure file."""
+    from pathlib import Path
+
+    from .montecarlo import Evaluation
+    from .plan import Plan
+
+    out = Path(args.out)
+    if out.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise TaskError(f"--out {args.out!r}: give a .png, .pdf or .svg file")
+    plan = Plan.load(args.plan)
+    ev = Evaluation.load(args.eval) if args.eval else None
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+    except ImportError:
+        from .errors import SdlcsError
+
+        raise SdlcsError("sdlcs plot needs matplotlib: pip install 'sdlcs[plot]'") from None
+    import matplotlib.pyplot as plt
+
+    from .plotting import plot
+
+    fig = plot(plan, ev, states=args.state or None, dt=args.dt)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=150)
+    except OSError as exc:
+        raise TaskError(f"--out {args.out!r}: cannot write: {exc.strerror or exc}") from None
+    finally:
+        plt.close(fig)
+    if args.json:
+        print(json.dumps({"out": str(out)}))
+    else:
+        print(f"wrote {out}")
+    return 0
+
+
+def cmd_closed_loop(args: argparse.Namespace) -> int:
+    from .closedloop import closed_loop
+
+    _, system, task = build_problem(args.system, args.set or [], args.delta, None)
+    show = _progress_bar(sys.stderr.isatty() and not args.json)
+    res = closed_loop(system, task, samples=args.samples, seed=args.seed, method=args.method, budget=args.budget,
+                      jobs=args.jobs, progress=show)
+    out = {k: v for k, v in res.summary().items()}
+    if args.json:
+        print(json.dumps(out, default=float))
+        return 0
+    tm = res.timing()
+    print(f"{res.system}: closed-loop re-planning ({res.method}, budget rule {res.budget}), Δ = {res.delta:g}, "
+          f"{res.samples} samples, exact LCP, seed {res.seed}")
+    print(f"  violation   {res.rate:.4g} ({res.violations}/{res.samples}), {res.confidence:.0%} CI "
+          f"[{res.ci_low:.4g}, {res.ci_high:.4g}]")
+    print(f"  cost        {res.cost_mean:.6g} ± {res.cost_std:.3g} (open-loop plan {res.open_loop_objective:.6g})")
+    if tm.get("replans"):
+        print(f"  re-plan     median {1e3 * tm['median']:.1f} ms, p90 {1e3 * tm['p90']:.1f} ms, max {tm['max']:.2f} s; "
+              f"QP median {1e3 * tm['qp_median']:.1f} ms; fallback {tm['fallback_count']}/{tm['replans']} "
+              f"({100 * tm['fallback_fraction']:.1f} %), no plan {res.no_plan}")
+        print(f"  paths       {res.info['paths']}")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -268,8 +528,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"sdlcs {__version__}")
     p.add_argument("--log-level", default="WARNING", help="logging level (DEBUG, INFO, WARNING)")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
-    s = sub.add_parser("solve", help="plan a trajectory for a preset system")
-    s.add_argument("system", help="a preset name (see 'sdlcs systems')")
+    s = sub.add_parser("solve", help="plan a trajectory for a preset or a system file")
+    s.add_argument("system", help="a preset name (see 'sdlcs systems') or a system file FILE.toml (docs/files.md)")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--delta", type=float, help="joint violation budget Δ in (0, 0.5] (default: the preset's)")
     g.add_argument("--deterministic", action="store_true", help="solve the deterministic MIQP (Σ = 0, ψ = 0)")
@@ -283,10 +543,20 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="the solver's random seed")
     s.add_argument("--eps", type=float, help="override the relaxation ε")
     s.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a preset choice, a system matrix or a task field (JSON value); repeatable")
+                   help="override a preset choice or file parameter, a system matrix or a task field (JSON value); "
+                        "repeatable")
     s.add_argument("--out", help="write the plan to PLAN.npz (+ PLAN.json)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--verbose", action="store_true", help="show the solver's log")
+    s.add_argument("--certify", action="store_true",
+                   help="measure the plan by the exact replay, tighten until the violation bound meets Δ, and "
+                        "certify it on fresh samples (docs/beyond.md)")
+    s.add_argument("--samples", type=int, default=100_000, help="fresh samples of the certificate (default 100000)")
+    s.add_argument("--tune-samples", dest="tune_samples", type=int, default=10_000,
+                   help="samples per tuning evaluation of --certify (default 10000)")
+    s.add_argument("--confidence", type=float, default=0.95, help="confidence of the certificate's upper bound")
+    s.add_argument("--max-iter", dest="max_iter", type=int, default=8, help="solves --certify may make (default 8)")
+    s.add_argument("--jobs", type=int, default=1, help="worker processes for the --certify evaluations")
     s.set_defaults(func=cmd_solve)
     e = sub.add_parser("evaluate", help="Monte Carlo evaluation of a plan by exact LCP rollouts")
     e.add_argument("plan", help="a plan file written by 'sdlcs solve --out'")
@@ -296,12 +566,13 @@ def make_parser() -> argparse.ArgumentParser:
     e.add_argument("--per-step-params", action="store_true", help="draw C, F, h at every step")
     e.add_argument("--confidence", type=float, default=0.95, help="level of the Clopper-Pearson interval")
     e.add_argument("--jobs", type=int, default=1, help="worker processes (results do not depend on it)")
+    e.add_argument("--scheduler", help="address of a Dask scheduler, e.g. tcp://host:8786 (results do not depend on it)")
     e.add_argument("--keep-trajectories", action="store_true", help="store every trajectory in --out")
     e.add_argument("--out", help="write the evaluation to EVAL.npz (+ EVAL.json)")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=cmd_evaluate)
     r = sub.add_parser("reproduce", help="rebuild the paper's Tables I-III and Figs. 3-8")
-    r.add_argument("--systems", help="comma-separated presets (default: all three)")
+    r.add_argument("--systems", help="comma-separated presets or system files (default: the three presets)")
     r.add_argument("--samples", type=int, default=1000)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--out", default="reproduce-out", help="output directory (default reproduce-out)")
@@ -311,12 +582,58 @@ def make_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-baselines", action="store_true", help="skip ERM and [14]")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_reproduce)
+    w = sub.add_parser("sweep", help="solve and evaluate a grid of Δ × methods (× seeds), resumably")
+    w.add_argument("system")
+    w.add_argument("--deltas", help="comma-separated Δ values (default: the preset's table)")
+    w.add_argument("--methods", default="miqpcc", help="comma-separated methods or variants (default miqpcc)")
+    w.add_argument("--seeds", help="comma-separated base seeds (default: --seed)")
+    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--samples", type=int, default=1000)
+    w.add_argument("--replay", choices=("exact", "eps-consistent"), default="exact")
+    w.add_argument("--out", default="sweep.parquet", help="the results table (.parquet, or .csv)")
+    w.add_argument("--jobs", type=int, default=1)
+    w.add_argument("--scheduler", help="address of a Dask scheduler")
+    w.add_argument("--plot", help="write a cost-against-violation figure (PNG/PDF)")
+    w.add_argument("--json", action="store_true")
+    w.set_defaults(func=cmd_sweep)
+    cl = sub.add_parser("closed-loop", help="simulate shrinking-horizon re-planning against the exact LCP with noise")
+    cl.add_argument("system", help="a preset name")
+    cl.add_argument("--delta", type=float, help="joint violation budget Δ (default: the preset's)")
+    cl.add_argument("--samples", type=int, default=200, help="closed-loop episodes (default 200)")
+    cl.add_argument("--seed", type=int, default=0)
+    cl.add_argument("--method", default="miqpcc", help="re-planning formulation: miqpcc (default), miqpcc-consistent")
+    cl.add_argument("--budget", choices=("allocated", "full"), default="allocated",
+                    help="remaining-budget rule (docs/beyond.md)")
+    cl.add_argument("--set", action="append", metavar="KEY=VALUE", help="as for 'sdlcs solve'")
+    cl.add_argument("--jobs", type=int, default=1, help="worker processes (results do not depend on it)")
+    cl.add_argument("--json", action="store_true")
+    cl.set_defaults(func=cmd_closed_loop)
     sy = sub.add_parser("systems", help="list the benchmark presets")
     sy.add_argument("--json", action="store_true")
     sy.set_defaults(func=cmd_systems)
     so = sub.add_parser("solvers", help="list the solver backends, what is installed, and the licence state")
     so.add_argument("--json", action="store_true")
     so.set_defaults(func=cmd_solvers)
+    c = sub.add_parser("check", help="validate a system file and run the Lemma IV.1 precheck, without solving")
+    c.add_argument("file", help="a system file FILE.toml (or a preset name)")
+    c.add_argument("--delta", type=float, help="override Δ")
+    c.add_argument("--eps", type=float, help="override ε")
+    c.add_argument("--deterministic", action="store_true", help="check the deterministic problem (ψ = 0)")
+    c.add_argument("--set", action="append", metavar="KEY=VALUE", help="as for 'sdlcs solve'; repeatable")
+    c.add_argument("--json", action="store_true", help="print one JSON object")
+    c.set_defaults(func=cmd_check)
+    sc = sub.add_parser("schema", help="print the JSON Schema of system files (for editors)")
+    sc.add_argument("--out", help="write it to this file instead")
+    sc.set_defaults(func=cmd_schema)
+    pl = sub.add_parser("plot", help="draw a plan (and its evaluation) into a figure")
+    pl.add_argument("plan", help="a plan file written by 'sdlcs solve --out'")
+    pl.add_argument("--eval", help="an evaluation written by 'sdlcs evaluate --out' (with --keep-trajectories "
+                                   "for sample lines)")
+    pl.add_argument("--out", required=True, help="the figure: FIG.png, .pdf or .svg")
+    pl.add_argument("--state", action="append", help="a state to show, by name or x1, x2, ...; repeatable")
+    pl.add_argument("--dt", type=float, help="time step (s) for the time axis (default: steps k)")
+    pl.add_argument("--json", action="store_true")
+    pl.set_defaults(func=cmd_plot)
     return p
 
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["MIQP", "Block"]
+__all__ = ["MIQP", "Block", "Indicators"]
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,33 @@ class Block:
     def slice(self) -> slice:
         """The slice of the flat vector."""
         return slice(self.offset, self.offset + self.size)
+
+
+@dataclass(frozen=True, eq=False)
+class Indicators:
+    """Big-M rows of ``A_in`` restated as indicator constraints, for backends that have them.
+
+    A backend that uses them drops the rows ``replaces`` of ``A_in`` and adds, for each q,
+    ``v[var[q]] == value[q]  =>  A[q] v <= b[q]``, plus the plain rows ``A_lin v <= b_lin``
+    (valid in every mode).  The two statements have the same feasible set; backends
+    without indicator constraints ignore this field.  The matrices may have fewer columns
+    than the problem (a wrapper that appended variables); missing columns are zero.
+    """
+
+    var: np.ndarray
+    value: np.ndarray
+    A: sp.csr_matrix
+    b: np.ndarray
+    replaces: np.ndarray
+    A_lin: sp.csr_matrix
+    b_lin: np.ndarray
+
+    def padded(self, n: int) -> "Indicators":
+        """The same with the matrices widened to ``n`` columns."""
+        def pad(A: sp.csr_matrix) -> sp.csr_matrix:
+            A = sp.csr_matrix(A)
+            return A if A.shape[1] == n else sp.hstack([A, sp.csr_matrix((A.shape[0], n - A.shape[1]))], format="csr")
+        return Indicators(self.var, self.value, pad(self.A), self.b, self.replaces, pad(self.A_lin), self.b_lin)
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,6 +90,8 @@ class MIQP:
         Branching priorities (higher first), for backends that support them.
     start : ndarray (n,), optional
         A MIP start (NaN where not given).
+    indicators : Indicators, optional
+        The mode rows as indicator constraints (for backends that have them).
     """
 
     P: sp.csc_matrix
@@ -80,6 +109,7 @@ class MIQP:
     priority: np.ndarray | None = None
     start: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    indicators: Indicators | None = None
 
     @property
     def n(self) -> int:

@@ -28,18 +28,25 @@ conservative reading) and reported in ``lcp_unsolved``.
 Randomness and determinism
 --------------------------
 Samples are grouped in blocks of :data:`BLOCK` samples.  Block ``b`` draws its numbers from
-``numpy.random.default_rng(SeedSequence(seed, spawn_key=(b,)))`` in a fixed order: the
-parameter draws, then the noise w, then v.  Every block is rolled out alone and partial
-sums are combined in block order, so the numbers for a seed are bit-for-bit the same for
-any chunk size and any number of workers.
+``numpy.random.Generator(numpy.random.SFC64(SeedSequence(seed, spawn_key=(b,))))`` (its
+``standard_normal`` stream) in a fixed order: the parameter draws (S, n_draws) or, with
+``per_step_params``, (S, N, n_draws), then the noise w (N, S, rw), then v (N, S, rv), each
+in C order.  The numbers are produced by a compiled port of NumPy's SFC64 and ziggurat
+(:func:`sdlcs._rollout.standard_normals`, three times faster than NumPy's own PCG64
+stream, which an earlier version used), checked once per process against NumPy, which
+generates them itself should they ever differ.  Every block is rolled out alone and
+partial sums are combined in block order, so the numbers for a seed are bit-for-bit the
+same for any chunk size and any number of workers.
 """
 
 from __future__ import annotations
 
+import html
+
+import functools
 import logging
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -50,6 +57,7 @@ from scipy.stats import binomtest
 from ._io import load_npz, save_npz
 from .errors import TaskError
 from .lcp import LCPStatus, solve_lcp_batch
+from .parallel import run_units
 from .plan import Plan, system_from_arrays
 from .system import SDLCS
 
@@ -167,13 +175,55 @@ class RolloutModel:
         """The random numbers of one block, in the documented order (params, w, v)."""
         entropy = seed.entropy if isinstance(seed, np.random.SeedSequence) else int(seed)
         key = (tuple(seed.spawn_key) if isinstance(seed, np.random.SeedSequence) else ()) + (int(block),)
-        rng = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=key))
+        from ._rollout import standard_normals
+
         N = self.N
         pshape = (size, N, self.n_draws) if self.per_step_params else (size, self.n_draws)
-        xi = rng.standard_normal(pshape)
-        wn = rng.standard_normal((N, size, self.Lw.shape[1]))
-        vn = rng.standard_normal((N, size, self.Lv.shape[1]))
-        return {"xi": xi, "w": wn, "v": vn}
+        wshape = (N, size, self.Lw.shape[1])
+        vshape = (N, size, self.Lv.shape[1])
+        n1, n2 = int(np.prod(pshape)), int(np.prod(wshape))
+        z = standard_normals(np.random.SeedSequence(entropy, spawn_key=key), n1 + n2 + int(np.prod(vshape)))
+        return {"xi": z[:n1].reshape(pshape), "w": z[n1:n1 + n2].reshape(wshape), "v": z[n1 + n2:].reshape(vshape)}
+
+    @functools.cached_property
+    def kernel_data(self) -> dict[str, Any]:
+        """The arrays of the compiled kernel (:mod:`sdlcs._rollout`), built once per model."""
+        from ._rollout import basis_tables, dependent_blocks
+
+        s = self.system
+        f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        N, nc = self.N, s.nc
+        kk, members, off = basis_tables(nc)
+        order = np.argsort(self.k, kind="stable")
+        istart = np.zeros(N + 2, np.int64)
+        np.cumsum(np.bincount(self.k, minlength=N + 1)[:N + 1], out=istart[1:])
+        bits = (self.prefer.astype(np.int64) << np.arange(nc, dtype=np.int64)).sum(axis=1)
+        return {
+            "A": f64(s.A), "Bu": f64(_mv(s.B, self.u)), "C": f64(s.C), "g": f64(s.g), "D": f64(s.D),
+            "Eu": f64(_mv(s.E, self.u)), "F": f64(s.F), "h": f64(s.h), "x0": f64(self.x0),
+            "shift": f64(self.shift), "prefer": np.ascontiguousarray(bits, np.int64),
+            "Lw": f64(self.Lw), "Lv": f64(self.Lv),
+            "tgt": np.ascontiguousarray(self.draw_target, np.int64),
+            "idx": np.ascontiguousarray(self.draw_index, np.int64), "std": f64(self.draw_std),
+            "did": np.ascontiguousarray(self.draw_id, np.int64),
+            "f_rand": bool(np.any(self.draw_target == 1)), "c_rand": bool(np.any(self.draw_target == 0)),
+            "kk": kk, "members": members, "off": off,
+            "dep": dependent_blocks(nc, self.draw_index[self.draw_target == 1]),
+            "crows": np.flatnonzero(np.any(s.C != 0.0, axis=1)).astype(np.int64),
+            "ia": f64(self.a.reshape(-1, s.nx)),
+            "ithr": f64(self.b + _VIOL_TOL * np.maximum(1.0, np.abs(self.b))),
+            "istart": istart, "ilist": np.ascontiguousarray(order, np.int64),
+            **_patterns([s.A, s.D, ((s.C != 0) | (self._std_mask(0) != 0)).astype(float), self.Lw, self.Lv,
+                         self.a.reshape(-1, s.nx), ((s.F != 0) | (self._std_mask(1) != 0)).astype(float)]),
+        }
+
+    def _std_mask(self, target: int) -> np.ndarray:
+        """Indicator (shape of C, F or h) of the sampled entries of one target (0 C, 1 F, 2 h)."""
+        s = self.system
+        shape = {0: s.C.shape, 1: s.F.shape, 2: s.h.shape}[target]
+        out = np.zeros(int(np.prod(shape)))
+        out[self.draw_index[self.draw_target == target]] = 1.0
+        return out.reshape(shape)
 
     def params(self, xi: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray]:
         """Per-sample C (S, nx, nc) or None, F (S, nc, nc) or None, and h (S, nc)."""
@@ -200,15 +250,70 @@ class RolloutModel:
         return C, F, h
 
 
-def rollout_block(model: RolloutModel, rnd: dict[str, np.ndarray], keep_lcp: bool = False) -> dict[str, np.ndarray]:
+ENGINES = ("auto", "fused", "reference")
+
+
+def _patterns(mats: Sequence[np.ndarray]) -> dict[str, np.ndarray]:
+    """CSR patterns (row pointers into one column array) of the non-zeros of each matrix.
+
+    An all-zero inequality row (the last matrix) keeps all its columns, so that a NaN state
+    still gives NaN there.
+    """
+    R = max(m.shape[0] for m in mats)
+    ptr = np.zeros((len(mats), R + 1), np.int64)
+    cols: list[int] = []
+    for t, m in enumerate(mats):
+        for i in range(m.shape[0]):
+            nz = np.flatnonzero(m[i] != 0.0)
+            if nz.size == 0:
+                nz = np.arange(m.shape[1]) if t == 5 else nz
+            ptr[t, i] = len(cols)
+            cols.extend(int(j) for j in nz)
+            ptr[t, i + 1] = len(cols)
+        ptr[t, m.shape[0] + 1:] = len(cols)
+    return {"pat_p": ptr, "pat_j": np.array(cols, dtype=np.int64)}
+
+
+def _mv(M: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """``X @ M.T`` for X (S, m), summed left to right over the columns (the kernel's order)."""
+    out = np.zeros((X.shape[0], M.shape[0]))
+    for j in range(M.shape[1]):
+        out = out + X[:, j, None] * M[None, :, j]
+    return out
+
+
+def rollout_block(model: RolloutModel, rnd: dict[str, np.ndarray], keep_lcp: bool = False,
+                  engine: str = "auto") -> dict[str, np.ndarray]:
     """Roll out one block of samples with the exact LCP at every step.
+
+    ``engine="auto"`` (or ``"fused"``) runs the compiled kernel of :mod:`sdlcs._rollout`,
+    ``"reference"`` the general path (one :func:`sdlcs.lcp.solve_lcp_batch` call per step,
+    NumPy dynamics); both give bit-identical results on the same random numbers.  A sample
+    whose q or state becomes non-finite (a diverging rollout) is counted as unsolved.
 
     Returns
     -------
     dict with ``x`` (S, N+1, nx), ``lam`` (S, N, nc), ``unsolved`` (S,) bool, ``choices``
     (S,) number of steps with several LCP solutions, ``ambiguous`` (S,) steps where they
-    differ in Cλ, and the worst certificate values ``lam_min``, ``w_min``, ``comp_max``.
+    differ in Cλ, and the worst certificate values ``lam_min``, ``w_min``, ``comp_max``;
+    the fused engine adds ``fallback`` (S,) bool, the samples it left to the general path.
     """
+    if engine not in ENGINES:
+        raise TaskError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if engine == "reference":
+        return _rollout_reference(model, rnd)
+    out = _rollout_fused(model, rnd, store_x=True, store_lam=True)
+    return {k: out[k] for k in ("x", "lam", "unsolved", "choices", "ambiguous", "lam_min", "w_min", "comp_max",
+                                "fallback")}
+
+
+def _rollout_reference(model: RolloutModel, rnd: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The general path: one batched LCP solve per step over the block, NumPy dynamics."""
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging sample is unsolved, not an error
+        return _rollout_reference_steps(model, rnd)
+
+
+def _rollout_reference_steps(model: RolloutModel, rnd: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     s = model.system
     N, nx, nc = model.N, s.nx, s.nc
     S = rnd["w"].shape[1]
@@ -222,35 +327,104 @@ def rollout_block(model: RolloutModel, rnd: dict[str, np.ndarray], keep_lcp: boo
     w_min = np.full(S, np.inf)
     comp_max = np.zeros(S)
     basis = np.full(S, -1, dtype=np.int64)
+    dead = np.zeros(S, bool)
     xi = rnd["xi"]
+    Eu = _mv(s.E, model.u)
+    Bu = _mv(s.B, model.u)
     if not model.per_step_params:
         Cs, Fs, hs = model.params(xi)
     for k in range(N):
         if model.per_step_params:
             Cs, Fs, hs = model.params(xi[:, k])
         xk = x[:, k]
-        q = xk @ s.D.T + model.u[k] @ s.E.T + hs - model.shift[k]
+        q = ((_mv(s.D, xk) + Eu[k]) + hs) - model.shift[k]
         if model.Lv.shape[1]:
-            q = q + rnd["v"][k] @ model.Lv.T
+            q = q + _mv(model.Lv, rnd["v"][k])
+        fin = np.isfinite(q).all(axis=1) & ~dead
+        if not fin.all():  # a diverged sample: unsolved, kept out of the solver, not rolled on
+            q = np.where(fin[:, None], q, 0.0)
         res = solve_lcp_batch(s.F if Fs is None else Fs, q, warm=basis, prefer=model.prefer[k],
                               C=s.C if Cs is None else None)
-        ok = res.status == LCPStatus.SOLVED
+        ok = (res.status == LCPStatus.SOLVED) & fin
         lam = np.where(ok[:, None], res.lam, 0.0)
         basis = np.where(ok, res.basis, -1)
         unsolved |= ~ok
-        choices += res.n_solutions > 1
-        ambiguous += res.ambiguous_Clam
+        choices += (res.n_solutions > 1) & ok
+        ambiguous += res.ambiguous_Clam & ok
         lam_min = np.minimum(lam_min, np.where(ok, res.lam_min, np.inf))
         w_min = np.minimum(w_min, np.where(ok, res.w_min, np.inf))
         comp_max = np.maximum(comp_max, np.where(ok, res.comp_max, 0.0))
         lam_all[:, k] = lam
-        Clam = lam @ s.C.T if Cs is None else np.einsum("sij,sj->si", Cs, lam)
-        xn = xk @ s.A.T + model.u[k] @ s.B.T + Clam + s.g
+        if Cs is None:
+            Clam = _mv(s.C, lam)
+        else:
+            Clam = np.zeros((S, nx))
+            for j in range(nc):
+                Clam = Clam + Cs[:, :, j] * lam[:, j, None]
+        xn = ((_mv(s.A, xk) + Bu[k]) + Clam) + s.g
         if model.Lw.shape[1]:
-            xn = xn + rnd["w"][k] @ model.Lw.T
+            xn = xn + _mv(model.Lw, rnd["w"][k])
+        dead |= ~fin | ~np.isfinite(xn).all(axis=1)
+        unsolved |= dead
+        xn[dead] = np.nan
         x[:, k + 1] = xn
     return {"x": x, "lam": lam_all, "unsolved": unsolved, "choices": choices, "ambiguous": ambiguous,
             "lam_min": lam_min, "w_min": w_min, "comp_max": comp_max}
+
+
+def _rollout_fused(model: RolloutModel, rnd: dict[str, np.ndarray], store_x: bool,
+                   store_lam: bool) -> dict[str, Any]:
+    """The compiled kernel over one block, the block's partial sums included.
+
+    Samples the kernel leaves undecided (``fallback``) are rolled out by the general path
+    and then added to the partial sums, in sample order after all the others.
+    """
+    from . import _rollout
+
+    K = model.kernel_data
+    N, nx, nc = model.N, model.system.nx, model.system.nc
+    L = K["ia"].shape[0]
+    xi = np.ascontiguousarray(rnd["xi"], dtype=float)
+    S = rnd["w"].shape[1]
+    xi = xi.reshape(S, N if model.per_step_params else 1, -1)
+    wn = np.ascontiguousarray(rnd["w"], dtype=float)
+    vn = np.ascontiguousarray(rnd["v"], dtype=float)
+    x = np.empty((S, N + 1, nx)) if store_x else np.empty((0, 0, 0))
+    lam = np.zeros((S, N, nc)) if store_lam else np.empty((0, 0, 0))
+    o = {"unsolved": np.empty(S, np.bool_), "choices": np.empty(S, np.int32), "ambiguous": np.empty(S, np.int32),
+         "lam_min": np.empty(S), "w_min": np.empty(S), "comp_max": np.empty(S), "fallback": np.empty(S, np.bool_),
+         "per_ineq": np.zeros(L, np.int64), "first_k": np.empty(S, np.int64), "first_l": np.empty(S, np.int64),
+         "bad": np.empty(S, np.bool_), "sum_x": np.zeros((N + 1, nx)), "sum_xx": np.zeros((N + 1, nx, nx))}
+    _rollout.rollout_kernel(
+        K["A"], K["Bu"], K["C"], K["g"], K["D"], K["Eu"], K["F"], K["h"], K["x0"], K["shift"], K["prefer"],
+        K["Lw"], K["Lv"], K["tgt"], K["idx"], K["std"], K["did"], model.per_step_params, K["f_rand"], K["c_rand"],
+        K["dep"], K["crows"], xi, wn, vn, K["kk"], K["members"], K["off"], 1e-9, _rollout.RANK_TOL,
+        K["ia"], K["ithr"], K["istart"], K["ilist"], K["pat_p"], K["pat_j"], store_x, x, store_lam, lam,
+        o["unsolved"], o["choices"], o["ambiguous"], o["lam_min"], o["w_min"], o["comp_max"], o["fallback"],
+        o["per_ineq"], o["first_k"], o["first_l"], o["bad"], o["sum_x"], o["sum_xx"])
+    fb = np.flatnonzero(o["fallback"])
+    if fb.size:
+        log.debug("rollout: %d sample(s) of the block left to the general path", fb.size)
+        sub = {"xi": rnd["xi"][fb], "w": rnd["w"][:, fb], "v": rnd["v"][:, fb]}
+        ref = _rollout_reference(model, sub)
+        for key in ("unsolved", "choices", "ambiguous", "lam_min", "w_min", "comp_max"):
+            o[key][fb] = ref[key]
+        if store_x:
+            x[fb] = ref["x"]
+        if store_lam:
+            lam[fb] = ref["lam"]
+        for j, smp in enumerate(fb):
+            fk, fl = _rollout.sample_stats(np.ascontiguousarray(ref["x"][j]), K["ia"], K["ithr"], K["istart"],
+                                           K["ilist"], K["pat_p"][5], K["pat_j"], o["per_ineq"], o["sum_x"],
+                                           o["sum_xx"])
+            o["first_k"][smp], o["first_l"][smp] = fk, fl
+            o["bad"][smp] = bool(ref["unsolved"][j]) or fk >= 0
+    _rollout.finish_sums(o["sum_xx"])
+    if store_x:
+        o["x"] = x
+    if store_lam:
+        o["lam"] = lam
+    return o
 
 
 def _violations(model: RolloutModel, x: np.ndarray) -> np.ndarray:
@@ -259,13 +433,33 @@ def _violations(model: RolloutModel, x: np.ndarray) -> np.ndarray:
     return vals > model.b + _VIOL_TOL * np.maximum(1.0, np.abs(model.b))
 
 
-def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bool) -> dict[str, Any]:
+def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bool,
+                 engine: str = "auto") -> dict[str, Any]:
     rnd = model.draw(seed, block, size)
-    out = rollout_block(model, rnd)
+    L = model.a.shape[0]
+    if engine != "reference":
+        # the kernel checks the inequalities and adds the partial sums itself
+        o = _rollout_fused(model, rnd, store_x=keep, store_lam=False)
+        fk, fl = o["first_k"], o["first_l"]
+        res = {
+            "n": size, "violations": int(o["bad"].sum()), "per_ineq": o["per_ineq"],
+            "first_counts": np.bincount(fl[fl >= 0], minlength=L).astype(np.int64),
+            "step_counts": np.bincount(fk[fk >= 0], minlength=model.N + 1).astype(np.int64),
+            "unsolved": int(o["unsolved"].sum()), "choices": int(o["choices"].sum()),
+            "choice_samples": int((o["choices"] > 0).sum()), "ambiguous": int(o["ambiguous"].sum()),
+            "ambiguous_samples": int((o["ambiguous"] > 0).sum()),
+            "lam_min": float(o["lam_min"].min(initial=np.inf)), "w_min": float(o["w_min"].min(initial=np.inf)),
+            "comp_max": float(o["comp_max"].max(initial=0.0)), "sum_x": o["sum_x"], "sum_xx": o["sum_xx"],
+        }
+        if keep:
+            res["x"] = o["x"]
+            res["first_k"] = fk
+            res["first_l"] = fl
+        return res
+    out = rollout_block(model, rnd, engine="reference")
     x = out["x"]
     viol = _violations(model, x)
     bad = viol.any(axis=1) | out["unsolved"]
-    L = model.a.shape[0]
     # first failure: the earliest step, then the first inequality in task order at that step
     kk = np.where(viol, model.k[None, :], np.iinfo(np.int64).max)
     first_k = kk.min(axis=1)
@@ -382,7 +576,8 @@ class Evaluation:
                 f"[{self.ci_low:.4g}, {self.ci_high:.4g}] at {self.confidence:.0%}, Δ={self.delta:g})")
 
     def _repr_html_(self) -> str:
-        rows = "".join(f"<tr><th style='text-align:left'>{k}</th><td>{v}</td></tr>" for k, v in self.summary().items())
+        rows = "".join(f"<tr><th style='text-align:left'>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>"
+                       for k, v in self.summary().items())
         return f"<table><caption>sdlcs Evaluation</caption>{rows}</table>"
 
     _ARRAYS = ("per_inequality", "first_failure", "per_step", "mean", "cov", "plan_mean", "plan_cov")
@@ -416,8 +611,8 @@ class Evaluation:
 
 def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSequence = 0, replay: str = "exact",
              per_step_params: bool = False, confidence: float = 0.95, keep_trajectories: bool = False,
-             chunk_blocks: int = 4, jobs: int = 1, system: SDLCS | None = None, terminal_only: bool = False,
-             progress: Callable[[int, int], None] | None = None) -> Evaluation:
+             chunk_blocks: int = 4, jobs: int = 1, scheduler: Any = None, system: SDLCS | None = None,
+             terminal_only: bool = False, progress: Callable[[int, int], None] | None = None) -> Evaluation:
     """Monte Carlo evaluation of ``plan`` (see the module docstring).
 
     Parameters
@@ -437,7 +632,9 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
     chunk_blocks : int
         Blocks of :data:`BLOCK` samples handed to a worker at once (does not change results).
     jobs : int
-        Worker processes (does not change results).
+        Local worker processes (does not change results).
+    scheduler : str or dask.distributed.Client, optional
+        Run the chunks on a Dask cluster instead (does not change results).
     system : SDLCS, optional
         Roll out against another system than the one planned for (model mismatch studies).
     terminal_only : bool
@@ -457,21 +654,16 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
     chunks = [blocks[i:i + chunk_blocks] for i in range(0, nblocks, chunk_blocks)]
     seed_v: Any = seed if isinstance(seed, np.random.SeedSequence) else int(seed)
     t0 = time.perf_counter()
-    results: list[dict[str, Any]] = []
-    done = 0
-    if jobs == 1 or len(chunks) == 1:
-        for ch in chunks:
-            results.extend(_run_blocks((model, seed_v, ch, keep_trajectories)))
-            done += sum(n for _, n in ch)
-            if progress:
-                progress(done, samples)
-    else:
-        with ProcessPoolExecutor(max_workers=int(jobs)) as ex:
-            for ch, res in zip(chunks, ex.map(_run_blocks, [(model, seed_v, ch, keep_trajectories) for ch in chunks])):
-                results.extend(res)
-                done += sum(n for _, n in ch)
-                if progress:
-                    progress(done, samples)
+    done = [0]
+
+    def arrived(i: int, res: list[dict[str, Any]]) -> None:
+        done[0] += sum(r["n"] for r in res)
+        if progress:
+            progress(done[0], samples)
+
+    units = [(model, seed_v, ch, keep_trajectories) for ch in chunks]
+    per_chunk = run_units(_run_blocks, units, jobs=int(jobs), scheduler=scheduler, on_result=arrived)
+    results = [r for res in per_chunk for r in res]
     elapsed = time.perf_counter() - t0
     return _combine(plan, model, results, samples, seed_v, replay, per_step_params, confidence, elapsed,
                     keep_trajectories, terminal_only)

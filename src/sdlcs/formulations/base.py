@@ -72,7 +72,7 @@ def register(name: str) -> Callable[[Compiler], Compiler]:
 
 def get_compiler(name: str) -> Compiler:
     """The compiler registered as ``name``, or a :class:`TaskError` listing the known ones."""
-    from . import miqpcc  # noqa: F401  (registers)
+    from . import consistent, miqpcc  # noqa: F401  (registers)
     try:
         from . import erm, ccc_nlp  # noqa: F401
     except ImportError:  # pragma: no cover - optional baselines

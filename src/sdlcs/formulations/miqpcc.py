@@ -6,7 +6,35 @@ Assembled directly as sparse matrices over the layout of :func:`~.common.layout`
 - (14d) u_k in the input box, 0 <= λ_{k+1} <= λ_u;
 - (14e) a_l' x̄_k <= b_l − α κ;
 - (14f)-(14i) with one binary z_{k,i} = z_{k,i,0} (contact) and z_{k,i,1} = 1 − z:
-  λ <= M z;  ζψ z + (ε + ηψ)(1 − z) <= ȳ;  ȳ <= (ε − ζψ) z + M (1 − z).
+  λ <= M_g z;  ζψ z + (ε + ηψ)(1 − z) <= ȳ;  ȳ <= (ε − ζψ) z + M_i (1 − z).
+
+Formulation options
+-------------------
+The paper writes one M for every row (``formulation="paper"``).  The default strengthens
+the model without changing its feasible set in (x̄, u, λ, z), so the optimal objective is
+the paper's (see ``docs/solve_speed.md`` for what each option measured):
+
+``big_m="tight"``
+    M_g = a valid bound of λ_{k+1,i} in contact, M_i = a valid bound of ȳ_{k+1,i} without
+    contact, per row (from ``bounds``); λ and x̄ get the derived variable bounds.
+``bounds="lp"`` | ``"interval"`` | ``None``
+    How the bounds are derived: LP-based bound tightening on the relaxation
+    (:func:`~.common.lp_bounds`, ``bound_rounds`` rounds), exact interval arithmetic on the
+    reachable set (:func:`~.common.reachability_bounds`), or only the trivial min(λ_u, M).
+``fix_modes=True``
+    Fix z where Lemma IV.1 or the bounds rule a mode out.
+``cuts="hull"`` | ``None``
+    Per-step convex-hull inequalities of the mode disjunction of each coupled contact block
+    (:func:`~.common.hull_cuts`): the friction blocks of the box and the dual manipulators.
+``indicators=False``
+    Also state the mode rows as indicator constraints (backends that have them use those
+    instead of the big-M rows).
+``priorities=True``
+    Branching priorities on z: earlier steps first.
+``start=None``
+    A MIP start: a previous :class:`~sdlcs.plan.Plan`, a flat vector, or z alone (N, nc);
+    a point that is infeasible for this model is passed as its modes only (a partial start
+    that the backend completes).  Used to warm start a Δ sweep.
 """
 
 from __future__ import annotations
@@ -19,21 +47,106 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import TaskError
-from ..miqp import MIQP
+from ..miqp import MIQP, Indicators
 from ..system import SDLCS
 from ..task import Task
 from .base import Compiled, register
-from .common import layout, linear_blocks, precheck, prepare
+from .common import (ModeBounds, _trivial_bounds, hull_cuts, layout, linear_blocks, lp_bounds, precheck, prepare,
+                     reachability_bounds)
 
-__all__ = ["compile_miqpcc", "compile_deterministic"]
+__all__ = ["compile_miqpcc", "compile_deterministic", "FORMULATIONS", "DEFAULT_OPTIONS", "resolve_options"]
 
 log = logging.getLogger(__name__)
 
+#: The options of the paper's formulation (one M, nothing added).
+PAPER_OPTIONS: dict[str, Any] = {"big_m": "paper", "bounds": None, "bound_rounds": 0, "fix_modes": False,
+                                 "cuts": None, "indicators": False, "priorities": False, "start": None}
 
-def _build(system: SDLCS, task: Task, stochastic: bool, method: str, big_m: str = "paper") -> Compiled:
+#: The strengthened combination that measured fastest (docs/solve_speed.md).  Opt-in only
+#: (``formulation="strengthened"``): an independent-LP check found a derived gap bound that
+#: is not valid in one case (tests/test_formulation_options.py), so it is not the default
+#: until that is fixed.
+STRENGTHENED_OPTIONS: dict[str, Any] = {"big_m": "tight", "bounds": "lp", "bound_rounds": 2, "fix_modes": True,
+                                        "cuts": "hull", "indicators": False, "priorities": False, "start": None}
+
+#: The default: the paper's formulation, whose every point is verified.
+DEFAULT_OPTIONS: dict[str, Any] = dict(PAPER_OPTIONS)
+
+#: Named presets of options; explicit keyword arguments override them.
+FORMULATIONS: dict[str, dict[str, Any]] = {"default": DEFAULT_OPTIONS, "paper": PAPER_OPTIONS,
+                                           "strengthened": STRENGTHENED_OPTIONS}
+
+_CHOICES = {"big_m": ("paper", "tight"), "bounds": (None, "interval", "lp"), "cuts": (None, "hull")}
+
+
+def resolve_options(formulation: str | None = None, **options: Any) -> dict[str, Any]:
+    """The full option set: the preset ``formulation`` (default "default") with ``options`` on top.
+
+    Raises
+    ------
+    TaskError
+        Unknown preset, unknown option or a bad value.
+    """
+    name = "default" if formulation is None else formulation
+    if name not in FORMULATIONS:
+        raise TaskError(f"formulation must be one of {sorted(FORMULATIONS)}, got {formulation!r}")
+    out = dict(FORMULATIONS[name])
+    unknown = set(options) - set(out)
+    if unknown:
+        raise TaskError(f"unknown MIQPCC option(s) {sorted(unknown)}; the options are {sorted(out)} and formulation")
+    out.update(options)
+    for k, allowed in _CHOICES.items():
+        if out[k] not in allowed:
+            raise TaskError(f"{k} must be one of {allowed}, got {out[k]!r}")
+    for k in ("fix_modes", "indicators", "priorities"):
+        if not isinstance(out[k], (bool, np.bool_)):
+            raise TaskError(f"{k} must be True or False, got {out[k]!r}")
+        out[k] = bool(out[k])
+    try:
+        out["bound_rounds"] = int(out["bound_rounds"])
+    except (TypeError, ValueError):
+        raise TaskError(f"bound_rounds must be an integer, got {out['bound_rounds']!r}") from None
+    if out["bound_rounds"] < 0:
+        raise TaskError(f"bound_rounds must be >= 0, got {out['bound_rounds']}")
+    return out
+
+
+def _derive_bounds(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndarray], opts: dict[str, Any]) -> ModeBounds:
+    if opts["bounds"] is None:
+        return _trivial_bounds(system, task, m, pre)
+    b = reachability_bounds(system, task, m, pre)
+    if opts["bounds"] == "lp" and opts["bound_rounds"] > 0:
+        b = lp_bounds(system, task, m, b, rounds=opts["bound_rounds"])
+    return b
+
+
+def _start_vector(start: Any, n: int, lay: dict[str, Any], N: int, nc: int) -> tuple[np.ndarray | None, str | None]:
+    """Turn a ``start`` option into a flat vector (NaN = not given) and a label for provenance."""
+    if start is None:
+        return None, None
+    if isinstance(start, str):
+        raise TaskError(f"start must be None, a Plan, a flat vector or modes z of shape ({N}, {nc}); got {start!r}")
+    if hasattr(start, "z") and hasattr(start, "x") and hasattr(start, "u") and hasattr(start, "lam"):
+        v = np.full(n, np.nan)
+        for name in ("x", "u", "lam", "z"):
+            arr = np.asarray(getattr(start, name), float)
+            if arr.size != lay[name].size:
+                raise TaskError(f"start plan's {name} has {arr.size} entries, the model needs {lay[name].size}")
+            v[lay[name].slice] = arr.ravel()
+        return v, "plan"
+    arr = np.asarray(start, dtype=float)
+    if arr.size == n:
+        return arr.ravel().copy(), "vector"
+    if arr.size == N * nc:
+        v = np.full(n, np.nan)
+        v[lay["z"].slice] = np.round(arr.ravel())
+        return v, "modes"
+    raise TaskError(f"start has {arr.size} entries; give a Plan, a flat vector of {n} or modes z of shape ({N}, {nc})")
+
+
+def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: Any) -> Compiled:
     t0 = time.perf_counter()
-    if big_m not in ("paper",):
-        raise TaskError(f"big_m must be 'paper', got {big_m!r}")
+    opts = resolve_options(**options)
     m = prepare(system, task, stochastic=stochastic)
     pre = precheck(system, task, m)
     N, nx, nu, nc = task.N, system.nx, system.nu, system.nc
@@ -41,11 +154,21 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, big_m: str 
     blk = linear_blocks(system, N, lay)
     n = blk["n"]
     M = task.M
+    K = N * nc
+    t_fixed = time.perf_counter()
+
+    need_bounds = opts["big_m"] == "tight" or opts["fix_modes"] or opts["cuts"] is not None
+    bnd = _derive_bounds(system, task, m, pre, opts) if need_bounds else _trivial_bounds(system, task, m, pre)
+    if not opts["fix_modes"]:
+        # bounds may still be used for the M's, but every mode stays allowed
+        bnd = ModeBounds(bnd.method, bnd.lam_hi, bnd.y_hi_free, np.ones((N, nc), bool), np.ones((N, nc), bool),
+                         bnd.x_lo, bnd.x_hi, bnd.n_lp, bnd.time)
+    t_bounds = time.perf_counter()
 
     # objective (14a): Σ_{k<N} x̄'Qx̄ + u'Ru  ->  ½ v'Pv with P = 2 blockdiag
     Px = sp.block_diag([sp.kron(sp.identity(N), task.Q), sp.csr_matrix((nx, nx))])
     Pu = sp.kron(sp.identity(N), task.R)
-    P = sp.block_diag([2.0 * Px, 2.0 * Pu, sp.csr_matrix((2 * N * nc, 2 * N * nc))], format="csc")
+    P = sp.block_diag([2.0 * Px, 2.0 * Pu, sp.csr_matrix((2 * K, 2 * K))], format="csc")
     P.eliminate_zeros()
 
     psi = m.psi.ravel()
@@ -54,14 +177,26 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, big_m: str 
     lo_f = task.eps + m.eta * psi          # ȳ lower bound, no contact
     Y, Z, L = blk["Y"], blk["Z"], blk["L"]
     h = blk["h"]
+    fixed = bnd.fixed.ravel()
+    if opts["big_m"] == "tight":
+        Mg = np.where(fixed == 0, M, bnd.lam_hi.ravel())
+        Mi = np.where(fixed == 1, M, np.maximum(bnd.y_hi_free.ravel(), hi_c))
+    else:
+        Mg = np.full(K, M)
+        Mi = np.full(K, M)
     rows = [
-        (L - M * Z, np.zeros(N * nc), "14g lambda <= M z"),
+        (L - sp.diags(Mg) @ Z, np.zeros(K), "14g lambda <= M z"),
         (-Y + sp.diags(lo_c - lo_f) @ Z, h - lo_f, "14h gap lower bound"),
-        (Y + sp.diags(M - hi_c) @ Z, M - h, "14i gap upper bound"),
+        (Y + sp.diags(Mi - hi_c) @ Z, Mi - h, "14i gap upper bound"),
     ]
     ineq = m.ineq
     if len(ineq):
         rows.append((blk["X"](ineq.k, ineq.a), m.b_tight, "14e state chance constraint"))
+    cut_info: dict[str, Any] = {}
+    if opts["cuts"] == "hull":
+        Ac, bc, cut_info = hull_cuts(system, task, m, bnd, lay)
+        if Ac.shape[0]:
+            rows.append((Ac, bc, "hull cut (valid)"))
     A_in = sp.vstack([r[0] for r in rows], format="csr")
     b_in = np.concatenate([r[1] for r in rows])
     names = tuple(nm for r in rows for nm in [r[2]] * r[0].shape[0])
@@ -76,16 +211,75 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, big_m: str 
     ub[sl] = np.tile(m.lambda_u, N)
     lb[sz] = 0.0
     ub[sz] = 1.0
+    if opts["big_m"] == "tight":
+        # variable bounds: λ by its contact bound (0 where contact is ruled out), x̄ by the reachable set
+        ub[sl] = np.minimum(ub[sl], np.where(fixed == 0, 0.0, bnd.lam_hi.ravel()))
+        xl, xh = bnd.x_lo.ravel(), bnd.x_hi.ravel()
+        mag = 1.0 + np.abs(np.where(np.isfinite(xl), xl, 0.0)) + np.abs(np.where(np.isfinite(xh), xh, 0.0))
+        # a state the dynamics pin down (zero width) keeps no bound: it is implied, and a
+        # hair-thin box only invites rounding trouble
+        use = np.isfinite(xl) & np.isfinite(xh) & (xh - xl > 1e-6 * mag)
+        pad = 1e-7 * mag
+        lb[sx] = np.maximum(lb[sx], np.where(use, xl - pad, -np.inf))
+        ub[sx] = np.minimum(ub[sx], np.where(use, xh + pad, np.inf))
+        lb[sx.start:sx.start + nx] = ub[sx.start:sx.start + nx] = task.x0
+    if opts["fix_modes"]:
+        zl, zu = lb[sz].copy(), ub[sz].copy()
+        zl[fixed == 1] = 1.0
+        zu[fixed == 0] = 0.0
+        lb[sz], ub[sz] = zl, zu
     integer = np.zeros(n, bool)
     integer[sz] = True
+
+    priority = None
+    if opts["priorities"]:
+        priority = np.zeros(n, dtype=int)
+        priority[sz] = np.repeat(N - np.arange(N), nc)       # earlier steps branch first
+
+    indicators = None
+    if opts["indicators"]:
+        zcols = lay["z"].offset + np.arange(K)
+        Yr = Y.tocsr()
+        A_ind = sp.vstack([L, -Yr, Yr], format="csr")
+        b_ind = np.concatenate([np.zeros(K), h - lo_f, hi_c - h])
+        var = np.concatenate([zcols, zcols, zcols])
+        val = np.concatenate([np.zeros(K, int), np.zeros(K, int), np.ones(K, int)])
+        A_lin = sp.vstack([-Yr, Yr], format="csr")
+        b_lin = np.concatenate([h - lo_c, Mi - h])
+        indicators = Indicators(var=var, value=val, A=A_ind, b=b_ind, replaces=np.arange(3 * K), A_lin=A_lin,
+                                b_lin=b_lin)
+
+    start, start_label = _start_vector(opts["start"], n, lay, N, nc)
+    if start is not None:
+        zs = start[sz]
+        if np.all(np.isfinite(start)):
+            probe = MIQP(P=P, q=np.zeros(n), c=0.0, A_eq=blk["dyn"], b_eq=blk["dyn_rhs"], A_in=A_in, b_in=b_in,
+                         lb=lb, ub=ub, integer=integer, layout=lay)
+            res = probe.residuals(start)
+            scale = 1e-6 * max(1.0, float(np.abs(start).max()))
+            if max(res.values()) > scale:
+                start = np.full(n, np.nan)
+                start[sz] = np.round(zs)
+                start_label = f"{start_label} (modes only: infeasible here)"
+        conflict = np.isfinite(start[sz]) & ((start[sz] < lb[sz] - 0.5) | (start[sz] > ub[sz] + 0.5))
+        if conflict.any():
+            start = None
+            start_label = "dropped (its modes conflict with fixed modes)"
+
     prob = MIQP(P=P, q=np.zeros(n), c=0.0, A_eq=blk["dyn"], b_eq=blk["dyn_rhs"], A_in=A_in, b_in=b_in,
-                lb=lb, ub=ub, integer=integer, layout=lay, row_names_in=names,
-                meta={"method": method, "big_m": big_m})
+                lb=lb, ub=ub, integer=integer, layout=lay, row_names_in=names, priority=priority, start=start,
+                indicators=indicators, meta={"method": method, "big_m": opts["big_m"]})
     build = time.perf_counter() - t0
-    log.info("%s: %d variables (%d binary), %d equalities, %d inequalities, built in %.3f s",
-             method, n, prob.n_integer, prob.A_eq.shape[0], prob.A_in.shape[0], build)
+    recorded = {k: v for k, v in opts.items() if k != "start"}
+    recorded["start"] = start_label
+    recorded["formulation"] = options.get("formulation") or "default"
+    info = {"precheck": pre, "bounds": bnd.summary(), "cuts": {k: v for k, v in cut_info.items()},
+            "build_breakdown": {"margins": t_fixed - t0, "bounds": t_bounds - t_fixed,
+                                "assembly": build - (t_bounds - t0)}}
+    log.info("%s: %d variables (%d binary, %d fixed), %d equalities, %d inequalities, built in %.3f s",
+             method, n, prob.n_integer, int((lb[sz] == ub[sz]).sum()), prob.A_eq.shape[0], prob.A_in.shape[0], build)
     return Compiled(method=method, kind="miqp", problem=prob, system=system, task=task, margins=m,
-                    build_time=build, options={"big_m": big_m}, info={"precheck": pre})
+                    build_time=build, options=recorded, info=info)
 
 
 @register("miqpcc")
@@ -96,18 +290,42 @@ def compile_miqpcc(system: SDLCS, task: Task, **options: Any) -> Compiled:
     ----------
     system : SDLCS
     task : Task
-    big_m : {"paper"}
-        The big-M rule.  "paper": one M for every row, as the paper writes it.
+    formulation : {"default", "paper"}
+        A preset of the options below; "paper" is the formulation exactly as the paper
+        writes it (one M, nothing added).  Explicit options override the preset.
+    big_m : {"tight", "paper"}
+        "tight": a valid M per row (from ``bounds``); "paper": one M for every row.
+    bounds : {"lp", "interval", None}
+        How the bounds are derived (module docstring).
+    bound_rounds : int
+        Rounds of LP-based bound tightening.
+    fix_modes : bool
+        Fix the modes that Lemma IV.1 or the bounds rule out.
+    cuts : {"hull", None}
+        Add the per-step convex-hull cuts of coupled contact blocks.
+    indicators : bool
+        Also give the mode rows as indicator constraints.
+    priorities : bool
+        Branch on earlier steps first.
+    start : Plan, ndarray or None
+        A MIP start (a full point or modes only).
+
+    Every option keeps the feasible set and the optimal objective of the paper's model.
 
     Raises
     ------
     InfeasibleTaskError
         From the Lemma IV.1 precheck, before any solver runs.
+    TaskError
+        An unknown option or value.
     """
     return _build(system, task, True, "miqpcc", **options)
 
 
 @register("deterministic")
 def compile_deterministic(system: SDLCS, task: Task, **options: Any) -> Compiled:
-    """Compile the deterministic twin: eq. (14) with Σ = 0 and ψ = 0 (only the ε-relaxation)."""
+    """Compile the deterministic twin: eq. (14) with Σ = 0 and ψ = 0 (only the ε-relaxation).
+
+    Takes the options of :func:`compile_miqpcc`.
+    """
     return _build(system, task, False, "deterministic", **options)

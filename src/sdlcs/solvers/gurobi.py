@@ -83,8 +83,24 @@ class GurobiBackend:
                           ub=np.where(np.isfinite(prob.ub), prob.ub, GRB.INFINITY), vtype=vtype)
             if prob.A_eq.shape[0]:
                 m.addMConstr(sp.csr_matrix(prob.A_eq), x, "=", prob.b_eq)
-            if prob.A_in.shape[0]:
-                m.addMConstr(sp.csr_matrix(prob.A_in), x, "<", prob.b_in)
+            options = dict(settings.options)
+            use_ind = bool(options.pop("sdlcs/indicators", True)) and prob.indicators is not None
+            A_in, b_in = sp.csr_matrix(prob.A_in), prob.b_in
+            if use_ind:
+                ind = prob.indicators.padded(prob.n)
+                keep = np.ones(A_in.shape[0], bool)
+                keep[ind.replaces] = False
+                A_in = sp.vstack([A_in[keep], sp.csr_matrix(ind.A_lin)], format="csr")
+                b_in = np.concatenate([b_in[keep], ind.b_lin])
+            if A_in.shape[0]:
+                m.addMConstr(A_in, x, "<", b_in)
+            if use_ind:
+                xs = x.tolist()
+                Ai = sp.csr_matrix(ind.A)
+                for q in range(Ai.shape[0]):
+                    lo, hi = Ai.indptr[q], Ai.indptr[q + 1]
+                    expr = gp.LinExpr(Ai.data[lo:hi].tolist(), [xs[int(j)] for j in Ai.indices[lo:hi]])
+                    m.addGenConstrIndicator(xs[int(ind.var[q])], bool(ind.value[q]), expr, GRB.LESS_EQUAL, float(ind.b[q]))
             m.setMObjective(0.5 * sp.csr_matrix(prob.P), prob.q, float(prob.c), sense=GRB.MINIMIZE)
             m.Params.MIPGap = float(settings.mip_gap)
             m.Params.MIPGapAbs = 0.0
@@ -92,7 +108,7 @@ class GurobiBackend:
             m.Params.Seed = int(settings.seed) % 2_000_000_000
             if settings.time_limit is not None:
                 m.Params.TimeLimit = float(settings.time_limit)
-            for k, val in settings.options.items():
+            for k, val in options.items():
                 m.setParam(k, val)
             if prob.priority is not None:
                 x.BranchPriority = prob.priority.astype(int)

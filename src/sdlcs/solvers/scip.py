@@ -3,11 +3,26 @@
 SCIP's objective must be linear, so the convex quadratic part goes into epigraph
 variables: one ``t_j >= ½ P_jj v_j²`` per variable when P is diagonal (tighter outer
 approximation), else one ``t >= ½ v'Pv``.
+
+The model is handed to SCIP as CPLEX-LP text that SCIP's own (C) reader parses: at these
+sizes that is 3-5 times faster than adding the rows one by one through the Python API.
+Indicator constraints (:class:`~sdlcs.miqp.Indicators`) are used when the problem
+carries them and ``settings.options`` does not set ``sdlcs/indicators`` to False.
+
+Parameters
+----------
+:data:`DEFAULT_PARAMS` are the SCIP parameters this backend sets on top of SCIP's own
+defaults; they were chosen by ``benchmarks/solve_times.py`` (``docs/solve_speed.md``):
+the NLP-based primal heuristics (subnlp, mpec, nlpdiving) cost more than they find on
+these convex MIQPs, restarts repeat the root work, and the aggregation separators spend
+most of the node time without closing the gap.  ``settings.options`` overrides any of them.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import tempfile
 import time
 from typing import Any
 
@@ -18,9 +33,37 @@ from ..errors import SolverError
 from ..miqp import MIQP
 from .base import SolverResult, SolverSettings, Termination, relative_gap
 
-__all__ = ["ScipBackend"]
+__all__ = ["ScipBackend", "DEFAULT_PARAMS"]
 
 log = logging.getLogger(__name__)
+
+#: SCIP parameters set by default (see the module docstring); ``settings.options`` wins.
+DEFAULT_PARAMS: dict[str, Any] = {
+    "heuristics/subnlp/freq": -1,
+    "heuristics/mpec/freq": -1,
+    "heuristics/nlpdiving/freq": -1,
+    "presolving/maxrestarts": 0,
+}
+
+
+def _num(v: float) -> str:
+    return repr(float(v))
+
+
+def _rows_text(A: sp.csr_matrix, names: list[str], prefix: str, sense: str, rhs: np.ndarray) -> list[str]:
+    A = sp.csr_matrix(A)
+    A.sort_indices()
+    out = []
+    ind, dat, ptr = A.indices, A.data, A.indptr
+    for r in range(A.shape[0]):
+        lo, hi = ptr[r], ptr[r + 1]
+        if lo == hi:
+            if (sense == "=" and abs(rhs[r]) > 1e-9) or (sense == "<=" and rhs[r] < -1e-9):
+                raise SolverError(f"row {prefix}{r} has no variables but an unsatisfiable right-hand side {rhs[r]}")
+            continue
+        terms = " ".join(f"{c:+.17g} {names[j]}" for j, c in zip(ind[lo:hi], dat[lo:hi]))
+        out.append(f" {prefix}{r}: {terms} {sense} {_num(rhs[r])}")
+    return out
 
 
 class ScipBackend:
@@ -49,51 +92,107 @@ class ScipBackend:
         """Always "open source (Apache-2.0)"."""
         return "open source (Apache-2.0)"
 
+    # ------------------------------------------------------------------ model
+    def lp_text(self, prob: MIQP, use_indicators: bool = True) -> str:
+        """The problem in CPLEX-LP format (variables ``v0..``, epigraph variables ``t0..``)."""
+        n = prob.n
+        names = [f"v{j}" for j in range(n)]
+        P = sp.csc_matrix(prob.P)
+        d = P.diagonal()
+        offdiag = P - sp.diags(d)
+        diag = offdiag.count_nonzero() == 0
+        obj_terms = [f"{prob.q[j]:+.17g} {names[j]}" for j in np.nonzero(prob.q)[0]]
+        quad: list[str] = []
+        extra_vars: list[str] = []
+        if P.nnz:
+            if diag:
+                for j in np.nonzero(d)[0]:
+                    obj_terms.append(f"+1 t{j}")
+                    extra_vars.append(f"t{j}")
+                    quad.append(f" epi{j}: -1 t{j} + [ {0.5 * d[j]:.17g} {names[j]} ^2 ] <= 0")
+            else:
+                coo = sp.triu(P).tocoo()
+                qt = []
+                for i, j, c in zip(coo.row, coo.col, coo.data):
+                    coef = 0.5 * c if i == j else c
+                    qt.append(f"{coef:+.17g} {names[i]} ^2" if i == j else f"{coef:+.17g} {names[i]} * {names[j]}")
+                obj_terms.append("+1 t")
+                extra_vars.append("t")
+                quad.append(f" epi: -1 t + [ {' '.join(qt)} ] <= 0")
+        if not obj_terms:
+            obj_terms = ["0 v0"] if n else []
+        lines = ["Minimize", " obj: " + " ".join(obj_terms), "Subject to"]
+        lines += _rows_text(prob.A_eq, names, "eq", "=", prob.b_eq)
+        ind = prob.indicators if use_indicators else None
+        A_in, b_in = sp.csr_matrix(prob.A_in), prob.b_in
+        if ind is not None:
+            ind = ind.padded(n)
+            keep = np.ones(A_in.shape[0], bool)
+            keep[ind.replaces] = False
+            A_in, b_in = A_in[keep], b_in[keep]
+        lines += _rows_text(A_in, names, "in", "<=", b_in)
+        if ind is not None:
+            lines += _rows_text(ind.A_lin, names, "il", "<=", ind.b_lin)
+            A = sp.csr_matrix(ind.A)
+            A.sort_indices()
+            for q in range(A.shape[0]):
+                lo, hi = A.indptr[q], A.indptr[q + 1]
+                terms = " ".join(f"{c:+.17g} {names[j]}" for j, c in zip(A.indices[lo:hi], A.data[lo:hi]))
+                if not terms:
+                    continue
+                lines.append(f" ind{q}: {names[int(ind.var[q])]} = {int(ind.value[q])} -> {terms} <= {_num(ind.b[q])}")
+        lines += quad
+        lines.append("Bounds")
+        lb, ub = prob.lb, prob.ub
+        for j in range(n):
+            lo, hi = lb[j], ub[j]
+            if np.isfinite(lo) and np.isfinite(hi):
+                lines.append(f" {_num(lo)} <= {names[j]} <= {_num(hi)}")
+            elif np.isfinite(lo):
+                lines.append(f" {names[j]} >= {_num(lo)}")
+            elif np.isfinite(hi):
+                lines.append(f" -inf <= {names[j]} <= {_num(hi)}")
+            else:
+                lines.append(f" {names[j]} free")
+        for t in extra_vars:
+            lines.append(f" {t} >= 0")
+        ints = np.nonzero(prob.integer)[0]
+        binary = [j for j in ints if lb[j] >= 0 and ub[j] <= 1]
+        general = [j for j in ints if not (lb[j] >= 0 and ub[j] <= 1)]
+        if binary:
+            lines.append("Binaries")
+            lines.append(" " + " ".join(names[j] for j in binary))
+        if general:
+            lines.append("Generals")
+            lines.append(" " + " ".join(names[j] for j in general))
+        lines.append("End")
+        return "\n".join(lines) + "\n"
+
     def build(self, prob: MIQP, settings: SolverSettings) -> tuple[Any, list[Any]]:
         """Translate ``prob`` into a ``pyscipopt.Model``; returns the model and its variables."""
         import pyscipopt as scip
 
+        options = dict(settings.options)
+        use_ind = bool(options.pop("sdlcs/indicators", True))
         model = scip.Model("sdlcs")
         if not settings.verbose:
             model.hideOutput()
-        n = prob.n
-        inf = model.infinity()
-        lb = np.where(np.isfinite(prob.lb), prob.lb, -inf)
-        ub = np.where(np.isfinite(prob.ub), prob.ub, inf)
-        v = [model.addVar(name=f"v{j}", vtype="B" if prob.integer[j] and lb[j] >= 0 and ub[j] <= 1 else
-                          ("I" if prob.integer[j] else "C"), lb=float(lb[j]), ub=float(ub[j])) for j in range(n)]
-
-        def add_rows(A: sp.csr_matrix, b: np.ndarray, sense: str, tag: str) -> None:
-            A = A.tocsr()
-            for r in range(A.shape[0]):
-                lo, hi = A.indptr[r], A.indptr[r + 1]
-                if lo == hi:
-                    if (sense == "==" and abs(b[r]) > 1e-9) or (sense == "<=" and b[r] < -1e-9):
-                        raise SolverError(f"row {tag}{r} has no variables but an unsatisfiable right-hand side {b[r]}")
-                    continue
-                expr = scip.quicksum(float(c) * v[j] for j, c in zip(A.indices[lo:hi], A.data[lo:hi]))
-                model.addCons(expr == float(b[r]) if sense == "==" else expr <= float(b[r]), name=f"{tag}{r}")
-
-        add_rows(prob.A_eq, prob.b_eq, "==", "eq")
-        add_rows(prob.A_in, prob.b_in, "<=", "in")
-        lin = scip.quicksum(float(prob.q[j]) * v[j] for j in np.nonzero(prob.q)[0])
-        P = sp.csc_matrix(prob.P)
-        offdiag = P - sp.diags(P.diagonal())
-        obj = lin + float(prob.c)
-        if P.nnz:
-            if offdiag.count_nonzero() == 0:
-                d = P.diagonal()
-                for j in np.nonzero(d)[0]:
-                    t = model.addVar(name=f"t{j}", lb=0.0, ub=inf)
-                    model.addCons(0.5 * float(d[j]) * v[j] * v[j] <= t, name=f"epi{j}")
-                    obj = obj + t
-            else:
-                coo = P.tocoo()
-                t = model.addVar(name="t", lb=0.0, ub=inf)
-                model.addCons(scip.quicksum(0.5 * float(c) * v[i] * v[j] for i, j, c in zip(coo.row, coo.col, coo.data)) <= t,
-                              name="epi")
-                obj = obj + t
-        model.setObjective(obj, "minimize")
+        text = self.lp_text(prob, use_indicators=use_ind)
+        fd, path = tempfile.mkstemp(suffix=".lp", prefix="sdlcs_")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+            model.readProblem(path)
+        finally:
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
+        byname = {var.name: var for var in model.getVars()}
+        try:
+            v = [byname[f"v{j}"] for j in range(prob.n)]
+        except KeyError as exc:  # a variable in no row, no bound and not in the objective
+            raise SolverError(f"SCIP's LP reader dropped variable {exc}") from None
         if prob.priority is not None:
             for j in np.nonzero(prob.priority)[0]:
                 model.chgVarBranchPriority(v[j], int(prob.priority[j]))
@@ -107,19 +206,35 @@ class ScipBackend:
             model.setParam("limits/time", float(settings.time_limit))
         model.setParam("randomization/randomseedshift", int(settings.seed) % 2**31)
         model.setParam("parallel/maxnthreads", int(settings.threads))
-        for k, val in settings.options.items():
+        for k, val in {**DEFAULT_PARAMS, **options}.items():
             model.setParam(k, val)
-        if prob.start is not None and np.all(np.isfinite(prob.start)):
-            sol = model.createSol()
-            for j in range(n):
-                model.setSolVal(sol, v[j], float(prob.start[j]))
-            model.addSol(sol, free=True)
+        if prob.start is not None:
+            st = np.asarray(prob.start, float)
+            given = np.isfinite(st)
+            if given.all():
+                sol = model.createSol()
+                for j in range(prob.n):
+                    model.setSolVal(sol, v[j], float(st[j]))
+                # the epigraph variables carry the objective: set them too, or SCIP rejects the start
+                P = sp.csc_matrix(prob.P)
+                d = P.diagonal()
+                if P.nnz and (P - sp.diags(d)).count_nonzero() == 0:
+                    for j in np.nonzero(d)[0]:
+                        model.setSolVal(sol, byname[f"t{j}"], 0.5 * float(d[j]) * float(st[j]) ** 2)
+                elif P.nnz:
+                    model.setSolVal(sol, byname["t"], 0.5 * float(st @ (P @ st)))
+                accepted = model.addSol(sol, free=True)
+                if not accepted:
+                    log.info("SCIP rejected the MIP start (infeasible at its tolerances)")
+            elif given.any():
+                sol = model.createPartialSol()
+                for j in np.nonzero(given)[0]:
+                    model.setSolVal(sol, v[j], float(st[j]))
+                model.addSol(sol, free=True)
         return model, v
 
     def solve(self, prob: MIQP, settings: SolverSettings) -> SolverResult:
         """Solve ``prob`` with SCIP; never raises for infeasibility or limits."""
-        import pyscipopt
-
         version = self.version()
         t0 = time.perf_counter()
         try:
@@ -159,7 +274,5 @@ class ScipBackend:
             term = Termination.TIME_LIMIT_NO_INCUMBENT
         else:
             term = Termination.ERROR
-        if term == Termination.OPTIMAL and status == "optimal":
-            gap = min(gap, relative_gap(obj, bound))
         return SolverResult(term, x, obj, bound, gap, nodes, build, solve, self.name, version,
                             message=f"SCIP status {status}", info={"n_solutions": int(nsols)})
