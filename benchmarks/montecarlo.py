@@ -112,7 +112,8 @@ def main() -> None:
             S = args.dual_samples if name == "dual_manipulators" else args.samples
             for replay in REPLAYS:
                 evaluate(plan, 2 * BLOCK, seed=1, replay=replay)  # warm-up: kernels loaded / compiled
-                runs = [_timed(lambda: evaluate(plan, S, seed=0, replay=replay)) for _ in range(args.repeat)]
+                runs = [_timed(lambda plan=plan, S=S, replay=replay: evaluate(plan, S, seed=0, replay=replay))
+                        for _ in range(args.repeat)]
                 ev = runs[-1][2]
                 wall = float(np.median([S / r[0] for r in runs]))
                 cpu = float(np.median([S / r[1] for r in runs]))

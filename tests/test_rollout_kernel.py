@@ -179,7 +179,8 @@ def test_diverging_samples_are_unsolved_not_an_error(preset_plans):
     got = rollout_block(m, rnd)
     assert_same(ref, got)
     assert got["unsolved"].all() and np.isnan(got["x"][:, -1]).all()
-    ev = evaluate(plan, 200, seed=0, system=bad)
+    with np.errstate(invalid="ignore"):  # the moments of diverged states are NaN
+        ev = evaluate(plan, 200, seed=0, system=bad)
     assert ev.lcp_unsolved == 200 and ev.violations == 200
 
 
@@ -238,6 +239,20 @@ def test_engine_is_validated(preset_plans):
         rollout_block(m, m.draw(0, 0, 2), engine="gpu")
 
 
+def test_many_contacts_take_the_general_path():
+    """Above lcp.AUTO_ENUM_N contacts the LCPs are solved by Lemke, so the kernel is not used."""
+    nc = 9
+    s = SDLCS(A=[[1.0]], B=[[0.0]], C=np.full((1, nc), 0.01), g=[0.0], D=np.ones((nc, 1)), E=np.zeros((nc, 1)),
+              F=np.eye(nc), h=np.linspace(-0.1, 0.1, nc), W=[[1e-4]], name="many")
+    m = RolloutModel.from_plan(fake_plan(s, 3, np.zeros((3, 1)), np.array([0.0])))
+    rnd = m.draw(0, 0, 20)
+    got = rollout_block(m, rnd)
+    assert "fallback" not in got
+    assert_same(rollout_block(m, rnd, engine="reference"), got)
+    with pytest.raises(sdlcs.errors.TaskError, match="nc <= 8"):
+        rollout_block(m, rnd, engine="fused")
+
+
 def test_lane_factorization_equals_one_lane_at_a_time():
     from sdlcs._rollout import _factor_lanes
 
@@ -277,5 +292,5 @@ def test_lane_factorization_equals_one_lane_at_a_time():
             np.testing.assert_array_equal(pos[1:], posS[1:, v])
             np.testing.assert_array_equal(cond[1:].view(np.int64), condS[1:, v].view(np.int64))
             for b in range(1, nb):  # the entries a block defines: its inverse, or its null vectors
-                used = slice(off[b], off[b] + (kk[b] if nnull[b] else kk[b]) * (nnull[b] or kk[b]))
+                used = slice(off[b], off[b] + kk[b] * (nnull[b] or kk[b]))
                 np.testing.assert_array_equal(inv[used].view(np.int64), invS[used, v].view(np.int64))

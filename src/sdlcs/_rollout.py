@@ -622,12 +622,13 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
 
     Fills ``lamB[b]`` (clipped; meaningful where the code is _OK), ``codeB[b]`` and, where
     some lane passed the sign test, ``lminB``/``wminB``/``compB``/``slamB``.  ``wk`` is
-    scratch (9, V), ``fin`` scratch (V,).  Returns the number of lanes that passed the sign
+    scratch (9 + nc, V), ``fin`` scratch (V,).  Returns the number of lanes that passed the sign
     test (0: nothing was certified, every code is _REJECT or _UNCLEAN).  Blocks of up to
     three members have their loops fused (the same operations, in the same order).
     """
     nc = qS.shape[0]
     inf = np.inf
+    lt = wk[9:9 + nc]  # this basis' lam for all lanes (stays in the L1 cache); lamB[b] gets it if needed
     acc = wk[0]
     vmn = wk[1]
     vmx = wk[2]
@@ -642,7 +643,7 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
     for i in range(nc):
         if not (b >> i) & 1:
             for v in range(nv):
-                lamB[b, i, v] = 0.0
+                lt[i, v] = 0.0
     nok = 0
     if kb == 0:
         for v in range(nv):
@@ -655,7 +656,7 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
             acc0 = 0.0
             acc0 += invS[base, v] * qS[m0, v]
             val0 = -acc0
-            lamB[b, m0, v] = val0
+            lt[m0, v] = val0
             mn = val0 if val0 < 0.0 else 0.0
             a0 = abs(val0)
             mx = a0 if a0 > 0.0 else 0.0
@@ -681,8 +682,8 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
             acc1 += invS[base + 3, v] * q1
             val0 = -acc0
             val1 = -acc1
-            lamB[b, m0, v] = val0
-            lamB[b, m1_, v] = val1
+            lt[m0, v] = val0
+            lt[m1_, v] = val1
             mn = val0 if val0 < 0.0 else 0.0
             mn = val1 if val1 < mn else mn
             a0 = abs(val0)
@@ -720,9 +721,9 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
             val0 = -acc0
             val1 = -acc1
             val2 = -acc2
-            lamB[b, m0, v] = val0
-            lamB[b, m1_, v] = val1
-            lamB[b, m2, v] = val2
+            lt[m0, v] = val0
+            lt[m1_, v] = val1
+            lt[m2, v] = val2
             mn = val0 if val0 < 0.0 else 0.0
             mn = val1 if val1 < mn else mn
             mn = val2 if val2 < mn else mn
@@ -755,7 +756,7 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
             im = members[b, a]
             for v in range(nv):
                 val = -acc[v]
-                lamB[b, im, v] = val
+                lt[im, v] = val
                 vmn[v] = val if val < vmn[v] else vmn[v]
                 av = abs(val)
                 vmx[v] = av if av > vmx[v] else vmx[v]
@@ -769,19 +770,19 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
             codeB[b, v] = cd
             nok += 1 if cd == _OK else 0
     if nok == 0:
-        return 0  # no lane passes the sign test: nothing to certify
+        return 0  # no lane passes the sign test: nothing to certify (lamB[b] is not needed)
     for a in range(kb):
         im = members[b, a]
         for v in range(nv):
-            tv = lamB[b, im, v]
-            lamB[b, im, v] = 0.0 if tv <= 0.0 else tv
+            tv = lt[im, v]
+            lt[im, v] = 0.0 if tv <= 0.0 else tv
     # lcp._certify_kernel
     for v in range(nv):
         lmn[v] = inf
         lmx[v] = 0.0
     for i in range(nc):
         for v in range(nv):
-            tv = lamB[b, i, v]
+            tv = lt[i, v]
             lmn[v] = tv if tv < lmn[v] else lmn[v]
             at = abs(tv)
             lmx[v] = at if at > lmx[v] else lmx[v]
@@ -797,10 +798,10 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
         for t in range(pat_p[6, i], pat_p[6, i + 1]):
             j = pat_j[t]
             for v in range(nv):
-                acc[v] += FS[i * nc + j, v] * lamB[b, j, v]
+                acc[v] += FS[i * nc + j, v] * lt[j, v]
         for v in range(nv):
             sv = acc[v]
-            lv = lamB[b, i, v]
+            lv = lt[i, v]
             wmn[v] = sv if sv < wmn[v] else wmn[v]
             cv = abs(lv * sv)
             cmp_[v] = cv if cv > cmp_[v] else cmp_[v]
@@ -819,6 +820,9 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
         lminB[b, v] = lmn[v]
         wminB[b, v] = wmn[v]
         compB[b, v] = cmp_[v]
+    for i in range(nc):
+        for v in range(nv):
+            lamB[b, i, v] = lt[i, v]
     return nok
 
 
@@ -942,9 +946,10 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
     compB = np.empty((nb, V))
     slamB = np.empty((nb, V))
     done = np.zeros(nb, np.bool_)
+    hand = np.zeros(V, np.bool_)
     nokB = np.zeros(nb, np.int64)
     actb = np.zeros(nb, np.int64)
-    wk = np.empty((9, V))
+    wk = np.empty((9 + nc, V))
     fin = np.empty(V, np.bool_)
     xa = np.empty(V)
     xc = np.empty(V)
@@ -1041,9 +1046,38 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
             for b in range(nb):
                 done[b] = False
             nact = -1  # bases some lane passed the sign test of (for the other matrices), not yet listed
+            # ---- P-matrix lanes whose warm basis (the first lane's) certifies: all at once
+            wu = -1
+            for v in range(nv):
+                if not (dead[v] or fbv[v]) and finq[v] and ispS[v]:
+                    wu = warm[v]
+                    break
+            if wu >= 0 and wu < nb:
+                if not done[wu]:
+                    nokB[wu] = _vec_basis(wu, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS,
+                                          pat_p, pat_j, tol, lamB, codeB, lminB, wminB, compB, slamB, wk, fin)
+                    done[wu] = True
+                for v in range(nv):
+                    hv = ((not dead[v]) & (not fbv[v]) & finq[v] & ispS[v] & (warm[v] == wu)
+                          & (codeB[wu, v] == _OK))
+                    hand[v] = hv
+                    lm = lminB[wu, v]
+                    lmin_s[v] = lm if (hv & (lm < lmin_s[v])) else lmin_s[v]
+                    wm = wminB[wu, v]
+                    wmin_s[v] = wm if (hv & (wm < wmin_s[v])) else wmin_s[v]
+                    cm = compB[wu, v]
+                    comp_s[v] = cm if (hv & (cm > comp_s[v])) else comp_s[v]
+                for i in range(nc):
+                    for v in range(nv):
+                        lamS[i, v] = lamB[wu, i, v] if hand[v] else lamS[i, v]
+            else:
+                for v in range(nv):
+                    hand[v] = False
             # ---- the choice per lane (lcp._enum_one)
             pref = prefer[k]
             for v in range(nv):
+                if hand[v]:
+                    continue  # solved above: warm basis kept, one solution
                 if dead[v] or fbv[v]:
                     for i in range(nc):
                         lamS[i, v] = 0.0
@@ -1065,15 +1099,15 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                             guess |= 1 << i
                     if w0 >= 0 and w0 < nb:
                         if not done[w0]:
-                            nokB[w0] = _vec_basis(w0, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p,
-                                       pat_j, tol, lamB, codeB, lminB, wminB, compB, slamB, wk, fin)
+                            nokB[w0] = _vec_basis(w0, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS,
+                                                   pat_p, pat_j, tol, lamB, codeB, lminB, wminB, compB, slamB, wk, fin)
                             done[w0] = True
                         if codeB[w0, v] == _OK:
                             sel = w0
                     if sel < 0 and guess != w0:
                         if not done[guess]:
-                            nokB[guess] = _vec_basis(guess, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p,
-                                       pat_j, tol, lamB, codeB, lminB, wminB, compB, slamB, wk, fin)
+                            nokB[guess] = _vec_basis(guess, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS,
+                                                   pat_p, pat_j, tol, lamB, codeB, lminB, wminB, compB, slamB, wk, fin)
                             done[guess] = True
                         if codeB[guess, v] == _OK:
                             sel = guess
@@ -1082,8 +1116,9 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                             if b == w0 or b == guess:
                                 continue
                             if not done[b]:
-                                nokB[b] = _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p,
-                                           pat_j, tol, lamB, codeB, lminB, wminB, compB, slamB, wk, fin)
+                                nokB[b] = _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS,
+                                                       pat_p, pat_j, tol, lamB, codeB, lminB, wminB, compB, slamB,
+                                                       wk, fin)
                                 done[b] = True
                             if codeB[b, v] == _OK:
                                 sel = b
@@ -1103,8 +1138,8 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                         for b in range(nb):
                             if not done[b]:
                                 nokB[b] = _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS,
-                                                     pat_p, pat_j, tol, lamB, codeB, lminB, wminB, compB, slamB,
-                                                     wk, fin)
+                                                       pat_p, pat_j, tol, lamB, codeB, lminB, wminB, compB, slamB,
+                                                       wk, fin)
                                 done[b] = True
                             if nokB[b] > 0:
                                 actb[nact] = b

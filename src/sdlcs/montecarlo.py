@@ -23,7 +23,19 @@ Where F is not a P-matrix the LCP may have several solutions; the solver's docum
 that step, then the smallest total force.  The evaluation counts the sample-steps where a
 choice was made and those where the candidates differ in ``C λ`` (which drives the state).
 A sample whose LCP could not be solved at some step is counted as a violation (the
-conservative reading) and reported in ``lcp_unsolved``.
+conservative reading) and reported in ``lcp_unsolved``; so is a sample whose q or state
+becomes non-finite (a diverging rollout: it is not rolled on, its later states are NaN,
+which then also shows in ``mean`` and ``cov``).
+
+Engines
+-------
+Blocks are rolled out by the compiled kernel of :mod:`sdlcs._rollout` (all steps of a
+block of samples in one call, the statistics included).  It ports the enumeration of
+:mod:`sdlcs.lcp` operation by operation and gives the same numbers as the general path,
+``rollout_block(..., engine="reference")`` (one :func:`~sdlcs.lcp.solve_lcp_batch` call
+per step, NumPy dynamics), which stays available and decides the rare samples the kernel
+leaves to it (degenerate LCPs that :mod:`sdlcs.lcp` settles by an LP).  Only the order in
+which a block's partial sums are added differs (fixed, so still bit-for-bit reproducible).
 
 Randomness and determinism
 --------------------------
@@ -56,7 +68,7 @@ from scipy.stats import binomtest
 
 from ._io import load_npz, save_npz
 from .errors import TaskError
-from .lcp import LCPStatus, solve_lcp_batch
+from .lcp import AUTO_ENUM_N, LCPStatus, solve_lcp_batch
 from .parallel import run_units
 from .plan import Plan, system_from_arrays
 from .system import SDLCS
@@ -288,8 +300,10 @@ def rollout_block(model: RolloutModel, rnd: dict[str, np.ndarray], keep_lcp: boo
 
     ``engine="auto"`` (or ``"fused"``) runs the compiled kernel of :mod:`sdlcs._rollout`,
     ``"reference"`` the general path (one :func:`sdlcs.lcp.solve_lcp_batch` call per step,
-    NumPy dynamics); both give bit-identical results on the same random numbers.  A sample
-    whose q or state becomes non-finite (a diverging rollout) is counted as unsolved.
+    NumPy dynamics); both give bit-identical results on the same random numbers.  With more
+    than ``lcp.AUTO_ENUM_N`` contacts (where the LCP solver switches from enumeration to
+    Lemke) ``"auto"`` takes the general path.  A sample whose q or state becomes non-finite
+    (a diverging rollout) is counted as unsolved.
 
     Returns
     -------
@@ -300,11 +314,27 @@ def rollout_block(model: RolloutModel, rnd: dict[str, np.ndarray], keep_lcp: boo
     """
     if engine not in ENGINES:
         raise TaskError(f"engine must be one of {ENGINES}, got {engine!r}")
-    if engine == "reference":
+    if not _use_kernel(model, engine):
         return _rollout_reference(model, rnd)
     out = _rollout_fused(model, rnd, store_x=True, store_lam=True)
     return {k: out[k] for k in ("x", "lam", "unsolved", "choices", "ambiguous", "lam_min", "w_min", "comp_max",
                                 "fallback")}
+
+
+def _use_kernel(model: RolloutModel, engine: str) -> bool:
+    """Whether the compiled kernel rolls out this model.
+
+    It enumerates, as :func:`~sdlcs.lcp.solve_lcp_batch` does for n <= ``AUTO_ENUM_N``; with
+    more contacts that function uses Lemke's method, and so does the general path here.
+    """
+    if engine == "reference":
+        return False
+    if model.system.nc > AUTO_ENUM_N:
+        if engine == "fused":
+            raise TaskError(f"engine='fused' enumerates the LCP and needs nc <= {AUTO_ENUM_N}, "
+                            f"got nc={model.system.nc}; use engine='auto'")
+        return False
+    return True
 
 
 def _rollout_reference(model: RolloutModel, rnd: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -437,7 +467,7 @@ def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bo
                  engine: str = "auto") -> dict[str, Any]:
     rnd = model.draw(seed, block, size)
     L = model.a.shape[0]
-    if engine != "reference":
+    if _use_kernel(model, engine):
         # the kernel checks the inequalities and adds the partial sums itself
         o = _rollout_fused(model, rnd, store_x=keep, store_lam=False)
         fk, fl = o["first_k"], o["first_l"]
