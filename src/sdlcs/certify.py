@@ -13,15 +13,17 @@ The rule
    common random numbers make the comparisons less noisy).  It *passes* when the one-sided
    exact (Clopper-Pearson) upper confidence bound of its violation rate at level
    ``confidence`` is at most Δ.
-2. **Switch** (``switch=True``, only from "miqpcc"): if candidate 0 fails, the next
-   candidate is the consistent formulation ``miqpcc-consistent``
-   (:mod:`sdlcs.formulations.consistent`), which does not rely on phantom forces.  On the
-   cartpole no amount of margin can make up for them: the exact replay violates with
-   probability 1 at every Δ.  ``switch="portfolio"`` searches both families (the paper's
-   formulation first, with at most half of the solves) and keeps the cheapest candidate
-   that passes; on the dual manipulators the paper's formulation with wider margins can be
-   the cheaper one.
-3. **Tighten** (``rule``), bisected on the measured rate:
+2. **Two families** (from "miqpcc"): the paper's formulation, and the consistent
+   formulation ``miqpcc-consistent`` (:mod:`sdlcs.formulations.consistent`), which does
+   not rely on phantom forces.  On the cartpole no amount of margin makes up for phantom
+   forces (the exact replay violates with probability 1 at every Δ), so only the second
+   family can pass; on the dual manipulators the paper's formulation with wider margins is
+   the cheaper one.  ``switch="portfolio"`` (default) searches the paper's family first
+   with at most half of the solves, then the consistent family, then the paper's again
+   with what is left, and keeps the cheapest candidate that passed.  ``switch=True``
+   switches to the consistent family after a failed candidate 0 and stays there;
+   ``switch=False`` never switches.
+3. **Tighten** (``rule``) within a family, bisected on the measured rate:
 
    - ``"margin"`` (default): scale every state margin of eq. (14e): the bound
      ``b_l − α_l κ_l`` becomes ``b_l − s α_l κ_l`` with s >= 1 (the task handed to the
@@ -221,7 +223,7 @@ def _tightened_task(system: SDLCS, task: Task, scale: float) -> Task:
 
 def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: str = "miqpcc",
             samples: int = 100_000, tune_samples: int = 10_000, confidence: float = 0.95,
-            seed: int | np.random.SeedSequence = 0, max_iter: int = 8, rule: str = "margin", switch: bool | str = True,
+            seed: int | np.random.SeedSequence = 0, max_iter: int = 12, rule: str = "margin", switch: bool | str = "portfolio",
             grow: float = 1.5, max_scale: float = 16.0, loosen: bool = True, knob_tol: float = 0.05,
             max_certificates: int = 3, replay: str = "exact",
             solver: str | None = None, settings: SolverSettings | None = None, jobs: int = 1,
@@ -247,11 +249,12 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
         Solves at most (candidate 0 included).
     rule : {"margin", "delta"}
         The tightening (module docstring).
-    switch : bool or "portfolio"
-        True: switch from "miqpcc" to the consistent formulation after a failed candidate 0.
-        "portfolio": search both families (the paper's formulation with scaled margins, up
-        to half the solves, then the consistent one) and certify the cheapest candidate that
-        passed tuning.  False: stay with ``method``.
+    switch : "portfolio", bool
+        "portfolio" (default, from "miqpcc" only): search both families (the paper's
+        formulation with scaled margins, with at most half of the solves, then the
+        consistent one, then the paper's again with what is left) and certify the cheapest
+        candidate that passed tuning.  True: switch to the consistent formulation after a
+        failed candidate 0 and search only that family.  False: stay with ``method``.
     grow, max_scale : float
         Growth factor and cap of the margin scale (rule "margin").
     loosen : bool

@@ -555,7 +555,7 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--tune-samples", dest="tune_samples", type=int, default=10_000,
                    help="samples per tuning evaluation of --certify (default 10000)")
     s.add_argument("--confidence", type=float, default=0.95, help="confidence of the certificate's upper bound")
-    s.add_argument("--max-iter", dest="max_iter", type=int, default=8, help="solves --certify may make (default 8)")
+    s.add_argument("--max-iter", dest="max_iter", type=int, default=12, help="solves --certify may make (default 12)")
     s.add_argument("--jobs", type=int, default=1, help="worker processes for the --certify evaluations")
     s.set_defaults(func=cmd_solve)
     e = sub.add_parser("evaluate", help="Monte Carlo evaluation of a plan by exact LCP rollouts")

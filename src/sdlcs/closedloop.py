@@ -386,7 +386,7 @@ def replace_x0(task: Task, x0: np.ndarray) -> Task:
 def closed_loop(system: SDLCS, task: Task, *, delta: float | None = None, samples: int = 200,
                 seed: int | np.random.SeedSequence = 0, method: str = "miqpcc", budget: str = "allocated",
                 solver: str = "scip", fallback_settings: SolverSettings | None = None, confidence: float = 0.95,
-                open_loop: Plan | None = None, neighbors: bool = True, jobs: int = 1, chunk: int = 25,
+                open_loop: Plan | None = None, neighbors: bool = True, jobs: int = 1, chunk: int | None = None,
                 progress: Callable[[int, int], None] | None = None, **options: Any) -> ClosedLoopResult:
     """Simulate shrinking-horizon re-planning against the exact LCP with noise (module docstring).
 
@@ -418,8 +418,9 @@ def closed_loop(system: SDLCS, task: Task, *, delta: float | None = None, sample
     jobs : int
         Worker processes; the samples are split into chunks of ``chunk`` (the random numbers
         are drawn before the split, so the results do not depend on either, only the timings).
-    chunk : int
-        Samples per unit of work.
+    chunk : int, optional
+        Samples per unit of work (default: the samples split into about 2 units per job,
+        at most 25 samples each).
     progress : callable(done, samples), optional
     **options
         The compiler's options.
@@ -448,6 +449,8 @@ def closed_loop(system: SDLCS, task: Task, *, delta: float | None = None, sample
     wn = np.concatenate(w_l, axis=1)
     vn = np.concatenate(v_l, axis=1)
     backend = get_backend(solver, kind="miqp")
+    if chunk is None:
+        chunk = max(1, min(25, -(-S // (2 * max(int(jobs), 1)))))
     if int(jobs) < 1 or int(chunk) < 1:
         raise TaskError("jobs and chunk must be at least 1")
     bounds = list(range(0, S, int(chunk))) + [S]

@@ -18,11 +18,12 @@ a new approach to robust model predictive control with a joint chance constraint
    The complementarity budget is one more group: the plan needs only
    ``θ̂ = max_{k,i} θ_{k,i}``, with ``θ_{k,i} = 2Φ(−min(ȳ, ε − ȳ)/ψ)`` in contact and
    ``Φ(−(ȳ − ε)/ψ)`` without, and gives ``θ ← mix·θ + (1 − mix)·θ̂`` when θ̂ < θ.
-   When the group is binding (θ̂ = θ; on the cartpole the plan rides its gaps at
-   ε − ζψ), a binary active test would never move its budget although its margins ζψ are
-   tiny.  Then θ is shrunk by 0.7, 0.5, 0.3, 0.1 and 0.01 in turn, the freed risk goes to the active
-   state rows, and each trial is judged by the QP with the plan's modes fixed (HiGHS); the
-   cheapest trial that beats the current cost is taken (its QP point is the next MIP start).
+   A binary active test would never move the group's budget when it is binding (θ̂ = θ; on
+   the cartpole the plan rides its gaps at ε − ζψ) although its margins ζψ are tiny.  So
+   after the step above θ is also shrunk by 0.7, 0.5, 0.3, 0.1 and 0.01 in turn, the freed
+   risk going to the active state rows, and each trial is judged by the QP with the plan's
+   modes fixed (HiGHS); the cheapest trial that beats the step alone is taken (its QP
+   point is the next MIP start).
 4. The freed risk is shared equally among the active state constraints.  The sum of all
    individual risks stays exactly Δ, so the joint chance constraint (5c) still holds by
    Boole's inequality.
@@ -282,27 +283,27 @@ def iterative_risk_allocation(system: SDLCS, task: Task, *, delta: float | None 
         prev_cost = cost
         if not np.any(active):
             break
-        if include_comp and th_used >= alloc.theta * (1 - 1e-9):
-            # the complementarity group is binding: try handing part of it to the active state rows,
-            # judged by the fixed-mode QP (same modes, new margins), accepted only if it is cheaper
-            moved = _comp_line_search(system, task, alloc, active, plan, method, options, cost)
-            if moved is not None:
-                alloc, start = moved
-                history[-1]["comp_moved_to"] = alloc.theta * alloc.n_pairs
-                prev_cost = cost
-                continue
-        # move unused risk from the inactive rows (and the complementarity group) to the active rows
+        # Ono-Williams: move unused risk from the inactive rows (and the complementarity group) to the active rows
         new_state = alloc.state.copy()
         new_state[~active] = mix * alloc.state[~active] + (1 - mix) * used[~active]
         new_theta = alloc.theta
         if include_comp and th_used < alloc.theta * (1 - 1e-9):
             new_theta = mix * alloc.theta + (1 - mix) * th_used
         freed = alloc.total - (new_state.sum() + new_theta * alloc.n_pairs)
-        if freed <= 1e-15 * alloc.delta:
-            break
-        new_state[active] += freed / int(active.sum())
-        alloc = Allocation(alloc.delta, new_state, float(new_theta), alloc.n_pairs)
+        new_state[active] += max(freed, 0.0) / int(active.sum())
+        step = Allocation(alloc.delta, new_state, float(new_theta), alloc.n_pairs)
         start = v
+        moved = None
+        if include_comp:
+            # the complementarity group may still hold risk its tiny margins hardly use: try handing part
+            # of it to the active rows, judged by the fixed-mode QP (same modes), keep the cheapest
+            moved = _comp_line_search(system, task, step, active, plan, method, options)
+            if moved is not None:
+                step, start = moved
+                history[-1]["comp_moved_to"] = step.theta * step.n_pairs
+        if freed <= 1e-15 * alloc.delta and moved is None:
+            break
+        alloc = step
     assert best is not None
     plan, alloc = best
     uniform_cost = history[0]["objective"]
@@ -315,36 +316,39 @@ def iterative_risk_allocation(system: SDLCS, task: Task, *, delta: float | None 
 
 
 def _comp_line_search(system: SDLCS, task: Task, alloc: Allocation, active: np.ndarray, plan: Plan, method: str,
-                      options: dict[str, Any], cost: float,
+                      options: dict[str, Any],
                       factors: tuple[float, ...] = (0.7, 0.5, 0.3, 0.1, 0.01)) -> tuple[Allocation, np.ndarray] | None:
     """Shrink θ by each factor, give the freed risk to the active state rows, keep the cheapest.
 
-    Each trial is one fixed-mode QP (HiGHS) with the plan's modes; returns the new allocation
-    and its QP point (a feasible MIP start), or None if no trial is cheaper.
+    Every trial, and ``alloc`` itself, is judged by one fixed-mode QP (HiGHS) with the plan's
+    modes.  Returns the cheapest trial and its QP point (a feasible MIP start) when it beats
+    ``alloc``, else None.
     """
-    from .closedloop import solve_fixed_modes
+    from .closedloop import solve_fixed_modes, x0_free_options
 
+    def qp_cost(al: Allocation) -> tuple[float, np.ndarray | None]:
+        # the plain formulation is enough to judge a trial with fixed modes (no bound derivation)
+        try:
+            c = compile_(system, task_for(task, al), method, **{**options, **x0_free_options()})
+        except SdlcsError:
+            return np.inf, None
+        v, _ = solve_fixed_modes(c.problem, plan.z)
+        return (np.inf, None) if v is None else (c.problem.objective(v), v)
+
+    base_cost, _ = qp_cost(alloc)
     best: tuple[float, Allocation, np.ndarray] | None = None
     for f in factors:
         th = alloc.theta * f
-        freed = (alloc.theta - th) * alloc.n_pairs
         st = alloc.state.copy()
-        st[active] += freed / int(active.sum())
+        st[active] += (alloc.theta - th) * alloc.n_pairs / int(active.sum())
         trial = Allocation(alloc.delta, st, float(th), alloc.n_pairs)
-        try:
-            c = compile_(system, task_for(task, trial), method, **options)
-        except SdlcsError:
-            continue
-        v, _ = solve_fixed_modes(c.problem, plan.z)
-        if v is None:
-            continue
-        obj = c.problem.objective(v)
-        if obj < cost * (1 - 1e-7) and (best is None or obj < best[0]):
+        obj, v = qp_cost(trial)
+        if v is not None and obj < base_cost - 1e-7 * abs(base_cost) and (best is None or obj < best[0]):
             best = (obj, trial, v)
     if best is None:
         return None
-    log.info("risk allocation: complementarity risk %.4g -> %.4g (fixed-mode QP cost %.8g)",
-             alloc.theta * alloc.n_pairs, best[1].theta * best[1].n_pairs, best[0])
+    log.info("risk allocation: complementarity risk %.4g -> %.4g (fixed-mode QP cost %.8g instead of %.8g)",
+             alloc.theta * alloc.n_pairs, best[1].theta * best[1].n_pairs, best[0], base_cost)
     return best[1], best[2]
 
 
