@@ -16,6 +16,12 @@ solve time to the paper's formulation on Gurobi *measured in the same run*, and 
 medians of those ratios.  Gurobi's size-limited pip licence refuses the dual manipulators;
 such cells are recorded as "licence".
 
+Baselines (issue 4): ``--baselines on`` (default) also solves ERM [13] at β ∈ {1e3, 1e4, 1e5}
+and the chance complementarity of [14] at Δ_z = 0.5 on IPOPT, per preset, from the
+deterministic MIQP plan (solved once per preset by the default path; its time is reported
+apart as ``init_time`` and is not part of the NLP's solve time).  ``--baselines only``
+re-runs just these and replaces them in an existing ``--out`` JSON.
+
 Variants
 --------
 ``paper``      the formulation exactly as the paper writes it (one M, nothing added);
@@ -51,12 +57,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default": {},
     "sweep": {},
     "paper+tight": {"formulation": "paper", "big_m": "tight", "bounds": "lp", "bound_rounds": 2},
-    "paper+interval": {"formulation": "paper", "big_m": "tight", "bounds": "interval"},
     "paper+fix": {"formulation": "paper", "fix_modes": True, "bounds": "lp", "bound_rounds": 2},
     "paper+hull": {"formulation": "paper", "cuts": "hull"},
     "paper+prio": {"formulation": "paper", "priorities": True},
     "paper+ind": {"formulation": "paper", "indicators": True},
-    "default-tight": {"big_m": "paper"},
     "default-lp": {"bounds": "interval"},
     "default-round2": {"bound_rounds": 1},
     "default-fix": {"fix_modes": False},
@@ -67,6 +71,17 @@ VARIANTS: dict[str, dict[str, Any]] = {
 CORE = ("paper", "default", "sweep")
 #: backends that run only the core variants (slow or experimental)
 CORE_ONLY_SOLVERS = ("highs",)
+
+
+def _backend(name: str) -> Any:
+    """A registered backend, or the unregistered HiGHS outer-approximation backend."""
+    from sdlcs.solvers.base import BACKENDS
+
+    if name == "highs" and name not in BACKENDS:
+        from sdlcs.solvers.highs import HighsBackend
+
+        return HighsBackend()
+    return get_backend(name, kind="miqp")
 
 
 def _cases(systems: list[str]) -> list[tuple[str, float | None]]:
@@ -88,7 +103,7 @@ def _run_one(name: str, delta: float | None, opts: dict[str, Any], solver: str, 
     t0 = time.perf_counter()
     c = compile_(p.system, task, method, **kw)
     compile_time = time.perf_counter() - t0
-    b = get_backend(solver, kind="miqp")
+    b = _backend(solver)
     try:
         res = b.solve(c.problem, SolverSettings(mip_gap=1e-6, threads=1, time_limit=time_limit))
     except SolverLicenseError:
@@ -130,8 +145,7 @@ def run(systems: list[str], repeats: int, solvers: list[str], variants: list[str
                               file=log)
                         continue
                     if v == "sweep" and r.get("x") is not None:
-                        from sdlcs.api import plan_from_result  # noqa: F401  (the plan is the next start)
-                        prev[s] = r["x"]
+                        prev[s] = r["x"]                      # the next Δ's MIP start
                     r.pop("x", None)
                     r.pop("compiled", None)
                     runs.setdefault(key, []).append(r)
@@ -163,6 +177,73 @@ def run(systems: list[str], repeats: int, solvers: list[str], variants: list[str
                             "build_fraction": med("build_time") / max(med("solve_time"), 1e-12),
                             "solve_times": [r["solve_time"] for r in rs], "runs": len(rs)})
     return out
+
+
+BASELINES: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("erm", {"beta": 1e3}), ("erm", {"beta": 1e4}), ("erm", {"beta": 1e5}), ("ccc-nlp", {"delta_z": 0.5}))
+
+
+def run_baselines(systems: list[str], repeats: int, log=sys.stderr) -> list[dict[str, Any]]:
+    """ERM and the NLP chance complementarity on IPOPT (module docstring): one row per case."""
+    from sdlcs.api import plan_from_result
+    from sdlcs.errors import NoPlanError
+
+    out = []
+    for name in systems:
+        p = sdlcs.get_preset(name)
+        t0 = time.perf_counter()
+        init = sdlcs.solve(p.system, p.task, method="deterministic", mip_gap=1e-6)
+        init_time = time.perf_counter() - t0
+        for method, opts in BASELINES:
+            rs = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                c = compile_(p.system, p.task, method, init=init, **opts)
+                compile_time = time.perf_counter() - t0
+                res = get_backend("ipopt", kind="nlp").solve(c.problem, SolverSettings())
+                try:
+                    plan = plan_from_result(c, res)
+                    info, status = plan.info, "ok"
+                except NoPlanError as exc:
+                    info, status = dict(res.info), f"no plan: {exc}"[:200]
+                rs.append({"status": status, "termination": res.termination.value, "objective": res.objective,
+                           "iterations": res.nodes, "converged": bool(info.get("converged", False)),
+                           "complementarity_residual": info.get("complementarity_residual"),
+                           "homotopy_steps": info.get("homotopy_steps"), "compile_time": compile_time,
+                           "build_time": compile_time + res.build_time, "solve_time": res.solve_time,
+                           "solver_version": res.solver_version})
+            med = lambda k: statistics.median(r[k] for r in rs)  # noqa: E731
+            last = rs[-1]
+            label = ", ".join(f"{k}={v:g}" for k, v in opts.items())
+            row = {**last, "system": name, "delta": None, "method": method, "variant": label, "solver": "ipopt",
+                   "init": "deterministic", "init_time": init_time, "build_time": med("build_time"),
+                   "solve_time": med("solve_time"), "solve_times": [r["solve_time"] for r in rs], "runs": len(rs)}
+            out.append(row)
+            print(f"{name:<18} {method:<8} {label:<12} ipopt   {row['termination']:<10} obj={row['objective']:.10g} "
+                  f"build={row['build_time']:.3f}s solve={row['solve_time']:.3f}s iters={row['iterations']}",
+                  file=log, flush=True)
+    return out
+
+
+def baselines_markdown(rows: list[dict[str, Any]], miqp_rows: list[dict[str, Any]]) -> str:
+    """The baselines beside the MIQPCC's default path on the same preset (median over Δ)."""
+    if not rows:
+        return ""
+    lines = ["", "## Baselines on IPOPT (issue 4), beside the MIQPCC", "",
+             "ERM [13] and the chance complementarity of [14] are NLPs (no Δ: [14] at Δ_z = 0.5 is "
+             "complementarity on the mean), started from the deterministic MIQP plan (*init s*, solved "
+             "once per preset, not included in *solve s*). *MIQPCC s* is the median solve time of the "
+             "default path (default / scip) over the table's Δ in the same run.", "",
+             "| system | method | setting | status | objective | iterations | converged | build s | solve s "
+             "| init s | MIQPCC s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        mi = [q["solve_time"] for q in miqp_rows if q["system"] == r["system"] and q.get("status") == "ok"
+              and q["variant"] == "default" and q["solver"] == "scip" and q["delta"] is not None]
+        ms = f"{statistics.median(mi):.3f}" if mi else "n/a"
+        lines.append(f"| {r['system']} | {r['method']} | {r['variant']} | {r['termination']} | {r['objective']:.8g} "
+                     f"| {r['iterations']} | {'yes' if r['converged'] else 'NO'} | {r['build_time']:.3f} "
+                     f"| {r['solve_time']:.3f} | {r['init_time']:.2f} | {ms} |")
+    return "\n".join(lines) + "\n"
 
 
 def _ratio_table(rows: list[dict[str, Any]]) -> tuple[dict, dict]:
@@ -246,8 +327,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--solvers", default=",".join(available_backends("miqp")))
     ap.add_argument("--variants", default="all", help="core, all, or a comma-separated list of " + ", ".join(VARIANTS))
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per solve")
+    ap.add_argument("--baselines", choices=("on", "off", "only"), default="on",
+                    help="also time ERM and [14] on IPOPT; 'only' replaces them in an existing --out")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "solve_times.json"))
     args = ap.parse_args(argv)
+    import json
+
+    systems = args.systems.split(",")
     if args.variants == "all":
         variants = list(VARIANTS)
     elif args.variants == "core":
@@ -258,16 +344,21 @@ def main(argv: list[str] | None = None) -> int:
         if bad:
             ap.error(f"unknown variants {bad}; choose from {', '.join(VARIANTS)}")
     solvers = [s for s in args.solvers.split(",") if s]
-    rows = run(args.systems.split(","), args.repeats, solvers, variants, args.time_limit)
-    payload = {"benchmark": "solve_times", "repeats": args.repeats, "threads": 1, "mip_gap": 1e-6,
-               "time_limit": args.time_limit, "solvers": solvers, "variants": {v: VARIANTS[v] for v in variants},
-               "default_options": {k: v for k, v in DEFAULT_OPTIONS.items()}, "rows": rows}
+    if args.baselines == "only":
+        payload = json.loads(Path(args.out).read_text())
+        payload["baselines"] = run_baselines(systems, args.repeats)   # the MIQP rows keep their machine entry
+        payload["baselines_date"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        payload["baselines_repeats"] = args.repeats
+    else:
+        rows = run(systems, args.repeats, solvers, variants, args.time_limit)
+        payload = {"benchmark": "solve_times", "repeats": args.repeats, "threads": 1, "mip_gap": 1e-6,
+                   "time_limit": args.time_limit, "solvers": solvers, "variants": {v: VARIANTS[v] for v in variants},
+                   "default_options": {k: v for k, v in DEFAULT_OPTIONS.items()}, "rows": rows,
+                   "baselines": run_baselines(systems, args.repeats) if args.baselines == "on" else []}
     out = write_json(args.out, payload)
-    import json
-
     meta = json.loads(Path(out).read_text())["machine"]
-    meta["repeats"] = args.repeats
-    md = markdown(rows, meta)
+    meta["repeats"] = payload["repeats"]
+    md = markdown(payload["rows"], meta) + baselines_markdown(payload.get("baselines", []), payload["rows"])
     Path(out).with_suffix(".md").write_text(md, encoding="utf-8")
     print(md)
     return 0

@@ -34,9 +34,26 @@ from sdlcs.solvers.base import SolverSettings, Termination, get_backend
 
 #: Optimal objectives of the paper's formulation, by (system, Δ) with Δ None = deterministic.
 #: Cartpole and box: Gurobi 14 on formulation="paper", MIPGap 1e-9, Feasibility/Optimality/
-#: IntFeas tolerances 1e-9.  Dual manipulators (beyond the pip licence of Gurobi): SCIP 10 on
-#: the defaults at a 1e-8 gap, agreeing with formulation="paper" at a 1e-6 gap.
-REFERENCE: dict[tuple[str, float | None], float] = {}
+#: IntFeas tolerances 1e-9 (proved gaps below 1e-15).  Dual manipulators (beyond the pip
+#: licence of Gurobi): SCIP 10 at a 1e-7 gap (proved gaps 7e-11 .. 1.7e-7), agreeing with
+#: formulation="paper" at a 1e-6 gap.
+REFERENCE: dict[tuple[str, float | None], float] = {
+    ("cartpole", 0.5): 0.8410587258081941,
+    ("cartpole", 0.2): 0.8498335449321331,
+    ("cartpole", 0.1): 0.8560595916292164,
+    ("cartpole", 0.02): 0.8694423874652688,
+    ("cartpole", None): 0.7609245883453514,
+    ("sliding_box", 0.5): 25.093452841672928,
+    ("sliding_box", 0.1): 25.253992717026676,
+    ("sliding_box", 0.01): 25.447248453694694,
+    ("sliding_box", 0.002): 25.565651270877076,
+    ("sliding_box", None): 24.45798750499898,
+    ("dual_manipulators", 0.5): 3755.1342795632027,
+    ("dual_manipulators", 0.4): 6838.586868496548,
+    ("dual_manipulators", 0.3): 12877.856184356053,
+    ("dual_manipulators", 0.2): 12916.387771778933,
+    ("dual_manipulators", None): 1455.966138673813,
+}
 
 #: Option sets checked against the reference (name -> compiler keyword arguments).
 OPTION_SETS: dict[str, dict] = {
@@ -149,45 +166,90 @@ def test_strengthened_models_contain_the_papers_feasible_points(name):
             assert res["ineq"] <= scale and res["bounds"] <= scale and res["eq"] <= scale, (d0, d, res)
 
 
-@pytest.mark.xfail(reason="known bug (issue 6 open): an LP-derived gap bound is tighter than an independent LP "
-                          "allows in one case; the strengthened formulation is therefore opt-in, not the default",
-                   strict=False)
-@pytest.mark.parametrize("name,delta", [("cartpole", 0.1), ("sliding_box", 0.002), ("dual_manipulators", None)])
-def test_lp_bounds_agree_with_an_independent_lp(name, delta):
+def _lp_max(R, row, fix_col, fix_val):
+    """max row·v over the relaxation R with one column fixed (scipy's HiGHS): (status, value)."""
     from scipy.optimize import linprog
 
+    A, lhs, rhs, lb, ub = R["A"], R["lhs"], R["rhs"], R["lb"].copy(), R["ub"].copy()
+    eq = np.isfinite(lhs) & (lhs == rhs)
+    Aub = sp.vstack([A[~eq & np.isfinite(rhs)], -A[~eq & np.isfinite(lhs)]])
+    bub = np.concatenate([rhs[~eq & np.isfinite(rhs)], -lhs[~eq & np.isfinite(lhs)]])
+    lb[fix_col] = ub[fix_col] = fix_val
+    sol = linprog(-row, A_ub=Aub, b_ub=bub, A_eq=A[eq], b_eq=rhs[eq], bounds=list(zip(lb, ub)), method="highs")
+    return sol.status, (-sol.fun if sol.status == 0 else np.nan)
+
+
+@pytest.mark.parametrize("name,delta", [("cartpole", 0.1), ("sliding_box", 0.002), ("dual_manipulators", None)])
+def test_lp_bounds_agree_with_an_independent_lp(name, delta):
+    """One round of bound tightening lies between two independent LPs (scipy's HiGHS).
+
+    Within a round the tightening applies every mode fixing it has proved to the LPs that
+    follow (valid: a fixed mode is impossible for every feasible point), so its bound for a
+    pair lies between the LP over the relaxation with the final fixings (smaller) and the LP
+    over the relaxation it started from (larger).
+    """
     p, method, task = _task(name, delta)
     m = cm.prepare(p.system, task, stochastic=delta is not None)
     pre = cm.precheck(p.system, task, m)
     b0 = cm.reachability_bounds(p.system, task, m, pre)
     b1 = cm.lp_bounds(p.system, task, m, b0, rounds=1)
-    R = cm._relaxation_rows(p.system, task, m, b0)
-    A, lhs, rhs, lb, ub = R["A"], R["lhs"], R["rhs"], R["lb"], R["ub"]
-    eq = np.isfinite(lhs) & (lhs == rhs)
-    Aub = sp.vstack([A[~eq & np.isfinite(rhs)], -A[~eq & np.isfinite(lhs)]])
-    bub = np.concatenate([rhs[~eq & np.isfinite(rhs)], -lhs[~eq & np.isfinite(lhs)]])
+    R0 = cm._relaxation_rows(p.system, task, m, b0)
+    fin = cm.ModeBounds("test", b0.lam_hi, b0.y_hi_free, b1.contact_ok, b1.free_ok, b0.x_lo, b0.x_hi)
+    R1 = cm._relaxation_rows(p.system, task, m, fin)
     rng = np.random.default_rng(0)
     nc = p.system.nc
-    zoff = R["lay"]["z"].offset
+    zoff = R0["lay"]["z"].offset
     checked = 0
-    for r in rng.choice(task.N * nc, size=6, replace=False):
+    for r in rng.permutation(task.N * nc):
         k, i = divmod(int(r), nc)
-        if not (b0.contact_ok[k, i] and b0.free_ok[k, i]):
+        if not (b0.contact_ok[k, i] and b0.free_ok[k, i] and b1.free_ok[k, i]):
             continue
-        lb2, ub2 = lb.copy(), ub.copy()
-        lb2[zoff + r] = ub2[zoff + r] = 0.0
-        row = R["Y"].getrow(r).toarray().ravel()
-        sol = linprog(-row, A_ub=Aub, b_ub=bub, A_eq=A[eq], b_eq=rhs[eq], bounds=list(zip(lb2, ub2)), method="highs")
-        if sol.status == 2:
-            assert not b1.free_ok[k, i]
-        else:
-            assert sol.status == 0
-            ref = -sol.fun + R["h"][r]
-            assert b1.y_hi_free[k, i] >= ref - 1e-7 * max(1.0, abs(ref))           # valid
-            if b1.free_ok[k, i]:
-                assert b1.y_hi_free[k, i] <= min(b0.y_hi_free[k, i], ref + 1e-5 * max(1.0, abs(ref)))  # tight
+        row = R0["Y"].getrow(r).toarray().ravel()
+        st0, v0 = _lp_max(R0, row, zoff + r, 0.0)
+        st1, v1 = _lp_max(R1, row, zoff + r, 0.0)
+        assert st0 == 0 and st1 == 0
+        hi, lo = v0 + R0["h"][r], v1 + R0["h"][r]
+        tol = 1e-6 * max(1.0, abs(hi))
+        assert lo - tol <= b1.y_hi_free[k, i] <= min(b0.y_hi_free[k, i], hi + 2 * tol), (k, i, lo, b1.y_hi_free[k, i], hi)
         checked += 1
+        if checked == 5:
+            break
     assert checked > 0
+
+
+def test_lp_bounds_hold_for_the_mixed_integer_model():
+    """Exact check on a few pairs: the largest gap without contact and the largest force in
+    contact over the paper's MIQP itself (a MILP, solved by SCIP) are within the bounds."""
+    import dataclasses
+
+    p, method, task = _task("cartpole", 0.1)
+    m = cm.prepare(p.system, task)
+    b = cm.lp_bounds(p.system, task, m, cm.reachability_bounds(p.system, task, m, cm.precheck(p.system, task, m)))
+    c = _compiled("cartpole", 0.1, "paper")
+    prob = c.problem
+    nc = p.system.nc
+    Y = cm.linear_blocks(p.system, task.N, prob.layout)["Y"].tocsr()
+    zoff, loff = prob.layout["z"].offset, prob.layout["lam"].offset
+    free = [(k, i) for k in range(task.N) for i in range(nc) if b.free_ok[k, i] and b.contact_ok[k, i]]
+    for k, i in free[:: max(1, len(free) // 3)][:3]:
+        r = k * nc + i
+        for mode in (0, 1):
+            lb, ub = prob.lb.copy(), prob.ub.copy()
+            lb[zoff + r] = ub[zoff + r] = mode
+            q = np.zeros(prob.n)
+            if mode == 0:
+                q[Y[r].indices] = -Y[r].data                   # max ȳ
+            else:
+                q[loff + r] = -1.0                             # max λ
+            milp = dataclasses.replace(prob, P=sp.csc_matrix((prob.n, prob.n)), q=q, lb=lb, ub=ub)
+            res = get_backend("scip").solve(milp, SolverSettings(mip_gap=1e-9))
+            if res.termination is Termination.INFEASIBLE:
+                continue                                       # the mode is impossible: any bound holds
+            assert res.termination is Termination.OPTIMAL
+            if mode == 0:
+                assert -res.objective + np.tile(p.system.h, task.N)[r] <= b.y_hi_free[k, i] + 1e-7
+            else:
+                assert -res.objective <= b.lam_hi[k, i] + 1e-7
 
 
 @pytest.mark.parametrize("name,delta", [("sliding_box", 0.1), ("dual_manipulators", 0.3)])

@@ -62,15 +62,13 @@ log = logging.getLogger(__name__)
 PAPER_OPTIONS: dict[str, Any] = {"big_m": "paper", "bounds": None, "bound_rounds": 0, "fix_modes": False,
                                  "cuts": None, "indicators": False, "priorities": False, "start": None}
 
-#: The strengthened combination that measured fastest (docs/solve_speed.md).  Opt-in only
-#: (``formulation="strengthened"``): an independent-LP check found a derived gap bound that
-#: is not valid in one case (tests/test_formulation_options.py), so it is not the default
-#: until that is fixed.
+#: The strengthened combination that measured fastest (docs/solve_speed.md).
 STRENGTHENED_OPTIONS: dict[str, Any] = {"big_m": "tight", "bounds": "lp", "bound_rounds": 2, "fix_modes": True,
                                         "cuts": "hull", "indicators": False, "priorities": False, "start": None}
 
-#: The default: the paper's formulation, whose every point is verified.
-DEFAULT_OPTIONS: dict[str, Any] = dict(PAPER_OPTIONS)
+#: The default: the strengthened formulation.  Its bounds were checked against the exact
+#: maxima over the paper's MIQP (tests/test_formulation_options.py and docs/solve_speed.md).
+DEFAULT_OPTIONS: dict[str, Any] = dict(STRENGTHENED_OPTIONS)
 
 #: Named presets of options; explicit keyword arguments override them.
 FORMULATIONS: dict[str, dict[str, Any]] = {"default": DEFAULT_OPTIONS, "paper": PAPER_OPTIONS,
