@@ -12,10 +12,12 @@ unless the trajectories are asked for.
 The LCP
 -------
 The enumeration is that of :mod:`sdlcs.lcp` (its module docstring is the specification),
-ported operation by operation so that the results are bit-identical:
-:func:`_factor` is ``_fill_structure`` (block by block), :func:`_vec_basis` is
-``_try_basis`` with ``_certify_kernel`` for one basis and all lanes, and the choice per
-lane is ``_enum_one`` with the certificate of ``_enum_batch``: the same scaled
+ported operation by operation so that the results are bit-identical; the pieces that need
+no lanes are its own kernels, called from here.  :func:`_factor` is ``_fill_structure``
+(block by block; blocks of three or more members are its ``_factor_blocks``),
+:func:`_vec_basis` is ``_try_basis`` (with its ``_sign_test``) and ``_certify_kernel`` for
+one basis and all lanes, and the choice per lane is ``_enum_one`` (with its ``_better``,
+``_c_extend`` and ``_c_spread``) with the certificate of ``_enum_batch``: the same scaled
 certificate and tolerances, the same statuses, for a P-matrix the same search order (the
 previous step's basis as warm start, then the guess ``{i : q_i < 0}``, then basis-index
 order), and for other matrices the full enumeration with duplicate removal,
@@ -43,7 +45,11 @@ change the sign of a zero sum.
 Random numbers: :func:`standard_normals` is NumPy's ``Generator(SFC64)`` normal stream,
 compiled (see there).
 
-All functions are ``njit(cache=True)`` without ``fastmath`` and without ``parallel``.
+All functions are ``njit(cache=True)`` without ``fastmath`` and without ``parallel``.  The
+kernels of :mod:`sdlcs.lcp` used here are inlined (``inline="always"``), so they are
+compiled with the flags of the function that calls them; numba's cache checks only the
+file a function is defined in, so after editing them in ``lcp.py`` touch this file too
+(or clear its ``__pycache__``).
 """
 
 from __future__ import annotations
@@ -53,7 +59,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .lcp import _RANK_TOL, _basis_tables
+from .lcp import (_RANK_TOL, _basis_tables, _better, _c_extend, _c_spread, _factor_blocks, _fmax,
+                  _sign_test)
 
 __all__ = ["rollout_kernel", "sample_stats", "finish_sums", "factor_all", "basis_tables", "dependent_blocks",
            "RANK_TOL", "standard_normals"]
@@ -78,16 +85,37 @@ def dependent_blocks(nc: int, f_entries: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
+def _gj2_step(piv, p0, p1, px0, px1, o0, o1, ox0, ox1, f):  # pragma: no cover - numba
+    """One Gauss-Jordan step of a written-out 2 x 2 block (:func:`_factor`).
+
+    The pivot row ``(p0, p1 | px0, px1)`` of W | X is divided by ``piv``, then, if
+    ``f != 0``, ``f`` times it is subtracted from the other row ``(o0, o1 | ox0, ox1)``.
+    Returns the new ``p0, p1, px0, px1, o0, o1, ox0, ox1``.
+    """
+    p0 = p0 / piv
+    px0 = px0 / piv
+    p1 = p1 / piv
+    px1 = px1 / piv
+    if f != 0.0:
+        o0 -= f * p0
+        ox0 -= f * px0
+        o1 -= f * p1
+        ox1 -= f * px1
+    return p0, p1, px0, px1, o0, o1, ox0, ox1
+
+
+@njit(cache=True, inline="always")
 def _factor(F, kk, members, off, rank_tol, todo, inv, regular, nnull, cond, pos, W, X, cperm):  # pragma: no cover
     """``lcp._fill_structure`` for the blocks in ``todo`` (all b >= 1); returns is_p over all blocks.
 
-    ``pos[b]``: block b is nonsingular with a positive determinant.
+    ``pos[b]``: block b is nonsingular with a positive determinant.  Blocks of one and two
+    members are written out (the same operations); larger ones are ``lcp._factor_blocks``.
     """
     nb = kk.shape[0]
     for t in range(todo.shape[0]):
         b = todo[t]
         k = kk[b]
-        if k == 1:  # the same operations as the general code below, written out
+        if k == 1:  # the same operations as lcp._factor_blocks, written out
             base = off[b]
             i0 = members[b, 0]
             v = F[i0, i0]
@@ -104,8 +132,7 @@ def _factor(F, kk, members, off, rank_tol, todo, inv, regular, nnull, cond, pos,
                 iv = 1.0 / v
                 inv[base] = iv
                 cond[b] = abs(v) * abs(iv)
-            continue
-        if k == 2:  # the same operations as the general code below, written out
+        elif k == 2:  # the same operations as lcp._factor_blocks, written out
             base = off[b]
             m0 = members[b, 0]
             m1 = members[b, 1]
@@ -161,38 +188,19 @@ def _factor(F, kk, members, off, rank_tol, todo, inv, regular, nnull, cond, pos,
                     w10, w11 = w11, w10
                     cp0, cp1 = cp1, cp0
                     sgn = -sgn
-                piv = w00
-                if piv < 0.0:
+                if w00 < 0.0:
                     sgn = -sgn
-                w00 = w00 / piv
-                x00 = x00 / piv
-                w01 = w01 / piv
-                x01 = x01 / piv
-                f = w10
-                if f != 0.0:
-                    w10 -= f * w00
-                    x10 -= f * x00
-                    w11 -= f * w01
-                    x11 -= f * x01
+                w00, w01, x00, x01, w10, w11, x10, x11 = _gj2_step(w00, w00, w01, x00, x01, w10, w11, x10, x11, w10)
                 best = -1.0
                 if abs(w11) > best:
                     best = abs(w11)
                 if best <= thr:
                     r = 1
                 else:
-                    piv = w11
-                    if piv < 0.0:
+                    if w11 < 0.0:
                         sgn = -sgn
-                    w10 = w10 / piv
-                    x10 = x10 / piv
-                    w11 = w11 / piv
-                    x11 = x11 / piv
-                    f = w01
-                    if f != 0.0:
-                        w00 -= f * w10
-                        x00 -= f * x10
-                        w01 -= f * w11
-                        x01 -= f * x11
+                    w10, w11, x10, x11, w00, w01, x00, x01 = _gj2_step(w11, w10, w11, x10, x11, w00, w01, x00, x01,
+                                                                       w01)
             if r == 2:
                 regular[b] = True
                 nnull[b] = 0
@@ -228,99 +236,8 @@ def _factor(F, kk, members, off, rank_tol, todo, inv, regular, nnull, cond, pos,
                         m = 1.0
                     inv[base] = x10 / m
                     inv[base + 1] = x11 / m
-            continue
-        amax = 0.0
-        for a in range(k):
-            ia = members[b, a]
-            for c in range(k):
-                v = F[ia, members[b, c]]
-                W[a, c] = v
-                X[a, c] = 1.0 if a == c else 0.0
-                if abs(v) > amax:
-                    amax = abs(v)
-            cperm[a] = a
-        thr = rank_tol * amax
-        sgn = 1.0
-        r = k
-        for j in range(k):
-            best = -1.0
-            p = j
-            pc = j
-            for i in range(j, k):
-                for c in range(j, k):
-                    v = abs(W[i, c])
-                    if v > best:
-                        best = v
-                        p = i
-                        pc = c
-            if best <= thr:
-                r = j
-                break
-            if p != j:
-                for c in range(k):
-                    t2 = W[p, c]
-                    W[p, c] = W[j, c]
-                    W[j, c] = t2
-                    t2 = X[p, c]
-                    X[p, c] = X[j, c]
-                    X[j, c] = t2
-                sgn = -sgn
-            if pc != j:
-                for i in range(k):
-                    t2 = W[i, pc]
-                    W[i, pc] = W[i, j]
-                    W[i, j] = t2
-                ti = cperm[pc]
-                cperm[pc] = cperm[j]
-                cperm[j] = ti
-                sgn = -sgn
-            piv = W[j, j]
-            if piv < 0.0:
-                sgn = -sgn
-            for c in range(k):
-                W[j, c] = W[j, c] / piv
-                X[j, c] = X[j, c] / piv
-            for i in range(k):
-                if i != j:
-                    f = W[i, j]
-                    if f != 0.0:
-                        for c in range(k):
-                            W[i, c] -= f * W[j, c]
-                            X[i, c] -= f * X[j, c]
-        base = off[b]
-        if r == k:
-            regular[b] = True
-            nnull[b] = 0
-            pos[b] = sgn > 0.0
-            for j in range(k):
-                row = cperm[j]
-                for c in range(k):
-                    inv[base + row * k + c] = X[j, c]
-            na = 0.0
-            ni = 0.0
-            for a in range(k):
-                sa = 0.0
-                si = 0.0
-                for c in range(k):
-                    sa += abs(F[members[b, a], members[b, c]])
-                    si += abs(inv[base + a * k + c])
-                na = max(na, sa)
-                ni = max(ni, si)
-            cond[b] = na * ni
         else:
-            cond[b] = np.inf
-            regular[b] = False
-            nnull[b] = k - r
-            pos[b] = False
-            for t2 in range(k - r):
-                m = 0.0
-                for c in range(k):
-                    if abs(X[r + t2, c]) > m:
-                        m = abs(X[r + t2, c])
-                if m == 0.0:
-                    m = 1.0
-                for c in range(k):
-                    inv[base + t2 * k + c] = X[r + t2, c] / m
+            pos[b] = _factor_blocks(F, kk, members, off, rank_tol, b, b + 1, inv, regular, nnull, cond, W, X, cperm)
     is_p = True
     for b in range(1, nb):
         if not pos[b]:
@@ -549,15 +466,6 @@ def factor_all(F, kk, members, off, rank_tol, inv, regular, nnull, cond, pos):  
 
 
 @njit(cache=True, inline="always")
-def _popcount(x):  # pragma: no cover - numba
-    c = 0
-    while x:
-        x &= x - 1
-        c += 1
-    return c
-
-
-@njit(cache=True, inline="always")
 def _set_params(F0, h0, C0, Fs, hs, Cs, tgt, idx, std, did, xi, s, p):  # pragma: no cover - numba
     """Fs, hs, Cs = nominal + xi[draw] * std on the uncertain entries (as ``RolloutModel.params``)."""
     nc = F0.shape[0]
@@ -660,12 +568,8 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
             mn = val0 if val0 < 0.0 else 0.0
             a0 = abs(val0)
             mx = a0 if a0 > 0.0 else 0.0
-            mg = max(tol, 2.3e-13 * condS[b, v])
-            m1 = max(1.0, mx)
+            cd, mg = _sign_test(mn, mx, condS[b, v], tol)
             marg[v] = mg
-            cd = _OK
-            if mn < -tol * m1:
-                cd = _REJECT if mn < -mg * m1 else _UNCLEAN
             codeB[b, v] = cd
             nok += 1 if cd == _OK else 0
     elif kb == 2:
@@ -690,12 +594,8 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
             mx = a0 if a0 > 0.0 else 0.0
             a1 = abs(val1)
             mx = a1 if a1 > mx else mx
-            mg = max(tol, 2.3e-13 * condS[b, v])
-            m1 = max(1.0, mx)
+            cd, mg = _sign_test(mn, mx, condS[b, v], tol)
             marg[v] = mg
-            cd = _OK
-            if mn < -tol * m1:
-                cd = _REJECT if mn < -mg * m1 else _UNCLEAN
             codeB[b, v] = cd
             nok += 1 if cd == _OK else 0
     elif kb == 3:
@@ -733,12 +633,8 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
             mx = a1 if a1 > mx else mx
             a2 = abs(val2)
             mx = a2 if a2 > mx else mx
-            mg = max(tol, 2.3e-13 * condS[b, v])
-            m1 = max(1.0, mx)
+            cd, mg = _sign_test(mn, mx, condS[b, v], tol)
             marg[v] = mg
-            cd = _OK
-            if mn < -tol * m1:
-                cd = _REJECT if mn < -mg * m1 else _UNCLEAN
             codeB[b, v] = cd
             nok += 1 if cd == _OK else 0
     else:
@@ -761,12 +657,8 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
                 av = abs(val)
                 vmx[v] = av if av > vmx[v] else vmx[v]
         for v in range(nv):
-            mg = max(tol, 2.3e-13 * condS[b, v])
-            m1 = max(1.0, vmx[v])
+            cd, mg = _sign_test(vmn[v], vmx[v], condS[b, v], tol)
             marg[v] = mg
-            cd = _OK
-            if vmn[v] < -tol * m1:
-                cd = _REJECT if vmn[v] < -mg * m1 else _UNCLEAN
             codeB[b, v] = cd
             nok += 1 if cd == _OK else 0
     if nok == 0:
@@ -883,11 +775,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
     hs1 = h0.copy()
     Cs1 = C0.copy()
     isp1 = factor_all(Fs1, kk, members, off, rank_tol, inv1, reg1, nnull1, cond1, pos1)
-    fmax1 = 0.0
-    for i in range(nc):
-        for j in range(nc):
-            if abs(Fs1[i, j]) > fmax1:
-                fmax1 = abs(Fs1[i, j])
+    fmax1 = _fmax(Fs1)
     # ---- per-lane data
     invS = np.empty((ninv, V))
     condS = np.empty((nb, V))
@@ -966,19 +854,8 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
     psxx = np.zeros((N + 1, nx, nx, _PW))
     for c0 in range(0, S, V):
         nv = min(V, S - c0)
-        # ---- per-sample parameters and structure
+        # ---- per-sample state
         for v in range(nv):
-            s = c0 + v
-            if not per_step:
-                _set_params(F0, h0, C0, Fs1, hs1, Cs1, tgt, idx, std, did, xi, s, 0)
-                for i in range(nc):
-                    hS[i, v] = hs1[i]
-                    for j in range(nc):
-                        FS[i * nc + j, v] = Fs1[i, j]
-                if c_rand:
-                    for i in range(nx):
-                        for j in range(nc):
-                            CS[i * nc + j, v] = Cs1[i, j]
             for i in range(nx):
                 traj[0, i, v] = x0[i]
             warm[v] = -1
@@ -990,14 +867,10 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
             lmin_s[v] = inf
             wmin_s[v] = inf
             comp_s[v] = 0.0
-        if f_rand and not per_step:
-            _factor_lanes(FS, nv, kk, members, off, rank_tol, dep, invS, condS, regS, nnullS, posS, ispS, fmaxS,
-                          WL, XL, lw, li, cpl, Fs1, inv1, reg1, nnull1, cond1, pos1, W, X, cperm, todo1)
         for k in range(N):
-            if per_step:
+            if per_step or k == 0:  # this step's (per_step_params) or the samples' parameters
                 for v in range(nv):
-                    s = c0 + v
-                    _set_params(F0, h0, C0, Fs1, hs1, Cs1, tgt, idx, std, did, xi, s, k)
+                    _set_params(F0, h0, C0, Fs1, hs1, Cs1, tgt, idx, std, did, xi, c0 + v, k if per_step else 0)
                     for i in range(nc):
                         hS[i, v] = hs1[i]
                         for j in range(nc):
@@ -1183,28 +1056,10 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                                 for i in range(nc):
                                     sc += C0[r, i] * lamB[b, i, v]
                                     sa += abs(C0[r, i]) * lamB[b, i, v]
-                                if sa > cscale:
-                                    cscale = sa
-                                if ncand == 0:
-                                    clo[t] = sc
-                                    chi[t] = sc
-                                else:
-                                    if sc < clo[t]:
-                                        clo[t] = sc
-                                    if sc > chi[t]:
-                                        chi[t] = sc
-                        better = best < 0
-                        if not better:
-                            decided = False
-                            if pref >= 0:
-                                dn = _popcount(act ^ pref)
-                                do = _popcount(cact[best] ^ pref)
-                                if dn != do:
-                                    better = dn < do
-                                    decided = True
-                            if not decided:
-                                better = tot < csum[best] - tol * max(1.0, csum[best])
-                        if better:
+                                lo, hi, cscale = _c_extend(sc, sa, ncand == 0, clo[t], chi[t], cscale)
+                                clo[t] = lo
+                                chi[t] = hi
+                        if best < 0 or _better(act, tot, pref, cact[best], csum[best], tol):
                             best = ncand
                             sel = b
                         ncand += 1
@@ -1241,10 +1096,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                         continue
                     ns = ncand
                     if has_c:
-                        lim = tol * max(1.0, cscale)
-                        for t in range(crows.shape[0]):
-                            if chi[t] - clo[t] > lim:
-                                am = True
+                        am = _c_spread(clo, chi, crows.shape[0], cscale, tol)
                     else:
                         am = ncand > 1
                 # SOLVED with basis sel

@@ -184,21 +184,39 @@ class LCPSolver(IntEnum):
 # =====================================================================================
 
 
-@njit(cache=True)
-def _fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm):  # pragma: no cover - numba
-    """Factor every principal block F_BB; return whether F is a P-matrix.
+@njit(cache=True, inline="always")
+def _factor_blocks(F, kk, members, off, rank_tol, lo, hi, inv, regular, nnull, cond, W, X,
+                   cperm):  # pragma: no cover - numba
+    """Factor the principal blocks F_BB, ``lo <= b < hi`` (b >= 1), by complete-pivoting Gauss-Jordan.
 
-    For a nonsingular block the inverse is stored row-major at ``inv[off[b]:]``; for a
-    singular one (complete-pivoting rank < |B|) the ``nnull[b]`` left null vectors
-    (max-norm 1) are stored there instead.  ``cond[b]`` is the infinity-norm condition
-    number of a nonsingular block (inf for a singular one).
+    The kernel of :func:`_fill_structure`, shared with the fused rollout kernel
+    (``sdlcs._rollout``) so that both do exactly the same operations.
+
+    Parameters
+    ----------
+    F : ndarray, shape (n, n)
+    kk, members, off : ndarray of int64
+        The basis tables (:func:`_basis_tables`).
+    rank_tol : float
+        A pivot ``<= rank_tol * max|F_BB|`` ends the elimination (rank r < |B|).
+    lo, hi : int
+        The bases to factor.
+    inv, regular, nnull, cond : ndarray
+        Receive, for each b: at ``inv[off[b]:]`` the inverse (row-major) of a nonsingular
+        block or the ``nnull[b] = |B| - r`` left null vectors (max-norm 1) of a singular one;
+        ``regular[b]``; ``cond[b]``, the infinity-norm condition number (inf if singular).
+    W, X : ndarray, shape (n, n)
+        Scratch.
+    cperm : ndarray of int64, shape (n,)
+        Scratch.
+
+    Returns
+    -------
+    bool
+        Whether every block is nonsingular with a positive determinant.
     """
-    nb = kk.shape[0]
     is_p = True
-    regular[0] = True
-    nnull[0] = 0
-    cond[0] = 1.0
-    for b in range(1, nb):
+    for b in range(lo, hi):
         k = kk[b]
         amax = 0.0
         for a in range(k):
@@ -297,6 +315,21 @@ def _fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, cond, W,
 
 
 @njit(cache=True)
+def _fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm):  # pragma: no cover - numba
+    """Factor every principal block F_BB; return whether F is a P-matrix.
+
+    For a nonsingular block the inverse is stored row-major at ``inv[off[b]:]``; for a
+    singular one (complete-pivoting rank < |B|) the ``nnull[b]`` left null vectors
+    (max-norm 1) are stored there instead.  ``cond[b]`` is the infinity-norm condition
+    number of a nonsingular block (inf for a singular one).  See :func:`_factor_blocks`.
+    """
+    regular[0] = True
+    nnull[0] = 0
+    cond[0] = 1.0
+    return _factor_blocks(F, kk, members, off, rank_tol, 1, kk.shape[0], inv, regular, nnull, cond, W, X, cperm)
+
+
+@njit(cache=True)
 def _certify_kernel(F, fmax, sq, q, lam, tol, w):  # pragma: no cover - numba
     """Check a clipped ``lam`` against the data; fill ``w = F lam + q``.
 
@@ -337,6 +370,23 @@ def _certify_kernel(F, fmax, sq, q, lam, tol, w):  # pragma: no cover - numba
     return code, lmin, wmin, comp, s_lam, s_w
 
 
+@njit(cache=True, inline="always")
+def _sign_test(vmin, vmax, cond_b, tol):  # pragma: no cover - numba
+    """The sign test of :func:`_try_basis` on ``lam_B = -F_BB^-1 q_B``.
+
+    ``vmin = min(0, min lam_B)``, ``vmax = max|lam_B|``, ``cond_b = cond(F_BB)``.  Returns
+    (code, margin) with ``margin = max(tol, 1e3 eps cond_b)`` and code _OK, _REJECT (``vmin``
+    below ``-margin`` times the scale) or _UNCLEAN (below ``-tol`` only).  Shared with
+    ``sdlcs._rollout``.
+    """
+    margin = max(tol, 2.3e-13 * cond_b)
+    m1 = max(1.0, vmax)
+    code = _OK
+    if vmin < -tol * m1:
+        code = _REJECT if vmin < -margin * m1 else _UNCLEAN
+    return code, margin
+
+
 @njit(cache=True)
 def _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w):  # pragma: no cover - numba
     """Evaluate the regular basis b: lam_B = -F_BB^-1 q_B, lam_N = 0, then certify.
@@ -345,7 +395,6 @@ def _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w):  # 
     ``max(tol, 1e3 eps cond(F_BB))`` times its scale, i.e. clearly more than the round-off of
     the block solve; smaller violations are _UNCLEAN (undecided).
     """
-    margin = max(tol, 2.3e-13 * cond[b])
     n = q.shape[0]
     k = kk[b]
     base = off[b]
@@ -364,10 +413,9 @@ def _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w):  # 
             vmin = v
         if abs(v) > vmax:
             vmax = abs(v)
-    if vmin < -tol * max(1.0, vmax):
-        if vmin < -margin * max(1.0, vmax):
-            return _REJECT, 0.0, 0.0, 0.0, 0.0, 0.0
-        return _UNCLEAN, 0.0, 0.0, 0.0, 0.0, 0.0
+    code, margin = _sign_test(vmin, vmax, cond[b], tol)
+    if code != _OK:
+        return code, 0.0, 0.0, 0.0, 0.0, 0.0
     for a in range(k):
         i = members[b, a]
         if lam[i] <= 0.0:
@@ -392,13 +440,58 @@ def _consistent(b, kk, members, off, inv, nnull, q, ctol):  # pragma: no cover -
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _popcount(x):  # pragma: no cover - numba
     c = 0
     while x:
         x &= x - 1
         c += 1
     return c
+
+
+@njit(cache=True, inline="always")
+def _c_extend(s, sa, first, lo, hi, cscale):  # pragma: no cover - numba
+    """Add a candidate's ``s = (C lam)_r`` to the range ``[lo, hi]`` of row r (``[s, s]`` if ``first``).
+
+    ``sa = (|C| lam)_r``.  Returns the new ``(lo, hi, max(cscale, sa))``.  Shared with
+    ``sdlcs._rollout``.
+    """
+    if sa > cscale:
+        cscale = sa
+    if first:
+        return s, s, cscale
+    if s < lo:
+        lo = s
+    if s > hi:
+        hi = s
+    return lo, hi, cscale
+
+
+@njit(cache=True, inline="always")
+def _c_spread(clo, chi, m, cscale, tol):  # pragma: no cover - numba
+    """Whether the candidates differ in C lam: ``chi[t] - clo[t] > tol * max(1, cscale)`` for a t < m."""
+    lim = tol * max(1.0, cscale)
+    for t in range(m):
+        if chi[t] - clo[t] > lim:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _better(act, tot, prefer, best_act, best_sum, tol):  # pragma: no cover - numba
+    """Whether a new distinct solution beats the chosen one, by the rule of the module docstring.
+
+    ``act``/``best_act`` are the active-set masks and ``tot``/``best_sum`` the ``sum(lam)`` of
+    the new and the chosen solution: the active set nearer (Hamming) to the ``prefer`` mask
+    (if >= 0) wins, then the clearly smaller sum; a tie keeps the chosen one (the lower basis
+    index).  Shared with ``sdlcs._rollout``.
+    """
+    if prefer >= 0:
+        dn = _popcount(act ^ prefer)
+        do = _popcount(best_act ^ prefer)
+        if dn != do:
+            return dn < do
+    return tot < best_sum - tol * max(1.0, best_sum)
 
 
 @njit(cache=True)
@@ -491,28 +584,10 @@ def _enum_one(F, fmax, is_p, kk, members, off, inv, regular, nnull, cond, q, war
                 for i in range(n):
                     s += C[r, i] * lam[i]
                     sa += abs(C[r, i]) * lam[i]
-                if sa > cscale:
-                    cscale = sa
-                if ncand == 0:
-                    clo[r] = s
-                    chi[r] = s
-                else:
-                    if s < clo[r]:
-                        clo[r] = s
-                    if s > chi[r]:
-                        chi[r] = s
-        better = best < 0
-        if not better:
-            decided = False
-            if prefer >= 0:
-                dn = _popcount(act ^ prefer)
-                do = _popcount(cact[best] ^ prefer)
-                if dn != do:
-                    better = dn < do
-                    decided = True
-            if not decided:
-                better = tot < csum[best] - tol * max(1.0, csum[best])
-        if better:
+                lo, hi, cscale = _c_extend(s, sa, ncand == 0, clo[r], chi[r], cscale)
+                clo[r] = lo
+                chi[r] = hi
+        if best < 0 or _better(act, tot, prefer, cact[best], csum[best], tol):
             best = ncand
             best_b = b
         ncand += 1
@@ -522,12 +597,8 @@ def _enum_one(F, fmax, is_p, kk, members, off, inv, regular, nnull, cond, q, war
         return _NO_SOLUTION, -1, 0, False, False, ntest
     for i in range(n):
         best_lam[i] = cand[best, i]
-    amb = False
     if has_c:
-        lim = tol * max(1.0, cscale)
-        for r in range(m):
-            if chi[r] - clo[r] > lim:
-                amb = True
+        amb = _c_spread(clo, chi, m, cscale, tol)
     else:
         amb = ncand > 1
     return _SOLVED, best_b, ncand, amb, undecided, ntest
@@ -553,6 +624,13 @@ def _fmax(F):  # pragma: no cover - numba
     return m
 
 
+@njit(cache=True, inline="always")
+def _scratch(n, nb, ninv):  # pragma: no cover - numba
+    """Buffers of one structure and one sample: inv, regular, nnull, cond, W, X, cperm, lam, w."""
+    return (np.empty(ninv), np.empty(nb, np.bool_), np.empty(nb, np.int64), np.empty(nb), np.empty((n, n)),
+            np.empty((n, n)), np.empty(n, np.int64), np.empty(n), np.empty(n))
+
+
 @njit(cache=True)
 def _enum_batch(F3, F3bits, kk, members, off, q, warm, prefer, C, has_c, tol, rank_tol,
                 lam_out, w_out, status, basis, nsol, amb, degen, lmin_o, wmin_o, comp_o, slam_o, sw_o,
@@ -562,15 +640,7 @@ def _enum_batch(F3, F3bits, kk, members, off, q, warm, prefer, C, has_c, tol, ra
     n = q.shape[1]
     nb = kk.shape[0]
     m = C.shape[0]
-    inv = np.empty(off[nb])
-    regular = np.empty(nb, np.bool_)
-    nnull = np.empty(nb, np.int64)
-    cond = np.empty(nb)
-    W = np.empty((n, n))
-    X = np.empty((n, n))
-    cperm = np.empty(n, np.int64)
-    lam = np.empty(n)
-    w = np.empty(n)
+    inv, regular, nnull, cond, W, X, cperm, lam, w = _scratch(n, nb, off[nb])
     best_lam = np.empty(n)
     cand = np.empty((nb, n))
     cslam = np.empty(nb)
@@ -629,15 +699,7 @@ def _undecided_bases(F, kk, members, off, rank_tol, q, tol):  # pragma: no cover
     """Bases of one sample that enumeration could not decide (consistent singular / unclean)."""
     n = q.shape[0]
     nb = kk.shape[0]
-    inv = np.empty(off[nb])
-    regular = np.empty(nb, np.bool_)
-    nnull = np.empty(nb, np.int64)
-    cond = np.empty(nb)
-    W = np.empty((n, n))
-    X = np.empty((n, n))
-    cperm = np.empty(n, np.int64)
-    lam = np.empty(n)
-    w = np.empty(n)
+    inv, regular, nnull, cond, W, X, cperm, lam, w = _scratch(n, nb, off[nb])
     is_p = _fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm)
     fmax = _fmax(F)
     sq = 1.0
