@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/scaling.py [--system sliding_box] [--samples 2000000] [--repeats 3]
+    python benchmarks/scaling.py [--system sliding_box] [--samples 8000000] [--chunk-blocks 64] [--repeats 3]
 
 Reports samples/s per engine (median of ``--repeats``) and the speed-up over one worker,
 checks that every engine gave the same numbers, and writes
@@ -37,9 +37,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--system", default="sliding_box")
     ap.add_argument("--delta", type=float, default=None)
-    ap.add_argument("--samples", type=int, default=2_000_000)
+    ap.add_argument("--samples", type=int, default=8_000_000)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--chunk-blocks", type=int, default=16)
+    ap.add_argument("--chunk-blocks", type=int, default=64)
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "scaling.json"))
     args = ap.parse_args(argv)
     p = sdlcs.get_preset(args.system)
