@@ -1,0 +1,73 @@
+"""SCIP parameter settings on the default formulation of every preset x Δ (issue 6, item 3).
+
+Usage::
+
+    python benchmarks/scip_params.py [--systems cartpole,sliding_box,dual_manipulators]
+        [--repeats 1] [--time-limit 60] [--out benchmarks/results/scip_params.json]
+
+Each setting is applied on top of ``sdlcs.solvers.scip.DEFAULT_PARAMS`` to the same
+compiled models (one thread, gap 1e-6); solve time, nodes and termination per case, and the
+median per preset, go to the JSON with the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+
+import sdlcs
+from sdlcs._bench import write_json
+from sdlcs.api import compile as compile_
+from sdlcs.solvers.base import SolverSettings, get_backend
+
+SETTINGS: dict[str, dict] = {
+    "defaults": {},
+    "no separation": {"separating/maxroundsroot": 0, "separating/maxrounds": 0},
+    "root separation only": {"separating/maxrounds": 0},
+    "3 root rounds": {"separating/maxroundsroot": 3, "separating/maxrounds": 0},
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--systems", default="cartpole,sliding_box,dual_manipulators")
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--time-limit", type=float, default=60.0)
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "scip_params.json"))
+    a = ap.parse_args(argv)
+    backend = get_backend("scip")
+    rows = []
+    for name in a.systems.split(","):
+        p = sdlcs.get_preset(name)
+        for d in (*p.table_deltas, None):
+            c = compile_(p.system, p.task if d is None else p.task.with_delta(d),
+                         "deterministic" if d is None else "miqpcc")
+            for label, opts in SETTINGS.items():
+                runs = [backend.solve(c.problem, SolverSettings(mip_gap=1e-6, threads=1, time_limit=a.time_limit,
+                                                                options=opts)) for _ in range(a.repeats)]
+                r = runs[-1]
+                row = {"system": name, "delta": d, "setting": label, "options": opts,
+                       "solve_time": statistics.median(x.solve_time for x in runs), "nodes": r.nodes,
+                       "termination": r.termination.value, "gap": r.gap, "objective": r.objective}
+                rows.append(row)
+                print(f"{name:<18} {'det' if d is None else d!s:<6} {label:<22} {row['termination']:<10} "
+                      f"{row['solve_time']:8.3f} s  {row['nodes']} nodes", file=sys.stderr, flush=True)
+    summary = {}
+    for name in a.systems.split(","):
+        for label in SETTINGS:
+            ts = [r["solve_time"] for r in rows if r["system"] == name and r["setting"] == label]
+            summary[f"{name} / {label}"] = {"median_solve_time": statistics.median(ts), "max_solve_time": max(ts),
+                                            "all_optimal": all(r["termination"] == "optimal" for r in rows
+                                                               if r["system"] == name and r["setting"] == label)}
+    write_json(a.out, {"benchmark": "scip_params", "repeats": a.repeats, "time_limit": a.time_limit, "threads": 1,
+                       "mip_gap": 1e-6, "settings": SETTINGS, "rows": rows, "summary": summary})
+    for k, v in summary.items():
+        print(f"{k:<45} median {v['median_solve_time']:.3f} s  max {v['max_solve_time']:.3f} s  "
+              f"{'all optimal' if v['all_optimal'] else 'NOT all optimal'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
