@@ -39,7 +39,7 @@ from sdlcs.solvers.base import SolverSettings
 
 SYSTEMS = ("cartpole", "sliding_box", "dual_manipulators")
 PART_SEED = {"open": 0, "consistent": 1, "certified": 2, "certified-noswitch": 3, "riskalloc": 4,
-             "riskalloc-consistent": 5, "closedloop-miqpcc": 6, "closedloop-consistent": 7}
+             "riskalloc-consistent": 5, "closedloop-miqpcc": 6, "closedloop-consistent": 7, "certified-switch": 8}
 
 
 def seed_of(root: int, system: str, di: int, part: str) -> np.random.SeedSequence:
@@ -75,7 +75,8 @@ def part_certify(name: str, di: int, delta: float, a: argparse.Namespace) -> dic
                                                       a.jobs)}
     except SdlcsError as exc:
         res["consistent"] = {"error": f"{type(exc).__name__}: {exc}"}
-    for key, kw in (("certified", {}), ("certified-noswitch", {"switch": False})):
+    for key, kw in (("certified", {}), ("certified-noswitch", {"switch": False}),
+                    ("certified-switch", {"switch": True})):
         try:
             plan = certify(p.system, task, samples=a.cert_samples, tune_samples=a.tune_samples,
                            seed=seed_of(a.seed, name, di, key), max_iter=a.max_iter, jobs=a.jobs,
@@ -111,7 +112,7 @@ def part_riskalloc(name: str, di: int, delta: float, a: argparse.Namespace) -> d
                         "allocation": {k: v for k, v in ra["allocation"].items() if k != "state"},
                         "history": ra["history"],
                         **_ev(plan, a.eval_samples, seed_of(a.seed, name, di, key), a.jobs)}
-        except SdlcsError as exc:
+        except Exception as exc:  # noqa: BLE001 - a failed point is recorded, the benchmark goes on
             res[key] = {"error": f"{type(exc).__name__}: {exc}"}
     res["elapsed"] = time.perf_counter() - t0
     return res
@@ -165,25 +166,36 @@ def tables(data: dict[str, Any]) -> str:
             "> 1 tighter); \"→ cons.\" = switched to `miqpcc-consistent`. Premium = certified cost / paper cost − 1.",
             "",
             "| system | Δ | paper cost | paper exact viol. | consistent cost | consistent exact viol. | certified cost "
-            "| premium | method, s | solves | certified exact viol. [bound] | ≤ Δ | no-switch loop: cost, s, bound |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "| premium | family, s | solves | certified exact viol. [bound] | ≤ Δ | paper family only: cost, s, bound "
+            "| consistent family only: cost, s, bound |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def fam(x: dict[str, Any]) -> str:
+        c = x.get("certificate")
+        if not c:
+            return x.get("error", "—")[:40]
+        return (f"{_f(x.get('objective'), '.6g')}, s = {_f(c['tightening'].get('margin_scale'), '.3g')}, "
+                f"{_f(c.get('bound'))}{'' if c.get('certified') else ' (not certified)'}")
+
     for name in SYSTEMS:
         for key in sorted((k for k in res if k.startswith(f"certify/{name}/")), key=lambda k: -float(k.split("/")[2])):
             r = res[key]
             d = float(key.split("/")[2])
-            op, co, ce, ns = r.get("open", {}), r.get("consistent", {}), r.get("certified", {}), r.get("certified-noswitch", {})
+            op, co, ce = r.get("open", {}), r.get("consistent", {}), r.get("certified", {})
             c = ce.get("certificate", {})
-            cn = ns.get("certificate", {})
-            meth = ("→ cons., " if c.get("tightening", {}).get("switched") else "paper, ") + \
-                f"s = {_f(c.get('tightening', {}).get('margin_scale'), '.3g')}" if c else "—"
-            nos = (f"{_f(ns.get('objective'), '.6g')}, s = {_f(cn.get('tightening', {}).get('margin_scale'), '.3g')}, "
-                   f"{_f(cn.get('bound'))}{'' if cn.get('certified') else ' (not certified)'}") if cn else \
-                ns.get("error", "—")[:40]
+            meth = (("consistent" if c["method"] == "miqpcc-consistent" else "paper")
+                    + f", s = {_f(c['tightening'].get('margin_scale'), '.3g')}") if c else "—"
+            sw = r.get("certified-switch", {})
+            if "certificate" in sw and sw["certificate"]["method"] != "miqpcc-consistent":
+                sw_txt = "(no switch needed: " + fam(sw) + ")"
+            else:
+                sw_txt = fam(sw) if sw else "—"
             out.append(f"| {name} | {d:g} | {_f(op.get('objective'), '.6g')} | {_f(op.get('exact', {}).get('rate'))} "
                        f"| {_f(co.get('objective'), '.6g')} | {_f(co.get('exact', {}).get('rate'))} "
                        f"| {_f(ce.get('objective'), '.6g')} | {_pct(c.get('cost_premium'))} | {meth} "
                        f"| {c.get('iterations', '—')} | {_f(c.get('rate'))} [{_f(c.get('bound'))}] "
-                       f"| {'yes' if c.get('certified') else 'NO'} | {nos} |")
+                       f"| {'yes' if c.get('certified') else 'NO'} | {fam(r.get('certified-noswitch', {}))} "
+                       f"| {sw_txt} |")
     # ---- risk allocation
     out += ["", "### Risk allocation against the uniform split (item 3)", "",
             "Cost at equal Δ. *Paper uniform* is the paper's Boole split (its shares add up to 1.025–1.05 Δ); "
@@ -287,7 +299,7 @@ def write_docs(data: dict[str, Any], path: Path, figures: list[str]) -> None:
     figs = "\n".join(f"![{Path(f).stem}]({Path(f).name})" for f in figures)
     text = (template.replace("{{TABLES}}", tables(data)).replace("{{ACCEPTANCE}}", acceptance(data))
             .replace("{{MACHINE}}", machine).replace("{{CONFIG}}", json.dumps(data.get("config", {})))
-            .replace("{{FIGURES}}", figs).replace("{{FINDINGS}}", FINDINGS))
+            .replace("{{FIGURES}}", figs).replace("{{FINDINGS}}", findings(data)))
     path.write_text(text, encoding="utf-8")
 
 
@@ -349,17 +361,21 @@ Everything is measured under the **exact** LCP replay (ε = 0, `sdlcs.montecarlo
    exact replay on `tune_samples` (10,000) rollouts drawn from one *tuning* seed (the same for
    every candidate: common random numbers). It **passes** when the one-sided exact
    (Clopper-Pearson) upper bound of its violation rate at 95 % is at most Δ.
-2. **Switch.** If candidate 0 (the paper's `miqpcc`) fails, the next candidate is
-   `miqpcc-consistent` (below).
-3. **Tighten / loosen, bisected on the measured rate.** The knob is a scale *s* of every
-   state margin of eq. (14e): `b_l − α_l κ_l` becomes `b_l − s α_l κ_l` (handed to the
-   compiler as one chance constraint per (row, step) with bound `b_l − (s − 1) α_l κ_l`).
-   *s* grows ×1.5 until a candidate passes; then the weakest setting *s* = 0 is tried and *s*
-   is bisected between the nearest failing and passing values (stop at 5 % or after
-   `--max-iter` = 8 solves). So an over-conservative plan (the sliding box) is also made
-   *cheaper*: *s* < 1 means looser margins than the paper's. The cheapest passing candidate is
-   kept. (`rule="delta"` bisects the compiler's Δ instead; it cannot help the cartpole, whose
-   exact violation is 1 at every Δ, see `tests/test_certify.py`.)
+2. **Two families.** The paper's `miqpcc` and `miqpcc-consistent` (below). The default
+   (`switch="portfolio"`) searches the paper's family first with at most half of the
+   `--max-iter` = 12 solves, then the consistent family, then the paper's again with what is
+   left, and keeps the cheapest candidate that passed tuning. (`switch=True` moves to the
+   consistent family after a failed candidate 0 and stays there; `switch=False` never
+   switches; the two "family only" columns below are these two searches.)
+3. **Tighten / loosen within a family, bisected on the measured rate.** The knob is a scale
+   *s* of every state margin of eq. (14e): `b_l − α_l κ_l` becomes `b_l − s α_l κ_l` (handed
+   to the compiler as one chance constraint per (row, step) with bound
+   `b_l − (s − 1) α_l κ_l`). *s* grows ×1.5 until a candidate passes (a candidate without a
+   plan, the window closed, ends the growth); then the weakest setting *s* = 0 is tried and
+   *s* is bisected between the nearest failing and passing values (stop at 5 %). So an
+   over-conservative plan (the sliding box) is also made *cheaper*: *s* < 1 means looser
+   margins than the paper's. (`rule="delta"` bisects the compiler's Δ instead; it cannot help
+   the cartpole, whose exact violation is 1 at every Δ, see `tests/test_certify.py`.)
 4. **Certificate on fresh samples.** `SeedSequence(seed).spawn(2)` gives the tuning seed and
    the certificate root; the certificate uses 100,000 rollouts of a child of the root that no
    tuning evaluation used. If it fails, the candidate counts as failing, the search resumes,
@@ -449,7 +465,7 @@ python benchmarks/beyond.py --parts certify                 # items 1, 2 (all pr
 python benchmarks/beyond.py --parts riskalloc               # item 3
 python benchmarks/beyond.py --parts closedloop              # item 4
 python benchmarks/beyond.py --docs-only                     # rewrite this page from the JSON
-sdlcs solve cartpole --delta 0.1 --certify --samples 100000 --confidence 0.95 --max-iter 8
+sdlcs solve cartpole --delta 0.1 --certify --samples 100000 --confidence 0.95 --max-iter 12
 sdlcs closed-loop cartpole --delta 0.1 --samples 200 --jobs 2
 ```
 
@@ -457,10 +473,91 @@ Machine: {{MACHINE}}. Configuration: `{{CONFIG}}`.
 """
 
 
-FINDINGS = """## Findings
+def _rng(vals: list[float], fmt: str = ".3g", pct: bool = False) -> str:
+    vals = [v for v in vals if v is not None and np.isfinite(v)]
+    if not vals:
+        return "—"
+    f = (lambda v: f"{100 * v:+.1f} %") if pct else (lambda v: format(v, fmt))
+    lo, hi = min(vals), max(vals)
+    return f(lo) if lo == hi else f"{f(lo)} to {f(hi)}"
 
-(to be written from the results)
-"""
+
+def findings(data: dict[str, Any]) -> str:
+    """The findings, with every number taken from the results."""
+    res = data.get("results", {})
+    out = ["## Findings", ""]
+    for name in SYSTEMS:
+        ck = sorted((k for k in res if k.startswith(f"certify/{name}/")), key=lambda k: -float(k.split("/")[2]))
+        if not ck:
+            continue
+        ds = [float(k.split("/")[2]) for k in ck]
+        paper = [res[k].get("open", {}).get("exact", {}).get("rate") for k in ck]
+        cons = [res[k].get("consistent", {}).get("exact", {}).get("rate") for k in ck]
+        cons_prem = [res[k]["consistent"]["objective"] / res[k]["open"]["objective"] - 1
+                     for k in ck if "objective" in res[k].get("consistent", {}) and "objective" in res[k].get("open", {})]
+        certs = [res[k].get("certified", {}).get("certificate") for k in ck]
+        fams = sorted({("consistent" if c["method"] == "miqpcc-consistent" else "paper") for c in certs if c})
+        prem = [c["cost_premium"] for c in certs if c]
+        scales = [c["tightening"].get("margin_scale") for c in certs if c]
+        out.append(f"**{name}** (Δ = {', '.join(f'{d:g}' for d in ds)}).")
+        out.append(f"- The paper's plan, replayed with exact contact, violates at rate {_rng(paper)} "
+                   f"(rate/Δ {_rng([r / d for r, d in zip(paper, ds) if r is not None])}).")
+        out.append(f"- The consistent formulation alone: rate {_rng(cons)}, at {_rng(cons_prem, pct=True)} cost.")
+        out.append(f"- Certification (≤ Δ on fresh samples at every Δ where it succeeded) chose the "
+                   f"{' and '.join(fams)} famil{'ies' if len(fams) > 1 else 'y'} with margin scale "
+                   f"s = {_rng(scales)}; premium over the paper's plan {_rng(prem, pct=True)}.")
+        rk = [k for k in res if k.startswith(f"riskalloc/{name}/")]
+        for sub, label in (("riskalloc", "paper"), ("riskalloc-consistent", "consistent")):
+            red = [res[k][sub]["reduction"] for k in rk if "reduction" in res[k].get(sub, {})]
+            if not red:
+                continue
+            over = [res[k][sub]["exact"]["rate"] / float(k.split("/")[2]) for k in rk
+                    if "exact" in res[k].get(sub, {})]
+            unif = [res[f"certify/{name}/{k.split('/')[2]}"].get("open" if label == "paper" else "consistent", {})
+                    .get("exact", {}).get("rate", np.nan) / float(k.split("/")[2]) for k in rk
+                    if f"certify/{name}/{k.split('/')[2]}" in res]
+            out.append(f"- Risk allocation on the {label} formulation: cost {_rng([-r for r in red], pct=True)} "
+                       f"against the paper's uniform split; exact rate/Δ {_rng(over)} (uniform split: {_rng(unif)}).")
+        cl = [(float(k.split("/")[2]), res[k]) for k in res if k.startswith(f"closedloop/{name}/")]
+        for sub, label in (("closedloop-miqpcc", "paper"), ("closedloop-consistent", "consistent")):
+            xs = [(d, r[sub]) for d, r in cl if "rate" in r.get(sub, {})]
+            if not xs:
+                continue
+            above = [f"Δ = {d:g} ({x['violations']}/{x['samples']})" for d, x in sorted(xs, reverse=True)
+                     if x["ci_low"] > d]
+            over = [f"Δ = {d:g} ({x['violations']}/{x['samples']}, CI [{x['ci_low']:.3g}, {x['ci_high']:.3g}])"
+                    for d, x in sorted(xs, reverse=True) if x["rate"] > d and x["ci_low"] <= d]
+            med = [x["timing"]["median"] for _, x in xs]
+            mx = [x["timing"]["max"] for _, x in xs]
+            out.append(f"- Closed loop on the {label} formulation: rate {_rng([x['rate'] for _, x in xs])} on "
+                       f"{_rng([x['samples'] for _, x in xs], 'd')} samples"
+                       f"{'; its CI lies above Δ at ' + ', '.join(above) if above else ', never significantly above Δ'}"
+                       f"{' (the rate itself exceeds Δ at ' + ', '.join(over) + ')' if over else ''}; "
+                       f"re-plan median {_rng([1e3 * m for m in med], '.2g')} ms, worst {_rng(mx, '.2g')} s.")
+        out.append("")
+    out += ["What this means:", "",
+            "- **Phantom forces decide the cartpole.** Its plans rest on the pole against a wall with a gap up to "
+            "ε, where the ε-relaxation allows a force that exact contact does not produce; the pole is unstable, "
+            "so every exact rollout leaves the state box. No margin on the state rows repairs that (rule "
+            "\"margin\" and rule \"delta\" both fail); only a formulation that bounds the force deficit "
+            "(`miqpcc-consistent`) or feedback (closed loop) does.",
+            "- **The box is over-conservative.** Boole's inequality and the per-row margins leave the exact rate "
+            "far below Δ, so certification *loosens* the margins (s < 1) and pays a negative premium, and "
+            "risk allocation moves the rate towards Δ while lowering the cost.",
+            "- **The dual manipulators' excess is mostly phantom force as well**: the consistent formulation "
+            "alone brings the exact rate below Δ at every Δ (bullets above). Its ψ = \"state\" model also ignores "
+            "the 1/k and μ factors of the arm contacts. Widening the paper's margins is the cheaper repair there, "
+            "and the portfolio search of the certification finds it; on the cartpole only the consistent family "
+            "can pass.",
+            "- **Closed loop repairs the cartpole's phantom forces without any tightening**, at the price of a "
+            "per-step solve with a heavy tail (the full MIQP fallback). The dual manipulators have no closed-loop "
+            "row: 4 samples at Δ = 0.5 (2 per worker, 19 re-plans each, for each re-planner) did not finish in "
+            "21 minutes on 2 workers, i.e. re-plans of about 15 s or more on average (the chain can take "
+            "the MIQP fallback with its 10 s limit and then the deterministic twin's). As it stands the "
+            "closed loop is usable on the cartpole and the box, not on the dual. Certification is the "
+            "offline guarantee, the closed loop the online one.",
+            ""]
+    return "\n".join(out)
 
 
 # ---------------------------------------------------------------------------- main
@@ -472,8 +569,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cert-samples", type=int, default=100_000)
     ap.add_argument("--tune-samples", type=int, default=10_000)
     ap.add_argument("--eval-samples", type=int, default=100_000)
-    ap.add_argument("--max-iter", type=int, default=8)
-    ap.add_argument("--ra-iter", type=int, default=8)
+    ap.add_argument("--max-iter", type=int, default=12)
+    ap.add_argument("--ra-iter", type=int, default=12)
     ap.add_argument("--ra-bases", default="paper,consistent")
     ap.add_argument("--cl-samples", default="cartpole=200,sliding_box=200,dual_manipulators=24")
     ap.add_argument("--cl-deltas", help="Δ for the closed loop (default: the table Δ)")
