@@ -24,7 +24,7 @@ BOX = np.array([[0.0, -1.0, -1.0], [1.0, 1.0, -1.0], [1.0, -1.0, 1.0]])
 
 def _data_dir() -> Path | None:
     env = os.environ.get("SDLCS_LCP_TESTDATA")
-    path = Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "lcp-testdata"
+    path = Path(env) if env else Path(__file__).resolve().parent / "data" / "siconos_lcp"
     return path if path.is_dir() else None
 
 
@@ -136,8 +136,13 @@ def _concat(parts: list[LCPBatchResult]) -> LCPBatchResult:
 
 FILES = _dense_files()
 SKIP_DATA = pytest.mark.skipif(
-    not FILES, reason="Siconos LCP test data not found: set SDLCS_LCP_TESTDATA or place it at "
-                      "<repo>/../shared/lcp-testdata")
+    not FILES, reason="Siconos LCP test data not found: tests/data/siconos_lcp is missing and "
+                      "SDLCS_LCP_TESTDATA is not set")
+
+def test_siconos_suite_is_present() -> None:
+    """The suite ships with the tests, so it must never be skipped silently."""
+    assert len(FILES) >= 15, f"only {len(FILES)} dense Siconos problems found in {_data_dir()}"
+
 
 #: Problems known to be solvable (everything in the suite except the perturbed isolated solution).
 UNSOLVABLE = {"lcp_Pang_isolated_sol_perturbed.dat"}
