@@ -62,3 +62,18 @@ def test_lemma_iv1():
     assert eps - 2 * zeta * psi[1] > 0
     zeta, _ = complementarity_margins(th_c[1] * 0.999)
     assert eps - 2 * zeta * psi[1] < 0
+
+
+def test_covariance_overflow_is_a_clear_model_error():
+    """An exploding Σ_x (eq. 13b) is reported with the step and the spectral radius, not a numpy warning."""
+    import warnings
+
+    import sdlcs
+    from sdlcs.errors import ModelError
+    from sdlcs.propagation import propagate_covariance
+
+    s = sdlcs.SDLCS(A=[[1e200]], B=[[0.0]], C=[[0.0]], g=[0.0], D=[[1.0]], E=[[0.0]], F=[[1.0]], h=[0.0], W=[[1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning may escape
+        with pytest.raises(ModelError, match=r"overflows at step 1 of 5.*spectral radius of A = 1e\+200"):
+            propagate_covariance(s, np.eye(1), 5, np.zeros(1))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import TaskError
+from .errors import ModelError, TaskError
 from .system import SDLCS
 
 __all__ = ["propagate_covariance", "sigma_clambda", "contact_std"]
@@ -40,9 +40,15 @@ def propagate_covariance(system: SDLCS, Sigma0: np.ndarray, N: int, lambda_wc: n
     add = sigma_clambda(system, lambda_wc) + system.W
     out = np.empty((N + 1, system.nx, system.nx))
     out[0] = Sigma0
-    for k in range(N):
-        S = A @ out[k] @ A.T + add
-        out[k + 1] = 0.5 * (S + S.T)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(N):
+            S = A @ out[k] @ A.T + add
+            out[k + 1] = 0.5 * (S + S.T)
+            if not np.all(np.isfinite(out[k + 1])):
+                rho = float(np.max(np.abs(np.linalg.eigvals(A)))) if np.all(np.isfinite(A)) else float("nan")
+                raise ModelError(f"covariance propagation (eq. 13b) overflows at step {k + 1} of {N}: "
+                                 f"Σ_x grows without bound (spectral radius of A = {rho:.3g}); "
+                                 "check A, W and Sigma0, or shorten the horizon N")
     return out
 
 
