@@ -345,6 +345,9 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown variants {bad}; choose from {', '.join(VARIANTS)}")
     solvers = [s for s in args.solvers.split(",") if s]
     if args.baselines == "only":
+        if not Path(args.out).is_file():
+            ap.error(f"--baselines only adds the baselines to an existing result, but {args.out} does not exist; "
+                     "run without --baselines only first, or point --out at an earlier result")
         payload = json.loads(Path(args.out).read_text())
         payload["baselines"] = run_baselines(systems, args.repeats)   # the MIQP rows keep their machine entry
         payload["baselines_date"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
