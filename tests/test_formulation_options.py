@@ -325,7 +325,7 @@ def test_warm_start_from_a_smaller_delta_is_used_and_keeps_the_optimum():
     r0 = get_backend("scip").solve(c0.problem, SolverSettings())
     plan0 = plan_from_result(c0, r0)
     c1 = compile_(p.system, p.task.with_delta(0.5), start=plan0)
-    assert c1.options["start"] == "plan"                     # feasible at the larger Δ: a full start
+    assert c1.options["start"].startswith("plan")            # feasible at the larger Δ: a full start
     assert np.all(np.isfinite(c1.problem.start))
     r1 = get_backend("scip").solve(c1.problem, SolverSettings())
     assert r1.termination is Termination.OPTIMAL
@@ -334,3 +334,96 @@ def test_warm_start_from_a_smaller_delta_is_used_and_keeps_the_optimum():
     # a plan from a larger Δ is infeasible at a smaller one: only its modes are passed
     c2 = compile_(p.system, p.task.with_delta(0.02), start=plan_from_result(c1, r1))
     assert "modes only" in c2.options["start"] or c2.options["start"] == "plan"
+
+
+# ------------------------------------------------------------------ MIP starts: polish and cutoff
+
+
+def _optimal_plan(name, delta):
+    p, method, task = _task(name, delta)
+    c = compile_(p.system, task, method)
+    r = _solve(c)
+    assert r.termination is Termination.OPTIMAL, r.message
+    return plan_from_result(c, r)
+
+
+@pytest.mark.parametrize("name,src,dst", [("cartpole", 0.02, 0.5), ("sliding_box", 0.002, 0.1),
+                                          ("dual_manipulators", 0.5, None)],
+                         ids=["cartpole-0.02-to-0.5", "box-0.002-to-0.1", "dual-0.5-to-det"])
+def test_polished_start_and_cutoff_keep_the_optimum(name, src, dst):
+    """A feasible start from another Δ is polished, its cost becomes an objective cutoff of the
+    LP bounds, and the optimum is the reference one (real SCIP solves end to end)."""
+    start = _optimal_plan(name, src)
+    p, method, task = _task(name, dst)
+    c = compile_(p.system, task, method, start=start)
+    info = c.info["start"]
+    assert info["polished_cost"] <= info["start_cost"]
+    assert info["cutoff"] >= info["polished_cost"]
+    assert c.options["start"].startswith("plan")
+    assert np.all(np.isfinite(c.problem.start))                      # the polished point is a full start
+    assert c.problem.objective(c.problem.start) <= info["cutoff"]
+    res = c.problem.residuals(c.problem.start)
+    assert max(res.values()) <= 1e-6 * max(1.0, np.abs(c.problem.start).max())
+    # the cutoff can only tighten: never fewer fixed modes than without it
+    plain = compile_(p.system, task, method, start=start, cutoff=False, polish=False)
+    fixed = c.info["bounds"]["fixed_contact"] + c.info["bounds"]["fixed_free"]
+    assert fixed >= plain.info["bounds"]["fixed_contact"] + plain.info["bounds"]["fixed_free"]
+    r = _solve(c)
+    assert r.termination is Termination.OPTIMAL, r.message
+    plan_from_result(c, r)
+    ref = REFERENCE[(name, dst)]
+    assert abs(r.objective - ref) <= 1e-6 * abs(ref), (r.objective, ref)
+
+
+def test_polish_reaches_a_local_optimum_of_mode_moves():
+    from sdlcs.modesearch import FixedModeQP, mode_neighbors, polish_modes
+
+    start = _optimal_plan("dual_manipulators", 0.5)
+    p, method, task = _task("dual_manipulators", None)
+    c = compile_(p.system, task, method, formulation="paper")
+    qp = FixedModeQP(c.problem)
+    v, cost, n_qp = polish_modes(c.problem, start.z, qp=qp)
+    assert v is not None and n_qp > 1
+    v0, _ = qp.solve(task.x0, start.z)
+    assert cost < c.problem.objective(v0)                             # the Δ = 0.5 modes are not optimal here
+    z = v[c.problem.layout["z"].slice].reshape(task.N, p.system.nc)
+    for zz in mode_neighbors(z):                                      # no single move improves
+        vv, _ = qp.solve(task.x0, zz)
+        if vv is not None:
+            assert c.problem.objective(vv) >= cost - 1e-9 * cost
+
+
+def test_cutoff_rows_relax_the_cost_level_set():
+    """Every point of cost <= U, with t_j = ½ P_jj v_j², satisfies the appended rows; a point
+    of larger cost violates the sum row."""
+    p, method, task = _task("dual_manipulators", 0.3)
+    c = compile_(p.system, task, method, formulation="paper")
+    d = c.problem.P.diagonal()
+    n = c.problem.n
+    rng = np.random.default_rng(3)
+    ref = rng.normal(size=n)
+    U = 50.0
+    A = sp.csr_matrix((1, n))
+    cut = cm.Cutoff(diag=d, value=U, ref=ref)
+    A2, lhs, rhs, lb, ub = cm.cutoff_rows(A, np.zeros(1), np.zeros(1), np.full(n, -np.inf), np.full(n, np.inf), cut)
+    cols = np.nonzero(d > 0)[0]
+    for scale in (0.2, 0.9, 1.5):
+        v = np.zeros(n)
+        w = rng.normal(size=len(cols))
+        v[cols] = w * np.sqrt(scale * 2 * U / np.sum(d[cols] * w * w))   # cost = scale·U
+        t = 0.5 * d[cols] * v[cols] ** 2
+        act = A2 @ np.concatenate([v, t])
+        ok = np.all(act[1:-1] <= rhs[1:-1] + 1e-9)                     # the tangents always hold
+        assert ok
+        assert (act[-1] <= rhs[-1] + 1e-9) == (scale <= 1.0)
+        inside = np.all((v >= lb[:n] - 1e-12) & (v <= ub[:n] + 1e-12))
+        assert inside or scale > 1.0
+
+
+def test_infeasible_start_gets_no_cutoff():
+    start = _optimal_plan("cartpole", 0.5)
+    p, method, task = _task("cartpole", 0.02)                         # smaller Δ: the plan violates a margin
+    c = compile_(p.system, task, method, start=start)
+    assert c.info["start"].get("start") == "infeasible"
+    assert "cutoff" not in c.info["start"]
+    assert "modes only" in c.options["start"] or "dropped" in c.options["start"]

@@ -44,13 +44,12 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
-import scipy.sparse as sp
 
 from .api import compile as compile_
 from .api import plan_from_result, solve
 from .errors import InfeasibleTaskError, NoPlanError, TaskError, VerificationError
 from .lcp import LCPStatus, solve_lcp_batch
-from .miqp import MIQP
+from .modesearch import FixedModeQP, mode_neighbors, solve_fixed_modes
 from .montecarlo import BLOCK, RolloutModel, clopper_pearson
 from .plan import Plan
 from .solvers.base import SolverSettings, get_backend
@@ -65,105 +64,6 @@ log = logging.getLogger(__name__)
 
 BUDGET_RULES = ("allocated", "full")
 _VIOL_TOL = 1e-9
-
-
-# ------------------------------------------------------------------------------------
-# the fixed-mode QP (HiGHS)
-# ------------------------------------------------------------------------------------
-class FixedModeQP:
-    """The MIQP with its binaries fixed, as a convex QP kept in one HiGHS instance.
-
-    Only the column bounds change between solves (:meth:`solve`), so the model is built
-    once.  HiGHS minimizes ½ v'Pv + q'v, the convention of :class:`~sdlcs.miqp.MIQP`.
-
-    Parameters
-    ----------
-    prob : MIQP
-    """
-
-    def __init__(self, prob: MIQP) -> None:
-        import highspy
-
-        self._hs = highspy
-        self.prob = prob
-        n = prob.n
-        A = sp.vstack([prob.A_eq, prob.A_in], format="csc")
-        A.sort_indices()
-        m_eq = prob.A_eq.shape[0]
-        inf = highspy.kHighsInf
-        lp = highspy.HighsLp()
-        lp.num_col_ = n
-        lp.num_row_ = A.shape[0]
-        lp.col_cost_ = np.asarray(prob.q, float)
-        lp.offset_ = float(prob.c)
-        lp.col_lower_ = np.where(np.isfinite(prob.lb), prob.lb, -inf)
-        lp.col_upper_ = np.where(np.isfinite(prob.ub), prob.ub, inf)
-        lp.row_lower_ = np.concatenate([prob.b_eq, np.full(prob.A_in.shape[0], -inf)])
-        lp.row_upper_ = np.concatenate([prob.b_eq, prob.b_in])
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = A.indptr.astype(np.int32)
-        lp.a_matrix_.index_ = A.indices.astype(np.int32)
-        lp.a_matrix_.value_ = A.data.astype(float)
-        lp.a_matrix_.num_col_ = n
-        lp.a_matrix_.num_row_ = A.shape[0]
-        model = highspy.HighsModel()
-        model.lp_ = lp
-        P = sp.tril(sp.csc_matrix(prob.P), format="csc")
-        P.sort_indices()
-        if P.nnz:
-            hess = highspy.HighsHessian()
-            hess.dim_ = n
-            hess.format_ = highspy.HessianFormat.kTriangular
-            hess.start_ = P.indptr.astype(np.int32)
-            hess.index_ = P.indices.astype(np.int32)
-            hess.value_ = P.data.astype(float)
-            model.hessian_ = hess
-        h = highspy.Highs()
-        h.setOptionValue("output_flag", False)
-        h.setOptionValue("threads", 1)
-        h.passModel(model)
-        self.h = h
-        self.m_eq = m_eq
-        self._zidx = np.nonzero(prob.integer)[0].astype(np.int32)
-        xo = prob.layout["x"].offset
-        self._x0idx = np.arange(xo, xo + prob.layout["x"].shape[1], dtype=np.int32)
-
-    def solve(self, x0: np.ndarray, z: np.ndarray, time_limit: float | None = None) -> tuple[np.ndarray | None, float]:
-        """Solve with x̄_0 = ``x0`` and the binaries fixed to ``z`` (flat, one per binary).
-
-        Returns
-        -------
-        v : ndarray or None
-            The optimal point (binaries set exactly), None unless HiGHS reports optimal.
-        seconds : float
-        """
-        h = self.h
-        t0 = time.perf_counter()
-        zf = np.round(np.asarray(z, float).ravel())
-        x0 = np.asarray(x0, float)
-        h.changeColsBounds(len(self._x0idx), self._x0idx, x0, x0)
-        h.changeColsBounds(len(self._zidx), self._zidx, zf, zf)
-        if time_limit is not None:
-            h.setOptionValue("time_limit", float(time_limit))
-        h.run()
-        ok = h.getModelStatus() == self._hs.HighsModelStatus.kOptimal
-        v = None
-        if ok:
-            v = np.array(h.getSolution().col_value, dtype=float)
-            v[self._zidx] = zf
-            v[self._x0idx] = x0
-        return v, time.perf_counter() - t0
-
-
-def solve_fixed_modes(prob: MIQP, z: np.ndarray, x0: np.ndarray | None = None) -> tuple[np.ndarray | None, float]:
-    """One-off fixed-mode QP: the MIQP ``prob`` with its binaries fixed to ``z`` (HiGHS).
-
-    ``x0`` defaults to the bounds already in ``prob``.  Returns ``(v or None, seconds)``.
-    """
-    qp = FixedModeQP(prob)
-    if x0 is None:
-        x0 = prob.lb[qp._x0idx]
-    return qp.solve(x0, z)
 
 
 # ------------------------------------------------------------------------------------
@@ -555,30 +455,6 @@ def _simulate_chunk(args: tuple) -> dict[str, Any]:
             xn = xn + wn[t] @ model.Lw.T
         x[:, t + 1] = xn
     return {"x": x, "u": U, "unsolved": unsolved, "times": times, "paths": paths, "steps": steps}
-
-
-def mode_neighbors(z: np.ndarray) -> list[np.ndarray]:
-    """Mode sequences one flip away from ``z`` (N, nc) at a mode switch or at the first step.
-
-    Flipping z[j, i] where the mode of contact i changes between j−1, j and j+1 moves that
-    switch by one step (a contact phase starts or ends one step earlier or later).
-    """
-    z = np.round(np.asarray(z, float))
-    N, nc = z.shape
-    out, seen = [], set()
-    for i in range(nc):
-        col = z[:, i]
-        for j in range(N):
-            edge = j == 0 or (j > 0 and col[j] != col[j - 1]) or (j + 1 < N and col[j] != col[j + 1])
-            if not edge:
-                continue
-            zz = z.copy()
-            zz[j, i] = 1.0 - zz[j, i]
-            key = zz.tobytes()
-            if key not in seen:
-                seen.add(key)
-                out.append(zz)
-    return out
 
 
 def _warm_replan(stage: _Stage, system: SDLCS, x0: np.ndarray, zprev: np.ndarray,

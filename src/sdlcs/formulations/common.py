@@ -513,7 +513,7 @@ class _SoplexLP:
 
     def _farkas_ok(self, y: np.ndarray) -> bool:
         """y proves infeasibility: max over the box of y'Av < the least y'(row activity) allows."""
-        if y.shape[0] != self.A.shape[0] or not np.all(np.isfinite(y)):
+        if y.ndim != 1 or y.shape[0] != self.A.shape[0] or not np.all(np.isfinite(y)):
             return False
         y = np.where(np.abs(y) < 1e-12, 0.0, y)
         side = np.where(y > 0, self.lhs, np.where(y < 0, self.rhs, 0.0))
@@ -529,8 +529,63 @@ class _SoplexLP:
         return high < low - 1e-7 * max(1.0, abs(low), np.abs(y).sum())
 
 
-def _relaxation_rows(system: SDLCS, task: Task, m: Margins, bounds: ModeBounds) -> dict[str, Any]:
-    """The LP relaxation of eq. (14) with the current per-row constants (z in [0, 1])."""
+def cutoff_rows(A: sp.csr_matrix, lhs: np.ndarray, rhs: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                cutoff: "Cutoff") -> tuple[sp.csr_matrix, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Append the objective cutoff ½ v'Pv <= U to an LP relaxation, as linear rows.
+
+    One epigraph column t_j per variable with P_jj > 0 (P diagonal), tangent rows
+    t_j >= ½ P_jj (2 a v_j − a²) at the reference point and on a grid, and Σ t_j <= U.
+    Every term is nonnegative, so |v_j| <= sqrt(2U / P_jj) is implied and added as a bound.
+    The rows only relax {½ v'Pv <= U}, so an LP over them is a valid relaxation of the
+    MIQP restricted to plans no worse than U (optimization-based bound tightening).
+    """
+    d, U, ref = cutoff.diag, cutoff.value, cutoff.ref
+    n = A.shape[1]
+    cols = np.nonzero(d > 0)[0]
+    nt = len(cols)
+    dd = d[cols]
+    r = np.sqrt(2.0 * max(U, 0.0) / dd)
+    points = [ref[cols]] + [s * f * r for f in CUTOFF_GRID for s in (1.0, -1.0)]
+    idx = np.arange(nt)
+    blocks, hi = [], []
+    for a in points:
+        # ½d(2a v − a²) <= t   <=>   d a v − t <= ½ d a²
+        blocks.append(sp.csr_matrix((np.concatenate([dd * a, -np.ones(nt)]),
+                                     (np.concatenate([idx, idx]), np.concatenate([cols, n + idx]))),
+                                    shape=(nt, n + nt)))
+        hi.append(0.5 * dd * a * a)
+    blocks.append(sp.csr_matrix((np.ones(nt), (np.zeros(nt, int), n + idx)), shape=(1, n + nt)))
+    hi.append(np.array([U]))
+    A2 = sp.vstack([sp.hstack([A, sp.csr_matrix((A.shape[0], nt))])] + blocks, format="csr")
+    lb2 = np.concatenate([lb, np.zeros(nt)])
+    ub2 = np.concatenate([ub, np.full(nt, U)])
+    lb2[cols] = np.maximum(lb2[cols], -r)
+    ub2[cols] = np.minimum(ub2[cols], r)
+    extra = A2.shape[0] - A.shape[0]
+    return A2, np.concatenate([lhs, np.full(extra, -np.inf)]), np.concatenate([rhs] + hi), lb2, ub2
+
+
+#: Tangent points of the cutoff rows, as fractions of the implied bound sqrt(2U / P_jj).
+CUTOFF_GRID = (1.0, 0.5, 0.25, 0.125, 0.0625)
+
+
+@dataclass(frozen=True)
+class Cutoff:
+    """An objective cutoff ½ v'Pv <= ``value`` for :func:`lp_bounds`.
+
+    ``diag`` is the diagonal of P (P must be diagonal), ``ref`` a point of cost <= value
+    (a feasible plan; its tangents make the relaxation tight near it).
+    """
+
+    diag: np.ndarray
+    value: float
+    ref: np.ndarray
+
+
+def _relaxation_rows(system: SDLCS, task: Task, m: Margins, bounds: ModeBounds,
+                     cutoff: Cutoff | None = None) -> dict[str, Any]:
+    """The LP relaxation of eq. (14) with the current per-row constants (z in [0, 1]),
+    optionally restricted by an objective cutoff (:func:`cutoff_rows`)."""
     N, nx, nc = task.N, system.nx, system.nc
     lay = layout(system, N)
     blk = linear_blocks(system, N, lay)
@@ -560,12 +615,16 @@ def _relaxation_rows(system: SDLCS, task: Task, m: Margins, bounds: ModeBounds) 
     lb[sz] = np.where(fixed == 1, 1.0, 0.0)
     ub[sz] = np.where(fixed == 0, 0.0, 1.0)
     off_g = blk["dyn"].shape[0]
+    if cutoff is not None:
+        A, lhs_all, rhs_all, lb, ub = cutoff_rows(A, np.concatenate(lhs), np.concatenate(rhs), lb, ub, cutoff)
+        return {"A": A, "lhs": lhs_all, "rhs": rhs_all, "lb": lb, "ub": ub, "Y": Y.tocsr(),
+                "h": h, "lay": lay, "row_g": off_g, "row_i": off_g + 2 * K, "K": K}
     return {"A": A, "lhs": np.concatenate(lhs), "rhs": np.concatenate(rhs), "lb": lb, "ub": ub, "Y": Y.tocsr(),
             "h": h, "lay": lay, "row_g": off_g, "row_i": off_g + 2 * K, "K": K}
 
 
 def lp_bounds(system: SDLCS, task: Task, m: Margins, start: ModeBounds | None = None, *, rounds: int = 2,
-              lam: bool = True) -> ModeBounds:
+              lam: bool = True, cutoff: Cutoff | None = None) -> ModeBounds:
     """Optimization-based bound tightening on the LP relaxation of eq. (14).
 
     For each pair (k, i) whose mode is not fixed, two LPs over the relaxation (z in [0, 1]):
@@ -583,6 +642,10 @@ def lp_bounds(system: SDLCS, task: Task, m: Margins, start: ModeBounds | None = 
     rounds : int
     lam : bool
         Also tighten the λ bounds (second LP per pair).
+    cutoff : Cutoff, optional
+        Restrict the relaxation to plans of cost <= ``cutoff.value`` (:func:`cutoff_rows`).
+        The bounds are then valid only for such plans: every optimal plan of the MIQP when
+        the value is the cost of a feasible plan, so the optimum is unchanged.
     """
     t0 = time.perf_counter()
     b = start if start is not None else reachability_bounds(system, task, m)
@@ -593,7 +656,7 @@ def lp_bounds(system: SDLCS, task: Task, m: Margins, start: ModeBounds | None = 
     n_lp = b.n_lp
     cur = b
     for _ in range(max(int(rounds), 0)):
-        R = _relaxation_rows(system, task, m, cur)
+        R = _relaxation_rows(system, task, m, cur, cutoff)
         lp = _SoplexLP(R["A"], R["lhs"], R["rhs"], R["lb"], R["ub"])
         zoff, loff = R["lay"]["z"].offset, R["lay"]["lam"].offset
         Y, h = R["Y"], R["h"]

@@ -35,6 +35,14 @@ the paper's (see ``docs/solve_speed.md`` for what each option measured):
     A MIP start: a previous :class:`~sdlcs.plan.Plan`, a flat vector, or z alone (N, nc);
     a point that is infeasible for this model is passed as its modes only (a partial start
     that the backend completes).  Used to warm start a Δ sweep.
+``polish=True``
+    With a feasible full start: first improve it by moving its mode switches
+    (:func:`~sdlcs.modesearch.polish_modes`, fixed-mode QPs on HiGHS).
+``cutoff=True``
+    With a feasible full start of cost U: derive the LP bounds over the relaxation
+    restricted to plans of cost <= U (optimization-based bound tightening,
+    :func:`~.common.cutoff_rows`; needs a diagonal cost).  This removes only plans worse than
+    a known feasible one, so the optimal objective is unchanged; the feasible set is not.
 """
 
 from __future__ import annotations
@@ -48,11 +56,12 @@ import scipy.sparse as sp
 
 from ..errors import TaskError
 from ..miqp import MIQP, Indicators
+from ..modesearch import polish_modes
 from ..system import SDLCS
 from ..task import Task
 from .base import Compiled, register
-from .common import (ModeBounds, _trivial_bounds, hull_cuts, layout, linear_blocks, lp_bounds, precheck, prepare,
-                     reachability_bounds)
+from .common import (Cutoff, ModeBounds, _trivial_bounds, hull_cuts, layout, linear_blocks, lp_bounds, precheck,
+                     prepare, reachability_bounds)
 
 __all__ = ["compile_miqpcc", "compile_deterministic", "FORMULATIONS", "DEFAULT_OPTIONS", "resolve_options"]
 
@@ -60,11 +69,13 @@ log = logging.getLogger(__name__)
 
 #: The options of the paper's formulation (one M, nothing added).
 PAPER_OPTIONS: dict[str, Any] = {"big_m": "paper", "bounds": None, "bound_rounds": 0, "fix_modes": False,
-                                 "cuts": None, "indicators": False, "priorities": False, "start": None}
+                                 "cuts": None, "indicators": False, "priorities": False, "start": None,
+                                 "polish": False, "cutoff": False}
 
 #: The strengthened combination that measured fastest (docs/solve_speed.md).
 STRENGTHENED_OPTIONS: dict[str, Any] = {"big_m": "tight", "bounds": "lp", "bound_rounds": 2, "fix_modes": True,
-                                        "cuts": "hull", "indicators": False, "priorities": False, "start": None}
+                                        "cuts": "hull", "indicators": False, "priorities": False, "start": None,
+                                        "polish": True, "cutoff": True}
 
 #: The default: the strengthened formulation.  Its bounds were checked against the exact
 #: maxima over the paper's MIQP (tests/test_formulation_options.py and docs/solve_speed.md).
@@ -96,7 +107,7 @@ def resolve_options(formulation: str | None = None, **options: Any) -> dict[str,
     for k, allowed in _CHOICES.items():
         if out[k] not in allowed:
             raise TaskError(f"{k} must be one of {allowed}, got {out[k]!r}")
-    for k in ("fix_modes", "indicators", "priorities"):
+    for k in ("fix_modes", "indicators", "priorities", "polish", "cutoff"):
         if not isinstance(out[k], (bool, np.bool_)):
             raise TaskError(f"{k} must be True or False, got {out[k]!r}")
         out[k] = bool(out[k])
@@ -109,12 +120,13 @@ def resolve_options(formulation: str | None = None, **options: Any) -> dict[str,
     return out
 
 
-def _derive_bounds(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndarray], opts: dict[str, Any]) -> ModeBounds:
+def _derive_bounds(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndarray], opts: dict[str, Any],
+                   cutoff: Cutoff | None = None) -> ModeBounds:
     if opts["bounds"] is None:
         return _trivial_bounds(system, task, m, pre)
     b = reachability_bounds(system, task, m, pre)
     if opts["bounds"] == "lp" and opts["bound_rounds"] > 0:
-        b = lp_bounds(system, task, m, b, rounds=opts["bound_rounds"])
+        b = lp_bounds(system, task, m, b, rounds=opts["bound_rounds"], cutoff=cutoff)
     return b
 
 
@@ -142,33 +154,22 @@ def _start_vector(start: Any, n: int, lay: dict[str, Any], N: int, nc: int) -> t
     raise TaskError(f"start has {arr.size} entries; give a Plan, a flat vector of {n} or modes z of shape ({N}, {nc})")
 
 
-def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: Any) -> Compiled:
-    t0 = time.perf_counter()
-    opts = resolve_options(**options)
-    m = prepare(system, task, stochastic=stochastic)
-    pre = precheck(system, task, m)
-    N, nx, nu, nc = task.N, system.nx, system.nu, system.nc
-    lay = layout(system, N)
-    blk = linear_blocks(system, N, lay)
-    n = blk["n"]
-    M = task.M
-    K = N * nc
-    t_fixed = time.perf_counter()
-
-    need_bounds = opts["big_m"] == "tight" or opts["fix_modes"] or opts["cuts"] is not None
-    bnd = _derive_bounds(system, task, m, pre, opts) if need_bounds else _trivial_bounds(system, task, m, pre)
-    if not opts["fix_modes"]:
-        # bounds may still be used for the M's, but every mode stays allowed
-        bnd = ModeBounds(bnd.method, bnd.lam_hi, bnd.y_hi_free, np.ones((N, nc), bool), np.ones((N, nc), bool),
-                         bnd.x_lo, bnd.x_hi, bnd.n_lp, bnd.time)
-    t_bounds = time.perf_counter()
-
-    # objective (14a): Σ_{k<N} x̄'Qx̄ + u'Ru  ->  ½ v'Pv with P = 2 blockdiag
+def _objective(task: Task, N: int, nx: int, K: int) -> sp.csc_matrix:
+    """(14a): Σ_{k<N} x̄'Qx̄ + u'Ru  ->  ½ v'Pv with P = 2 blockdiag."""
     Px = sp.block_diag([sp.kron(sp.identity(N), task.Q), sp.csr_matrix((nx, nx))])
     Pu = sp.kron(sp.identity(N), task.R)
     P = sp.block_diag([2.0 * Px, 2.0 * Pu, sp.csr_matrix((2 * K, 2 * K))], format="csc")
     P.eliminate_zeros()
+    return P
 
+
+def _assemble(system: SDLCS, task: Task, m: Any, blk: dict[str, Any], lay: dict[str, Any], bnd: ModeBounds,
+              opts: dict[str, Any]) -> dict[str, Any]:
+    """The rows (14e)-(14i) (+ hull cuts) and variable bounds for the bounds ``bnd``."""
+    N, nx = task.N, system.nx
+    n = blk["n"]
+    M = task.M
+    K = N * system.nc
     psi = m.psi.ravel()
     lo_c = m.zeta * psi                    # ȳ lower bound, contact
     hi_c = task.eps - m.zeta * psi         # ȳ upper bound, contact
@@ -226,8 +227,85 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: 
         zl[fixed == 1] = 1.0
         zu[fixed == 0] = 0.0
         lb[sz], ub[sz] = zl, zu
+    return {"A_in": A_in, "b_in": b_in, "names": names, "lb": lb, "ub": ub, "Mi": Mi, "lo_c": lo_c, "hi_c": hi_c,
+            "lo_f": lo_f, "cut_info": cut_info}
+
+
+def _feasible(prob: MIQP, v: np.ndarray) -> bool:
+    """Whether the full point ``v`` satisfies ``prob`` to 1e-6 (scaled by its size)."""
+    res = prob.residuals(v)
+    return max(res.values()) <= 1e-6 * max(1.0, float(np.abs(v).max()))
+
+
+def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndarray], blk: dict[str, Any],
+                       lay: dict[str, Any], P: sp.csc_matrix, integer: np.ndarray, start: np.ndarray,
+                       opts: dict[str, Any]) -> tuple[np.ndarray | None, Cutoff | None, dict[str, Any]]:
+    """Check a full start against the paper's feasible set, polish its modes, and turn its
+    cost into an objective cutoff for the LP bounds (module docstring)."""
+    info: dict[str, Any] = {}
+    base = _assemble(system, task, m, blk, lay, _trivial_bounds(system, task, m, pre),
+                     {**opts, "big_m": "tight", "cuts": None, "fix_modes": False})
+    ref = MIQP(P=P, q=np.zeros(blk["n"]), c=0.0, A_eq=blk["dyn"], b_eq=blk["dyn_rhs"], A_in=base["A_in"],
+               b_in=base["b_in"], lb=base["lb"], ub=base["ub"], integer=integer, layout=lay)
+    if not _feasible(ref, start):
+        info["start"] = "infeasible"
+        return None, None, info
+    v, cost = start, ref.objective(start)
+    info["start_cost"] = float(cost)
+    if opts["polish"]:
+        t0 = time.perf_counter()
+        zs = start[lay["z"].slice].reshape(task.N, system.nc)
+        pv, pcost, n_qp = polish_modes(ref, zs)
+        if pv is not None and pcost < cost and _feasible(ref, pv):
+            v, cost = pv, pcost
+        info.update(polished_cost=float(cost), polish_qps=n_qp, polish_time=time.perf_counter() - t0)
+    cutoff = None
+    d = P.diagonal()
+    if opts["cutoff"] and opts["bounds"] == "lp" and (P - sp.diags(d)).count_nonzero() == 0:
+        U = float(cost) * (1.0 + 1e-6) + 1e-9
+        cutoff = Cutoff(diag=np.asarray(d, float), value=U, ref=np.asarray(v, float))
+        info["cutoff"] = U
+    return v, cutoff, info
+
+
+def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: Any) -> Compiled:
+    t0 = time.perf_counter()
+    opts = resolve_options(**options)
+    m = prepare(system, task, stochastic=stochastic)
+    pre = precheck(system, task, m)
+    N, nx, nc = task.N, system.nx, system.nc
+    lay = layout(system, N)
+    blk = linear_blocks(system, N, lay)
+    n = blk["n"]
+    K = N * nc
+    P = _objective(task, N, nx, K)
+    sz = lay["z"].slice
     integer = np.zeros(n, bool)
     integer[sz] = True
+    start, start_label = _start_vector(opts["start"], n, lay, N, nc)
+    t_fixed = time.perf_counter()
+
+    cutoff, start_info = None, {}
+    if start is not None and np.all(np.isfinite(start)) and (opts["polish"] or opts["cutoff"]):
+        better, cutoff, start_info = _polish_and_cutoff(system, task, m, pre, blk, lay, P, integer, start, opts)
+        if better is not None and better is not start:
+            start, start_label = better, f"{start_label} (polished)"
+    t_polish = time.perf_counter()
+
+    need_bounds = opts["big_m"] == "tight" or opts["fix_modes"] or opts["cuts"] is not None
+    bnd = (_derive_bounds(system, task, m, pre, opts, cutoff) if need_bounds
+           else _trivial_bounds(system, task, m, pre))
+    if not opts["fix_modes"]:
+        # bounds may still be used for the M's, but every mode stays allowed
+        bnd = ModeBounds(bnd.method, bnd.lam_hi, bnd.y_hi_free, np.ones((N, nc), bool), np.ones((N, nc), bool),
+                         bnd.x_lo, bnd.x_hi, bnd.n_lp, bnd.time)
+    t_bounds = time.perf_counter()
+
+    asm = _assemble(system, task, m, blk, lay, bnd, opts)
+    A_in, b_in, names, lb, ub = asm["A_in"], asm["b_in"], asm["names"], asm["lb"], asm["ub"]
+    Mi, lo_c, lo_f, hi_c = asm["Mi"], asm["lo_c"], asm["lo_f"], asm["hi_c"]
+    cut_info = asm["cut_info"]
+    Y, L, h = blk["Y"], blk["L"], blk["h"]
 
     priority = None
     if opts["priorities"]:
@@ -247,15 +325,12 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: 
         indicators = Indicators(var=var, value=val, A=A_ind, b=b_ind, replaces=np.arange(3 * K), A_lin=A_lin,
                                 b_lin=b_lin)
 
-    start, start_label = _start_vector(opts["start"], n, lay, N, nc)
     if start is not None:
         zs = start[sz]
         if np.all(np.isfinite(start)):
             probe = MIQP(P=P, q=np.zeros(n), c=0.0, A_eq=blk["dyn"], b_eq=blk["dyn_rhs"], A_in=A_in, b_in=b_in,
                          lb=lb, ub=ub, integer=integer, layout=lay)
-            res = probe.residuals(start)
-            scale = 1e-6 * max(1.0, float(np.abs(start).max()))
-            if max(res.values()) > scale:
+            if not _feasible(probe, start):
                 start = np.full(n, np.nan)
                 start[sz] = np.round(zs)
                 start_label = f"{start_label} (modes only: infeasible here)"
@@ -272,7 +347,8 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: 
     recorded["start"] = start_label
     recorded["formulation"] = options.get("formulation") or "default"
     info = {"precheck": pre, "bounds": bnd.summary(), "cuts": {k: v for k, v in cut_info.items()},
-            "build_breakdown": {"margins": t_fixed - t0, "bounds": t_bounds - t_fixed,
+            "start": start_info,
+            "build_breakdown": {"margins": t_fixed - t0, "start": t_polish - t_fixed, "bounds": t_bounds - t_polish,
                                 "assembly": build - (t_bounds - t0)}}
     log.info("%s: %d variables (%d binary, %d fixed), %d equalities, %d inequalities, built in %.3f s",
              method, n, prob.n_integer, int((lb[sz] == ub[sz]).sum()), prob.A_eq.shape[0], prob.A_in.shape[0], build)
