@@ -28,7 +28,9 @@ Variants
 ``default``    the compiler's defaults (see ``docs/solve_speed.md``);
 ``sweep``      the defaults, solving the Δ of a table from the smallest Δ up with each plan
                as the MIP start of the next (feasible, since the feasible set grows with Δ),
-               and the deterministic twin last;
+               and the deterministic twin last; the compiler polishes each start's modes and
+               uses its cost as an objective cutoff of the LP bounds (``polish``, ``cutoff``);
+``sweep-plain`` the same sweep with the start passed as it is (``polish=False, cutoff=False``);
 ``paper+X``    the paper's formulation with one option X switched on;
 ``default-X``  the defaults with one option X switched off.
 """
@@ -56,6 +58,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {"formulation": "paper"},
     "default": {},
     "sweep": {},
+    "sweep-plain": {"polish": False, "cutoff": False},
     "paper+tight": {"formulation": "paper", "big_m": "tight", "bounds": "lp", "bound_rounds": 2},
     "paper+fix": {"formulation": "paper", "fix_modes": True, "bounds": "lp", "bound_rounds": 2},
     "paper+hull": {"formulation": "paper", "cuts": "hull"},
@@ -68,7 +71,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default+prio": {"priorities": True},
     "default+ind": {"indicators": True},
 }
-CORE = ("paper", "default", "sweep")
+CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)
 CORE_ONLY_SOLVERS = ("highs",)
 
@@ -112,6 +115,7 @@ def _run_one(name: str, delta: float | None, opts: dict[str, Any], solver: str, 
             "gap": res.gap, "nodes": res.nodes, "solver_version": res.solver_version, "compile_time": compile_time,
             "backend_build_time": res.build_time, "build_time": compile_time + res.build_time,
             "solve_time": res.solve_time, "bounds_time": c.info.get("build_breakdown", {}).get("bounds", 0.0),
+            "start_time": c.info.get("build_breakdown", {}).get("start", 0.0),
             "x": res.x, "compiled": c}
 
 
@@ -136,7 +140,7 @@ def run(systems: list[str], repeats: int, solvers: list[str], variants: list[str
                     if (case[0], s) in refused:
                         rows[key] = {"status": "licence"}
                         continue
-                    start = prev.get(s) if v == "sweep" else None
+                    start = prev.get((v, s)) if v.startswith("sweep") else None
                     r = _run_one(case[0], case[1], VARIANTS[v], s, time_limit, start=start)
                     if r["status"] == "licence":
                         refused.add((case[0], s))
@@ -144,8 +148,8 @@ def run(systems: list[str], repeats: int, solvers: list[str], variants: list[str
                         print(f"{case[0]:<18} {'det' if case[1] is None else case[1]!s:<6} {v:<15} {s:<7} licence",
                               file=log)
                         continue
-                    if v == "sweep" and r.get("x") is not None:
-                        prev[s] = r["x"]                      # the next Δ's MIP start
+                    if v.startswith("sweep") and r.get("x") is not None:
+                        prev[(v, s)] = r["x"]                 # the next Δ's MIP start
                     r.pop("x", None)
                     r.pop("compiled", None)
                     runs.setdefault(key, []).append(r)
@@ -172,7 +176,8 @@ def run(systems: list[str], repeats: int, solvers: list[str], variants: list[str
                             "objective": last["objective"], "bound": last["bound"], "gap": last["gap"],
                             "nodes": int(med("nodes")), "solver_version": last["solver_version"],
                             "compile_time": med("compile_time"), "backend_build_time": med("backend_build_time"),
-                            "bounds_time": med("bounds_time"), "build_time": med("build_time"),
+                            "bounds_time": med("bounds_time"), "start_time": med("start_time"),
+                            "build_time": med("build_time"),
                             "solve_time": med("solve_time"),
                             "build_fraction": med("build_time") / max(med("solve_time"), 1e-12),
                             "solve_times": [r["solve_time"] for r in rs], "runs": len(rs)})
@@ -271,8 +276,9 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
               "the paper's formulation on Gurobi in the same run; \"total\" adds the build time on both sides.", ""]
     # summary per preset
     lines += ["## Median ratio to Gurobi on the paper's formulation, per preset", "",
-              "| system | variant | solver | median solve ratio | median total ratio | max solve s | max build fraction |",
-              "|---|---|---|---|---|---|---|"]
+              "| system | variant | solver | median solve ratio | median total ratio | max solve s | max total s "
+              "| max build fraction |",
+              "|---|---|---|---|---|---|---|---|"]
     systems = list(dict.fromkeys(r["system"] for r in rows))
     for sysname in systems:
         combos = list(dict.fromkeys((r["variant"], r["solver"]) for r in rows if r["system"] == sysname))
@@ -280,7 +286,7 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
             rs = [r for r in rows if r["system"] == sysname and r["variant"] == v and r["solver"] == s
                   and r.get("status") == "ok"]
             if not rs:
-                lines.append(f"| {sysname} | {v} | {s} | licence | | | |")
+                lines.append(f"| {sysname} | {v} | {s} | licence | | | | |")
                 continue
             rat = ratios.get((sysname, v, s))
             tot = totals.get((sysname, v, s))
@@ -288,6 +294,7 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
             mt = f"{statistics.median(tot):.2f}" if tot else "n/a"
             mark = " **" if (v, s) == ("default", "scip") else ""
             lines.append(f"| {sysname} | {v}{mark} | {s} | {mr} | {mt} | {max(r['solve_time'] for r in rs):.3f} | "
+                         f"{max(r['solve_time'] + r['build_time'] for r in rs):.3f} | "
                          f"{max(r['build_fraction'] for r in rs):.1%} |")
     lines += ["", "## Per case", "",
               "| system | Δ | variant | solver | status | objective | nodes | build s | solve s | build/solve | vs Gurobi (paper) |",

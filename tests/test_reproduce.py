@@ -62,3 +62,15 @@ def test_rerun_gives_identical_tables(quick_run):
         for k in ra:
             if k not in TIME_COLUMNS:
                 assert ra[k] == rb[k], (k, ra[k], rb[k])
+
+
+def test_the_table_is_solved_as_a_warm_started_sweep(quick_run):
+    """The MIQPCC plans of a table: the smallest Δ cold, every larger Δ from the previous plan."""
+    from sdlcs.plan import Plan
+
+    plans = [Plan.load(p) for p in sorted((quick_run / "cache").glob("plan-*.npz"))]
+    miqp = sorted((p for p in plans if p.method == "miqpcc"), key=lambda p: p.task.delta)
+    assert len(miqp) == 4
+    assert miqp[0].options["start"] is None
+    for p in miqp[1:]:
+        assert p.options["start"].startswith("plan"), p.options["start"]

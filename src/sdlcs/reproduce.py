@@ -1,6 +1,7 @@
 """``sdlcs reproduce``: rebuild the paper's Tables I-III and Figs. 3-8 from scratch.
 
-Stages per system: plan (MIQPCC at the table's four Δ, ERM at three β, [14] at Δ_z = 0.5),
+Stages per system: plan (MIQPCC at the table's four Δ as a warm-started sweep, smallest Δ
+first; ERM at three β; [14] at Δ_z = 0.5),
 evaluate (both replays, ``samples`` rollouts, exact Clopper-Pearson intervals), then
 tables, figures and ``report.md``.  Plans and evaluations are cached under ``DIR/cache``,
 keyed by a hash of everything they depend on, so a rerun recomputes only what changed;
@@ -69,9 +70,12 @@ def plan_specs(preset: Preset, baselines: bool = True) -> list[PlanSpec]:
     return specs
 
 
-def _solve_spec(args: tuple[PlanSpec, str]) -> dict[str, Any]:
-    """Solve one spec and cache it; returns the plan path or the failure."""
-    spec, cache = args
+def _solve_spec(args: tuple[PlanSpec, str] | tuple[PlanSpec, str, str | None]) -> dict[str, Any]:
+    """Solve one spec and cache it; returns the plan path or the failure.  A third element
+    is the path of a plan to use as the MIP start (a warm start; it does not change the
+    optimum, so it is not part of the cache key)."""
+    spec, cache = args[0], args[1]
+    start_path = args[2] if len(args) > 2 else None
     from .api import solve
 
     preset = get_preset(spec.system)
@@ -82,8 +86,11 @@ def _solve_spec(args: tuple[PlanSpec, str]) -> dict[str, Any]:
         return {"path": str(path), "cached": True}
     if fail.exists():
         return {**json.loads(fail.read_text()), "cached": True}
+    options = dict(spec.options)
+    if start_path is not None:
+        options["start"] = Plan.load(start_path)
     try:
-        plan = solve(preset.system, preset.task.with_delta(spec.delta), method=spec.method, **dict(spec.options))
+        plan = solve(preset.system, preset.task.with_delta(spec.delta), method=spec.method, **options)
     except SdlcsError as exc:
         result = getattr(exc, "result", None)
         info = {"error": f"{type(exc).__name__}: {exc}",
@@ -93,6 +100,44 @@ def _solve_spec(args: tuple[PlanSpec, str]) -> dict[str, Any]:
         return {**info, "cached": False}
     plan.save(path)
     return {"path": str(path), "cached": False}
+
+
+def _solve_table(args: tuple[list[PlanSpec], str]) -> list[dict[str, Any]]:
+    """The MIQPCC plans of one table as a warm-started Δ sweep: smallest Δ first, each plan
+    the MIP start of the next (feasible there, since the margins shrink as Δ grows; the
+    compiler polishes it and uses its cost as a cutoff).  Returns outcomes in input order."""
+    specs, cache = args
+    order = sorted(range(len(specs)), key=lambda i: specs[i].delta)
+    out: list[dict[str, Any]] = [{} for _ in specs]
+    start: str | None = None
+    for i in order:
+        out[i] = _solve_spec((specs[i], cache, start))
+        start = out[i].get("path", start)
+    return out
+
+
+def _solve_specs(specs: list[PlanSpec], cache: str, jobs: int) -> list[dict[str, Any]]:
+    """All plans of one table: the MIQPCC sweep as one task, every baseline as its own."""
+    table = [i for i, s in enumerate(specs) if s.method == "miqpcc"]
+    rest = [i for i, s in enumerate(specs) if s.method != "miqpcc"]
+    tasks: list[tuple[Callable[..., Any], Any]] = []
+    if table:
+        tasks.append((_solve_table, ([specs[i] for i in table], cache)))
+    tasks += [(_solve_spec, (specs[i], cache)) for i in rest]
+    if jobs > 1 and len(tasks) > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            results = [f.result() for f in [ex.submit(fn, a) for fn, a in tasks]]
+    else:
+        results = [fn(a) for fn, a in tasks]
+    outcomes: list[dict[str, Any]] = [{} for _ in specs]
+    k = 0
+    if table:
+        for i, oc in zip(table, results[0]):
+            outcomes[i] = oc
+        k = 1
+    for i, oc in zip(rest, results[k:]):
+        outcomes[i] = oc
+    return outcomes
 
 
 @dataclass
@@ -147,12 +192,7 @@ def reproduce(systems: Sequence[str] = PRESETS, samples: int = 1000, seed: int =
         preset = get_preset(name)
         specs = plan_specs(preset, baselines)
         say(f"{name}: planning {len(specs)} plans")
-        args = [(s, str(cache)) for s in specs]
-        if jobs > 1:
-            with ProcessPoolExecutor(max_workers=jobs) as ex:
-                outcomes = list(ex.map(_solve_spec, args))
-        else:
-            outcomes = [_solve_spec(a) for a in args]
+        outcomes = _solve_specs(specs, str(cache), jobs)
         rows, miq_plans, miq_evals = [], [], []
         for spec, oc in zip(specs, outcomes):
             row: dict[str, Any] = {"system": name, "method": spec.method, "parameter": spec.parameter,
