@@ -13,7 +13,7 @@ The compilers of :mod:`sdlcs.formulations` build this value; the backends of
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -92,6 +92,11 @@ class MIQP:
         A MIP start (NaN where not given).
     indicators : Indicators, optional
         The mode rows as indicator constraints (for backends that have them).
+    refine : callable, optional
+        ``refine(v)`` returns this problem re-compiled with the feasible point ``v`` as its
+        MIP start (polished, and its cost as an objective cutoff; same optimum), or None.
+        A backend may call it when its root node leaves the gap wide open
+        (:mod:`sdlcs.solvers.scip`).  Picklable (a ``functools.partial``).
     """
 
     P: sp.csc_matrix
@@ -110,6 +115,7 @@ class MIQP:
     start: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
     indicators: Indicators | None = None
+    refine: Callable[[np.ndarray], "MIQP | None"] | None = None
 
     @property
     def n(self) -> int:

@@ -47,6 +47,7 @@ the paper's (see ``docs/solve_speed.md`` for what each option measured):
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from typing import Any
@@ -268,6 +269,17 @@ def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndar
     return v, cutoff, info
 
 
+def _refine(system: SDLCS, task: Task, stochastic: bool, method: str, options: dict[str, Any],
+            v: np.ndarray) -> MIQP | None:
+    """:attr:`MIQP.refine`: the same model compiled with the feasible point ``v`` as its start
+    (polished, and its cost as the cutoff of the LP bounds); None if ``v`` is not usable."""
+    c = _build(system, task, stochastic, method, **{**options, "start": np.asarray(v, float)})
+    if c.problem.start is None or not np.all(np.isfinite(c.problem.start)):
+        return None
+    c.problem.meta["refined"] = c.info["start"]
+    return c.problem
+
+
 def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: Any) -> Compiled:
     t0 = time.perf_counter()
     opts = resolve_options(**options)
@@ -339,9 +351,13 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: 
             start = None
             start_label = "dropped (its modes conflict with fixed modes)"
 
+    refine = None
+    if opts["start"] is None and (opts["polish"] or opts["cutoff"]):
+        refine = functools.partial(_refine, system, task, stochastic, method,
+                                   {k: v for k, v in options.items() if k != "start"})
     prob = MIQP(P=P, q=np.zeros(n), c=0.0, A_eq=blk["dyn"], b_eq=blk["dyn_rhs"], A_in=A_in, b_in=b_in,
                 lb=lb, ub=ub, integer=integer, layout=lay, row_names_in=names, priority=priority, start=start,
-                indicators=indicators, meta={"method": method, "big_m": opts["big_m"]})
+                indicators=indicators, meta={"method": method, "big_m": opts["big_m"]}, refine=refine)
     build = time.perf_counter() - t0
     recorded = {k: v for k, v in opts.items() if k != "start"}
     recorded["start"] = start_label

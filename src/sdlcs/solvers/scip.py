@@ -16,6 +16,19 @@ defaults; they were chosen by ``benchmarks/solve_times.py`` (``docs/solve_speed.
 the NLP-based primal heuristics (subnlp, mpec, nlpdiving) cost more than they find on
 these convex MIQPs, restarts repeat the root work, and the aggregation separators spend
 most of the node time without closing the gap.  ``settings.options`` overrides any of them.
+
+Restart
+-------
+When the problem offers :attr:`~sdlcs.miqp.MIQP.refine` (the default MIQPCC formulation
+without a MIP start does), the solve first stops after the root node.  If the root leaves a
+relative gap above :data:`RESTART_GAP` (its bound proves less than a tenth of the
+incumbent's cost: the relaxation is weak), the incumbent is polished by mode moves and the
+problem re-compiled with it as the start and its cost as an objective cutoff of the bound
+LPs (:mod:`sdlcs.formulations.miqpcc`), and that problem is solved.  Otherwise the same
+SCIP run simply continues, so a problem that the root nearly closes pays nothing.  The
+restart keeps the optimum: the cutoff removes only plans worse than a known one, so the
+refined problem's bound is valid for the original.  ``settings.options["sdlcs/restart_gap"]``
+sets the threshold (None: never restart).  Measured in ``docs/solve_speed.md``.
 """
 
 from __future__ import annotations
@@ -29,7 +42,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import SolverError
+from ..errors import SdlcsError, SolverError
 from ..miqp import MIQP
 from .base import SolverResult, SolverSettings, Termination, relative_gap
 
@@ -44,6 +57,10 @@ DEFAULT_PARAMS: dict[str, Any] = {
     "heuristics/nlpdiving/freq": -1,
     "presolving/maxrestarts": 0,
 }
+
+
+#: Restart when the root node's relative gap exceeds this (module docstring).
+RESTART_GAP = 0.9
 
 
 def _num(v: float) -> str:
@@ -174,6 +191,7 @@ class ScipBackend:
 
         options = dict(settings.options)
         use_ind = bool(options.pop("sdlcs/indicators", True))
+        options.pop("sdlcs/restart_gap", None)
         model = scip.Model("sdlcs")
         if not settings.verbose:
             model.hideOutput()
@@ -243,8 +261,21 @@ class ScipBackend:
             raise SolverError(f"SCIP rejected a parameter: {exc}; check --option names against SCIP's parameter list") from None
         build = time.perf_counter() - t0
         t1 = time.perf_counter()
+        threshold = settings.options.get("sdlcs/restart_gap", RESTART_GAP)
+        probe = (prob.refine is not None and prob.start is None and threshold is not None
+                 and "limits/nodes" not in settings.options)
         try:
-            model.optimize()
+            if probe:
+                model.setParam("limits/nodes", 1)
+                model.optimize()
+                if model.getStatus() == "nodelimit":
+                    refined = self._refined(model, v, prob, float(threshold), settings, t1)
+                    if refined is not None:
+                        return self._restarted(refined, settings, build, t1, version)
+                    model.setParam("limits/nodes", -1)
+                    model.optimize()                  # continue the same search
+            else:
+                model.optimize()
         except Exception as exc:  # PySCIPOpt raises plain Exceptions
             return SolverResult(Termination.ERROR, None, float("nan"), float("nan"), float("inf"), 0, build,
                                 time.perf_counter() - t1, self.name, version, message=f"SCIP failed: {exc}")
@@ -276,3 +307,46 @@ class ScipBackend:
             term = Termination.ERROR
         return SolverResult(term, x, obj, bound, gap, nodes, build, solve, self.name, version,
                             message=f"SCIP status {status}", info={"n_solutions": int(nsols)})
+
+    # ------------------------------------------------------------------ restart
+    @staticmethod
+    def _refined(model: Any, v: list[Any], prob: MIQP, threshold: float, settings: SolverSettings,
+                 t1: float) -> tuple[MIQP, dict[str, Any]] | None:
+        """The refined problem after the root, if the root gap is above ``threshold``."""
+        if model.getNSols() == 0:
+            return None
+        primal, dual = float(model.getPrimalbound()), float(model.getDualbound())
+        gap = relative_gap(primal, dual)
+        if gap <= threshold:
+            return None
+        if settings.time_limit is not None and time.perf_counter() - t1 >= settings.time_limit:
+            return None
+        sol = model.getBestSol()
+        x = np.array([model.getSolVal(sol, vj) for vj in v])
+        x[prob.integer] = np.round(x[prob.integer])
+        t2 = time.perf_counter()
+        try:
+            new = prob.refine(x) if prob.refine is not None else None
+        except SdlcsError as exc:
+            log.info("SCIP restart skipped: re-compiling with the incumbent failed (%s)", exc)
+            return None
+        if new is None:
+            return None
+        info = {"root_gap": gap, "root_bound": dual, "root_incumbent": primal, "root_time": t2 - t1,
+                "root_nodes": int(model.getNNodes()), "refine_time": time.perf_counter() - t2,
+                **new.meta.get("refined", {})}
+        log.info("SCIP: root gap %.3g > %.3g; restarting from the polished incumbent (%.6g -> %.6g)", gap,
+                 threshold, primal, info.get("polished_cost", float("nan")))
+        return new, info
+
+    def _restarted(self, refined: tuple[MIQP, dict[str, Any]], settings: SolverSettings, build: float, t1: float,
+                   version: str) -> SolverResult:
+        """Solve the refined problem; times and nodes include the root and the re-compile."""
+        new, info = refined
+        sub = settings
+        if settings.time_limit is not None:
+            sub = settings.replace(time_limit=max(settings.time_limit - (time.perf_counter() - t1), 1e-3))
+        r = self.solve(new, sub)
+        return SolverResult(r.termination, r.x, r.objective, r.bound, r.gap, r.nodes + info["root_nodes"], build,
+                            time.perf_counter() - t1, self.name, version, message=f"{r.message} (after a restart)",
+                            info={**r.info, "restart": info})

@@ -1,0 +1,76 @@
+"""The SCIP restart: a root node that leaves the gap wide open is followed by a solve of the
+problem re-compiled with the polished incumbent as start and cutoff (sdlcs.solvers.scip)."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+import sdlcs
+from sdlcs.api import compile as compile_
+from sdlcs.api import plan_from_result
+from sdlcs.solvers.base import SolverSettings, Termination, get_backend
+from sdlcs.solvers.scip import RESTART_GAP
+
+from test_formulation_options import REFERENCE
+
+
+def _compiled(name, delta, **opts):
+    p = sdlcs.get_preset(name)
+    task = p.task if delta is None else p.task.with_delta(delta)
+    return compile_(p.system, task, "deterministic" if delta is None else "miqpcc", **opts)
+
+
+def test_weak_root_restarts_from_the_polished_incumbent_and_keeps_the_optimum():
+    c = _compiled("dual_manipulators", None)
+    assert c.problem.refine is not None
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6))
+    assert r.termination is Termination.OPTIMAL, r.message
+    info = r.info["restart"]
+    assert info["root_gap"] > RESTART_GAP
+    assert info["polished_cost"] <= info["root_incumbent"]
+    assert r.objective <= info["cutoff"]
+    plan_from_result(c, r)                                      # verified against the original model
+    ref = REFERENCE[("dual_manipulators", None)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+    assert r.bound <= ref * (1 + 1e-9)                          # the refined bound is valid for the original
+    assert r.nodes > info["root_nodes"]
+
+
+def test_no_restart_when_the_root_nearly_closes_the_gap():
+    c = _compiled("cartpole", 0.1)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6))
+    assert r.termination is Termination.OPTIMAL
+    assert "restart" not in r.info
+    ref = REFERENCE[("cartpole", 0.1)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+
+
+@pytest.mark.parametrize("options", [{"sdlcs/restart_gap": None}, {"limits/nodes": 10**6}],
+                         ids=["disabled", "user-node-limit"])
+def test_restart_can_be_switched_off(options):
+    c = _compiled("dual_manipulators", 0.2)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options=options))
+    assert r.termination is Termination.OPTIMAL
+    assert "restart" not in r.info
+    ref = REFERENCE[("dual_manipulators", 0.2)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+
+
+def test_paper_formulation_and_started_problems_offer_no_refine():
+    assert _compiled("cartpole", 0.1, formulation="paper").problem.refine is None
+    c = _compiled("cartpole", 0.1)
+    started = _compiled("cartpole", 0.5, start=get_backend("scip").solve(c.problem, SolverSettings()).x)
+    assert started.problem.refine is None
+
+
+def test_refine_is_picklable_and_rebuilds_a_started_problem():
+    c = _compiled("cartpole", 0.1)
+    prob = pickle.loads(pickle.dumps(c.problem))
+    r = get_backend("scip").solve(c.problem, SolverSettings())
+    new = prob.refine(r.x)
+    assert new is not None and np.all(np.isfinite(new.start))
+    assert new.objective(new.start) <= prob.objective(r.x) * (1 + 1e-9)
+    assert new.meta["refined"]["cutoff"] >= new.objective(new.start)
