@@ -3,7 +3,8 @@
 Usage::
 
     python benchmarks/scip_params.py [--systems cartpole,sliding_box,dual_manipulators]
-        [--repeats 1] [--time-limit 60] [--out benchmarks/results/scip_params.json]
+        [--repeats 1] [--time-limit 60] [--settings "defaults,previous defaults"]
+        [--out benchmarks/results/scip_params.json]
 
 Each setting is applied on top of ``sdlcs.solvers.scip.DEFAULT_PARAMS`` to the same
 compiled models (one thread, gap 1e-6); solve time, nodes and termination per case, and the
@@ -21,12 +22,19 @@ import sdlcs
 from sdlcs._bench import write_json
 from sdlcs.api import compile as compile_
 from sdlcs.solvers.base import SolverSettings, get_backend
+from sdlcs.solvers.scip import DEFAULT_PARAMS
 
 SETTINGS: dict[str, dict] = {
     "defaults": {},
     "no separation": {"separating/maxroundsroot": 0, "separating/maxrounds": 0},
     "root separation only": {"separating/maxrounds": 0},
     "3 root rounds": {"separating/maxroundsroot": 3, "separating/maxrounds": 0},
+    # the two settings that DEFAULT_PARAMS changed in the second round, undone one at a time
+    "previous defaults": {"separating/maxstallroundsroot": 10, "heuristics/undercover/freq": 0},
+    "undercover on": {"heuristics/undercover/freq": 0},
+    "10 stall rounds": {"separating/maxstallroundsroot": 10},
+    "aggregation 5 root rounds": {"separating/aggregation/maxroundsroot": 5},
+    "aggregation 20 root fails": {"separating/aggregation/maxfailsroot": 20},
 }
 
 
@@ -35,8 +43,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--systems", default="cartpole,sliding_box,dual_manipulators")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--time-limit", type=float, default=60.0)
+    ap.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated names of SETTINGS")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "scip_params.json"))
     a = ap.parse_args(argv)
+    chosen = [x for x in a.settings.split(",") if x]
+    bad = [x for x in chosen if x not in SETTINGS]
+    if bad:
+        ap.error(f"unknown settings {bad}; choose from {', '.join(SETTINGS)}")
+    settings = {k: SETTINGS[k] for k in chosen}
     backend = get_backend("scip")
     rows = []
     for name in a.systems.split(","):
@@ -44,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         for d in (*p.table_deltas, None):
             c = compile_(p.system, p.task if d is None else p.task.with_delta(d),
                          "deterministic" if d is None else "miqpcc")
-            for label, opts in SETTINGS.items():
+            for label, opts in settings.items():
                 runs = [backend.solve(c.problem, SolverSettings(mip_gap=1e-6, threads=1, time_limit=a.time_limit,
                                                                 options=opts)) for _ in range(a.repeats)]
                 r = runs[-1]
@@ -56,13 +70,13 @@ def main(argv: list[str] | None = None) -> int:
                       f"{row['solve_time']:8.3f} s  {row['nodes']} nodes", file=sys.stderr, flush=True)
     summary = {}
     for name in a.systems.split(","):
-        for label in SETTINGS:
+        for label in settings:
             ts = [r["solve_time"] for r in rows if r["system"] == name and r["setting"] == label]
             summary[f"{name} / {label}"] = {"median_solve_time": statistics.median(ts), "max_solve_time": max(ts),
                                             "all_optimal": all(r["termination"] == "optimal" for r in rows
                                                                if r["system"] == name and r["setting"] == label)}
     write_json(a.out, {"benchmark": "scip_params", "repeats": a.repeats, "time_limit": a.time_limit, "threads": 1,
-                       "mip_gap": 1e-6, "settings": SETTINGS, "rows": rows, "summary": summary})
+                       "mip_gap": 1e-6, "settings": settings, "default_params": DEFAULT_PARAMS, "rows": rows, "summary": summary})
     for k, v in summary.items():
         print(f"{k:<45} median {v['median_solve_time']:.3f} s  max {v['max_solve_time']:.3f} s  "
               f"{'all optimal' if v['all_optimal'] else 'NOT all optimal'}")

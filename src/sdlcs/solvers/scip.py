@@ -13,9 +13,11 @@ Parameters
 ----------
 :data:`DEFAULT_PARAMS` are the SCIP parameters this backend sets on top of SCIP's own
 defaults; they were chosen by ``benchmarks/solve_times.py`` (``docs/solve_speed.md``):
-the NLP-based primal heuristics (subnlp, mpec, nlpdiving) cost more than they find on
-these convex MIQPs, restarts repeat the root work, and the aggregation separators spend
-most of the node time without closing the gap.  ``settings.options`` overrides any of them.
+the NLP-based primal heuristics (subnlp, mpec, nlpdiving) and undercover (which linearizes
+nonconvex constraints by fixing variables) cost more than they find on these convex MIQPs,
+SCIP's own restarts repeat the root work, and the root's separation rounds stop after 3
+rounds without progress in the bound instead of 10 (``benchmarks/scip_params.py``: faster
+on all three presets).  ``settings.options`` overrides any of them.
 
 Restart
 -------
@@ -55,7 +57,9 @@ DEFAULT_PARAMS: dict[str, Any] = {
     "heuristics/subnlp/freq": -1,
     "heuristics/mpec/freq": -1,
     "heuristics/nlpdiving/freq": -1,
+    "heuristics/undercover/freq": -1,
     "presolving/maxrestarts": 0,
+    "separating/maxstallroundsroot": 3,
 }
 
 
