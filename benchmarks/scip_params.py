@@ -6,9 +6,11 @@ Usage::
         [--repeats 1] [--time-limit 60] [--settings "defaults,previous defaults"]
         [--out benchmarks/results/scip_params.json]
 
-Each setting is applied on top of ``sdlcs.solvers.scip.DEFAULT_PARAMS`` to the same
-compiled models (one thread, gap 1e-6); solve time, nodes and termination per case, and the
-median per preset, go to the JSON with the machine.
+Each setting is applied on top of the backend's parameters (``sdlcs.solvers.scip``:
+``DEFAULT_PARAMS``, and ``STRENGTHENED_PARAMS`` on these default-formulation models) to the
+same compiled models (one thread, gap 1e-6); ``--formulation paper`` compiles the paper's
+formulation instead.  Solve time, nodes and termination per case, and the median per
+preset, go to the JSON with the machine.
 """
 
 from __future__ import annotations
@@ -22,14 +24,14 @@ import sdlcs
 from sdlcs._bench import write_json
 from sdlcs.api import compile as compile_
 from sdlcs.solvers.base import SolverSettings, get_backend
-from sdlcs.solvers.scip import DEFAULT_PARAMS
+from sdlcs.solvers.scip import DEFAULT_PARAMS, STRENGTHENED_PARAMS
 
 SETTINGS: dict[str, dict] = {
     "defaults": {},
     "no separation": {"separating/maxroundsroot": 0, "separating/maxrounds": 0},
     "root separation only": {"separating/maxrounds": 0},
     "3 root rounds": {"separating/maxroundsroot": 3, "separating/maxrounds": 0},
-    # the two settings that DEFAULT_PARAMS changed in the second round, undone one at a time
+    # the two settings changed in the second round (DEFAULT_PARAMS, STRENGTHENED_PARAMS), undone one at a time
     "previous defaults": {"separating/maxstallroundsroot": 10, "heuristics/undercover/freq": 0},
     "undercover on": {"heuristics/undercover/freq": 0},
     "10 stall rounds": {"separating/maxstallroundsroot": 10},
@@ -44,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated names of SETTINGS")
+    ap.add_argument("--formulation", default="default", help="formulation preset of the compiled models")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "scip_params.json"))
     a = ap.parse_args(argv)
     chosen = [x for x in a.settings.split(",") if x]
@@ -57,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         p = sdlcs.get_preset(name)
         for d in (*p.table_deltas, None):
             c = compile_(p.system, p.task if d is None else p.task.with_delta(d),
-                         "deterministic" if d is None else "miqpcc")
+                         "deterministic" if d is None else "miqpcc", formulation=a.formulation)
             for label, opts in settings.items():
                 runs = [backend.solve(c.problem, SolverSettings(mip_gap=1e-6, threads=1, time_limit=a.time_limit,
                                                                 options=opts)) for _ in range(a.repeats)]
@@ -76,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
                                             "all_optimal": all(r["termination"] == "optimal" for r in rows
                                                                if r["system"] == name and r["setting"] == label)}
     write_json(a.out, {"benchmark": "scip_params", "repeats": a.repeats, "time_limit": a.time_limit, "threads": 1,
-                       "mip_gap": 1e-6, "settings": settings, "default_params": DEFAULT_PARAMS, "rows": rows, "summary": summary})
+                       "mip_gap": 1e-6, "settings": settings, "default_params": DEFAULT_PARAMS,
+                       "strengthened_params": STRENGTHENED_PARAMS, "formulation": a.formulation, "rows": rows, "summary": summary})
     for k, v in summary.items():
         print(f"{k:<45} median {v['median_solve_time']:.3f} s  max {v['max_solve_time']:.3f} s  "
               f"{'all optimal' if v['all_optimal'] else 'NOT all optimal'}")

@@ -74,3 +74,18 @@ def test_refine_is_picklable_and_rebuilds_a_started_problem():
     assert new is not None and np.all(np.isfinite(new.start))
     assert new.objective(new.start) <= prob.objective(r.x) * (1 + 1e-9)
     assert new.meta["refined"]["cutoff"] >= new.objective(new.start)
+
+
+def test_strengthened_params_only_on_strengthened_models():
+    from sdlcs.solvers.scip import STRENGTHENED_PARAMS
+
+    b = get_backend("scip")
+    for formulation, expect in (("default", True), ("paper", False)):
+        c = _compiled("cartpole", 0.1, formulation=formulation)
+        assert c.problem.meta["strengthened"] is expect
+        model, _ = b.build(c.problem, SolverSettings())
+        for k, v in STRENGTHENED_PARAMS.items():
+            assert (model.getParam(k) == v) is expect, (formulation, k)
+    model, _ = b.build(_compiled("cartpole", 0.1).problem,
+                       SolverSettings(options={"separating/maxstallroundsroot": 7}))
+    assert model.getParam("separating/maxstallroundsroot") == 7          # the user's options win

@@ -357,7 +357,9 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: 
                                    {k: v for k, v in options.items() if k != "start"})
     prob = MIQP(P=P, q=np.zeros(n), c=0.0, A_eq=blk["dyn"], b_eq=blk["dyn_rhs"], A_in=A_in, b_in=b_in,
                 lb=lb, ub=ub, integer=integer, layout=lay, row_names_in=names, priority=priority, start=start,
-                indicators=indicators, meta={"method": method, "big_m": opts["big_m"]}, refine=refine)
+                indicators=indicators, refine=refine,
+                meta={"method": method, "big_m": opts["big_m"],
+                      "strengthened": opts["big_m"] == "tight" and opts["bounds"] == "lp" and opts["cuts"] == "hull"})
     build = time.perf_counter() - t0
     recorded = {k: v for k, v in opts.items() if k != "start"}
     recorded["start"] = start_label

@@ -15,9 +15,12 @@ Parameters
 defaults; they were chosen by ``benchmarks/solve_times.py`` (``docs/solve_speed.md``):
 the NLP-based primal heuristics (subnlp, mpec, nlpdiving) and undercover (which linearizes
 nonconvex constraints by fixing variables) cost more than they find on these convex MIQPs,
-SCIP's own restarts repeat the root work, and the root's separation rounds stop after 3
-rounds without progress in the bound instead of 10 (``benchmarks/scip_params.py``: faster
-on all three presets).  ``settings.options`` overrides any of them.
+and SCIP's own restarts repeat the root work.  On a problem with the strengthened rows
+(:data:`STRENGTHENED_PARAMS`) the root's separation also stops after 3 rounds without
+progress in the bound instead of 10: faster on all three presets, since the model already
+has the cuts that SCIP would search for; on the paper's formulation the same setting makes
+the dual manipulators at Δ = 0.2 time out (2.7 s -> > 60 s), so it is not applied there
+(``benchmarks/scip_params.py``).  ``settings.options`` overrides any of them.
 
 Restart
 -------
@@ -48,7 +51,7 @@ from ..errors import SdlcsError, SolverError
 from ..miqp import MIQP
 from .base import SolverResult, SolverSettings, Termination, relative_gap
 
-__all__ = ["ScipBackend", "DEFAULT_PARAMS"]
+__all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "RESTART_GAP"]
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +62,12 @@ DEFAULT_PARAMS: dict[str, Any] = {
     "heuristics/nlpdiving/freq": -1,
     "heuristics/undercover/freq": -1,
     "presolving/maxrestarts": 0,
+}
+
+#: Set on top of :data:`DEFAULT_PARAMS` for a problem that carries the strengthened rows
+#: (``MIQP.meta["strengthened"]``: LP-derived big-M, bounds and hull cuts): fewer stalled root
+#: separation rounds.  The paper's formulation needs SCIP's own cuts and keeps SCIP's 10.
+STRENGTHENED_PARAMS: dict[str, Any] = {
     "separating/maxstallroundsroot": 3,
 }
 
@@ -228,7 +237,8 @@ class ScipBackend:
             model.setParam("limits/time", float(settings.time_limit))
         model.setParam("randomization/randomseedshift", int(settings.seed) % 2**31)
         model.setParam("parallel/maxnthreads", int(settings.threads))
-        for k, val in {**DEFAULT_PARAMS, **options}.items():
+        extra = STRENGTHENED_PARAMS if prob.meta.get("strengthened") else {}
+        for k, val in {**DEFAULT_PARAMS, **extra, **options}.items():
             model.setParam(k, val)
         if prob.start is not None:
             st = np.asarray(prob.start, float)
