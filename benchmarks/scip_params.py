@@ -35,6 +35,7 @@ SETTINGS: dict[str, dict] = {
     "previous defaults": {"separating/maxstallroundsroot": 10, "heuristics/undercover/freq": 0},
     "undercover on": {"heuristics/undercover/freq": 0},
     "10 stall rounds": {"separating/maxstallroundsroot": 10},
+    "3 stall rounds": {"separating/maxstallroundsroot": 3},
     "aggregation 5 root rounds": {"separating/aggregation/maxroundsroot": 5},
     "aggregation 20 root fails": {"separating/aggregation/maxfailsroot": 20},
 }
