@@ -89,3 +89,13 @@ def test_strengthened_params_only_on_strengthened_models():
     model, _ = b.build(_compiled("cartpole", 0.1).problem,
                        SolverSettings(options={"separating/maxstallroundsroot": 7}))
     assert model.getParam("separating/maxstallroundsroot") == 7          # the user's options win
+
+
+def test_fixed_mode_qp_prints_no_banner_on_stdout(capfd):
+    """HiGHS prints a banner from C++ when created; it must not reach stdout (``--json``)."""
+    from sdlcs.modesearch import FixedModeQP
+
+    capfd.readouterr()
+    FixedModeQP(_compiled("cartpole", 0.1).problem)
+    out, _ = capfd.readouterr()
+    assert "HiGHS" not in out

@@ -17,6 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .miqp import MIQP
+from .solvers.highs import new_highs
 
 __all__ = ["FixedModeQP", "solve_fixed_modes", "mode_neighbors", "polish_modes"]
 
@@ -71,8 +72,7 @@ class FixedModeQP:
             hess.index_ = P.indices.astype(np.int32)
             hess.value_ = P.data.astype(float)
             model.hessian_ = hess
-        h = highspy.Highs()
-        h.setOptionValue("output_flag", False)
+        h = new_highs()
         h.setOptionValue("threads", 1)
         h.passModel(model)
         self.h = h

@@ -28,9 +28,41 @@ import scipy.sparse as sp
 from ..miqp import MIQP
 from .base import SolverResult, SolverSettings, Termination, relative_gap
 
-__all__ = ["HighsBackend"]
+__all__ = ["HighsBackend", "new_highs"]
 
 log = logging.getLogger(__name__)
+
+
+def new_highs() -> Any:
+    """A ``highspy.Highs`` instance, created without its banner on stdout.
+
+    HiGHS prints a copyright banner from C++ when an instance is created, before any option
+    can switch output off; on the process's stdout it would corrupt ``--json`` output of the
+    CLI.  File descriptor 1 is pointed at the null device for the construction only.
+    """
+    import os
+    import sys
+
+    import highspy
+
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:                      # no real stdout (embedded interpreter): nothing to hide
+        h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        return h
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            try:
+                h = highspy.Highs()
+            finally:
+                os.dup2(saved, 1)
+    finally:
+        os.close(saved)
+    h.setOptionValue("output_flag", False)
+    return h
 
 
 class HighsBackend:
@@ -50,10 +82,7 @@ class HighsBackend:
 
     def version(self) -> str:
         """HiGHS version."""
-        import highspy
-
-        h = highspy.Highs()
-        return f"HiGHS {h.version()}"
+        return f"HiGHS {new_highs().version()}"
 
     def license_state(self) -> str:
         """Always "open source (MIT)"."""
@@ -62,9 +91,7 @@ class HighsBackend:
     # ------------------------------------------------------------------
     @staticmethod
     def _new(settings: SolverSettings) -> Any:
-        import highspy
-
-        h = highspy.Highs()
+        h = new_highs()
         h.setOptionValue("output_flag", bool(settings.verbose))
         h.setOptionValue("threads", int(settings.threads))
         h.setOptionValue("random_seed", int(settings.seed) % 2**31)
