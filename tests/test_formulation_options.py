@@ -427,3 +427,21 @@ def test_infeasible_start_gets_no_cutoff():
     assert c.info["start"].get("start") == "infeasible"
     assert "cutoff" not in c.info["start"]
     assert "modes only" in c.options["start"] or "dropped" in c.options["start"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["cartpole", "sliding_box", "dual_manipulators"])
+def test_warm_started_sweep_keeps_every_optimum(name):
+    """The whole table as `sdlcs reproduce` solves it (smallest Δ first, each plan the start of
+    the next, polished and used as a cutoff), then the deterministic twin: every optimum is
+    the reference one."""
+    p = sdlcs.get_preset(name)
+    prev = None
+    for d in (*sorted(p.table_deltas), None):
+        _, method, task = _task(name, d)
+        c = compile_(p.system, task, method, start=prev)
+        r = _solve(c)
+        assert r.termination is Termination.OPTIMAL, (d, r.message)
+        prev = plan_from_result(c, r)
+        ref = REFERENCE[(name, d)]
+        assert abs(r.objective - ref) <= 1e-6 * abs(ref), (d, r.objective, ref)

@@ -99,3 +99,35 @@ def test_fixed_mode_qp_prints_no_banner_on_stdout(capfd):
     FixedModeQP(_compiled("cartpole", 0.1).problem)
     out, _ = capfd.readouterr()
     assert "HiGHS" not in out
+
+
+@pytest.mark.parametrize("bad", ["often", float("nan"), -0.1])
+def test_bad_restart_gap_is_a_clear_error(bad):
+    from sdlcs.errors import SolverError
+
+    c = _compiled("cartpole", 0.1)
+    with pytest.raises(SolverError, match="sdlcs/restart_gap"):
+        get_backend("scip").solve(c.problem, SolverSettings(options={"sdlcs/restart_gap": bad}))
+
+
+def test_time_limited_restart_is_not_passed_off_as_optimal():
+    c = _compiled("dual_manipulators", None)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, time_limit=1.5))
+    assert r.termination is not Termination.OPTIMAL
+    if r.x is not None:
+        assert r.gap > 1e-6
+        plan_from_result(c, r)                                  # what is returned is still feasible
+
+
+def test_consistent_method_offers_no_refine_and_ignores_polish():
+    p = sdlcs.get_preset("sliding_box")
+    task = p.task.with_delta(0.1)
+    c = compile_(p.system, task, "miqpcc-consistent")
+    assert c.problem.refine is None
+    start = get_backend("scip").solve(_compiled("sliding_box", 0.1).problem, SolverSettings()).x
+    c2 = compile_(p.system, task, "miqpcc-consistent", start=start)      # a plain-MIQPCC plan
+    assert c2.problem.refine is None
+    r = get_backend("scip").solve(c2.problem, SolverSettings(mip_gap=1e-6, time_limit=60))
+    assert r.termination is Termination.OPTIMAL
+    r0 = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, time_limit=60))
+    assert abs(r.objective - r0.objective) <= 1e-6 * abs(r0.objective)

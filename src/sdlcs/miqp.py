@@ -96,7 +96,9 @@ class MIQP:
         ``refine(v)`` returns this problem re-compiled with the feasible point ``v`` as its
         MIP start (polished, and its cost as an objective cutoff; same optimum), or None.
         A backend may call it when its root node leaves the gap wide open
-        (:mod:`sdlcs.solvers.scip`).  Picklable (a ``functools.partial``).
+        (:mod:`sdlcs.solvers.scip`).  Set by the MIQPCC and deterministic compilers when the
+        cutoff applies; a compiler that adds rows to their model must drop it.  Picklable
+        (a ``functools.partial``).
     """
 
     P: sp.csc_matrix

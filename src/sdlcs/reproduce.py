@@ -72,8 +72,9 @@ def plan_specs(preset: Preset, baselines: bool = True) -> list[PlanSpec]:
 
 def _solve_spec(args: tuple[PlanSpec, str] | tuple[PlanSpec, str, str | None]) -> dict[str, Any]:
     """Solve one spec and cache it; returns the plan path or the failure.  A third element
-    is the path of a plan to use as the MIP start (a warm start; it does not change the
-    optimum, so it is not part of the cache key)."""
+    is the path of a plan to use as the MIP start (a warm start: the optimum is the same,
+    though which plan within the 1e-6 gap is returned may differ; the key leaves it out,
+    since a table's sweep always passes the plan of the next smaller Δ)."""
     spec, cache = args[0], args[1]
     start_path = args[2] if len(args) > 2 else None
     from .api import solve

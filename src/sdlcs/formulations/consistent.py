@@ -212,7 +212,9 @@ def compile_consistent(system: SDLCS, task: Task, *, slack: Any = "optimize", co
             raise TaskError(f"{METHOD}: slack must be 'optimize' or a number >= 0, got {slack!r}") from None
         if not np.isfinite(slack) or slack < 0:
             raise TaskError(f"{METHOD}: slack must be a finite number >= 0, got {slack!r}")
-    base = compile_miqpcc(system, task, **options)
+    # polish and cutoff would check a start against the wrapped MIQPCC's larger feasible set,
+    # and its refine hook would rebuild the plain model: both are off for this method
+    base = compile_miqpcc(system, task, **{**options, "polish": False, "cutoff": False})
     prob, m = base.problem, base.margins
     N, nc = task.N, system.nc
     iso = isolated_contacts(system)

@@ -232,10 +232,23 @@ def _assemble(system: SDLCS, task: Task, m: Any, blk: dict[str, Any], lay: dict[
             "lo_f": lo_f, "cut_info": cut_info}
 
 
-def _feasible(prob: MIQP, v: np.ndarray) -> bool:
-    """Whether the full point ``v`` satisfies ``prob`` to 1e-6 (scaled by its size)."""
+def _feasible(prob: MIQP, v: np.ndarray, tol: float = 1e-6) -> bool:
+    """Whether the full point ``v`` satisfies ``prob`` to ``tol`` (scaled by its size)."""
     res = prob.residuals(v)
-    return max(res.values()) <= 1e-6 * max(1.0, float(np.abs(v).max()))
+    return max(res.values()) <= tol * max(1.0, float(np.abs(v).max()))
+
+
+#: A start whose cost becomes the cutoff must satisfy the paper's model to this absolute
+#: tolerance (SCIP's points hold rows to 1e-8, HiGHS's QP points to 1e-7) ...
+CUTOFF_FEAS_TOL = 1e-6
+#: ... and the cutoff is its cost plus this relative slack (a hundred times the 1e-6 gap the
+#: solves are run to, so a start that is infeasible by rounding cannot push U below the optimum).
+CUTOFF_SLACK = 1e-4
+
+
+def _cutoff_applies(opts: dict[str, Any]) -> bool:
+    """Whether the options derive LP bounds, which the cutoff would tighten."""
+    return bool(opts["cutoff"]) and opts["bounds"] == "lp" and opts["bound_rounds"] > 0
 
 
 def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndarray], blk: dict[str, Any],
@@ -251,6 +264,7 @@ def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndar
     if not _feasible(ref, start):
         info["start"] = "infeasible"
         return None, None, info
+    exact = max(ref.residuals(start).values()) <= CUTOFF_FEAS_TOL
     v, cost = start, ref.objective(start)
     info["start_cost"] = float(cost)
     if opts["polish"]:
@@ -259,13 +273,16 @@ def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndar
         pv, pcost, n_qp = polish_modes(ref, zs)
         if pv is not None and pcost < cost and _feasible(ref, pv):
             v, cost = pv, pcost
+            exact = max(ref.residuals(pv).values()) <= CUTOFF_FEAS_TOL
         info.update(polished_cost=float(cost), polish_qps=n_qp, polish_time=time.perf_counter() - t0)
     cutoff = None
     d = P.diagonal()
-    if opts["cutoff"] and opts["bounds"] == "lp" and (P - sp.diags(d)).count_nonzero() == 0:
-        U = float(cost) * (1.0 + 1e-6) + 1e-9
+    if _cutoff_applies(opts) and exact and (P - sp.diags(d)).count_nonzero() == 0:
+        U = float(cost) + CUTOFF_SLACK * max(abs(float(cost)), 1e-6)
         cutoff = Cutoff(diag=np.asarray(d, float), value=U, ref=np.asarray(v, float))
         info["cutoff"] = U
+    elif _cutoff_applies(opts):
+        info["cutoff_skipped"] = "the start is not feasible to 1e-6" if not exact else "the cost is not diagonal"
     return v, cutoff, info
 
 
@@ -352,7 +369,7 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: 
             start_label = "dropped (its modes conflict with fixed modes)"
 
     refine = None
-    if opts["start"] is None and (opts["polish"] or opts["cutoff"]):
+    if opts["start"] is None and _cutoff_applies(opts):
         refine = functools.partial(_refine, system, task, stochastic, method,
                                    {k: v for k, v in options.items() if k != "start"})
     prob = MIQP(P=P, q=np.zeros(n), c=0.0, A_eq=blk["dyn"], b_eq=blk["dyn_rhs"], A_in=A_in, b_in=b_in,

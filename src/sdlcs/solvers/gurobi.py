@@ -85,6 +85,7 @@ class GurobiBackend:
                 m.addMConstr(sp.csr_matrix(prob.A_eq), x, "=", prob.b_eq)
             options = dict(settings.options)
             use_ind = bool(options.pop("sdlcs/indicators", True)) and prob.indicators is not None
+            options.pop("sdlcs/restart_gap", None)             # SCIP's restart rule (no restart here)
             A_in, b_in = sp.csr_matrix(prob.A_in), prob.b_in
             if use_ind:
                 ind = prob.indicators.padded(prob.n)

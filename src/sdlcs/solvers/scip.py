@@ -24,8 +24,8 @@ the dual manipulators at Δ = 0.2 time out (2.7 s -> > 60 s), so it is not appli
 
 Restart
 -------
-When the problem offers :attr:`~sdlcs.miqp.MIQP.refine` (the default MIQPCC formulation
-without a MIP start does), the solve first stops after the root node.  If the root leaves a
+When the problem offers :attr:`~sdlcs.miqp.MIQP.refine` (the default MIQPCC and
+deterministic formulations without a MIP start do), the solve first stops after the root node.  If the root leaves a
 relative gap above :data:`RESTART_GAP` (its bound proves less than a tenth of the
 incumbent's cost: the relaxation is weak), the incumbent is polished by mode moves and the
 problem re-compiled with it as the start and its cost as an objective cutoff of the bound
@@ -33,7 +33,9 @@ LPs (:mod:`sdlcs.formulations.miqpcc`), and that problem is solved.  Otherwise t
 SCIP run simply continues, so a problem that the root nearly closes pays nothing.  The
 restart keeps the optimum: the cutoff removes only plans worse than a known one, so the
 refined problem's bound is valid for the original.  ``settings.options["sdlcs/restart_gap"]``
-sets the threshold (None: never restart).  Measured in ``docs/solve_speed.md``.
+sets the threshold (None: never restart).  If the refined solve returns no point, or no
+time is left, the original search continues; the reported bound is the better of the root's
+and the refined one.  Measured in ``docs/solve_speed.md``.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import SdlcsError, SolverError
+from ..errors import SolverError
 from ..miqp import MIQP
 from .base import SolverResult, SolverSettings, Termination, relative_gap
 
@@ -74,6 +76,21 @@ STRENGTHENED_PARAMS: dict[str, Any] = {
 
 #: Restart when the root node's relative gap exceeds this (module docstring).
 RESTART_GAP = 0.9
+
+
+def _restart_threshold(settings: SolverSettings) -> float | None:
+    """``settings.options["sdlcs/restart_gap"]`` (default :data:`RESTART_GAP`), checked."""
+    raw = settings.options.get("sdlcs/restart_gap", RESTART_GAP)
+    if raw is None:
+        return None
+    try:
+        value = float(raw)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not np.isfinite(value) or value < 0:
+        raise SolverError(f"option sdlcs/restart_gap must be None (never restart) or a finite relative gap >= 0, "
+                          f"got {raw!r}")
+    return value
 
 
 def _num(v: float) -> str:
@@ -268,6 +285,7 @@ class ScipBackend:
     def solve(self, prob: MIQP, settings: SolverSettings) -> SolverResult:
         """Solve ``prob`` with SCIP; never raises for infeasibility or limits."""
         version = self.version()
+        threshold = _restart_threshold(settings)
         t0 = time.perf_counter()
         try:
             model, v = self.build(prob, settings)
@@ -275,7 +293,6 @@ class ScipBackend:
             raise SolverError(f"SCIP rejected a parameter: {exc}; check --option names against SCIP's parameter list") from None
         build = time.perf_counter() - t0
         t1 = time.perf_counter()
-        threshold = settings.options.get("sdlcs/restart_gap", RESTART_GAP)
         probe = (prob.refine is not None and prob.start is None and threshold is not None
                  and "limits/nodes" not in settings.options)
         try:
@@ -283,11 +300,12 @@ class ScipBackend:
                 model.setParam("limits/nodes", 1)
                 model.optimize()
                 if model.getStatus() == "nodelimit":
-                    refined = self._refined(model, v, prob, float(threshold), settings, t1)
+                    refined = self._refined(model, v, prob, threshold, settings, t1)
                     if refined is not None:
-                        return self._restarted(refined, settings, build, t1, version)
-                    model.setParam("limits/nodes", -1)
-                    model.optimize()                  # continue the same search
+                        restarted = self._restarted(refined, settings, build, t1, version)
+                        if restarted is not None:
+                            return restarted
+                    self._continue(model, settings, t1)
             else:
                 model.optimize()
         except Exception as exc:  # PySCIPOpt raises plain Exceptions
@@ -341,10 +359,11 @@ class ScipBackend:
         t2 = time.perf_counter()
         try:
             new = prob.refine(x) if prob.refine is not None else None
-        except SdlcsError as exc:
-            log.info("SCIP restart skipped: re-compiling with the incumbent failed (%s)", exc)
+        except Exception as exc:  # noqa: BLE001 - a failed refinement must not lose the search
+            log.warning("SCIP restart skipped: re-compiling with the incumbent failed (%s: %s)",
+                        type(exc).__name__, exc)
             return None
-        if new is None:
+        if new is None or new.n != prob.n or new.meta.get("method") != prob.meta.get("method"):
             return None
         info = {"root_gap": gap, "root_bound": dual, "root_incumbent": primal, "root_time": t2 - t1,
                 "root_nodes": int(model.getNNodes()), "refine_time": time.perf_counter() - t2,
@@ -354,13 +373,42 @@ class ScipBackend:
         return new, info
 
     def _restarted(self, refined: tuple[MIQP, dict[str, Any]], settings: SolverSettings, build: float, t1: float,
-                   version: str) -> SolverResult:
-        """Solve the refined problem; times and nodes include the root and the re-compile."""
+                   version: str) -> SolverResult | None:
+        """Solve the refined problem; times and nodes include the root and the re-compile.
+
+        None (the caller continues the original search) when no time is left or the refined
+        solve returns no point.  The bound is the better of the root's and the refined one
+        (both are valid for the original problem)."""
         new, info = refined
         sub = settings
         if settings.time_limit is not None:
-            sub = settings.replace(time_limit=max(settings.time_limit - (time.perf_counter() - t1), 1e-3))
+            left = settings.time_limit - (time.perf_counter() - t1)
+            if left <= 0:
+                return None
+            sub = settings.replace(time_limit=left)
         r = self.solve(new, sub)
-        return SolverResult(r.termination, r.x, r.objective, r.bound, r.gap, r.nodes + info["root_nodes"], build,
+        if r.x is None or r.termination not in (Termination.OPTIMAL, Termination.FEASIBLE):
+            log.warning("SCIP restart: the refined problem returned %s (%s); continuing the original search",
+                        r.termination.value, r.message)
+            return None
+        bound = max(_finite_bound(r.bound), _finite_bound(info["root_bound"]))
+        gap = relative_gap(r.objective, bound)
+        term = r.termination
+        if term is Termination.FEASIBLE and gap <= max(settings.mip_gap, 1e-9) * 1.0001:
+            term = Termination.OPTIMAL
+        return SolverResult(term, r.x, r.objective, bound, gap, r.nodes + info["root_nodes"], build,
                             time.perf_counter() - t1, self.name, version, message=f"{r.message} (after a restart)",
                             info={**r.info, "restart": info})
+
+    @staticmethod
+    def _continue(model: Any, settings: SolverSettings, t1: float) -> None:
+        """Continue the stopped search: no node limit, the time limit less what has passed."""
+        model.setParam("limits/nodes", -1)
+        if settings.time_limit is not None:
+            model.setParam("limits/time", max(settings.time_limit - (time.perf_counter() - t1), 1e-3))
+        model.optimize()
+
+
+def _finite_bound(b: float) -> float:
+    """SCIP's ±1e20 ("no bound") as ±inf."""
+    return float("-inf") if b <= -1e19 else float("inf") if b >= 1e19 else float(b)
