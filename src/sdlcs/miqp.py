@@ -66,6 +66,12 @@ class Indicators:
         return Indicators(self.var, self.value, pad(self.A), self.b, self.replaces, pad(self.A_lin), self.b_lin)
 
 
+def is_diagonal(P: sp.spmatrix) -> bool:
+    """Whether the sparse matrix ``P`` has no off-diagonal nonzero (a separable cost)."""
+    P = sp.csc_matrix(P)
+    return (P - sp.diags(P.diagonal())).count_nonzero() == 0
+
+
 @dataclass(frozen=True, eq=False)
 class MIQP:
     """Data of a mixed-integer QP with sparse matrices (see the module docstring).

@@ -103,6 +103,11 @@ def _solve_spec(args: tuple[PlanSpec, str] | tuple[PlanSpec, str, str | None]) -
     return {"path": str(path), "cached": False}
 
 
+def _solve_spec_list(args: tuple[PlanSpec, str]) -> list[dict[str, Any]]:
+    """:func:`_solve_spec` as a one-element list (the shape of :func:`_solve_table`)."""
+    return [_solve_spec(args)]
+
+
 def _solve_table(args: tuple[list[PlanSpec], str]) -> list[dict[str, Any]]:
     """The MIQPCC plans of one table as a warm-started Δ sweep: smallest Δ first, each plan
     the MIP start of the next (feasible there, since the margins shrink as Δ grows; the
@@ -120,24 +125,20 @@ def _solve_table(args: tuple[list[PlanSpec], str]) -> list[dict[str, Any]]:
 def _solve_specs(specs: list[PlanSpec], cache: str, jobs: int) -> list[dict[str, Any]]:
     """All plans of one table: the MIQPCC sweep as one task, every baseline as its own."""
     table = [i for i, s in enumerate(specs) if s.method == "miqpcc"]
-    rest = [i for i, s in enumerate(specs) if s.method != "miqpcc"]
-    tasks: list[tuple[Callable[..., Any], Any]] = []
+    # (which specs, the function, its argument); every function returns a list of outcomes
+    tasks: list[tuple[list[int], Callable[..., Any], Any]] = [([i], _solve_spec_list, (specs[i], cache))
+                                                              for i, s in enumerate(specs) if s.method != "miqpcc"]
     if table:
-        tasks.append((_solve_table, ([specs[i] for i in table], cache)))
-    tasks += [(_solve_spec, (specs[i], cache)) for i in rest]
+        tasks.insert(0, (table, _solve_table, ([specs[i] for i in table], cache)))
     if jobs > 1 and len(tasks) > 1:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
-            results = [f.result() for f in [ex.submit(fn, a) for fn, a in tasks]]
+            results = [f.result() for f in [ex.submit(fn, a) for _, fn, a in tasks]]
     else:
-        results = [fn(a) for fn, a in tasks]
+        results = [fn(a) for _, fn, a in tasks]
     outcomes: list[dict[str, Any]] = [{} for _ in specs]
-    k = 0
-    if table:
-        for i, oc in zip(table, results[0]):
+    for (idx, _, _), res in zip(tasks, results):
+        for i, oc in zip(idx, res):
             outcomes[i] = oc
-        k = 1
-    for i, oc in zip(rest, results[k:]):
-        outcomes[i] = oc
     return outcomes
 
 

@@ -615,11 +615,10 @@ def _relaxation_rows(system: SDLCS, task: Task, m: Margins, bounds: ModeBounds,
     lb[sz] = np.where(fixed == 1, 1.0, 0.0)
     ub[sz] = np.where(fixed == 0, 0.0, 1.0)
     off_g = blk["dyn"].shape[0]
+    lhs_all, rhs_all = np.concatenate(lhs), np.concatenate(rhs)
     if cutoff is not None:
-        A, lhs_all, rhs_all, lb, ub = cutoff_rows(A, np.concatenate(lhs), np.concatenate(rhs), lb, ub, cutoff)
-        return {"A": A, "lhs": lhs_all, "rhs": rhs_all, "lb": lb, "ub": ub, "Y": Y.tocsr(),
-                "h": h, "lay": lay, "row_g": off_g, "row_i": off_g + 2 * K, "K": K}
-    return {"A": A, "lhs": np.concatenate(lhs), "rhs": np.concatenate(rhs), "lb": lb, "ub": ub, "Y": Y.tocsr(),
+        A, lhs_all, rhs_all, lb, ub = cutoff_rows(A, lhs_all, rhs_all, lb, ub, cutoff)
+    return {"A": A, "lhs": lhs_all, "rhs": rhs_all, "lb": lb, "ub": ub, "Y": Y.tocsr(),
             "h": h, "lay": lay, "row_g": off_g, "row_i": off_g + 2 * K, "K": K}
 
 

@@ -56,7 +56,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import TaskError
-from ..miqp import MIQP, Indicators
+from ..miqp import MIQP, Indicators, is_diagonal
 from ..modesearch import polish_modes
 from ..system import SDLCS
 from ..task import Task
@@ -232,10 +232,14 @@ def _assemble(system: SDLCS, task: Task, m: Any, blk: dict[str, Any], lay: dict[
             "lo_f": lo_f, "cut_info": cut_info}
 
 
+def _violation(prob: MIQP, v: np.ndarray) -> float:
+    """The largest constraint violation of the full point ``v`` in ``prob``."""
+    return max(prob.residuals(v).values())
+
+
 def _feasible(prob: MIQP, v: np.ndarray, tol: float = 1e-6) -> bool:
     """Whether the full point ``v`` satisfies ``prob`` to ``tol`` (scaled by its size)."""
-    res = prob.residuals(v)
-    return max(res.values()) <= tol * max(1.0, float(np.abs(v).max()))
+    return _violation(prob, v) <= tol * max(1.0, float(np.abs(v).max()))
 
 
 #: A start whose cost becomes the cutoff must satisfy the paper's model to this absolute
@@ -264,7 +268,6 @@ def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndar
     if not _feasible(ref, start):
         info["start"] = "infeasible"
         return None, None, info
-    exact = max(ref.residuals(start).values()) <= CUTOFF_FEAS_TOL
     v, cost = start, ref.objective(start)
     info["start_cost"] = float(cost)
     if opts["polish"]:
@@ -273,16 +276,17 @@ def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndar
         pv, pcost, n_qp = polish_modes(ref, zs)
         if pv is not None and pcost < cost and _feasible(ref, pv):
             v, cost = pv, pcost
-            exact = max(ref.residuals(pv).values()) <= CUTOFF_FEAS_TOL
         info.update(polished_cost=float(cost), polish_qps=n_qp, polish_time=time.perf_counter() - t0)
     cutoff = None
-    d = P.diagonal()
-    if _cutoff_applies(opts) and exact and (P - sp.diags(d)).count_nonzero() == 0:
-        U = float(cost) + CUTOFF_SLACK * max(abs(float(cost)), 1e-6)
-        cutoff = Cutoff(diag=np.asarray(d, float), value=U, ref=np.asarray(v, float))
-        info["cutoff"] = U
-    elif _cutoff_applies(opts):
-        info["cutoff_skipped"] = "the start is not feasible to 1e-6" if not exact else "the cost is not diagonal"
+    if _cutoff_applies(opts):
+        if _violation(ref, v) > CUTOFF_FEAS_TOL:
+            info["cutoff_skipped"] = f"the start is not feasible to {CUTOFF_FEAS_TOL:g}"
+        elif not is_diagonal(P):
+            info["cutoff_skipped"] = "the cost is not diagonal"
+        else:
+            U = float(cost) + CUTOFF_SLACK * max(abs(float(cost)), 1e-6)
+            cutoff = Cutoff(diag=np.asarray(P.diagonal(), float), value=U, ref=np.asarray(v, float))
+            info["cutoff"] = U
     return v, cutoff, info
 
 
@@ -315,7 +319,7 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: 
     t_fixed = time.perf_counter()
 
     cutoff, start_info = None, {}
-    if start is not None and np.all(np.isfinite(start)) and (opts["polish"] or opts["cutoff"]):
+    if start is not None and np.all(np.isfinite(start)) and (opts["polish"] or _cutoff_applies(opts)):
         better, cutoff, start_info = _polish_and_cutoff(system, task, m, pre, blk, lay, P, integer, start, opts)
         if better is not None and better is not start:
             start, start_label = better, f"{start_label} (polished)"

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..miqp import MIQP
+from ..miqp import MIQP, is_diagonal
 from .base import SolverResult, SolverSettings, Termination, relative_gap
 
 __all__ = ["HighsBackend", "new_highs"]
@@ -107,7 +107,7 @@ class HighsBackend:
         inf = highspy.kHighsInf
         P = sp.csc_matrix(prob.P)
         d = P.diagonal()
-        separable = (P - sp.diags(d)).count_nonzero() == 0
+        separable = is_diagonal(P)
         qj = np.nonzero(d)[0] if separable else np.array([], int)
         nt = len(qj) if separable else (1 if P.nnz else 0)
         A = sp.vstack([sp.csr_matrix(prob.A_eq), sp.csr_matrix(prob.A_in)], format="csr")

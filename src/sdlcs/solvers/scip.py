@@ -50,7 +50,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import SolverError
-from ..miqp import MIQP
+from ..miqp import MIQP, is_diagonal
 from .base import SolverResult, SolverSettings, Termination, relative_gap
 
 __all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "RESTART_GAP"]
@@ -146,8 +146,7 @@ class ScipBackend:
         names = [f"v{j}" for j in range(n)]
         P = sp.csc_matrix(prob.P)
         d = P.diagonal()
-        offdiag = P - sp.diags(d)
-        diag = offdiag.count_nonzero() == 0
+        diag = is_diagonal(P)
         obj_terms = [f"{prob.q[j]:+.17g} {names[j]}" for j in np.nonzero(prob.q)[0]]
         quad: list[str] = []
         extra_vars: list[str] = []
@@ -267,7 +266,7 @@ class ScipBackend:
                 # the epigraph variables carry the objective: set them too, or SCIP rejects the start
                 P = sp.csc_matrix(prob.P)
                 d = P.diagonal()
-                if P.nnz and (P - sp.diags(d)).count_nonzero() == 0:
+                if P.nnz and is_diagonal(P):
                     for j in np.nonzero(d)[0]:
                         model.setSolVal(sol, byname[f"t{j}"], 0.5 * float(d[j]) * float(st[j]) ** 2)
                 elif P.nnz:
@@ -402,10 +401,13 @@ class ScipBackend:
 
     @staticmethod
     def _continue(model: Any, settings: SolverSettings, t1: float) -> None:
-        """Continue the stopped search: no node limit, the time limit less what has passed."""
+        """Continue the stopped search: no node limit, and a time limit on SCIP's own clock
+        (which the Python work of a skipped restart did not advance) that ends the whole
+        solve at ``settings.time_limit``."""
         model.setParam("limits/nodes", -1)
         if settings.time_limit is not None:
-            model.setParam("limits/time", max(settings.time_limit - (time.perf_counter() - t1), 1e-3))
+            left = max(settings.time_limit - (time.perf_counter() - t1), 1e-3)
+            model.setParam("limits/time", float(model.getSolvingTime()) + left)
         model.optimize()
 
 
