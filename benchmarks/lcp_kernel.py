@@ -1,8 +1,8 @@
-"""Throughput of :mod:`sdlcs.lcp` (LCP solves per second, one core) for the evaluator's shapes.
+"""Throughput of :mod:`sdlcs.evaluation.lcp` (LCP solves per second, one core) for the evaluator's shapes.
 
 Run ``python benchmarks/lcp_kernel.py [--samples S] [--repeat R]``; it prints one JSON
 document with the machine (platform, CPU count, numba/numpy versions) and, per case, the
-best-of-R solves/s of :func:`sdlcs.lcp.solve_lcp_batch` end to end (validation, kernel,
+best-of-R solves/s of :func:`sdlcs.evaluation.lcp.solve_lcp_batch` end to end (validation, kernel,
 result arrays).  numba kernels are single-threaded, so this is single-core throughput.
 
 Cases
@@ -32,7 +32,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sdlcs.lcp import solve_lcp_batch  # noqa: E402
+from sdlcs.evaluation.lcp import solve_lcp_batch  # noqa: E402
 
 BOX = np.array([[0.0, -1.0, -1.0], [1.0, 1.0, -1.0], [1.0, -1.0, 1.0]])
 

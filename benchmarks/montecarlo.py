@@ -1,4 +1,4 @@
-"""Throughput and memory of the Monte Carlo evaluator (:func:`sdlcs.montecarlo.evaluate`), one core.
+"""Throughput and memory of the Monte Carlo evaluator (:func:`sdlcs.evaluation.montecarlo.evaluate`), one core.
 
 Run ``python benchmarks/montecarlo.py [--samples S] [--dual-samples S] [--repeat R]``.  For each
 preset it solves the plan at the tabulated Δ (cartpole 0.1, sliding box 0.01, dual
@@ -37,8 +37,8 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 import sdlcs  # noqa: E402
-from sdlcs._bench import write_json  # noqa: E402
-from sdlcs.montecarlo import BLOCK, REPLAYS, RolloutModel, _block_stats, evaluate  # noqa: E402
+from sdlcs.io.machine import write_json  # noqa: E402
+from sdlcs.evaluation.montecarlo import BLOCK, REPLAYS, RolloutModel, _block_stats, evaluate  # noqa: E402
 from sdlcs.plan import Plan  # noqa: E402
 
 PRESETS = {"cartpole": 0.1, "sliding_box": 0.01, "dual_manipulators": 0.3}

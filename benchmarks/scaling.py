@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 import sdlcs
-from sdlcs._bench import write_json
-from sdlcs.montecarlo import evaluate
+from sdlcs.io.machine import write_json
+from sdlcs.evaluation.montecarlo import evaluate
 
 
 def timed(fn, repeats):

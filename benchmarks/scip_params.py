@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 import sdlcs
-from sdlcs._bench import write_json
+from sdlcs.io.machine import write_json
 from sdlcs.api import compile as compile_
 from sdlcs.solvers.base import SolverSettings, get_backend
 from sdlcs.solvers.scip import DEFAULT_PARAMS, STRENGTHENED_PARAMS

@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 import sdlcs
-from sdlcs._bench import write_json
+from sdlcs.io.machine import write_json
 from sdlcs.api import compile as compile_
 from sdlcs.errors import SolverLicenseError
 from sdlcs.formulations.miqpcc import DEFAULT_OPTIONS

@@ -15,8 +15,8 @@ import sys
 from pathlib import Path
 
 import sdlcs
-from sdlcs._bench import write_json
-from sdlcs.montecarlo import evaluate
+from sdlcs.io.machine import write_json
+from sdlcs.evaluation.montecarlo import evaluate
 
 
 def main(argv=None) -> int:

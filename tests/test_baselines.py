@@ -23,7 +23,7 @@ import sdlcs
 from sdlcs.api import compile as compile_
 from sdlcs.api import plan_from_result
 from sdlcs.errors import ModelTypeError, NoPlanError, TaskError, VerificationError
-from sdlcs.nlp import expected_min_squared
+from sdlcs.solvers.nlp import expected_min_squared
 from sdlcs.solvers.base import BACKENDS, SolverResult, SolverSettings, Termination, get_backend
 from sdlcs.verify import verify_point
 
@@ -103,7 +103,7 @@ def test_erm_closed_form_is_vectorized_and_nonnegative() -> None:
 
 
 def test_casadi_objective_equals_numpy_objective() -> None:
-    """The backend's expression of the ERM terms is the closed form of sdlcs.nlp."""
+    """The backend's expression of the ERM terms is the closed form of sdlcs.solvers.nlp."""
     p = sdlcs.get_preset("dual_manipulators")
     c = compile_(p.system, p.task, "erm", beta=1e4, init="rollout", erm_pairs="all", sigma_floor=1e-3)
     prob = c.problem
@@ -312,7 +312,7 @@ def test_erm_with_zero_beta_is_the_deterministic_miqp(det_plans) -> None:
 
 def test_exact_complementarity_replays_exactly(det_plans) -> None:
     """[14] at Δ_z = 0.5 is exact complementarity: the nominal exact-LCP rollout is the plan."""
-    from sdlcs.lcp import solve_lcp
+    from sdlcs.evaluation.lcp import solve_lcp
 
     p = sdlcs.get_preset("cartpole")  # F is a P-matrix: the LCP solution is unique
     s = p.system

@@ -1,4 +1,4 @@
-"""Certified plans (sdlcs.certify) and the consistent formulation (sdlcs.formulations.consistent)."""
+"""Certified plans (sdlcs.control.certify) and the consistent formulation (sdlcs.formulations.consistent)."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ import pytest
 from scipy.stats import beta
 
 import sdlcs
-from sdlcs.certify import Certificate, certificate_of, certify, upper_bound
+from sdlcs.control.certify import Certificate, certificate_of, certify, upper_bound
 from sdlcs.cli import main
 from sdlcs.errors import TaskError
 from sdlcs.formulations.consistent import isolated_contacts, phantom_coefficients, phantom_tightening
-from sdlcs.lcp import solve_lcp_batch
-from sdlcs.montecarlo import evaluate
+from sdlcs.evaluation.lcp import solve_lcp_batch
+from sdlcs.evaluation.montecarlo import evaluate
 from sdlcs.plan import Plan
 from sdlcs.verify import verify_point
 

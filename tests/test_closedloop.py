@@ -1,4 +1,4 @@
-"""Closed-loop shrinking-horizon re-planning (sdlcs.closedloop)."""
+"""Closed-loop shrinking-horizon re-planning (sdlcs.control.closedloop)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 import sdlcs
 from sdlcs.api import compile as compile_
 from sdlcs.cli import main
-from sdlcs.closedloop import (FALLBACK_PATHS, PATHS, FixedModeQP, closed_loop, mode_neighbors, subtask,
+from sdlcs.control.closedloop import (FALLBACK_PATHS, PATHS, FixedModeQP, closed_loop, mode_neighbors, subtask,
                               x0_free_options)
 from sdlcs.errors import TaskError
 

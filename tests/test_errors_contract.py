@@ -18,7 +18,7 @@ import sdlcs
 from sdlcs.cli import main
 from sdlcs.errors import (InfeasibleTaskError, ModelError, ModelTypeError, NoPlanError, PlanFileError, SdlcsError,
                           ShapeError, SolverNotAvailableError, TaskError)
-from sdlcs.files import FileFormatError, load
+from sdlcs.io.files import FileFormatError, load
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCK = (ROOT / "examples" / "block_wall.toml").read_text()

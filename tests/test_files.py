@@ -1,4 +1,4 @@
-"""System and task files (sdlcs.files), the Python API around them, and the CLI that reads them."""
+"""System and task files (sdlcs.io.files), the Python API around them, and the CLI that reads them."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import pytest
 import sdlcs
 from sdlcs.cli import main
 from sdlcs.errors import ModelError, ShapeError, TaskError
-from sdlcs.files import FileFormatError, dumps, load, load_preset, load_system, load_task, loads
+from sdlcs.io.files import FileFormatError, dumps, load, load_preset, load_system, load_task, loads
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
@@ -82,7 +82,7 @@ def test_dumps_round_trip_is_bit_exact(name):
 
 
 def test_get_preset_takes_a_file_path_and_reproduce_specs_work():
-    from sdlcs.reproduce import plan_specs
+    from sdlcs.report.reproduce import plan_specs
 
     p = sdlcs.get_preset(str(EXAMPLES / "block_wall.toml"))
     assert Path(p.name).is_file() and p.name == str((EXAMPLES / "block_wall.toml").resolve())

@@ -376,7 +376,7 @@ def test_polished_start_and_cutoff_keep_the_optimum(name, src, dst):
 
 
 def test_polish_reaches_a_local_optimum_of_mode_moves():
-    from sdlcs.modesearch import FixedModeQP, mode_neighbors, polish_modes
+    from sdlcs.solvers.modesearch import FixedModeQP, mode_neighbors, polish_modes
 
     start = _optimal_plan("dual_manipulators", 0.5)
     p, method, task = _task("dual_manipulators", None)

@@ -32,7 +32,7 @@ from hypothesis import strategies as st  # noqa: E402
 import sdlcs  # noqa: E402
 from sdlcs.cli import main  # noqa: E402
 from sdlcs.errors import InfeasibleTaskError, SdlcsError  # noqa: E402
-from sdlcs.files import loads  # noqa: E402
+from sdlcs.io.files import loads  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "examples").glob("*.toml"))
@@ -352,7 +352,7 @@ def test_fuzz_set_overrides_through_check(key, value):
 @given(text=st.text(max_size=60), names=st.dictionaries(st.sampled_from(["N", "m", "k", "Delta"]),
                                                          st.floats(allow_nan=False), max_size=4))
 def test_fuzz_expressions(text, names):
-    from sdlcs.files import FileFormatError, evaluate_expression
+    from sdlcs.io.files import FileFormatError, evaluate_expression
 
     try:
         v = evaluate_expression(text, names)

@@ -1,4 +1,4 @@
-"""Tests of :mod:`sdlcs.lcp`: Siconos' LCP suite, random P / copositive-plus problems,
+"""Tests of :mod:`sdlcs.evaluation.lcp`: Siconos' LCP suite, random P / copositive-plus problems,
 non-uniqueness reporting, determinism under batch splitting and honest failure."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 from sdlcs.errors import ModelError, ModelTypeError, SdlcsError, ShapeError
-from sdlcs.lcp import (LCPBatchResult, LCPSolver, LCPStatus, certify, solve_lcp, solve_lcp_batch)
+from sdlcs.evaluation.lcp import (LCPBatchResult, LCPSolver, LCPStatus, certify, solve_lcp, solve_lcp_batch)
 
 TOL = 1e-9
 BOX = np.array([[0.0, -1.0, -1.0], [1.0, 1.0, -1.0], [1.0, -1.0, 1.0]])

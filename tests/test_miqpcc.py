@@ -7,7 +7,7 @@ import sdlcs
 from sdlcs.api import compile as compile_
 from sdlcs.api import plan_from_result
 from sdlcs.errors import InfeasibleTaskError, SolverLicenseError, VerificationError
-from sdlcs.solvers.base import BACKENDS, SolverResult, SolverSettings, Termination, _load, get_backend
+from sdlcs.solvers.base import BACKENDS, SolverResult, SolverSettings, Termination, get_backend, load_backend
 from sdlcs.verify import verify_point
 
 CASES = [(name, d) for name in ("cartpole", "sliding_box", "dual_manipulators")
@@ -28,13 +28,13 @@ def test_scip_proves_optimality(case, solved):
     assert plan.verification["dynamics (14b)"] < 1e-8
 
 
-OTHER = [b for b in BACKENDS if b != "scip" and "miqp" in _load(b).kinds]
+OTHER = [b for b in BACKENDS if b != "scip" and "miqp" in load_backend(b).kinds]
 
 
 @pytest.mark.parametrize("backend", OTHER)
 @pytest.mark.parametrize("case", CASES, ids=[_id(c) for c in CASES])
 def test_cross_check_other_backends(backend, case, solved):
-    b = _load(backend)
+    b = load_backend(backend)
     if not b.available():
         pytest.skip(f"{backend} is not installed ({b.install_hint})")
     c, ref = solved(*case)
@@ -67,7 +67,7 @@ def test_full_psi_with_lambda_wc_M_is_caught_by_precheck():
     assert f"{err.delta_min:.4g}" in msg
     # the named Δ is right: every pair has a mode at delta_min (checked with the lemma directly)
     from sdlcs.formulations.common import interval_gap_bounds, prepare
-    from sdlcs.risk import lemma_iv1
+    from sdlcs.model.risk import lemma_iv1
 
     m = prepare(p.system, p.task.with_delta(0.1))
     _, yhi = interval_gap_bounds(p.system, p.task, m)

@@ -10,7 +10,7 @@ import sdlcs
 from sdlcs import SDLCS, ChanceConstraint, Task
 from sdlcs.api import plan_from_result
 from sdlcs.cli import main
-from sdlcs.montecarlo import BLOCK, Evaluation, clopper_pearson, evaluate
+from sdlcs.evaluation.montecarlo import BLOCK, Evaluation, clopper_pearson, evaluate
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import sdlcs
-from sdlcs.montecarlo import BLOCK, evaluate
-from sdlcs.parallel import ParallelError, run_units
+from sdlcs.evaluation.montecarlo import BLOCK, evaluate
+from sdlcs.evaluation.parallel import ParallelError, run_units
 
 
 def _die_once(arg):
@@ -70,7 +70,7 @@ def test_dask_local_cluster_identical_and_survives_a_killed_worker(plan, tmp_pat
 
 
 def test_sweep_resumes_and_is_independent_of_workers(tmp_path):
-    from sdlcs.sweep import SweepPoint, read_table, sweep
+    from sdlcs.control.sweep import SweepPoint, read_table, sweep
 
     pts = [SweepPoint("cartpole", "miqpcc", d, (), 300, 0, "eps-consistent") for d in (0.5, 0.1)]
     first = sweep(pts[:1], tmp_path / "s.parquet")                       # "interrupted" after one point

@@ -93,7 +93,7 @@ def test_strengthened_params_only_on_strengthened_models():
 
 def test_fixed_mode_qp_prints_no_banner_on_stdout(capfd):
     """HiGHS prints a banner from C++ when created; it must not reach stdout (``--json``)."""
-    from sdlcs.modesearch import FixedModeQP
+    from sdlcs.solvers.modesearch import FixedModeQP
 
     capfd.readouterr()
     FixedModeQP(_compiled("cartpole", 0.1).problem)

@@ -4,8 +4,8 @@ from scipy.stats import norm
 
 import sdlcs
 from sdlcs.formulations.common import prepare
-from sdlcs.propagation import contact_std, propagate_covariance
-from sdlcs.risk import complementarity_margins, lemma_iv1, state_margin
+from sdlcs.model.propagation import contact_std, propagate_covariance
+from sdlcs.model.risk import complementarity_margins, lemma_iv1, state_margin
 
 
 @pytest.mark.parametrize("name", ["cartpole", "sliding_box", "dual_manipulators"])
@@ -70,7 +70,7 @@ def test_covariance_overflow_is_a_clear_model_error():
 
     import sdlcs
     from sdlcs.errors import ModelError
-    from sdlcs.propagation import propagate_covariance
+    from sdlcs.model.propagation import propagate_covariance
 
     s = sdlcs.SDLCS(A=[[1e200]], B=[[0.0]], C=[[0.0]], g=[0.0], D=[[1.0]], E=[[0.0]], F=[[1.0]], h=[0.0], W=[[1.0]])
     with warnings.catch_warnings():

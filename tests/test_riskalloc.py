@@ -1,4 +1,4 @@
-"""Iterative risk allocation (sdlcs.riskalloc)."""
+"""Iterative risk allocation (sdlcs.control.riskalloc)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 import sdlcs
 from sdlcs.api import compile as compile_
 from sdlcs.errors import TaskError
-from sdlcs.riskalloc import (comp_risk_needed, iterative_risk_allocation, split_task, task_for, uniform_allocation)
+from sdlcs.control.riskalloc import (comp_risk_needed, iterative_risk_allocation, split_task, task_for, uniform_allocation)
 from sdlcs.verify import verify_point
 
 

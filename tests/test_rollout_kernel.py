@@ -1,7 +1,7 @@
-"""The fused rollout kernel (:mod:`sdlcs._rollout`) against the general path, number for number.
+"""The fused rollout kernel (:mod:`sdlcs.evaluation.kernels`) against the general path, number for number.
 
 The general path (``rollout_block(..., engine="reference")``) solves every step with
-:func:`sdlcs.lcp.solve_lcp_batch`; the kernel must give the same trajectories, forces and
+:func:`sdlcs.evaluation.lcp.solve_lcp_batch`; the kernel must give the same trajectories, forces and
 diagnostics on the same random numbers, on the three presets (both replays, parameters
 per trajectory or per step), on random small systems (non-P matrices, sampled C, F, h,
 contact noise V), on samples that need the LP fallback and on diverging ones.
@@ -16,9 +16,9 @@ import pytest
 
 import sdlcs
 from sdlcs import SDLCS, ChanceConstraint, Task
-from sdlcs._rollout import LANES, factor_all, standard_normals
-from sdlcs.lcp import _basis_tables, _fill_structure
-from sdlcs.montecarlo import BLOCK, REPLAYS, RolloutModel, _block_stats, evaluate, rollout_block
+from sdlcs.evaluation.kernels import LANES, factor_all, standard_normals
+from sdlcs.evaluation.lcp import _basis_tables, _fill_structure
+from sdlcs.evaluation.montecarlo import BLOCK, REPLAYS, RolloutModel, _block_stats, evaluate, rollout_block
 
 PRESETS = {"cartpole": 0.1, "sliding_box": 0.01, "dual_manipulators": 0.3}
 PER_SAMPLE = ("x", "lam", "unsolved", "choices", "ambiguous", "lam_min", "w_min", "comp_max")
@@ -254,7 +254,7 @@ def test_many_contacts_take_the_general_path():
 
 
 def test_lane_factorization_equals_one_lane_at_a_time():
-    from sdlcs._rollout import _factor_lanes
+    from sdlcs.evaluation.kernels import _factor_lanes
 
     rng = np.random.default_rng(5)
     for trial in range(300):

@@ -20,25 +20,24 @@ import importlib
 import logging
 from typing import Any
 
-__version__ = "0.1.0"
-
-from .errors import *  # noqa: F401,F403,E402
-from .system import SDLCS  # noqa: E402
-from .task import ChanceConstraint, Task  # noqa: E402
-from .plan import Plan  # noqa: E402
-from .solvers.base import SolverSettings, Termination  # noqa: E402
-from .api import compile, solve  # noqa: E402,A004
-from .systems import get_preset  # noqa: E402
+from sdlcs._version import __version__  # noqa: E402
+from sdlcs.errors import *  # noqa: F401,F403,E402
+from sdlcs.model.system import SDLCS  # noqa: E402
+from sdlcs.model.task import ChanceConstraint, Task  # noqa: E402
+from sdlcs.plan import Plan  # noqa: E402
+from sdlcs.solvers.base import SolverSettings, Termination  # noqa: E402
+from sdlcs.api import compile, solve  # noqa: E402,A004
+from sdlcs.presets import get_preset  # noqa: E402
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 #: Names imported on first use: name -> module.
 _LAZY = {
-    "evaluate": "sdlcs.montecarlo", "Evaluation": "sdlcs.montecarlo",
-    "plot": "sdlcs.plotting",
-    "load": "sdlcs.files", "loads": "sdlcs.files", "load_system": "sdlcs.files", "load_task": "sdlcs.files",
-    "load_preset": "sdlcs.files", "dumps": "sdlcs.files", "json_schema": "sdlcs.files",
-    "FileFormatError": "sdlcs.files", "Problem": "sdlcs.files",
+    "evaluate": "sdlcs.evaluation.montecarlo", "Evaluation": "sdlcs.evaluation.montecarlo",
+    "plot": "sdlcs.report.plotting",
+    "load": "sdlcs.io.files", "loads": "sdlcs.io.files", "load_system": "sdlcs.io.files", "load_task": "sdlcs.io.files",
+    "load_preset": "sdlcs.io.files", "dumps": "sdlcs.io.files", "json_schema": "sdlcs.io.files",
+    "FileFormatError": "sdlcs.io.files", "Problem": "sdlcs.io.files",
 }
 
 __all__ = ["SDLCS", "Task", "ChanceConstraint", "Plan", "SolverSettings", "Termination", "compile", "solve",

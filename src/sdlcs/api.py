@@ -5,30 +5,91 @@ One straight line: System + Task -> compile (a method) -> backend -> verify -> P
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import time
+from collections import OrderedDict
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from .errors import NoPlanError, VerificationError
-from .formulations.base import Compiled, get_compiler
-from .plan import Plan
-from .solvers.base import SolverResult, SolverSettings, Termination, get_backend
-from .system import SDLCS
-from .task import Task
-from .verify import VERIFY_TOL, verify_point
+from sdlcs.errors import NoPlanError, SdlcsError, VerificationError
+from sdlcs.formulations.base import Compiled, get_method
+from sdlcs.formulations.erm import InitialGuess
+from sdlcs.plan import Plan
+from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, get_backend
+from sdlcs.model.system import SDLCS
+from sdlcs.model.task import Task
+from sdlcs.verify import VERIFY_TOL, verify_point
 
-__all__ = ["compile", "solve", "solve_compiled", "plan_from_result"]
+__all__ = ["compile", "solve", "solve_compiled", "plan_from_result", "default_solver", "DEFAULT_SOLVER"]
 
 log = logging.getLogger(__name__)
 
-_DEFAULT_SOLVER = {"miqp": "scip", "nlp": "ipopt"}
+#: The default backend of each kind of problem: the one rule, used by every caller of the pipeline.
+DEFAULT_SOLVER = {"miqp": "scip", "nlp": "ipopt"}
+
+#: Deterministic MIQP plans used as initial guesses of the NLP baselines, per (system, task, solver).
+_INIT_CACHE: "OrderedDict[str, InitialGuess]" = OrderedDict()
+_INIT_CACHE_SIZE = 16
+
+
+def default_solver(kind: str) -> str:
+    """The backend used for a ``kind`` ("miqp" or "nlp") problem when none is named."""
+    return DEFAULT_SOLVER[kind]
 
 
 def compile(system: SDLCS, task: Task, method: str = "miqpcc", **options: Any) -> Compiled:  # noqa: A001
-    """Compile ``task`` on ``system`` with ``method`` (see :data:`sdlcs.formulations.base.METHODS`)."""
-    return get_compiler(method)(system, task, **options)
+    """Compile ``task`` on ``system`` with ``method`` (see :data:`sdlcs.formulations.base.METHODS`).
+
+    For the NLP baselines with ``init="deterministic"`` (their default) the deterministic
+    MIQP plan of the same task is solved here first, through this module's pipeline, and
+    passed to the compiler as its initial guess (cached per system, task and solver within
+    the process, so a β sweep solves it once).  If it fails, the compiler's nominal rollout
+    is used instead, and the plan's ``info["init_note"]`` says why.
+    """
+    spec = get_method(method)
+    if spec.initial_plan and isinstance(options.get("init", "deterministic"), str) \
+            and options.get("init", "deterministic") == "deterministic":
+        options = {**options, "init": _deterministic_guess(system, task, options.get("init_solver"),
+                                                           options.get("init_time_limit"))}
+    return spec.load()(system, task, **options)
+
+
+def _deterministic_guess(system: SDLCS, task: Task, solver: str | None, time_limit: float | None) -> InitialGuess | str:
+    """The deterministic MIQP plan as an :class:`InitialGuess` ("rollout" if it fails)."""
+    t0 = time.perf_counter()
+    key = _digest(system, task, {"solver": solver, "time_limit": time_limit})
+    if key in _INIT_CACHE:
+        _INIT_CACHE.move_to_end(key)
+        hit = _INIT_CACHE[key]
+        return replace(hit, info={"init": "deterministic", "init_time": time.perf_counter() - t0, "init_cached": True})
+    try:
+        plan = solve(system, task, method="deterministic", solver=solver, time_limit=time_limit)
+    except SdlcsError as exc:
+        log.warning("initial guess: the deterministic MIQP failed (%s); using a nominal rollout instead", exc)
+        return InitialGuess.rollout_after(f"deterministic MIQP failed ({type(exc).__name__}: {exc}); fell back to a "
+                                          "nominal rollout", time.perf_counter() - t0)
+    guess = InitialGuess(x=np.array(plan.x), u=np.array(plan.u), lam=np.array(plan.lam), source="deterministic",
+                         info={"init": "deterministic", "init_time": time.perf_counter() - t0, "init_cached": False,
+                               "init_status": plan.status, "init_objective": plan.objective})
+    _INIT_CACHE[key] = guess
+    while len(_INIT_CACHE) > _INIT_CACHE_SIZE:
+        _INIT_CACHE.popitem(last=False)
+    return guess
+
+
+def _digest(system: SDLCS, task: Task, extra: Any) -> str:
+    h = hashlib.sha256()
+    for k, v in sorted(system.arrays().items()):
+        h.update(k.encode())
+        h.update(np.ascontiguousarray(v, dtype=float).tobytes())
+    h.update(json.dumps(system.to_dict(), sort_keys=True, default=str).encode())
+    h.update(json.dumps(task.to_dict(), sort_keys=True, default=str).encode())
+    h.update(json.dumps(extra, sort_keys=True, default=str).encode())
+    return h.hexdigest()
 
 
 def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverSettings | None = None,
@@ -67,7 +128,7 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
     extra_info: dict[str, Any] = {}
     if compiled.kind == "nlp":
         # The NLP's own checks: gap definition and lower bounds, variable bounds, and the final
-        # relaxed complementarity within s_final + comp_tol (sdlcs.nlp.NLP.check).
+        # relaxed complementarity within s_final + comp_tol (sdlcs.solvers.nlp.NLP.check).
         ok, nlp_viol, worst = prob.check(result.x, tol=tol)
         if not ok:
             raise VerificationError(
@@ -90,10 +151,40 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
                 info={**extra_info, **{k: v for k, v in result.info.items() if k != "solution"}})
 
 
-def solve_compiled(compiled: Compiled, solver: str | None = None, settings: SolverSettings | None = None) -> Plan:
-    """Solve an already compiled problem and return its verified plan."""
+def solve_compiled(compiled: Compiled, solver: str | None = None, settings: SolverSettings | None = None,
+                   start: np.ndarray | None = None) -> Plan:
+    """Solve a compiled problem, verify the point, and return its plan: the one pipeline.
+
+    Every caller (:func:`solve`, the CLI, risk allocation, certification, the closed loop,
+    sweeps) solves through this function, so there is one rule for the default backend
+    (:data:`DEFAULT_SOLVER`) and every returned plan has passed :func:`plan_from_result`.
+
+    Parameters
+    ----------
+    compiled : Compiled
+    solver : str, optional
+        Backend name; default :func:`default_solver` of the problem's kind.
+    settings : SolverSettings, optional
+    start : ndarray (n,), optional
+        A full MIP start (the flat variable vector of the same compiled model, e.g.
+        ``plan.point`` of an earlier solve).  Ignored unless it has the model's size and is
+        finite; the backend checks its feasibility.
+
+    Raises
+    ------
+    NoPlanError
+        No point (its ``result`` holds the backend's termination, bound and timings).
+    VerificationError, SolverNotAvailableError, SolverLicenseError, SolverError
+    """
     settings = settings or SolverSettings()
-    backend = get_backend(solver or _DEFAULT_SOLVER[compiled.kind], kind=compiled.kind)
+    prob = compiled.problem
+    if start is not None:
+        v = np.asarray(start, dtype=float)
+        if v.shape == (prob.n,) and np.all(np.isfinite(v)):
+            compiled = replace(compiled, problem=replace(prob, start=v))
+        else:
+            log.info("start ignored: it has shape %s, the model has %d variables", v.shape, prob.n)
+    backend = get_backend(solver or default_solver(compiled.kind), kind=compiled.kind)
     result = backend.solve(compiled.problem, settings)
     log.info("%s on %s: %s, objective %.6g, gap %.2g, %.3f s", backend.name, compiled.system.name,
              result.termination.value, result.objective, result.gap, result.solve_time)

@@ -17,7 +17,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .errors import NoPlanError, SdlcsError, TaskError
+from sdlcs.errors import NoPlanError, SdlcsError, TaskError
 
 __all__ = ["main"]
 
@@ -47,9 +47,9 @@ def build_problem(system_name: str, sets: Sequence[str], delta: float | None, ep
     ``[parameters]``; fields of the system (``W``, ``std_F``...) or fields of the task
     (``x0``, ``N``...).  Values are JSON.
     """
-    from .system import SDLCS
-    from .systems import _registry, get_preset
-    from .task import Task
+    from sdlcs.model.system import SDLCS
+    from sdlcs.presets import BUILDERS, get_preset
+    from sdlcs.model.task import Task
 
     overrides: dict[str, Any] = {}
     for item in sets:
@@ -57,12 +57,12 @@ def build_problem(system_name: str, sets: Sequence[str], delta: float | None, ep
             raise TaskError(f"--set {item!r}: write KEY=VALUE, e.g. --set u_max=4")
         k, v = item.split("=", 1)
         overrides[k.strip()] = _parse_value(v.strip())
-    reg = _registry()
+    reg = BUILDERS
     key = system_name.replace("-", "_")
     fn = reg.get(key)
     choice_names = set(inspect.signature(fn).parameters) - {"delta"} if fn else set()
     if _is_file(system_name):
-        from .files import parameter_names
+        from sdlcs.io.files import parameter_names
 
         choice_names = set(parameter_names(system_name))
     sys_fields = {f.name for f in fields(SDLCS)}
@@ -99,7 +99,7 @@ _SET_NULLABLE = {"W", "V", "std_C", "std_F", "std_h", "Sigma0", "lambda_wc", "co
 
 def _set_value(key: str, value: Any) -> Any:
     """Check the JSON value of ``--set key=value`` for a system or task field and convert lists to arrays."""
-    from ._validate import as_array
+    from sdlcs.model.validate import as_array
 
     where = f"--set {key}: "
     shown = json.dumps(value)[:40]
@@ -132,7 +132,7 @@ def _set_value(key: str, value: Any) -> Any:
 
 
 def _is_file(name: str) -> bool:
-    from .files import is_problem_file
+    from sdlcs.io.files import is_problem_file
 
     return is_problem_file(name)
 
@@ -144,9 +144,9 @@ def _fmt(v: Any) -> str:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from .api import compile as compile_
-    from .api import plan_from_result
-    from .solvers.base import SolverSettings, get_backend
+    from sdlcs.api import compile as compile_
+    from sdlcs.api import plan_from_result
+    from sdlcs.solvers.base import SolverSettings, get_backend
 
     method = "deterministic" if args.deterministic else args.method
     if args.deterministic and args.method not in ("miqpcc", "deterministic"):
@@ -177,7 +177,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         return 1
     cert = None
     if getattr(args, "certify", False):
-        from .certify import certificate_of, certify
+        from sdlcs.control.certify import certificate_of, certify
 
         plan = certify(system, task, method=method, samples=args.samples, tune_samples=args.tune_samples,
                        confidence=args.confidence, max_iter=args.max_iter, seed=args.seed, solver=args.solver,
@@ -222,7 +222,7 @@ def _emit(args: argparse.Namespace, out: dict[str, Any], ok: bool) -> None:
 
 
 def cmd_systems(args: argparse.Namespace) -> int:
-    from .systems import PRESETS, get_preset
+    from sdlcs.presets import PRESETS, get_preset
 
     rows = []
     for name in PRESETS:
@@ -239,11 +239,11 @@ def cmd_systems(args: argparse.Namespace) -> int:
 
 
 def cmd_solvers(args: argparse.Namespace) -> int:
-    from .solvers.base import BACKENDS, _load
+    from sdlcs.solvers.base import BACKENDS, load_backend
 
     rows = []
     for name in BACKENDS:
-        b = _load(name)
+        b = load_backend(name)
         ok = b.available()
         row = {"name": name, "kinds": list(b.kinds), "installed": ok, "version": b.version() if ok else None,
                "licence": (b.license_state() if hasattr(b, "license_state") else "n/a") if ok else None,
@@ -280,8 +280,8 @@ def _progress_bar(enabled: bool):
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from .montecarlo import evaluate
-    from .plan import Plan
+    from sdlcs.evaluation.montecarlo import evaluate
+    from sdlcs.plan import Plan
 
     plan = Plan.load(args.plan)
     show = _progress_bar(sys.stderr.isatty() and not args.json)
@@ -311,11 +311,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from .reproduce import reproduce
-    from .systems import PRESETS
+    from sdlcs.report.reproduce import reproduce
+    from sdlcs.presets import PRESETS
 
     systems = tuple(s.strip() for s in args.systems.split(",") if s.strip()) if args.systems else PRESETS
-    from .systems import get_preset
+    from sdlcs.presets import get_preset
 
     for s in systems:
         get_preset(s)  # unknown names fail here, before any work
@@ -338,9 +338,9 @@ def _floats(text: str, what: str) -> list[float]:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from . import certify, closedloop, riskalloc  # noqa: F401  (register the sweep variants)
-    from .sweep import SweepPoint, sweep
-    from .systems import get_preset
+    from sdlcs import certify, closedloop, riskalloc  # noqa: F401  (register the sweep variants)
+    from sdlcs.control.sweep import SweepPoint, sweep
+    from sdlcs.presets import get_preset
 
     preset = get_preset(args.system)
     deltas = _floats(args.deltas, "--deltas") if args.deltas else list(preset.table_deltas)
@@ -353,7 +353,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     rows = sweep(points, args.out, jobs=args.jobs, scheduler=args.scheduler,
                  progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)))
     if args.plot:
-        from .report import plot_pareto
+        from sdlcs.report.figures import plot_pareto
 
         plot_pareto(rows, args.plot, title=f"{preset.name}: cost against measured violation ({args.replay} replay)")
     if args.json:
@@ -368,11 +368,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     """Validate a system file (or preset) and run the Lemma IV.1 precheck, without solving."""
-    from .formulations.common import precheck, prepare
+    from sdlcs.formulations.common import precheck, prepare
 
     overrides = bool(args.set) or args.delta is not None or args.eps is not None
     if _is_file(args.file):
-        from .files import load
+        from sdlcs.io.files import load
 
         problem = load(args.file)  # every error of the file surfaces here, before --set
         system, task = problem.system, problem.task
@@ -391,7 +391,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         bad = [nm for nm, v in (("covariances", m.Sigma_x), ("psi", m.psi), ("margins", m.tightening))
                if not np.all(np.isfinite(v))]
         if bad:
-            from .errors import ModelError
+            from sdlcs.errors import ModelError
 
             raise ModelError(f"{args.file}: the propagation of eq. (13) overflows over N={task.N} steps "
                              f"({', '.join(bad)} are not finite); the system is far too unstable or the "
@@ -435,7 +435,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_schema(args: argparse.Namespace) -> int:
     """Print (or write) the JSON Schema of system files."""
-    from .files import json_schema
+    from sdlcs.io.files import json_schema
 
     text = json.dumps(json_schema(), indent=2, ensure_ascii=False)
     if args.out:
@@ -461,8 +461,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
     """Draw a plan (and its evaluation) into one figure file."""
     from pathlib import Path
 
-    from .montecarlo import Evaluation
-    from .plan import Plan
+    from sdlcs.evaluation.montecarlo import Evaluation
+    from sdlcs.plan import Plan
 
     out = Path(args.out)
     if out.suffix.lower() not in (".png", ".pdf", ".svg"):
@@ -474,12 +474,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
         matplotlib.use("Agg")
     except ImportError:
-        from .errors import SdlcsError
+        from sdlcs.errors import SdlcsError
 
         raise SdlcsError("sdlcs plot needs matplotlib: pip install 'sdlcs[plot]'") from None
     import matplotlib.pyplot as plt
 
-    from .plotting import plot
+    from sdlcs.report.plotting import plot
 
     fig = plot(plan, ev, states=args.state or None, dt=args.dt)
     try:
@@ -497,7 +497,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_closed_loop(args: argparse.Namespace) -> int:
-    from .closedloop import closed_loop
+    from sdlcs.control.closedloop import closed_loop
 
     _, system, task = build_problem(args.system, args.set or [], args.delta, None)
     show = _progress_bar(sys.stderr.isatty() and not args.json)
@@ -522,7 +522,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
 
 
 def make_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from sdlcs._version import __version__
 
     p = _Parser(prog="sdlcs", description="Chance-constrained trajectory optimization for SDLCS (Shirai et al., ACC 2023)")
     p.add_argument("--version", action="version", version=f"sdlcs {__version__}")

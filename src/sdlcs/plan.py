@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from ._io import jsonable, load_npz, save_npz
-from .errors import PlanFileError
-from .system import SDLCS
-from .task import Task
+from sdlcs.io.npz import jsonable, load_npz, save_npz
+from sdlcs.errors import PlanFileError
+from sdlcs.model.system import SDLCS
+from sdlcs.model.task import Task
 
 __all__ = ["Plan", "PLAN_FORMAT", "library_version", "system_from_arrays"]
 
@@ -31,7 +31,7 @@ _ARRAYS = ("x", "u", "lam", "z", "y", "Sigma_x", "psi", "tightening", "alpha", "
 
 def library_version() -> str:
     """The installed version of sdlcs."""
-    from . import __version__
+    from sdlcs._version import __version__
 
     return __version__
 

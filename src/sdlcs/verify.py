@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .formulations.common import Margins
-from .system import SDLCS
-from .task import Task
+from sdlcs.formulations.common import Margins
+from sdlcs.model.system import SDLCS
+from sdlcs.model.task import Task
 
 __all__ = ["VERIFY_TOL", "Verification", "verify_point"]
 

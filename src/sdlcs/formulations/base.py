@@ -1,23 +1,24 @@
 """The interface every method implements: ``compile(system, task, **options) -> Compiled``.
 
-Each method (MIQPCC, deterministic, ERM, NLP-CCC) is a compiler registered here under its
-name.  The result holds a solver-neutral problem and everything needed to turn a solver's
-point back into a :class:`~sdlcs.plan.Plan`.
+Each method (MIQPCC, deterministic, its consistent variant, ERM, NLP-CCC) is a compiler listed
+in :data:`METHODS` under its name.  The result holds a solver-neutral problem and everything
+needed to turn a solver's point back into a :class:`~sdlcs.plan.Plan`.
 """
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
-from ..errors import TaskError
-from ..system import SDLCS
-from ..task import Task
-from .common import Margins
+from sdlcs.errors import TaskError
+from sdlcs.model.system import SDLCS
+from sdlcs.model.task import Task
+from sdlcs.formulations.common import Margins
 
-__all__ = ["Compiled", "Compiler", "register", "get_compiler", "METHODS"]
+__all__ = ["Compiled", "Compiler", "Method", "METHODS", "get_method", "get_compiler"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,7 +32,7 @@ class Compiled:
     kind : {"miqp", "nlp"}
         Which kind of backend can solve ``problem``.
     problem : Any
-        A :class:`~sdlcs.miqp.MIQP` or an NLP description.
+        A :class:`~sdlcs.solvers.miqp.MIQP` or an NLP description.
     system, task : SDLCS, Task
     margins : Margins
     build_time : float
@@ -59,24 +60,50 @@ class Compiler(Protocol):
     def __call__(self, system: SDLCS, task: Task, **options: Any) -> Compiled: ...
 
 
-METHODS: dict[str, Compiler] = {}
+@dataclass(frozen=True)
+class Method:
+    """An entry of :data:`METHODS`.
+
+    Attributes
+    ----------
+    compiler : str
+        ``"module:function"`` of the compiler, imported on first use.
+    kind : {"miqp", "nlp"}
+        The kind of problem it builds (which backends can solve it).
+    initial_plan : bool
+        Whether its option ``init="deterministic"`` (the default) asks for the deterministic
+        MIQP plan of the same task as the initial guess; the API layer
+        (:func:`sdlcs.api.compile`) solves it and passes it in, so that no compiler calls a
+        solve.
+    """
+
+    compiler: str
+    kind: str
+    initial_plan: bool = False
+
+    def load(self) -> Compiler:
+        """The compiler function."""
+        mod, fn = self.compiler.split(":")
+        return getattr(importlib.import_module(mod), fn)
 
 
-def register(name: str) -> Callable[[Compiler], Compiler]:
-    """Decorator that registers a compiler under ``name``."""
-    def deco(fn: Compiler) -> Compiler:
-        METHODS[name] = fn
-        return fn
-    return deco
+#: name -> method, the registry of compilers (explicit, like :data:`sdlcs.solvers.base.BACKENDS`).
+METHODS: dict[str, Method] = {
+    "miqpcc": Method("sdlcs.formulations.miqpcc:compile_miqpcc", "miqp"),
+    "deterministic": Method("sdlcs.formulations.miqpcc:compile_deterministic", "miqp"),
+    "miqpcc-consistent": Method("sdlcs.formulations.consistent:compile_consistent", "miqp"),
+    "erm": Method("sdlcs.formulations.erm:compile_erm", "nlp", initial_plan=True),
+    "ccc-nlp": Method("sdlcs.formulations.ccc_nlp:compile_ccc_nlp", "nlp", initial_plan=True),
+}
 
 
-def get_compiler(name: str) -> Compiler:
-    """The compiler registered as ``name``, or a :class:`TaskError` listing the known ones."""
-    from . import consistent, miqpcc  # noqa: F401  (registers)
-    try:
-        from . import erm, ccc_nlp  # noqa: F401
-    except ImportError:  # pragma: no cover - optional baselines
-        pass
+def get_method(name: str) -> Method:
+    """The registry entry of ``name``, or a :class:`TaskError` listing the known ones."""
     if name not in METHODS:
         raise TaskError(f"unknown method {name!r}; choose one of {sorted(METHODS)}")
     return METHODS[name]
+
+
+def get_compiler(name: str) -> Compiler:
+    """The compiler of ``name`` (:func:`get_method`)."""
+    return get_method(name).load()

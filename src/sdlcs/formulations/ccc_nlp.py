@@ -47,12 +47,13 @@ from typing import Any
 import numpy as np
 from scipy.stats import norm
 
-from ..errors import ModelTypeError, TaskError
-from ..nlp import GapStd
-from ..system import SDLCS
-from ..task import Task
-from .base import Compiled, register
-from .erm import ERM_DEFAULTS, _check_options, assemble_nlp
+from sdlcs.errors import ModelTypeError, TaskError
+from sdlcs.solvers.nlp import GapStd
+from sdlcs.model.system import SDLCS
+from sdlcs.model.task import Task
+from sdlcs.formulations.base import Compiled
+from sdlcs.formulations.common import check_options
+from sdlcs.formulations.erm import ERM_DEFAULTS, assemble_nlp
 
 __all__ = ["compile_ccc_nlp", "EmptyContactModeWarning", "ccc_bounds", "CCC_DEFAULTS"]
 
@@ -105,7 +106,6 @@ def _risks(delta_z: Any) -> tuple[float, float]:
     return out[0], out[1]
 
 
-@register("ccc-nlp")
 def compile_ccc_nlp(system: SDLCS, task: Task, **options: Any) -> Compiled:
     """Compile the chance-complementarity NLP of [14] (with the ERM cost of eq. (4)).
 
@@ -127,7 +127,7 @@ def compile_ccc_nlp(system: SDLCS, task: Task, **options: Any) -> Compiled:
     EmptyContactModeWarning
         When ``β_z + θ_z < 1`` and some pair has uncertainty.
     """
-    _check_options(options, set(CCC_DEFAULTS), "ccc-nlp")
+    check_options(options, set(CCC_DEFAULTS), "ccc-nlp")
     opts = {**CCC_DEFAULTS, **options}
     beta_z, theta_z = _risks(opts["delta_z"])
     lo_coef = -float(norm.ppf(beta_z))     # ȳ >= lo_coef σ

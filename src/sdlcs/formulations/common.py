@@ -25,12 +25,12 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import InfeasibleTaskError
-from ..miqp import Block
-from ..propagation import contact_std, propagate_covariance
-from ..risk import complementarity_margins, lemma_iv1, state_margin
-from ..system import SDLCS
-from ..task import StateInequalities, Task
+from sdlcs.errors import InfeasibleTaskError, TaskError
+from sdlcs.solvers.miqp import Block
+from sdlcs.model.propagation import contact_std, propagate_covariance
+from sdlcs.model.risk import complementarity_margins, lemma_iv1, state_margin
+from sdlcs.model.system import SDLCS
+from sdlcs.model.task import StateInequalities, Task
 
 __all__ = ["Margins", "prepare", "layout", "linear_blocks", "interval_gap_bounds", "precheck", "ModeBounds",
            "mode_levels", "reachability_bounds", "lp_bounds", "contact_blocks", "hull_cuts"]
@@ -189,6 +189,17 @@ def linear_blocks(system: SDLCS, N: int, lay: dict[str, Block]) -> dict[str, Any
 
     return {"dyn": dyn.tocsr(), "dyn_rhs": np.tile(system.g, N), "Y": Y.tocsr(), "h": np.tile(system.h, N),
             "Z": Z, "L": L, "X": X, "n": n}
+
+
+def check_options(opts: dict[str, Any], allowed: set[str], method: str) -> None:
+    """Raise a :class:`TaskError` naming the first option of ``opts`` not in ``allowed`` (with a suggestion)."""
+    unknown = sorted(set(opts) - allowed)
+    if unknown:
+        import difflib
+
+        close = difflib.get_close_matches(unknown[0], sorted(allowed), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else f"; known options: {', '.join(sorted(allowed))}"
+        raise TaskError(f"{method}: unknown option {unknown[0]!r}{hint}")
 
 
 def interval_gap_bounds(system: SDLCS, task: Task, m: Margins) -> tuple[np.ndarray, np.ndarray]:

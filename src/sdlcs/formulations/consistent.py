@@ -43,7 +43,7 @@ Validity and limits
   the paper's covariance propagation (eq. 13, which propagates λ open loop), the
   propagation treats later forces as the planned ones: it does not model the contact's
   own stiffness feedback on state errors.  That feedback and the noise are what the
-  certification loop (:mod:`sdlcs.certify`) measures.
+  certification loop (:mod:`sdlcs.control.certify`) measures.
 - A contact whose row of F has off-diagonal entries (the friction rows of the box and the
   dual manipulators) or F_ii <= 0 (γ) has no scalar bound; it gets the consistency row only.
   An info-level note is logged when an isolated contact's force also enters other
@@ -64,13 +64,13 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import TaskError
-from ..miqp import MIQP, Block
-from ..system import SDLCS
-from ..task import Task
-from .base import Compiled, register
-from .common import linear_blocks
-from .miqpcc import compile_miqpcc
+from sdlcs.errors import TaskError
+from sdlcs.solvers.miqp import MIQP, Block
+from sdlcs.model.system import SDLCS
+from sdlcs.model.task import Task
+from sdlcs.formulations.base import Compiled
+from sdlcs.formulations.common import linear_blocks
+from sdlcs.formulations.miqpcc import compile_miqpcc
 
 __all__ = ["compile_consistent", "isolated_contacts", "phantom_bounds", "phantom_coefficients", "phantom_tightening"]
 
@@ -170,7 +170,6 @@ def _add_columns(prob: MIQP, name: str, shape: tuple[int, ...], lb: np.ndarray, 
                    integer=np.concatenate([prob.integer, np.zeros(k, bool)]), layout=lay, start=start, priority=pri)
 
 
-@register(METHOD)
 def compile_consistent(system: SDLCS, task: Task, *, slack: Any = "optimize", contacts: Any = "all",
                        bound_contacts: Any = "auto", tighten: bool = True, **options: Any) -> Compiled:
     """Compile the MIQPCC of eq. (14) with forces consistent with exact contact (module docstring).

@@ -8,7 +8,7 @@ The plan minimizes the paper's eq. (4),
         + \beta \sum_{i=1}^{n_c} \mathbb{E}\big[\min(\lambda_{k+1,i},\, y_{k+1,i})^2\big] \Big),
 
 with ψ = min as the NCP function and ``y_{k+1,i} ~ N(ȳ_{k+1,i}, σ_{k,i}²)``, so every term has
-the closed form of :func:`sdlcs.nlp.expected_min_squared`.  As in the MPCC the authors of
+the closed form of :func:`sdlcs.solvers.nlp.expected_min_squared`.  As in the MPCC the authors of
 the paper solved with PYROBOCOP, the plan is constrained by
 
 - the nominal dynamics (14b): ``x̄_{k+1} = A x̄_k + B u_k + C̄ λ_{k+1} + g``, ``x̄_0 = x_s``;
@@ -57,37 +57,35 @@ Relaxation and homotopy
     pairs with ``λ_m < 10 sqrt(s_final)``; if that fails too, the relaxed point is kept and
     ``info["polish"]`` says why.  A point is a plan only when the last stage converged and
     ``max_m [λ_m (ȳ_m − c_m)]_+ <= s_final + comp_tol`` (``comp_tol`` default
-    :data:`sdlcs.nlp.COMP_TOL`).
+    :data:`sdlcs.solvers.nlp.COMP_TOL`).
 Initial guess
     ``init="deterministic"`` (default): the deterministic MIQP plan of the same task
     (``sdlcs.solve(..., method="deterministic")``, SCIP unless ``init_solver``), which is
-    feasible for the ε-form of ERM.  It is cached per (system, task, init solver) within the
-    process, so a β sweep solves it once.  If it fails, or with ``init="rollout"``, a
-    nominal rollout with u = 0 (clipped to the box) and the exact LCP at every step
-    (:func:`sdlcs.lcp.solve_lcp`) is used.  A :class:`~sdlcs.plan.Plan` or a mapping with
-    "x", "u", "lam" may be passed as ``init`` too.
+    feasible for the ε-form of ERM.  The compiler does not solve it: :func:`sdlcs.api.compile`
+    does, caches it per (system, task, init solver) within the process (so a β sweep solves
+    it once), and passes it in as an :class:`InitialGuess`.  If it fails, or with
+    ``init="rollout"``, a nominal rollout with u = 0 (clipped to the box) and the exact LCP
+    at every step (:func:`sdlcs.evaluation.step.lcs_step`) is used.  A
+    :class:`~sdlcs.plan.Plan` or a mapping with "x", "u", "lam" may be passed as ``init`` too.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import time
-from collections import OrderedDict
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Mapping
 
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ModelTypeError, SdlcsError, TaskError
-from ..miqp import Block
-from ..nlp import COMP_TOL, NLP, GapStd, Relaxation, expected_min_squared
-from ..system import SDLCS
-from ..task import StateInequalities, Task
-from .base import Compiled, register
-from .common import Margins, layout, linear_blocks, prepare
+from sdlcs.errors import ModelTypeError, TaskError
+from sdlcs.solvers.miqp import Block
+from sdlcs.solvers.nlp import COMP_TOL, NLP, GapStd, Relaxation, expected_min_squared
+from sdlcs.model.system import SDLCS
+from sdlcs.model.task import StateInequalities, Task
+from sdlcs.formulations.base import Compiled
+from sdlcs.formulations.common import Margins, check_options, layout, linear_blocks, prepare
 
 __all__ = ["compile_erm", "expected_min_squared", "gap_std_model", "initial_guess", "rollout", "assemble_nlp", "ERM_DEFAULTS"]
 
@@ -192,30 +190,45 @@ def gap_std_model(system: SDLCS, N: int, lay: dict[str, Block], *, sigma: str = 
 
 
 # ----------------------------------------------------------------------- initial guess
-_INIT_CACHE: "OrderedDict[str, dict[str, np.ndarray]]" = OrderedDict()
-_INIT_CACHE_SIZE = 16
+@dataclass(frozen=True, eq=False)
+class InitialGuess:
+    """An initial guess of the NLP baselines with its provenance.
 
+    The API layer (:func:`sdlcs.api.compile`) builds one from the deterministic MIQP plan
+    when ``init="deterministic"``; a user may pass one too.
 
-def _digest(system: SDLCS, task: Task, extra: Any) -> str:
-    h = hashlib.sha256()
-    for k, v in sorted(system.arrays().items()):
-        h.update(k.encode())
-        h.update(np.ascontiguousarray(v, dtype=float).tobytes())
-    h.update(json.dumps(system.to_dict(), sort_keys=True, default=str).encode())
-    h.update(json.dumps(task.to_dict(), sort_keys=True, default=str).encode())
-    h.update(json.dumps(extra, sort_keys=True, default=str).encode())
-    return h.hexdigest()
+    Attributes
+    ----------
+    x, u, lam : ndarray
+        (N + 1, nx), (N, nu), (N, nc).
+    source : str
+        What it is ("deterministic", "given", ...), recorded in the plan's options.
+    info : dict
+        Recorded in the plan's info ("init", "init_time", "init_cached", ...).
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    lam: np.ndarray
+    source: str = "given"
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @staticmethod
+    def rollout_after(note: str, elapsed: float) -> "InitialGuess":
+        """A marker that asks for the nominal rollout, with the note of why (arrays empty)."""
+        return InitialGuess(x=np.zeros(0), u=np.zeros(0), lam=np.zeros(0), source="rollout",
+                            info={"init": "rollout", "init_time": elapsed, "init_cached": False, "init_note": note})
 
 
 def rollout(system: SDLCS, task: Task, u_min: np.ndarray, u_max: np.ndarray,
             lambda_u: np.ndarray) -> dict[str, np.ndarray]:
     """Nominal rollout with u = 0 (clipped to the box) and the exact LCP at every step.
 
-    λ_{k+1} solves ``0 <= λ ⊥ F λ + D x_k + E u_k + h >= 0`` (:func:`sdlcs.lcp.solve_lcp`;
+    λ_{k+1} solves ``0 <= λ ⊥ F λ + D x_k + E u_k + h >= 0`` (:func:`sdlcs.evaluation.step.lcs_step`;
     if F is not a P-matrix the documented choice rule picks one solution), clipped to
     ``[0, λ_u]``; where the LCP is not solved, λ = 0.
     """
-    from ..lcp import solve_lcp
+    from sdlcs.evaluation.lcp import solve_lcp
 
     N = task.N
     u = np.tile(np.clip(0.0, u_min, u_max), (N, 1)).astype(float)
@@ -231,9 +244,12 @@ def rollout(system: SDLCS, task: Task, u_min: np.ndarray, u_max: np.ndarray,
     return {"x": x, "u": u, "lam": lam}
 
 
-def initial_guess(system: SDLCS, task: Task, m: Margins, init: Any = "deterministic", *,
-                  init_solver: str | None = None, init_time_limit: float | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+def initial_guess(system: SDLCS, task: Task, m: Margins, init: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The initial guess of the NLP baselines (see the module docstring).
+
+    ``init`` is "rollout", an :class:`InitialGuess`, a :class:`~sdlcs.plan.Plan` or a
+    mapping with "x", "u", "lam".  The default "deterministic" is resolved by
+    :func:`sdlcs.api.compile` before the compiler runs.
 
     Returns
     -------
@@ -242,32 +258,17 @@ def initial_guess(system: SDLCS, task: Task, m: Margins, init: Any = "determinis
         "init" (what was used), "init_time" (s), "init_cached", and "init_note" on fallback.
     """
     t0 = time.perf_counter()
+    if isinstance(init, InitialGuess) and init.source == "rollout":
+        g = rollout(system, task, m.u_min, m.u_max, m.lambda_u)
+        return g, {**init.info, "init_time": init.info.get("init_time", 0.0) + time.perf_counter() - t0}
     if isinstance(init, str):
         if init == "rollout":
             g = rollout(system, task, m.u_min, m.u_max, m.lambda_u)
             return g, {"init": "rollout", "init_time": time.perf_counter() - t0, "init_cached": False}
-        if init != "deterministic":
-            raise TaskError(f"init must be 'deterministic', 'rollout', a Plan or a mapping with x, u, lam; got {init!r}")
-        key = _digest(system, task, {"solver": init_solver, "time_limit": init_time_limit})
-        if key in _INIT_CACHE:
-            _INIT_CACHE.move_to_end(key)
-            return ({k: v.copy() for k, v in _INIT_CACHE[key].items()},
-                    {"init": "deterministic", "init_time": time.perf_counter() - t0, "init_cached": True})
-        from ..api import solve
-
-        try:
-            plan = solve(system, task, method="deterministic", solver=init_solver, time_limit=init_time_limit)
-        except SdlcsError as exc:
-            log.warning("initial guess: the deterministic MIQP failed (%s); using a nominal rollout instead", exc)
-            g = rollout(system, task, m.u_min, m.u_max, m.lambda_u)
-            return g, {"init": "rollout", "init_time": time.perf_counter() - t0, "init_cached": False,
-                       "init_note": f"deterministic MIQP failed ({type(exc).__name__}: {exc}); fell back to a nominal rollout"}
-        g = {"x": np.array(plan.x), "u": np.array(plan.u), "lam": np.array(plan.lam)}
-        _INIT_CACHE[key] = {k: v.copy() for k, v in g.items()}
-        while len(_INIT_CACHE) > _INIT_CACHE_SIZE:
-            _INIT_CACHE.popitem(last=False)
-        return g, {"init": "deterministic", "init_time": time.perf_counter() - t0, "init_cached": False,
-                   "init_status": plan.status, "init_objective": plan.objective}
+        if init == "deterministic":
+            raise TaskError("init='deterministic' solves the deterministic MIQP first, which the API layer does: "
+                            "compile with sdlcs.compile or sdlcs.solve, or pass init='rollout' or a Plan")
+        raise TaskError(f"init must be 'deterministic', 'rollout', a Plan or a mapping with x, u, lam; got {init!r}")
     if isinstance(init, Mapping) or hasattr(init, "lam"):
         get = (lambda k: init[k]) if isinstance(init, Mapping) else (lambda k: getattr(init, k))
         try:
@@ -279,6 +280,8 @@ def initial_guess(system: SDLCS, task: Task, m: Margins, init: Any = "determinis
         for k, shp in want.items():
             if g[k].shape != shp:
                 raise TaskError(f"init: {k} has shape {g[k].shape}, expected {shp}")
+        if isinstance(init, InitialGuess) and init.info:
+            return g, dict(init.info)
         return g, {"init": "given", "init_time": time.perf_counter() - t0, "init_cached": False}
     raise ModelTypeError(f"init must be 'deterministic', 'rollout', a Plan or a mapping, got {type(init).__name__}")
 
@@ -294,16 +297,6 @@ def _filter_ineq(m: Margins, which: str, N: int) -> Margins:
     sub = StateInequalities(a=ineq.a[keep], b=ineq.b[keep], k=ineq.k[keep], share=ineq.share[keep],
                             constraint=ineq.constraint[keep], names=tuple(n for n, f in zip(ineq.names, keep) if f))
     return replace(m, ineq=sub, alpha=m.alpha[keep], kappa=m.kappa[keep], tightening=m.tightening[keep])
-
-
-def _check_options(opts: dict[str, Any], allowed: set[str], method: str) -> None:
-    unknown = sorted(set(opts) - allowed)
-    if unknown:
-        import difflib
-
-        close = difflib.get_close_matches(unknown[0], sorted(allowed), n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else f"; known options: {', '.join(sorted(allowed))}"
-        raise TaskError(f"{method}: unknown option {unknown[0]!r}{hint}")
 
 
 def _positive(name: str, v: Any, *, allow_zero: bool = False) -> float:
@@ -408,8 +401,7 @@ def assemble_nlp(system: SDLCS, task: Task, method: str, opts: dict[str, Any], *
                         f"stages; use a smaller s_factor (at most 100 stages)")
     relax = Relaxation(kind="scholtes", schedule=schedule, comp_tol=comp_tol, polish=bool(opts["polish"]))
 
-    guess, init_info = initial_guess(system, task, m, opts["init"], init_solver=opts["init_solver"],
-                                     init_time_limit=opts["init_time_limit"])
+    guess, init_info = initial_guess(system, task, m, opts["init"])
     v0 = np.zeros(n)
     v0[sx] = guess["x"].ravel()
     v0[su] = guess["u"].ravel()
@@ -424,6 +416,7 @@ def assemble_nlp(system: SDLCS, task: Task, method: str, opts: dict[str, Any], *
     build = time.perf_counter() - t0
     rec = {k: (v if isinstance(v, (str, int, float, bool, type(None))) else
                [float(x) for x in v] if isinstance(v, (tuple, list)) else
+               v.source if isinstance(v, InitialGuess) else
                ("plan" if hasattr(v, "lam") else type(v).__name__)) for k, v in opts.items()}
     info: dict[str, Any] = {**init_info, "n_erm_terms": int(np.count_nonzero(erm_weight)),
                             "n_comp_rows": int(np.count_nonzero(prob.comp)),
@@ -453,7 +446,6 @@ def _erm_rules(complementarity: str, eps: float) -> Callable[[GapStd, dict[str, 
     return rules
 
 
-@register("erm")
 def compile_erm(system: SDLCS, task: Task, **options: Any) -> Compiled:
     """Compile the ERM baseline of [13] (the paper's eq. (4)) as an MPCC for IPOPT.
 
@@ -481,18 +473,18 @@ def compile_erm(system: SDLCS, task: Task, **options: Any) -> Compiled:
         Impose ȳ <= M as the paper's MIQP does.
     state_constraints : {"all", "terminal", "none"}, default "all"
         Which of the task's state constraints are imposed (on the mean, untightened).
-    init : "deterministic", "rollout", Plan or mapping, default "deterministic"
-        The initial guess (module docstring).
+    init : "deterministic", "rollout", InitialGuess, Plan or mapping, default "deterministic"
+        The initial guess (module docstring); "deterministic" is resolved by :func:`sdlcs.api.compile`.
     init_solver : str, optional
-        MIQP backend of the deterministic initial guess (default SCIP).
+        MIQP backend of the deterministic initial guess (default SCIP; read by :func:`sdlcs.api.compile`).
     init_time_limit : float, optional
-        Time limit of that MIQP (its incumbent is used).
+        Time limit of that MIQP (its incumbent is used; read by :func:`sdlcs.api.compile`).
 
     Returns
     -------
     Compiled
-        ``kind == "nlp"``; ``problem`` is an :class:`sdlcs.nlp.NLP`.
+        ``kind == "nlp"``; ``problem`` is an :class:`sdlcs.solvers.nlp.NLP`.
     """
     opts = {**ERM_DEFAULTS, **options}
-    _check_options(options, set(ERM_DEFAULTS), "erm")
+    check_options(options, set(ERM_DEFAULTS), "erm")
     return assemble_nlp(system, task, "erm", opts, pair_rules=_erm_rules(opts["complementarity"], task.eps))

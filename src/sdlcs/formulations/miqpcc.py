@@ -37,7 +37,7 @@ the paper's (see ``docs/solve_speed.md`` for what each option measured):
     that the backend completes).  Used to warm start a Δ sweep.
 ``polish=True``
     With a feasible full start: first improve it by moving its mode switches
-    (:func:`~sdlcs.modesearch.polish_modes`, fixed-mode QPs on HiGHS).
+    (:func:`~sdlcs.solvers.modesearch.polish_modes`, fixed-mode QPs on HiGHS).
 ``cutoff=True``
     With a feasible full start of cost U: derive the LP bounds over the relaxation
     restricted to plans of cost <= U (optimization-based bound tightening,
@@ -55,13 +55,13 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import TaskError
-from ..miqp import MIQP, Indicators, is_diagonal
-from ..modesearch import polish_modes
-from ..system import SDLCS
-from ..task import Task
-from .base import Compiled, register
-from .common import (Cutoff, ModeBounds, _trivial_bounds, hull_cuts, layout, linear_blocks, lp_bounds, precheck,
+from sdlcs.errors import TaskError
+from sdlcs.solvers.miqp import MIQP, Indicators, is_diagonal
+from sdlcs.solvers.modesearch import polish_modes
+from sdlcs.model.system import SDLCS
+from sdlcs.model.task import Task
+from sdlcs.formulations.base import Compiled
+from sdlcs.formulations.common import (Cutoff, ModeBounds, _trivial_bounds, hull_cuts, layout, linear_blocks, lp_bounds, precheck,
                      prepare, reachability_bounds)
 
 __all__ = ["compile_miqpcc", "compile_deterministic", "FORMULATIONS", "DEFAULT_OPTIONS", "resolve_options"]
@@ -395,7 +395,6 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: 
                     build_time=build, options=recorded, info=info)
 
 
-@register("miqpcc")
 def compile_miqpcc(system: SDLCS, task: Task, **options: Any) -> Compiled:
     """Compile the chance-constrained MIQP of eq. (14).
 
@@ -435,7 +434,6 @@ def compile_miqpcc(system: SDLCS, task: Task, **options: Any) -> Compiled:
     return _build(system, task, True, "miqpcc", **options)
 
 
-@register("deterministic")
 def compile_deterministic(system: SDLCS, task: Task, **options: Any) -> Compiled:
     """Compile the deterministic twin: eq. (14) with Σ = 0 and ψ = 0 (only the ε-relaxation).
 

@@ -13,10 +13,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..errors import SolverNotAvailableError, TaskError
+from sdlcs.errors import SolverNotAvailableError, TaskError
 
 __all__ = ["Termination", "SolverSettings", "SolverResult", "Backend", "BACKENDS", "get_backend",
-           "available_backends", "relative_gap"]
+           "available_backends", "load_backend", "relative_gap"]
 
 
 class Termination(str, Enum):
@@ -153,7 +153,8 @@ BACKENDS: dict[str, str] = {
 }
 
 
-def _load(name: str) -> Backend:
+def load_backend(name: str) -> Backend:
+    """The backend ``name`` of :data:`BACKENDS`, whether or not its solver is installed (see :func:`get_backend`)."""
     mod, cls = BACKENDS[name].split(":")
     return getattr(importlib.import_module(mod), cls)()
 
@@ -170,9 +171,9 @@ def get_backend(name: str, kind: str | None = None) -> Backend:
     """
     if name not in BACKENDS:
         raise TaskError(f"unknown solver {name!r}; choose one of {', '.join(BACKENDS)}")
-    b = _load(name)
+    b = load_backend(name)
     if kind is not None and kind not in b.kinds:
-        ok = [n for n in BACKENDS if kind in _load(n).kinds]
+        ok = [n for n in BACKENDS if kind in load_backend(n).kinds]
         raise TaskError(f"solver {name!r} cannot solve {kind.upper()} problems; use one of {', '.join(ok)}")
     if not b.available():
         raise SolverNotAvailableError(f"solver {name!r} is not installed: {b.install_hint}")
@@ -183,7 +184,7 @@ def available_backends(kind: str | None = None) -> list[str]:
     """Names of the installed backends (for ``kind`` problems), in preference order."""
     out = []
     for n in BACKENDS:
-        b = _load(n)
+        b = load_backend(n)
         if (kind is None or kind in b.kinds) and b.available():
             out.append(n)
     return out

@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import SolverError, SolverLicenseError
-from ..miqp import MIQP
-from .base import SolverResult, SolverSettings, Termination, relative_gap
+from sdlcs.errors import SolverError, SolverLicenseError
+from sdlcs.solvers.miqp import MIQP
+from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap
 
 __all__ = ["GurobiBackend"]
 

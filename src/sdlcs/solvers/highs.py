@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..miqp import MIQP, is_diagonal
-from .base import SolverResult, SolverSettings, Termination, relative_gap
+from sdlcs.solvers.miqp import MIQP, is_diagonal
+from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap
 
 __all__ = ["HighsBackend", "new_highs"]
 

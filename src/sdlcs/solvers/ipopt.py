@@ -1,7 +1,7 @@
 """IPOPT through CasADi: the backend of the NLP baselines (ERM [13], chance complementarity [14]).
 
 CasADi's wheel ships IPOPT with MUMPS (``pip install 'sdlcs[baselines]'``).  The backend
-builds CasADi SX expressions from a solver-neutral :class:`sdlcs.nlp.NLP` and runs the
+builds CasADi SX expressions from a solver-neutral :class:`sdlcs.solvers.nlp.NLP` and runs the
 Scholtes homotopy: one IPOPT solve per value of the relaxation ``s`` in
 ``problem.relaxation.schedule``, the first from ``problem.start``, each later one
 warm-started from the previous primal and dual point (``warm_start_init_point``).
@@ -50,9 +50,9 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import SolverError
-from ..nlp import NLP
-from .base import SolverResult, SolverSettings, Termination
+from sdlcs.errors import SolverError
+from sdlcs.solvers.nlp import NLP
+from sdlcs.solvers.base import SolverResult, SolverSettings, Termination
 
 __all__ = ["IpoptBackend", "IPOPT_DEFAULTS"]
 
@@ -151,7 +151,7 @@ class IpoptBackend:
         import casadi as ca
 
         if not isinstance(prob, NLP):
-            raise SolverError(f"the ipopt backend solves sdlcs.nlp.NLP problems, got {type(prob).__name__}")
+            raise SolverError(f"the ipopt backend solves sdlcs.solvers.nlp.NLP problems, got {type(prob).__name__}")
         n = prob.n
         v = ca.SX.sym("v", n)
         P = sp.csc_matrix(prob.P)

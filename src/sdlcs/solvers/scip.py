@@ -6,7 +6,7 @@ approximation), else one ``t >= ½ v'Pv``.
 
 The model is handed to SCIP as CPLEX-LP text that SCIP's own (C) reader parses: at these
 sizes that is 3-5 times faster than adding the rows one by one through the Python API.
-Indicator constraints (:class:`~sdlcs.miqp.Indicators`) are used when the problem
+Indicator constraints (:class:`~sdlcs.solvers.miqp.Indicators`) are used when the problem
 carries them and ``settings.options`` does not set ``sdlcs/indicators`` to False.
 
 Parameters
@@ -24,7 +24,7 @@ the dual manipulators at Δ = 0.2 time out (2.7 s -> > 60 s), so it is not appli
 
 Restart
 -------
-When the problem offers :attr:`~sdlcs.miqp.MIQP.refine` (the default MIQPCC and
+When the problem offers :attr:`~sdlcs.solvers.miqp.MIQP.refine` (the default MIQPCC and
 deterministic formulations without a MIP start do), the solve first stops after the root node.  If the root leaves a
 relative gap above :data:`RESTART_GAP` (its bound proves less than a tenth of the
 incumbent's cost: the relaxation is weak), the incumbent is polished by mode moves and the
@@ -49,9 +49,9 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import SolverError
-from ..miqp import MIQP, is_diagonal
-from .base import SolverResult, SolverSettings, Termination, relative_gap
+from sdlcs.errors import SolverError
+from sdlcs.solvers.miqp import MIQP, is_diagonal
+from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap
 
 __all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "RESTART_GAP"]
 

@@ -1,0 +1,204 @@
+"""Sweeps: many (system, method, Δ, options) points, each one solve plus its Monte Carlo evaluation.
+
+Points run through :func:`sdlcs.evaluation.parallel.run_units` (local processes or a Dask cluster).
+Each point's seed is spawned from the sweep's seed and a stable hash of the point, so a
+point computes the same numbers wherever and whenever it runs, and adding points to a
+sweep does not change the others.  Results go into one table with the full provenance of
+each row: Parquet (pyarrow) when the ``dask`` extra is installed, else CSV.  The table is
+rewritten (atomically) after every point, so an interrupted sweep resumes from it.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from sdlcs._version import __version__
+from sdlcs.io.machine import machine_info
+from sdlcs.io.npz import jsonable
+from sdlcs.errors import SdlcsError, TaskError
+
+__all__ = ["SweepPoint", "run_point", "sweep", "read_table", "VARIANTS", "register_variant"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One point of a sweep.
+
+    Attributes
+    ----------
+    system : str
+        A preset name or a system file.
+    method : str
+        A compiler ("miqpcc", "deterministic", "erm", "ccc-nlp") or a registered variant
+        (see :data:`VARIANTS`, e.g. "certified", "closed-loop").
+    delta : float
+    options : tuple of (str, value)
+        Method options.
+    samples : int
+    seed : int
+        The sweep's base seed.
+    replay : str
+    """
+
+    system: str
+    method: str
+    delta: float
+    options: tuple[tuple[str, Any], ...] = ()
+    samples: int = 1000
+    seed: int = 0
+    replay: str = "exact"
+
+    def key(self) -> str:
+        """Stable identity of the point (used for resuming and for its seed)."""
+        text = json.dumps(jsonable([self.system, self.method, self.delta, list(self.options), self.samples,
+                                    self.seed, self.replay]), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def seed_sequence(self) -> np.random.SeedSequence:
+        """The point's own seed, spawned from the base seed by the point's key."""
+        return np.random.SeedSequence(self.seed, spawn_key=(int(self.key()[:8], 16),))
+
+
+#: method name -> callable(system, task, point) -> (plan-like with .objective, Evaluation, extra dict)
+VARIANTS: dict[str, Callable[..., Any]] = {}
+
+
+def register_variant(name: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """Register a sweep method that is more than compile + solve (certification, closed loop, ...)."""
+    def deco(fn: Callable[..., Any]) -> Callable[..., Any]:
+        VARIANTS[name] = fn
+        return fn
+    return deco
+
+
+def run_point(point: SweepPoint) -> dict[str, Any]:
+    """Solve and evaluate one point; failures become rows with an error, never exceptions."""
+    from sdlcs.api import solve
+    from sdlcs.evaluation.montecarlo import evaluate
+    from sdlcs.presets import get_preset
+
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"key": point.key(), "system": point.system, "method": point.method, "delta": point.delta,
+                           "options": json.dumps(jsonable(dict(point.options))), "samples": point.samples,
+                           "seed": point.seed, "replay": point.replay, "sdlcs": __version__}
+    try:
+        preset = get_preset(point.system)
+        task = preset.task.with_delta(point.delta)
+        ss = point.seed_sequence()
+        if point.method in VARIANTS:
+            plan, ev, extra = VARIANTS[point.method](preset.system, task, point, ss)
+        else:
+            plan = solve(preset.system, task, method=point.method, **dict(point.options))
+            ev = evaluate(plan, point.samples, seed=ss, replay=point.replay)
+            extra = {}
+        row.update(status=plan.status, objective=plan.objective, gap=plan.gap, solve_time=plan.solve_time,
+                   solver=plan.solver, solver_version=plan.solver_version, violation=ev.rate, ci_low=ev.ci_low,
+                   ci_high=ev.ci_high, violations=ev.violations, lcp_unsolved=ev.lcp_unsolved,
+                   system_hash=_system_hash(preset.system), task=json.dumps(jsonable(task.to_dict())),
+                   error="", **{k: (json.dumps(jsonable(v)) if isinstance(v, (dict, list, tuple)) else v)
+                                for k, v in extra.items()})
+    except SdlcsError as exc:
+        row.update(status="no plan", error=f"{type(exc).__name__}: {exc}")
+    row["elapsed"] = time.perf_counter() - t0
+    return row
+
+
+def _system_hash(system: Any) -> str:
+    h = hashlib.sha256()
+    for k, v in sorted(system.arrays().items()):
+        h.update(k.encode())
+        h.update(np.ascontiguousarray(v).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _has_pyarrow() -> bool:
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def read_table(path: str | Path) -> list[dict[str, Any]]:
+    """Rows of a sweep table (Parquet or CSV by suffix); [] if it does not exist."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    try:
+        if path.suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            return pq.read_table(path).to_pylist()
+        with path.open(newline="", encoding="utf-8") as f:
+            return [dict(r) for r in csv.DictReader(f)]
+    except Exception as exc:  # corrupt file
+        raise TaskError(f"cannot read the sweep table {str(path)!r} ({exc}); move it away or pass another --out") from None
+
+
+def _write_table(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys.extend(k for k in r if k not in keys)
+    norm = [{k: r.get(k) for k in keys} for r in rows]
+    tmp = path.with_name(path.name + ".tmp")
+    if path.suffix == ".parquet":
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        cols = {k: [None if v is None else (v if isinstance(v, (int, float, bool)) else str(v)) for v in
+                    (r[k] for r in norm)] for k in keys}
+        for k, vals in cols.items():  # mixed types -> strings
+            kinds = {type(v) for v in vals if v is not None}
+            if len(kinds) > 1 and not kinds <= {int, float}:
+                cols[k] = [None if v is None else str(v) for v in vals]
+        pq.write_table(pa.table(cols), tmp)
+    else:
+        with tmp.open("w", newline="", encoding="utf-8") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(norm)
+    tmp.replace(path)
+
+
+def sweep(points: Sequence[SweepPoint], out: str | Path, *, jobs: int = 1, scheduler: Any = None,
+          progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Run the points not yet in the table ``out`` and return all rows.
+
+    ``out`` ending in ``.parquet`` needs pyarrow; without it a ``.csv`` beside it is used.
+    """
+    out = Path(out)
+    if out.suffix == ".parquet" and not _has_pyarrow():
+        out = out.with_suffix(".csv")
+        log.warning("pyarrow is not installed; writing %s instead (pip install 'sdlcs[dask]' for Parquet)", out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    rows = read_table(out)
+    have = {r["key"] for r in rows}
+    todo = [p for p in points if p.key() not in have]
+    if progress:
+        progress(f"sweep: {len(points)} points, {len(points) - len(todo)} already in {out}, {len(todo)} to run")
+    machine = json.dumps(jsonable({k: machine_info()[k] for k in ("cpu", "cores", "platform", "python")}))
+
+    def arrived(i: int, row: dict[str, Any]) -> None:
+        row["machine"] = machine
+        rows.append(row)
+        _write_table(out, rows)
+        if progress:
+            progress(f"  {row['system']} {row['method']} Δ={row['delta']:g}: {row.get('status')} "
+                     f"objective={row.get('objective')} violation={row.get('violation')} ({row['elapsed']:.1f} s)")
+
+    from sdlcs.evaluation.parallel import run_units
+
+    run_units(run_point, todo, jobs=jobs, scheduler=scheduler, on_result=arrived)
+    order = {p.key(): i for i, p in enumerate(points)}
+    return sorted(rows, key=lambda r: order.get(r["key"], len(order)))

@@ -1,0 +1,197 @@
+"""Fixed-mode QPs and a local search over mode sequences.
+
+With the binaries z of eq. (14) fixed, the MIQPCC is a convex QP: the mode rows (14f)-(14i)
+become linear bounds on λ and ȳ.  :class:`FixedModeQP` keeps that QP in one HiGHS instance
+and re-solves it for other modes or another initial state.  The closed loop
+(:mod:`sdlcs.control.closedloop`) uses it to re-plan in milliseconds; :func:`polish_modes` uses it
+to improve a MIP start by moving mode switches (a local search whose every point is a
+feasible plan, so its cost is a valid upper bound on the MIQP's optimum).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from sdlcs.solvers.miqp import MIQP
+from sdlcs.solvers.highs import new_highs
+
+__all__ = ["FixedModeQP", "solve_fixed_modes", "mode_neighbors", "polish_modes"]
+
+log = logging.getLogger(__name__)
+
+
+class FixedModeQP:
+    """The MIQP with its binaries fixed, as a convex QP kept in one HiGHS instance.
+
+    Only the column bounds change between solves (:meth:`solve`), so the model is built
+    once.  HiGHS minimizes ½ v'Pv + q'v, the convention of :class:`~sdlcs.solvers.miqp.MIQP`.
+
+    Parameters
+    ----------
+    prob : MIQP
+    """
+
+    def __init__(self, prob: MIQP) -> None:
+        import highspy
+
+        self._hs = highspy
+        self.prob = prob
+        n = prob.n
+        A = sp.vstack([prob.A_eq, prob.A_in], format="csc")
+        A.sort_indices()
+        m_eq = prob.A_eq.shape[0]
+        inf = highspy.kHighsInf
+        lp = highspy.HighsLp()
+        lp.num_col_ = n
+        lp.num_row_ = A.shape[0]
+        lp.col_cost_ = np.asarray(prob.q, float)
+        lp.offset_ = float(prob.c)
+        lp.col_lower_ = np.where(np.isfinite(prob.lb), prob.lb, -inf)
+        lp.col_upper_ = np.where(np.isfinite(prob.ub), prob.ub, inf)
+        lp.row_lower_ = np.concatenate([prob.b_eq, np.full(prob.A_in.shape[0], -inf)])
+        lp.row_upper_ = np.concatenate([prob.b_eq, prob.b_in])
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = A.indptr.astype(np.int32)
+        lp.a_matrix_.index_ = A.indices.astype(np.int32)
+        lp.a_matrix_.value_ = A.data.astype(float)
+        lp.a_matrix_.num_col_ = n
+        lp.a_matrix_.num_row_ = A.shape[0]
+        model = highspy.HighsModel()
+        model.lp_ = lp
+        P = sp.tril(sp.csc_matrix(prob.P), format="csc")
+        P.sort_indices()
+        if P.nnz:
+            hess = highspy.HighsHessian()
+            hess.dim_ = n
+            hess.format_ = highspy.HessianFormat.kTriangular
+            hess.start_ = P.indptr.astype(np.int32)
+            hess.index_ = P.indices.astype(np.int32)
+            hess.value_ = P.data.astype(float)
+            model.hessian_ = hess
+        h = new_highs()
+        h.setOptionValue("threads", 1)
+        h.passModel(model)
+        self.h = h
+        self.m_eq = m_eq
+        self._zidx = np.nonzero(prob.integer)[0].astype(np.int32)
+        xo = prob.layout["x"].offset
+        self._x0idx = np.arange(xo, xo + prob.layout["x"].shape[1], dtype=np.int32)
+
+    def solve(self, x0: np.ndarray, z: np.ndarray, time_limit: float | None = None) -> tuple[np.ndarray | None, float]:
+        """Solve with x̄_0 = ``x0`` and the binaries fixed to ``z`` (flat, one per binary).
+
+        Returns
+        -------
+        v : ndarray or None
+            The optimal point (binaries set exactly), None unless HiGHS reports optimal.
+        seconds : float
+        """
+        h = self.h
+        t0 = time.perf_counter()
+        zf = np.round(np.asarray(z, float).ravel())
+        x0 = np.asarray(x0, float)
+        h.changeColsBounds(len(self._x0idx), self._x0idx, x0, x0)
+        h.changeColsBounds(len(self._zidx), self._zidx, zf, zf)
+        if time_limit is not None:
+            h.setOptionValue("time_limit", float(time_limit))
+        h.run()
+        ok = h.getModelStatus() == self._hs.HighsModelStatus.kOptimal
+        v = None
+        if ok:
+            v = np.array(h.getSolution().col_value, dtype=float)
+            v[self._zidx] = zf
+            v[self._x0idx] = x0
+        return v, time.perf_counter() - t0
+
+
+def solve_fixed_modes(prob: MIQP, z: np.ndarray, x0: np.ndarray | None = None) -> tuple[np.ndarray | None, float]:
+    """One-off fixed-mode QP: the MIQP ``prob`` with its binaries fixed to ``z`` (HiGHS).
+
+    ``x0`` defaults to the bounds already in ``prob``.  Returns ``(v or None, seconds)``.
+    """
+    qp = FixedModeQP(prob)
+    if x0 is None:
+        x0 = prob.lb[qp._x0idx]
+    return qp.solve(x0, z)
+
+
+
+def mode_neighbors(z: np.ndarray) -> list[np.ndarray]:
+    """Mode sequences one flip away from ``z`` (N, nc) at a mode switch or at the first step.
+
+    Flipping z[j, i] where the mode of contact i changes between j−1, j and j+1 moves that
+    switch by one step (a contact phase starts or ends one step earlier or later).
+    """
+    z = np.round(np.asarray(z, float))
+    N, nc = z.shape
+    out, seen = [], set()
+    for i in range(nc):
+        col = z[:, i]
+        for j in range(N):
+            edge = j == 0 or (j > 0 and col[j] != col[j - 1]) or (j + 1 < N and col[j] != col[j + 1])
+            if not edge:
+                continue
+            zz = z.copy()
+            zz[j, i] = 1.0 - zz[j, i]
+            key = zz.tobytes()
+            if key not in seen:
+                seen.add(key)
+                out.append(zz)
+    return out
+
+
+def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 30,
+                 qp: FixedModeQP | None = None) -> tuple[np.ndarray | None, float, int]:
+    """Best-improvement local search over the modes of a feasible point.
+
+    From the modes ``z`` (N, nc), solve the fixed-mode QP of every sequence in
+    :func:`mode_neighbors` and move to the cheapest one while it lowers the cost, for at
+    most ``max_steps`` moves.  Every point visited is feasible for ``prob``, so the result
+    is a MIP start whose cost bounds the optimum of eq. (14) from above.
+
+    Parameters
+    ----------
+    prob : MIQP
+        The compiled problem (its x̄_0 bounds fix the initial state).
+    z : ndarray, shape (N, nc)
+        Starting modes.
+    max_steps : int
+        Most descent moves (each costs one QP per neighbour).
+    qp : FixedModeQP, optional
+        A QP of ``prob`` to reuse.
+
+    Returns
+    -------
+    v : ndarray or None
+        The best point found (None if the QP of ``z`` itself is infeasible).
+    cost : float
+        Its objective (inf if None).
+    n_qp : int
+        QPs solved.
+    """
+    qp = qp if qp is not None else FixedModeQP(prob)
+    x0 = prob.lb[qp._x0idx]
+    z = np.round(np.asarray(z, float))
+    v, _ = qp.solve(x0, z)
+    n_qp = 1
+    if v is None:
+        return None, float("inf"), n_qp
+    best = prob.objective(v)
+    for _ in range(max(int(max_steps), 0)):
+        move = None
+        for zz in mode_neighbors(z):
+            vv, _ = qp.solve(x0, zz)
+            n_qp += 1
+            if vv is None:
+                continue
+            cost = prob.objective(vv)
+            if cost < best - 1e-9 * max(1.0, abs(best)):
+                best, move, v = cost, zz, vv
+        if move is None:
+            break
+        z = move
+    return v, float(best), n_qp
