@@ -78,11 +78,10 @@ def part_certify(name: str, di: int, delta: float, a: argparse.Namespace) -> dic
     for key, kw in (("certified", {}), ("certified-noswitch", {"switch": False}),
                     ("certified-switch", {"switch": True})):
         try:
-            plan = certify(p.system, task, samples=a.cert_samples, tune_samples=a.tune_samples,
-                           seed=seed_of(a.seed, name, di, key), max_iter=a.max_iter, jobs=a.jobs,
-                           initial=paper, progress=lambda line: print(line, file=sys.stderr, flush=True), **kw)
-            c = plan.info["certificate"]
-            res[key] = {**_plan_row(plan), "certificate": c}
+            cp = certify(p.system, task, samples=a.cert_samples, tune_samples=a.tune_samples,
+                         seed=seed_of(a.seed, name, di, key), max_iter=a.max_iter, jobs=a.jobs,
+                         initial=paper, progress=lambda line: print(line, file=sys.stderr, flush=True), **kw)
+            res[key] = {**_plan_row(cp.plan), "certificate": cp.certificate.to_dict()}
         except SdlcsError as exc:
             res[key] = {"error": f"{type(exc).__name__}: {exc}"}
     res["elapsed"] = time.perf_counter() - t0
@@ -101,8 +100,8 @@ def part_riskalloc(name: str, di: int, delta: float, a: argparse.Namespace) -> d
         bases.append(("riskalloc-consistent", "miqpcc-consistent"))
     for key, method in bases:
         try:
-            plan = iterative_risk_allocation(p.system, task, method=method, max_iter=a.ra_iter)
-            ra = plan.info["risk_allocation"]
+            ra_res = iterative_risk_allocation(p.system, task, method=method, max_iter=a.ra_iter)
+            plan, ra = ra_res.plan, ra_res.to_dict()
             uni = paper.objective if method == "miqpcc" else None
             if uni is None:
                 uni = sdlcs.solve(p.system, task, method=method).objective
@@ -304,7 +303,7 @@ def write_docs(data: dict[str, Any], path: Path, figures: list[str]) -> None:
 
 
 def pareto(data: dict[str, Any], outdir: Path) -> list[str]:
-    from sdlcs.report.figures import plot_pareto
+    from sdlcs.report.figures import plot_pareto, save_figure
 
     res = data.get("results", {})
     files = []
@@ -338,8 +337,8 @@ def pareto(data: dict[str, Any], outdir: Path) -> list[str]:
             for r in rows:
                 if r["method"] == "miqpcc (paper)":
                     r["method"] = "miqpcc"
-            out = plot_pareto(rows, outdir / f"beyond-pareto-{name}.png",
-                              title=f"{name}: cost against exact-replay violation")
+            out = save_figure(plot_pareto(rows, title=f"{name}: cost against exact-replay violation"),
+                              outdir / f"beyond-pareto-{name}.png")
             files.append(str(out[0]))
     return files
 

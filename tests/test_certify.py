@@ -10,7 +10,7 @@ import pytest
 from scipy.stats import beta
 
 import sdlcs
-from sdlcs.control.certify import Certificate, certificate_of, certify, upper_bound
+from sdlcs.control.certify import Certificate, CertifiedPlan, certificate_of, certify, upper_bound
 from sdlcs.cli import main
 from sdlcs.errors import TaskError
 from sdlcs.formulations.consistent import isolated_contacts, phantom_coefficients, phantom_tightening
@@ -117,15 +117,16 @@ def test_consistent_cartpole_meets_the_budget_under_exact_replay():
 
 # ------------------------------------------------------------------------- certify
 @functools.lru_cache(maxsize=None)
-def certified_cartpole() -> Plan:
+def certified_cartpole() -> CertifiedPlan:
     p = sdlcs.get_preset("cartpole")
     return certify(p.system, p.task, delta=0.1, samples=6000, tune_samples=2000, max_iter=5, seed=11)
 
 
 def test_certify_end_to_end_on_the_cartpole(tmp_path):
-    plan = certified_cartpole()
-    cert = certificate_of(plan)
-    assert isinstance(cert, Certificate)
+    res = certified_cartpole()
+    plan, cert = res.plan, res.certificate
+    assert isinstance(cert, Certificate) and res.certified == cert.certified
+    assert certificate_of(plan) == cert  # the plan carries it for its manifest
     assert cert.certified and cert.bound <= 0.1 and cert.samples == 6000
     assert cert.tightening["switched"] and plan.method == "miqpcc-consistent"
     assert cert.iterations <= 5 and cert.attempts >= 1
@@ -144,7 +145,7 @@ def test_certify_end_to_end_on_the_cartpole(tmp_path):
 
 
 def test_certify_history_brackets_the_chosen_scale():
-    cert = certificate_of(certified_cartpole())
+    cert = certified_cartpole().certificate
     cands = [h for h in cert.history if "iteration" in h]
     assert cands[0]["method"] == "miqpcc" and not cands[0]["passed"]
     chosen = cert.tightening["margin_scale"]
@@ -155,18 +156,17 @@ def test_certify_history_brackets_the_chosen_scale():
 
 def test_lowering_delta_alone_cannot_certify_the_cartpole():
     p = sdlcs.get_preset("cartpole")
-    plan = certify(p.system, p.task, delta=0.1, samples=1000, tune_samples=500, max_iter=3, rule="delta",
-                   switch=False, seed=3)
-    cert = certificate_of(plan)
+    cert = certify(p.system, p.task, delta=0.1, samples=1000, tune_samples=500, max_iter=3, rule="delta",
+                   switch=False, seed=3).certificate
     assert not cert.certified and cert.rate == 1.0
     assert all(h.get("tune_rate", 1.0) == 1.0 for h in cert.history if "iteration" in h)
 
 
 def test_portfolio_searches_both_families_and_keeps_the_cheapest():
     p = sdlcs.get_preset("cartpole")
-    plan = certify(p.system, p.task, delta=0.1, samples=2000, tune_samples=1000, max_iter=6, switch="portfolio",
-                   seed=4)
-    cert = certificate_of(plan)
+    res = certify(p.system, p.task, delta=0.1, samples=2000, tune_samples=1000, max_iter=6, switch="portfolio",
+                  seed=4)
+    plan, cert = res.plan, res.certificate
     cands = [h for h in cert.history if "iteration" in h]
     assert {h["method"] for h in cands} == {"miqpcc", "miqpcc-consistent"}
     assert sum(h["method"] == "miqpcc" for h in cands) <= 3          # at most half of the solves
@@ -205,6 +205,5 @@ def test_cli_solve_certify_prints_and_stores_the_certificate(tmp_path, capsys):
 def test_certify_other_presets(name):
     p = sdlcs.get_preset(name)
     d = p.table_deltas[1]
-    plan = certify(p.system, p.task, delta=d, samples=20000, tune_samples=5000, max_iter=6, seed=5)
-    cert = certificate_of(plan)
+    cert = certify(p.system, p.task, delta=d, samples=20000, tune_samples=5000, max_iter=6, seed=5).certificate
     assert cert.certified and cert.bound <= d

@@ -10,8 +10,10 @@ import pytest
 import sdlcs
 from sdlcs.api import compile as compile_
 from sdlcs.cli import main
-from sdlcs.control.closedloop import (FALLBACK_PATHS, PATHS, FixedModeQP, closed_loop, mode_neighbors, subtask,
-                              x0_free_options)
+from sdlcs.control.closedloop import FALLBACK_PATHS, PATHS, closed_loop
+from sdlcs.formulations.miqpcc import x0_free_options
+from sdlcs.model.transforms import subtask
+from sdlcs.solvers.modesearch import FixedModeQP, mode_neighbors
 from sdlcs.errors import TaskError
 
 

@@ -29,6 +29,7 @@ from sdlcs.api import compile as compile_
 from sdlcs.api import plan_from_result
 from sdlcs.errors import TaskError
 from sdlcs.formulations import common as cm
+from sdlcs.formulations import strengthen as st
 from sdlcs.formulations.miqpcc import DEFAULT_OPTIONS, PAPER_OPTIONS, resolve_options
 from sdlcs.solvers.base import SolverSettings, Termination, get_backend
 
@@ -191,11 +192,11 @@ def test_lp_bounds_agree_with_an_independent_lp(name, delta):
     p, method, task = _task(name, delta)
     m = cm.prepare(p.system, task, stochastic=delta is not None)
     pre = cm.precheck(p.system, task, m)
-    b0 = cm.reachability_bounds(p.system, task, m, pre)
-    b1 = cm.lp_bounds(p.system, task, m, b0, rounds=1)
-    R0 = cm._relaxation_rows(p.system, task, m, b0)
-    fin = cm.ModeBounds("test", b0.lam_hi, b0.y_hi_free, b1.contact_ok, b1.free_ok, b0.x_lo, b0.x_hi)
-    R1 = cm._relaxation_rows(p.system, task, m, fin)
+    b0 = st.reachability_bounds(p.system, task, m, pre)
+    b1 = st.lp_bounds(p.system, task, m, b0, rounds=1)
+    R0 = st._relaxation_rows(p.system, task, m, b0)
+    fin = st.ModeBounds("test", b0.lam_hi, b0.y_hi_free, b1.contact_ok, b1.free_ok, b0.x_lo, b0.x_hi)
+    R1 = st._relaxation_rows(p.system, task, m, fin)
     rng = np.random.default_rng(0)
     nc = p.system.nc
     zoff = R0["lay"]["z"].offset
@@ -224,7 +225,7 @@ def test_lp_bounds_hold_for_the_mixed_integer_model():
 
     p, method, task = _task("cartpole", 0.1)
     m = cm.prepare(p.system, task)
-    b = cm.lp_bounds(p.system, task, m, cm.reachability_bounds(p.system, task, m, cm.precheck(p.system, task, m)))
+    b = st.lp_bounds(p.system, task, m, st.reachability_bounds(p.system, task, m, cm.precheck(p.system, task, m)))
     c = _compiled("cartpole", 0.1, "paper")
     prob = c.problem
     nc = p.system.nc
@@ -257,10 +258,10 @@ def test_hull_cuts_hold_on_the_mode_polytopes(name, delta):
     p, method, task = _task(name, delta)
     s = p.system
     m = cm.prepare(s, task)
-    b = cm.lp_bounds(s, task, m, cm.reachability_bounds(s, task, m, cm.precheck(s, task, m)))
-    lev = cm.mode_levels(task, m)
+    b = st.lp_bounds(s, task, m, st.reachability_bounds(s, task, m, cm.precheck(s, task, m)))
+    lev = st.mode_levels(task, m)
     rng = np.random.default_rng(1)
-    for B in cm.contact_blocks(s):
+    for B in st.contact_blocks(s):
         others = np.setdiff1d(np.arange(s.nc), B)
         L = np.hstack([s.D[B], s.E[B], s.F[np.ix_(B, others)]])
         U, S, Vt = np.linalg.svd(L, full_matrices=False)
@@ -269,8 +270,8 @@ def test_hull_cuts_hold_on_the_mode_polytopes(name, delta):
         for k in (0, task.N // 2, task.N - 1):
             modes = list(itertools.product((0, 1), repeat=B.size))
             lo = {key: lev[key][k, B] for key in ("lo_c", "hi_c", "lo_f")}
-            P = cm._mode_vertices(G, s.F[np.ix_(B, B)], s.h[B], lo, b.lam_hi[k, B], b.y_hi_free[k, B], modes)
-            A, bb = cm._hull_inequalities(P)
+            P = st._mode_vertices(G, s.F[np.ix_(B, B)], s.h[B], lo, b.lam_hi[k, B], b.y_hi_free[k, B], modes)
+            A, bb = st._hull_inequalities(P)
             assert A.shape[0] > 0
             # every vertex and random convex combinations of each mode's vertices satisfy the cuts
             assert np.all(P @ A.T <= bb + 1e-9)
@@ -283,8 +284,8 @@ def test_hull_cuts_hold_on_the_mode_polytopes(name, delta):
 
 
 def test_hull_cuts_only_for_coupled_blocks():
-    assert cm.contact_blocks(sdlcs.get_preset("cartpole").system) == []
-    blocks = [list(b) for b in cm.contact_blocks(sdlcs.get_preset("dual_manipulators").system)]
+    assert st.contact_blocks(sdlcs.get_preset("cartpole").system) == []
+    blocks = [list(b) for b in st.contact_blocks(sdlcs.get_preset("dual_manipulators").system)]
     assert blocks == [[2, 3, 4]]
 
 
@@ -404,8 +405,8 @@ def test_cutoff_rows_relax_the_cost_level_set():
     ref = rng.normal(size=n)
     U = 50.0
     A = sp.csr_matrix((1, n))
-    cut = cm.Cutoff(diag=d, value=U, ref=ref)
-    A2, lhs, rhs, lb, ub = cm.cutoff_rows(A, np.zeros(1), np.zeros(1), np.full(n, -np.inf), np.full(n, np.inf), cut)
+    cut = st.Cutoff(diag=d, value=U, ref=ref)
+    A2, lhs, rhs, lb, ub = st.cutoff_rows(A, np.zeros(1), np.zeros(1), np.full(n, -np.inf), np.full(n, np.inf), cut)
     cols = np.nonzero(d > 0)[0]
     for scale in (0.2, 0.9, 1.5):
         v = np.zeros(n)

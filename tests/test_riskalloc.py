@@ -10,7 +10,8 @@ import pytest
 import sdlcs
 from sdlcs.api import compile as compile_
 from sdlcs.errors import TaskError
-from sdlcs.control.riskalloc import (comp_risk_needed, iterative_risk_allocation, split_task, task_for, uniform_allocation)
+from sdlcs.control.riskalloc import RiskAllocation, comp_risk_needed, iterative_risk_allocation, task_for, uniform_allocation
+from sdlcs.model.transforms import split_task
 from sdlcs.verify import verify_point
 
 
@@ -47,10 +48,14 @@ def test_uniform_allocation_sums_to_delta():
 
 
 def test_ira_lowers_the_cost_and_keeps_the_budget():
-    plan = ira_cartpole()
+    res = ira_cartpole()
+    assert isinstance(res, RiskAllocation)
+    plan = res.plan
     ra = plan.info["risk_allocation"]
-    assert plan.objective < ra["uniform_objective"] * (1 - 1e-3)
-    costs = [h["objective"] for h in ra["history"]]
+    assert ra == res.to_dict() and res.iterations == len(res.history) == ra["iterations"]
+    assert plan.objective < res.uniform_objective * (1 - 1e-3)
+    assert res.cost_reduction == pytest.approx(1 - plan.objective / res.uniform_objective)
+    costs = [h.objective for h in res.history]
     assert all(b <= a * (1 + 1e-6) for a, b in zip(costs, costs[1:])), costs   # warm-started, monotone
     # the allocation is what the plan's task carries, and it sums to at most Δ (Boole)
     assert plan.task.total_risk(plan.system) <= 1.0 + 1e-9
@@ -63,11 +68,11 @@ def test_ira_lowers_the_cost_and_keeps_the_budget():
 def test_ira_beats_the_papers_uniform_split():
     p = sdlcs.get_preset("cartpole")
     paper = sdlcs.solve(p.system, p.task, delta=0.1)
-    assert ira_cartpole().objective < paper.objective
+    assert ira_cartpole().plan.objective < paper.objective
 
 
 def test_comp_risk_needed_is_at_most_theta():
-    plan = ira_cartpole()
+    plan = ira_cartpole().plan
     assert 0.0 <= comp_risk_needed(plan) <= plan.theta * (1 + 1e-6)
 
 
@@ -82,5 +87,5 @@ def test_ira_validates_arguments():
 @pytest.mark.slow
 def test_ira_sliding_box():
     p = sdlcs.get_preset("sliding_box")
-    plan = iterative_risk_allocation(p.system, p.task, delta=0.1, max_iter=6)
-    assert plan.objective < plan.info["risk_allocation"]["uniform_objective"]
+    res = iterative_risk_allocation(p.system, p.task, delta=0.1, max_iter=6)
+    assert res.plan.objective < res.uniform_objective

@@ -148,7 +148,8 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
                 options=dict(compiled.options),
                 settings={} if settings is None else {k: v for k, v in vars(settings).items()},
                 verification={"tol": ver.tol, **violations},
-                info={**extra_info, **{k: v for k, v in result.info.items() if k != "solution"}})
+                info={**extra_info, **{k: v for k, v in result.info.items() if k != "solution"}},
+                point=None if result.x is None else np.asarray(result.x, dtype=float))
 
 
 def solve_compiled(compiled: Compiled, solver: str | None = None, settings: SolverSettings | None = None,

@@ -145,8 +145,8 @@ def _fmt(v: Any) -> str:
 
 def cmd_solve(args: argparse.Namespace) -> int:
     from sdlcs.api import compile as compile_
-    from sdlcs.api import plan_from_result
-    from sdlcs.solvers.base import SolverSettings, get_backend
+    from sdlcs.api import solve_compiled
+    from sdlcs.solvers.base import SolverSettings
 
     method = "deterministic" if args.deterministic else args.method
     if args.deterministic and args.method not in ("miqpcc", "deterministic"):
@@ -160,31 +160,34 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if getattr(args, "delta_z", None) is not None:
         options["delta_z"] = args.delta_z
     compiled = compile_(system, task, method, **options)
-    backend = get_backend(args.solver or ("scip" if compiled.kind == "miqp" else "ipopt"), kind=compiled.kind)
-    result = backend.solve(compiled.problem, settings)
     prob = compiled.problem
     out: dict[str, Any] = {"system": system.name, "method": method, "delta": task.delta,
-                           "status": result.termination.value, "objective": _num(result.objective),
-                           "bound": _num(result.bound), "gap": _num(result.gap), "nodes": result.nodes,
-                           "solver": result.solver, "solver_version": result.solver_version,
-                           "build_time": compiled.build_time + result.build_time, "solve_time": result.solve_time,
                            "n_variables": int(getattr(prob, "n", 0)), "n_binaries": int(getattr(prob, "n_integer", 0))}
     try:
-        plan = plan_from_result(compiled, result, settings)
+        plan = solve_compiled(compiled, args.solver, settings)
     except NoPlanError as exc:
+        r = exc.result
+        out.update(status="error", objective=None, bound=None, gap=None, nodes=0, solve_time=0.0)
+        if r is not None:
+            out.update(status=r.termination.value, objective=_num(r.objective), bound=_num(r.bound),
+                       gap=_num(r.gap), nodes=r.nodes, solver=r.solver, solver_version=r.solver_version,
+                       build_time=compiled.build_time + r.build_time, solve_time=r.solve_time)
         out["error"] = str(exc)
         _emit(args, out, ok=False)
         return 1
+    out.update(status=plan.status, objective=_num(plan.objective), bound=_num(plan.bound), gap=_num(plan.gap),
+               nodes=plan.nodes, solver=plan.solver, solver_version=plan.solver_version, build_time=plan.build_time,
+               solve_time=plan.solve_time)
     cert = None
     if getattr(args, "certify", False):
-        from sdlcs.control.certify import certificate_of, certify
+        from sdlcs.control.certify import certify
 
-        plan = certify(system, task, method=method, samples=args.samples, tune_samples=args.tune_samples,
-                       confidence=args.confidence, max_iter=args.max_iter, seed=args.seed, solver=args.solver,
-                       settings=settings, initial=plan, jobs=args.jobs,
-                       progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)),
-                       **options)
-        cert = certificate_of(plan)
+        res = certify(system, task, method=method, samples=args.samples, tune_samples=args.tune_samples,
+                      confidence=args.confidence, max_iter=args.max_iter, seed=args.seed, solver=args.solver,
+                      settings=settings, initial=plan, jobs=args.jobs,
+                      progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)),
+                      **options)
+        plan, cert = res.plan, res.certificate
         out.update(method=plan.method, objective=_num(plan.objective), bound=_num(plan.bound), gap=_num(plan.gap),
                    status=plan.status, nodes=plan.nodes, build_time=plan.build_time, solve_time=plan.solve_time,
                    certificate=cert.to_dict())
@@ -310,6 +313,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _headless_matplotlib() -> None:
+    """Select matplotlib's file-only backend: the command writes figures and never shows them."""
+    try:
+        import matplotlib
+    except ImportError:
+        raise SdlcsError("figures need matplotlib: pip install 'sdlcs[plot]'") from None
+    matplotlib.use("Agg")
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from sdlcs.report.reproduce import reproduce
     from sdlcs.presets import PRESETS
@@ -319,6 +331,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     for s in systems:
         get_preset(s)  # unknown names fail here, before any work
+    _headless_matplotlib()
     res = reproduce(systems, samples=args.samples, seed=args.seed, out=args.out, quick=args.quick, jobs=args.jobs,
                     force=args.force, baselines=not args.no_baselines,
                     progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)))
@@ -338,7 +351,6 @@ def _floats(text: str, what: str) -> list[float]:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from sdlcs import certify, closedloop, riskalloc  # noqa: F401  (register the sweep variants)
     from sdlcs.control.sweep import SweepPoint, sweep
     from sdlcs.presets import get_preset
 
@@ -353,9 +365,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     rows = sweep(points, args.out, jobs=args.jobs, scheduler=args.scheduler,
                  progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)))
     if args.plot:
-        from sdlcs.report.figures import plot_pareto
+        _headless_matplotlib()
+        from sdlcs.report.figures import plot_pareto, save_figure
 
-        plot_pareto(rows, args.plot, title=f"{preset.name}: cost against measured violation ({args.replay} replay)")
+        save_figure(plot_pareto(rows, title=f"{preset.name}: cost against measured violation ({args.replay} replay)"),
+                    args.plot)
     if args.json:
         print(json.dumps({"out": str(args.out), "rows": len(rows), "plot": args.plot}))
     else:
@@ -469,14 +483,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise TaskError(f"--out {args.out!r}: give a .png, .pdf or .svg file")
     plan = Plan.load(args.plan)
     ev = Evaluation.load(args.eval) if args.eval else None
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-    except ImportError:
-        from sdlcs.errors import SdlcsError
-
-        raise SdlcsError("sdlcs plot needs matplotlib: pip install 'sdlcs[plot]'") from None
+    _headless_matplotlib()
     import matplotlib.pyplot as plt
 
     from sdlcs.report.plotting import plot

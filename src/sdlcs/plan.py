@@ -79,6 +79,10 @@ class Plan:
         Largest scaled violation per check family and the tolerance.
     info : dict
         Method- or solver-specific extras (IPOPT iterations, certificate, ...).
+    point : ndarray or None
+        The solver's flat variable vector of the compiled model the plan came from, for a
+        warm start of the same model (``sdlcs.api.solve_compiled(..., start=plan.point)``).
+        Not saved to files: a loaded plan has None.
     """
 
     method: str
@@ -111,6 +115,7 @@ class Plan:
     settings: dict[str, Any] = field(default_factory=dict)
     verification: dict[str, Any] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    point: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def N(self) -> int:

@@ -49,8 +49,9 @@ The rule
    Each attempt is a test at level ``confidence`` on fresh samples; the attempts are
    recorded.
 
-The returned plan carries ``plan.info["certificate"]`` (:meth:`Certificate.to_dict`), its
-task is the original one (so :func:`sdlcs.evaluation.montecarlo.evaluate` checks the untightened
+:func:`certify` returns a :class:`CertifiedPlan`: the plan and its :class:`Certificate`.
+The plan carries the certificate in ``plan.info["certificate"]`` (:meth:`Certificate.to_dict`)
+so that a saved plan keeps it, its task is the original one (so :func:`sdlcs.evaluation.montecarlo.evaluate` checks the untightened
 bounds), and its ``tightening`` is the total margin b_l − b_l^{tight} it was planned with.
 """
 
@@ -70,12 +71,12 @@ from sdlcs.errors import InfeasibleTaskError, NoPlanError, TaskError
 from sdlcs.formulations.common import prepare
 from sdlcs.evaluation.montecarlo import Evaluation, evaluate
 from sdlcs.plan import Plan
-from sdlcs.control.riskalloc import split_task
 from sdlcs.solvers.base import SolverSettings
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
+from sdlcs.model.transforms import split_task
 
-__all__ = ["Certificate", "certify", "upper_bound", "RULES", "CONSISTENT"]
+__all__ = ["Certificate", "CertifiedPlan", "certify", "certificate_of", "upper_bound", "RULES", "CONSISTENT"]
 
 log = logging.getLogger(__name__)
 
@@ -200,6 +201,28 @@ class Certificate:
                 f"({100 * self.cost_premium:+.2f} %)"]
 
 
+@dataclass(frozen=True, eq=False)
+class CertifiedPlan:
+    """What :func:`certify` returns.
+
+    Attributes
+    ----------
+    plan : Plan
+        The cheapest candidate that passed (or, if none passed, the last one), planned for
+        the original task; ``plan.info["certificate"]`` holds :meth:`Certificate.to_dict`, so
+        a saved plan keeps it (:func:`certificate_of` reads it back).
+    certificate : Certificate
+    """
+
+    plan: Plan
+    certificate: Certificate
+
+    @property
+    def certified(self) -> bool:
+        """Whether the certificate's bound is at most Δ."""
+        return self.certificate.certified
+
+
 @dataclass
 class _Cand:
     method: str
@@ -227,7 +250,8 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
             grow: float = 1.5, max_scale: float = 16.0, loosen: bool = True, knob_tol: float = 0.05,
             max_certificates: int = 3, replay: str = "exact",
             solver: str | None = None, settings: SolverSettings | None = None, jobs: int = 1,
-            initial: Plan | None = None, progress: Callable[[str], None] | None = None, **options: Any) -> Plan:
+            initial: Plan | None = None, progress: Callable[[str], None] | None = None,
+            **options: Any) -> CertifiedPlan:
     """Solve, measure under the exact replay, tighten until certified, certify on fresh samples.
 
     Parameters
@@ -280,9 +304,9 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
 
     Returns
     -------
-    Plan
+    CertifiedPlan
         The cheapest passing candidate (or, if none passed, the last one, marked not
-        certified), with ``info["certificate"]``.
+        certified) and its certificate; the plan carries it in ``info["certificate"]``.
 
     Raises
     ------
@@ -464,7 +488,7 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
                        uncertified_objective=float(first.plan.objective), objective=float(chosen.plan.objective),
                        elapsed=time.perf_counter() - t_start)
     plan = chosen.plan
-    return replace(plan, info={**plan.info, "certificate": cert.to_dict()})
+    return CertifiedPlan(plan=replace(plan, info={**plan.info, "certificate": cert.to_dict()}), certificate=cert)
 
 
 def _weaker(rule: str, a: float, b: float) -> bool:
@@ -491,53 +515,3 @@ def certificate_of(plan: Plan) -> Certificate | None:
     d = plan.info.get("certificate")
     return None if not d else Certificate.from_dict(d)
 
-
-__all__.append("certificate_of")
-
-
-def _register() -> None:
-    from sdlcs.control.sweep import register_variant
-
-    @register_variant("certified")
-    def _variant(system: SDLCS, task: Task, point: Any, ss: np.random.SeedSequence) -> tuple[Any, Any, dict[str, Any]]:
-        opts = dict(point.options)
-        tune = int(opts.pop("tune_samples", min(int(point.samples), 10_000)))
-        plan = certify(system, task, samples=int(point.samples), tune_samples=tune, seed=ss, replay=point.replay,
-                       **opts)
-        cert = plan.info["certificate"]
-        # the sweep row's evaluation is the certificate itself (fresh samples)
-        ev = _CertEval(cert)
-        return plan, ev, {"certified": cert["certified"], "bound": cert["bound"], "iterations": cert["iterations"],
-                          "margin_scale": cert["tightening"]["margin_scale"], "cert_method": cert["method"],
-                          "uncertified_objective": cert["uncertified_objective"],
-                          "cost_premium": cert["cost_premium"]}
-
-
-@dataclass(frozen=True)
-class _CertEval:
-    """An Evaluation-shaped view of a certificate for sweep rows."""
-
-    cert: dict[str, Any]
-
-    @property
-    def rate(self) -> float:
-        return float(self.cert["rate"])
-
-    @property
-    def violations(self) -> int:
-        return int(self.cert["violations"])
-
-    @property
-    def ci_low(self) -> float:
-        return 0.0
-
-    @property
-    def ci_high(self) -> float:
-        return float(self.cert["bound"])
-
-    @property
-    def lcp_unsolved(self) -> int:
-        return 0
-
-
-_register()

@@ -46,71 +46,35 @@ from typing import Any, Callable
 import numpy as np
 
 from sdlcs.api import compile as compile_
-from sdlcs.api import plan_from_result, solve
+from sdlcs.api import default_solver, solve, solve_compiled
 from sdlcs.errors import InfeasibleTaskError, NoPlanError, TaskError, VerificationError
 from sdlcs.evaluation.lcp import LCPStatus, solve_lcp_batch
-from sdlcs.solvers.modesearch import FixedModeQP, mode_neighbors, solve_fixed_modes
 from sdlcs.evaluation.montecarlo import BLOCK, RolloutModel, clopper_pearson
+from sdlcs.formulations.miqpcc import x0_free_options
+from sdlcs.model.system import SDLCS
+from sdlcs.model.task import Task
+from sdlcs.model.transforms import BUDGET_RULES, replace_x0, subtask
 from sdlcs.plan import Plan
 from sdlcs.solvers.base import SolverSettings, get_backend
-from sdlcs.model.system import SDLCS
-from sdlcs.model.task import ChanceConstraint, Task
+from sdlcs.solvers.modesearch import FixedModeQP, mode_neighbors
 from sdlcs.verify import verify_point
 
-__all__ = ["FixedModeQP", "solve_fixed_modes", "subtask", "ClosedLoopResult", "closed_loop", "mode_neighbors",
-           "BUDGET_RULES"]
+__all__ = ["ClosedLoopResult", "closed_loop", "PATHS", "FALLBACK_PATHS"]
 
 log = logging.getLogger(__name__)
 
-BUDGET_RULES = ("allocated", "full")
 _VIOL_TOL = 1e-9
 
 
 # ------------------------------------------------------------------------------------
 # the shrinking-horizon sub-task
 # ------------------------------------------------------------------------------------
-def subtask(system: SDLCS, task: Task, t: int, x0: np.ndarray, budget: str = "allocated") -> Task:
-    """The task of a re-plan at step ``t`` from the measured state ``x0`` (module docstring).
-
-    Parameters
-    ----------
-    system, task
-        The original (open-loop) problem.
-    t : int
-        The current step, 0 <= t < N.
-    x0 : ndarray (nx,)
-        The measured state.
-    budget : {"allocated", "full"}
-        The remaining-budget rule.
-    """
-    if budget not in BUDGET_RULES:
-        raise TaskError(f"budget must be one of {BUDGET_RULES}, got {budget!r}")
-    N = task.N
-    if not 0 <= t < N:
-        raise TaskError(f"subtask: t must be in 0..{N - 1}, got {t}")
-    ineq = task.inequalities()
-    keep = ineq.k > t
-    theta = task.theta(system)
-    n_pairs = (N - t) * system.nc
-    risk = ineq.share[keep] * task.delta
-    f = 1.0
-    if budget == "full":
-        total = task.total_risk(system) * task.delta
-        f = total / (risk.sum() + theta * n_pairs)
-    cons = tuple(ChanceConstraint(ineq.a[l], hi=float(ineq.b[l]), steps=(int(ineq.k[l]) - t,),
-                                  share=min(float(ineq.share[l] * f), 1.0),
-                                  name=task.constraints[int(ineq.constraint[l])].name)
-                 for l in np.nonzero(keep)[0])
-    return task.replace(N=N - t, x0=np.asarray(x0, float), Sigma0=np.zeros((system.nx, system.nx)), constraints=cons,
-                        comp_share=min(theta * f / task.delta, 1.0))
-
-
 # ------------------------------------------------------------------------------------
 # results
 # ------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class ClosedLoopResult:
-    """The closed-loop simulation's verdict (attributes double as a sweep row's plan and evaluation).
+    """The closed-loop simulation's verdict.
 
     Attributes
     ----------
@@ -173,37 +137,6 @@ class ClosedLoopResult:
     elapsed: float
     info: dict[str, Any] = field(default_factory=dict)
 
-    # --- plan-like attributes for sdlcs.control.sweep rows
-    @property
-    def objective(self) -> float:
-        """Mean realized cost."""
-        return self.cost_mean
-
-    @property
-    def status(self) -> str:
-        """"closed-loop"."""
-        return "closed-loop"
-
-    @property
-    def gap(self) -> float:
-        """Not applicable (NaN)."""
-        return float("nan")
-
-    @property
-    def solve_time(self) -> float:
-        """Median seconds per re-plan."""
-        return float(np.median(self.solve_times)) if self.solve_times.size else float("nan")
-
-    @property
-    def solver(self) -> str:
-        """The re-plan backends."""
-        return "highs-qp+scip"
-
-    @property
-    def solver_version(self) -> str:
-        """HiGHS and SCIP versions."""
-        return self.info.get("solver_version", "")
-
     def timing(self) -> dict[str, float]:
         """Per-re-plan time statistics (seconds) and the fallback fraction."""
         st = self.solve_times
@@ -246,19 +179,6 @@ class _Stage:
     options: dict[str, Any] = field(default_factory=dict)
 
 
-def x0_free_options() -> dict[str, Any]:
-    """Compiler options whose model does not depend on x0 except through x̄_0's bounds.
-
-    The shared fixed-mode QP of a stage is reused for every sample's measured state, so it
-    must not carry bounds or fixed modes derived from one x0.  With the strengthened MIQPCC
-    (``formulation="default"``: LP bound tightening, fixed modes) that is the paper's plain
-    formulation; the fallback MIQP is compiled per sample with the default options.
-    """
-    from sdlcs.formulations import miqpcc
-
-    return {"formulation": "paper"} if "paper" in getattr(miqpcc, "FORMULATIONS", {}) else {}
-
-
 def _stage(system: SDLCS, task: Task, t: int, x_nom: np.ndarray, method: str, budget: str,
            options: dict[str, Any]) -> _Stage:
     tk = subtask(system, task, t, x_nom, budget)
@@ -278,14 +198,9 @@ def _verified(stage: _Stage, system: SDLCS, v: np.ndarray, x0: np.ndarray) -> di
     return sol if ver.ok else None
 
 
-def replace_x0(task: Task, x0: np.ndarray) -> Task:
-    """``task`` with another initial mean (validated like any Task)."""
-    return task.replace(x0=np.asarray(x0, float))
-
-
 def closed_loop(system: SDLCS, task: Task, *, delta: float | None = None, samples: int = 200,
                 seed: int | np.random.SeedSequence = 0, method: str = "miqpcc", budget: str = "allocated",
-                solver: str = "scip", fallback_settings: SolverSettings | None = None, confidence: float = 0.95,
+                solver: str | None = None, fallback_settings: SolverSettings | None = None, confidence: float = 0.95,
                 open_loop: Plan | None = None, neighbors: bool = True, jobs: int = 1, chunk: int | None = None,
                 progress: Callable[[int, int], None] | None = None, **options: Any) -> ClosedLoopResult:
     """Simulate shrinking-horizon re-planning against the exact LCP with noise (module docstring).
@@ -348,6 +263,7 @@ def closed_loop(system: SDLCS, task: Task, *, delta: float | None = None, sample
     xi = np.concatenate(xi_l, axis=0)
     wn = np.concatenate(w_l, axis=1)
     vn = np.concatenate(v_l, axis=1)
+    solver = solver or default_solver("miqp")
     backend = get_backend(solver, kind="miqp")
     if chunk is None:
         chunk = max(1, min(25, -(-S // (2 * max(int(jobs), 1)))))
@@ -406,7 +322,6 @@ def _simulate_chunk(args: tuple) -> dict[str, Any]:
     S = xi.shape[0]
     Cs, Fs, hs = model.params(xi)
     Fm = system.F if Fs is None else Fs
-    backend = get_backend(solver, kind="miqp")
     x = np.empty((S, N + 1, nx))
     x[:, 0] = task.x0
     U = np.zeros((S, N, nu))
@@ -427,7 +342,7 @@ def _simulate_chunk(args: tuple) -> dict[str, Any]:
                 t0 = time.perf_counter()
                 zprev = cur_z[s][1:] if cur_z[s].shape[0] > 1 else cur_z[s]
                 sol, how = _replan_chain(stage, relaxed, system, task, t, P0, budget, x[s, t], zprev, neighbors,
-                                         backend, fb_set)
+                                         solver, fb_set)
                 times.append(time.perf_counter() - t0)
                 paths.append(how)
                 steps.append(t)
@@ -488,7 +403,7 @@ FALLBACK_PATHS = ("miqp", "relaxed-qp", "relaxed-miqp", "none")
 
 
 def _replan_chain(stage: _Stage, relaxed: list[_Stage], system: SDLCS, task: Task, t: int, P0: Plan, budget: str,
-                  x0: np.ndarray, zprev: np.ndarray, neighbors: bool, backend: Any,
+                  x0: np.ndarray, zprev: np.ndarray, neighbors: bool, solver: str,
                   settings: SolverSettings) -> tuple[dict[str, np.ndarray] | None, str]:
     """Re-plan from ``x0``: fixed-mode QP, its neighbours, the MIQP; then the same on the
     deterministic twin (margins 0) when the chance-constrained re-plan is infeasible."""
@@ -496,7 +411,7 @@ def _replan_chain(stage: _Stage, relaxed: list[_Stage], system: SDLCS, task: Tas
         sol, how = _warm_replan(stage, system, x0, zprev, neighbors)
         if sol is not None:
             return sol, "qp" if how == "shifted" else "qp-neighbor"
-        sol = _fallback(stage, system, x0, backend, settings)
+        sol = _fallback(stage, system, x0, solver, settings)
         if sol is not None:
             return sol, "miqp"
     if not relaxed:
@@ -507,36 +422,19 @@ def _replan_chain(stage: _Stage, relaxed: list[_Stage], system: SDLCS, task: Tas
         sol, _ = _warm_replan(rst, system, x0, zprev, neighbors)
         if sol is not None:
             return sol, "relaxed-qp"
-        sol = _fallback(rst, system, x0, backend, settings)
+        sol = _fallback(rst, system, x0, solver, settings)
         if sol is not None:
             return sol, "relaxed-miqp"
     return None, "none"
 
 
-def _fallback(stage: _Stage, system: SDLCS, x0: np.ndarray, backend: Any,
+def _fallback(stage: _Stage, system: SDLCS, x0: np.ndarray, solver: str,
               settings: SolverSettings) -> dict[str, np.ndarray] | None:
     """The full MIQP from ``x0``, compiled for that state; None when it finds no verified plan."""
     try:
         c = compile_(system, replace_x0(stage.task, x0), stage.method, **stage.options)
-        result = backend.solve(c.problem, settings)
-        plan = plan_from_result(c, result, settings)
+        plan = solve_compiled(c, solver, settings)
     except (NoPlanError, VerificationError, InfeasibleTaskError) as exc:
         log.debug("closed loop: fallback MIQP at t=%d found no plan: %s", stage.t, exc)
         return None
     return {"u": plan.u, "z": plan.z, "lam": plan.lam, "x": plan.x}
-
-
-def _register() -> None:
-    from sdlcs.control.sweep import register_variant
-
-    @register_variant("closed-loop")
-    def _variant(system: SDLCS, task: Task, point: Any, ss: np.random.SeedSequence) -> tuple[Any, Any, dict[str, Any]]:
-        opts = dict(point.options)
-        n = int(opts.pop("closed_loop_samples", min(int(point.samples), 200)))
-        res = closed_loop(system, task, samples=n, seed=ss, **opts)
-        return res, res, {"closed_loop_samples": n, **{f"time_{k}": v for k, v in res.timing().items()},
-                          "cost_std": res.cost_std, "open_loop_objective": res.open_loop_objective,
-                          "no_plan": res.no_plan, "budget": res.budget}
-
-
-_register()

@@ -34,7 +34,7 @@ a new approach to robust model predictive control with a joint chance constraint
 
 The allocation is carried by an ordinary :class:`~sdlcs.model.task.Task`: one
 :class:`~sdlcs.model.task.ChanceConstraint` per (row, step) with its own share, and
-``comp_share``; :func:`split_task` builds it.
+``comp_share``; :func:`sdlcs.model.transforms.split_task` builds it.
 """
 
 from __future__ import annotations
@@ -48,15 +48,18 @@ import numpy as np
 from scipy.stats import norm
 
 from sdlcs.api import compile as compile_
-from sdlcs.api import plan_from_result
+from sdlcs.api import solve_compiled
 from sdlcs.errors import NoPlanError, SdlcsError, TaskError
-from sdlcs.plan import Plan
-from sdlcs.solvers.base import SolverSettings, get_backend
+from sdlcs.formulations.miqpcc import x0_free_options
 from sdlcs.model.system import SDLCS
-from sdlcs.model.task import ChanceConstraint, Task
+from sdlcs.model.task import Task
+from sdlcs.model.transforms import split_task
+from sdlcs.plan import Plan
+from sdlcs.solvers.base import SolverSettings
+from sdlcs.solvers.modesearch import solve_fixed_modes
 
-__all__ = ["split_task", "uniform_allocation", "Allocation", "iterative_risk_allocation", "solve_with_start",
-           "state_row_slack", "comp_risk_needed"]
+__all__ = ["uniform_allocation", "task_for", "Allocation", "AllocationStep", "RiskAllocation",
+           "iterative_risk_allocation", "state_row_slack", "comp_risk_needed"]
 
 log = logging.getLogger(__name__)
 
@@ -93,42 +96,93 @@ class Allocation:
                 "state_total": float(self.state.sum()), "comp_total": self.theta * self.n_pairs, "total": self.total}
 
 
-def split_task(task: Task, b: Any = None, shares: Any = None, comp_share: float | None = None,
-               delta: float | None = None) -> Task:
-    """A copy of ``task`` with one one-sided chance constraint per (row, step).
+@dataclass(frozen=True)
+class AllocationStep:
+    """One solve of :func:`iterative_risk_allocation`.
 
-    The one-sided inequalities of the result are those of ``task.inequalities()``, in the
-    same order, with the right-hand sides ``b`` and the shares ``shares`` (fractions of Δ)
-    where given.
-
-    Parameters
+    Attributes
     ----------
-    task : Task
-    b : array_like (L,), optional
-        New right-hand sides ``a_l' x_{k_l} <= b_l`` (e.g. tightened bounds).
-    shares : array_like (L,), optional
-        New risk shares, each in (0, 1].
-    comp_share : float, optional
-        New risk share of each complementarity pair.
-    delta : float, optional
-        New Δ.
+    iteration : int
+    objective : float
+    status : str
+    n_active : int
+        State rows whose tightened constraint is active.
+    state_total, comp_total : float
+        Risk given to the state rows and to the complementarity pairs (sums).
+    theta_used : float
+        θ̂, the per-pair risk the plan's own gaps need (:func:`comp_risk_needed`).
+    solve_time : float
+    comp_moved_to : float or None
+        The complementarity risk after the line search moved part of it, if it did.
     """
-    ineq = task.inequalities()
-    L = len(ineq)
-    b = ineq.b if b is None else np.asarray(b, dtype=float)
-    sh = ineq.share if shares is None else np.asarray(shares, dtype=float)
-    if b.shape != (L,) or sh.shape != (L,):
-        raise TaskError(f"split_task: b and shares need one entry per one-sided inequality ({L}), got "
-                        f"{b.shape} and {sh.shape}")
-    cons = tuple(ChanceConstraint(ineq.a[l], hi=float(b[l]), steps=(int(ineq.k[l]),), share=float(sh[l]),
-                                  name=task.constraints[int(ineq.constraint[l])].name)
-                 for l in range(L))
-    kw: dict[str, Any] = {"constraints": cons}
-    if comp_share is not None:
-        kw["comp_share"] = float(comp_share)
-    if delta is not None:
-        kw["delta"] = float(delta)
-    return task.replace(**kw)
+
+    iteration: int
+    objective: float
+    status: str
+    n_active: int
+    state_total: float
+    comp_total: float
+    theta_used: float
+    solve_time: float
+    comp_moved_to: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (``comp_moved_to`` only when set)."""
+        d = {k: getattr(self, k) for k in ("iteration", "objective", "status", "n_active", "state_total",
+                                           "comp_total", "theta_used", "solve_time")}
+        if self.comp_moved_to is not None:
+            d["comp_moved_to"] = self.comp_moved_to
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class RiskAllocation:
+    """What :func:`iterative_risk_allocation` returns.
+
+    Attributes
+    ----------
+    plan : Plan
+        The best plan found; ``plan.task`` carries the allocation, and
+        ``plan.info["risk_allocation"]`` holds :meth:`to_dict` (so a saved plan keeps it).
+    allocation : Allocation
+        The allocation of ``plan``.
+    history : tuple of AllocationStep
+    uniform_objective : float
+        Cost of the first solve (the uniform split).
+    elapsed : float
+    mix, max_iter, rtol, include_comp, base_method
+        The settings.
+    """
+
+    plan: Plan
+    allocation: Allocation
+    history: tuple[AllocationStep, ...]
+    uniform_objective: float
+    elapsed: float
+    mix: float
+    max_iter: int
+    rtol: float
+    include_comp: bool
+    base_method: str
+
+    rule = "iterative risk allocation (Ono & Williams 2008)"
+
+    @property
+    def iterations(self) -> int:
+        """Solves made."""
+        return len(self.history)
+
+    @property
+    def cost_reduction(self) -> float:
+        """1 − cost / the uniform split's cost."""
+        return 1.0 - self.plan.objective / self.uniform_objective
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (stored in ``plan.info["risk_allocation"]``)."""
+        return {"rule": self.rule, "mix": self.mix, "max_iter": self.max_iter, "rtol": self.rtol,
+                "include_comp": self.include_comp, "iterations": self.iterations,
+                "history": [h.to_dict() for h in self.history], "uniform_objective": self.uniform_objective,
+                "allocation": self.allocation.to_dict(), "elapsed": self.elapsed, "base_method": self.base_method}
 
 
 def uniform_allocation(system: SDLCS, task: Task, normalize: bool = True) -> Allocation:
@@ -150,21 +204,6 @@ def task_for(task: Task, alloc: Allocation) -> Task:
     d = alloc.delta
     return split_task(task, shares=np.clip(alloc.state / d, 1e-300, 1.0), comp_share=min(alloc.theta / d, 1.0),
                       delta=d)
-
-
-def solve_with_start(system: SDLCS, task: Task, method: str, *, solver: str | None = None,
-                     settings: SolverSettings | None = None, start: np.ndarray | None = None,
-                     **options: Any) -> tuple[Plan, Any, np.ndarray]:
-    """Compile, solve (with an optional MIP start), verify; return (plan, compiled, flat point)."""
-    settings = settings or SolverSettings()
-    compiled = compile_(system, task, method, **options)
-    prob = compiled.problem
-    if start is not None and start.shape == (prob.n,) and np.all(np.isfinite(start)):
-        compiled = replace(compiled, problem=replace(prob, start=np.asarray(start, float)))
-    backend = get_backend(solver or "scip", kind=compiled.kind)
-    result = backend.solve(compiled.problem, settings)
-    plan = plan_from_result(compiled, result, settings)
-    return plan, compiled, np.asarray(result.x, float)
 
 
 def state_row_slack(compiled: Any, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -205,7 +244,7 @@ def comp_risk_needed(plan: Plan) -> float:
 def iterative_risk_allocation(system: SDLCS, task: Task, *, delta: float | None = None, method: str = "miqpcc",
                               solver: str | None = None, settings: SolverSettings | None = None, mix: float = 0.5,
                               max_iter: int = 10, rtol: float = 1e-4, active_tol: float = 1e-6,
-                              include_comp: bool = True, **options: Any) -> Plan:
+                              include_comp: bool = True, **options: Any) -> RiskAllocation:
     """Plan with an iteratively re-allocated risk budget (module docstring).
 
     Parameters
@@ -232,9 +271,9 @@ def iterative_risk_allocation(system: SDLCS, task: Task, *, delta: float | None 
 
     Returns
     -------
-    Plan
-        The best plan found; ``plan.info["risk_allocation"]`` holds the history, the final
-        allocation and the uniform plan's cost.  ``plan.task`` carries the allocation.
+    RiskAllocation
+        The best plan found, its allocation, the history and the uniform plan's cost;
+        ``plan.task`` carries the allocation.
     """
     if delta is not None:
         task = task.with_delta(delta)
@@ -253,14 +292,15 @@ def iterative_risk_allocation(system: SDLCS, task: Task, *, delta: float | None 
     for it in range(int(max_iter)):
         tk = task_for(task, alloc)
         try:
-            plan, compiled, v = solve_with_start(system, tk, method, solver=solver, settings=settings, start=start,
-                                                 **options)
+            compiled = compile_(system, tk, method, **options)
+            plan = solve_compiled(compiled, solver, settings, start=start)
         except NoPlanError as exc:
             if best is None:
                 raise
             log.warning("risk allocation: iteration %d found no plan (%s); keeping iteration %d", it, exc,
                         len(history) - 1)
             break
+        v = plan.point
         slack, extra = state_row_slack(compiled, v)
         m = compiled.margins
         active = slack <= active_tol * np.maximum(1.0, np.abs(b))
@@ -306,13 +346,10 @@ def iterative_risk_allocation(system: SDLCS, task: Task, *, delta: float | None 
         alloc = step
     assert best is not None
     plan, alloc = best
-    uniform_cost = history[0]["objective"]
-    info = {**plan.info, "risk_allocation": {
-        "rule": "iterative risk allocation (Ono & Williams 2008)", "mix": mix, "max_iter": int(max_iter),
-        "rtol": rtol, "include_comp": include_comp, "iterations": len(history), "history": history,
-        "uniform_objective": uniform_cost, "allocation": alloc.to_dict(), "elapsed": time.perf_counter() - t0,
-        "base_method": method}}
-    return replace(plan, info=info)
+    res = RiskAllocation(plan=plan, allocation=alloc, history=tuple(AllocationStep(**h) for h in history),
+                         uniform_objective=history[0]["objective"], elapsed=time.perf_counter() - t0, mix=mix,
+                         max_iter=int(max_iter), rtol=rtol, include_comp=include_comp, base_method=method)
+    return replace(res, plan=replace(plan, info={**plan.info, "risk_allocation": res.to_dict()}))
 
 
 def _comp_line_search(system: SDLCS, task: Task, alloc: Allocation, active: np.ndarray, plan: Plan, method: str,
@@ -324,8 +361,6 @@ def _comp_line_search(system: SDLCS, task: Task, alloc: Allocation, active: np.n
     modes.  Returns the cheapest trial and its QP point (a feasible MIP start) when it beats
     ``alloc``, else None.
     """
-    from sdlcs.control.closedloop import solve_fixed_modes, x0_free_options
-
     def qp_cost(al: Allocation) -> tuple[float, np.ndarray | None]:
         # the plain formulation is enough to judge a trial with fixed modes (no bound derivation)
         try:
@@ -350,21 +385,3 @@ def _comp_line_search(system: SDLCS, task: Task, alloc: Allocation, active: np.n
     log.info("risk allocation: complementarity risk %.4g -> %.4g (fixed-mode QP cost %.8g instead of %.8g)",
              alloc.theta * alloc.n_pairs, best[1].theta * best[1].n_pairs, best[0], base_cost)
     return best[1], best[2]
-
-
-def _register() -> None:
-    from sdlcs.control.sweep import register_variant
-
-    @register_variant("riskalloc")
-    def _variant(system: SDLCS, task: Task, point: Any, ss: np.random.SeedSequence) -> tuple[Any, Any, dict[str, Any]]:
-        from sdlcs.evaluation.montecarlo import evaluate
-
-        opts = dict(point.options)
-        plan = iterative_risk_allocation(system, task, **opts)
-        ev = evaluate(plan, point.samples, seed=ss, replay=point.replay)
-        ra = plan.info["risk_allocation"]
-        return plan, ev, {"iterations": ra["iterations"], "uniform_objective": ra["uniform_objective"],
-                          "cost_reduction": 1.0 - plan.objective / ra["uniform_objective"]}
-
-
-_register()

@@ -26,7 +26,7 @@ from sdlcs.io.machine import machine_info
 from sdlcs.io.npz import jsonable
 from sdlcs.errors import SdlcsError, TaskError
 
-__all__ = ["SweepPoint", "run_point", "sweep", "read_table", "VARIANTS", "register_variant"]
+__all__ = ["SweepPoint", "run_point", "sweep", "read_table", "VARIANTS"]
 
 log = logging.getLogger(__name__)
 
@@ -40,8 +40,8 @@ class SweepPoint:
     system : str
         A preset name or a system file.
     method : str
-        A compiler ("miqpcc", "deterministic", "erm", "ccc-nlp") or a registered variant
-        (see :data:`VARIANTS`, e.g. "certified", "closed-loop").
+        A compiler ("miqpcc", "deterministic", "erm", "ccc-nlp", ...) or a variant of
+        :data:`VARIANTS` ("certified", "riskalloc", "closed-loop").
     delta : float
     options : tuple of (str, value)
         Method options.
@@ -70,22 +70,81 @@ class SweepPoint:
         return np.random.SeedSequence(self.seed, spawn_key=(int(self.key()[:8], 16),))
 
 
-#: method name -> callable(system, task, point) -> (plan-like with .objective, Evaluation, extra dict)
-VARIANTS: dict[str, Callable[..., Any]] = {}
+def _plan_fields(plan: Any) -> dict[str, Any]:
+    """The row fields of a solved plan."""
+    return {"status": plan.status, "objective": plan.objective, "gap": plan.gap, "solve_time": plan.solve_time,
+            "solver": plan.solver, "solver_version": plan.solver_version}
 
 
-def register_variant(name: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """Register a sweep method that is more than compile + solve (certification, closed loop, ...)."""
-    def deco(fn: Callable[..., Any]) -> Callable[..., Any]:
-        VARIANTS[name] = fn
-        return fn
-    return deco
+def _eval_fields(ev: Any) -> dict[str, Any]:
+    """The row fields of a Monte Carlo evaluation."""
+    return {"violation": ev.rate, "ci_low": ev.ci_low, "ci_high": ev.ci_high, "violations": ev.violations,
+            "lcp_unsolved": ev.lcp_unsolved}
+
+
+def _plain(system: Any, task: Any, point: SweepPoint, ss: np.random.SeedSequence) -> dict[str, Any]:
+    """A compiler of :data:`sdlcs.formulations.base.METHODS`: one solve and its evaluation."""
+    from sdlcs.api import solve
+    from sdlcs.evaluation.montecarlo import evaluate
+
+    plan = solve(system, task, method=point.method, **dict(point.options))
+    ev = evaluate(plan, point.samples, seed=ss, replay=point.replay)
+    return {**_plan_fields(plan), **_eval_fields(ev)}
+
+
+def _certified(system: Any, task: Any, point: SweepPoint, ss: np.random.SeedSequence) -> dict[str, Any]:
+    """:func:`sdlcs.control.certify.certify`; the row's rate and bound are the certificate's (fresh samples)."""
+    from sdlcs.control.certify import certify
+
+    opts = dict(point.options)
+    tune = int(opts.pop("tune_samples", min(int(point.samples), 10_000)))
+    res = certify(system, task, samples=int(point.samples), tune_samples=tune, seed=ss, replay=point.replay, **opts)
+    c = res.certificate
+    return {**_plan_fields(res.plan), "violation": c.rate, "ci_low": 0.0, "ci_high": c.bound,
+            "violations": c.violations, "lcp_unsolved": 0, "certified": c.certified, "bound": c.bound,
+            "iterations": c.iterations, "margin_scale": c.tightening["margin_scale"], "cert_method": c.method,
+            "uncertified_objective": c.uncertified_objective, "cost_premium": c.cost_premium}
+
+
+def _riskalloc(system: Any, task: Any, point: SweepPoint, ss: np.random.SeedSequence) -> dict[str, Any]:
+    """:func:`sdlcs.control.riskalloc.iterative_risk_allocation` and the evaluation of its plan."""
+    from sdlcs.control.riskalloc import iterative_risk_allocation
+    from sdlcs.evaluation.montecarlo import evaluate
+
+    res = iterative_risk_allocation(system, task, **dict(point.options))
+    ev = evaluate(res.plan, point.samples, seed=ss, replay=point.replay)
+    return {**_plan_fields(res.plan), **_eval_fields(ev), "iterations": res.iterations,
+            "uniform_objective": res.uniform_objective, "cost_reduction": res.cost_reduction}
+
+
+def _closed_loop(system: Any, task: Any, point: SweepPoint, ss: np.random.SeedSequence) -> dict[str, Any]:
+    """:func:`sdlcs.control.closedloop.closed_loop`; the row's cost is the mean realized cost."""
+    from sdlcs.control.closedloop import closed_loop
+
+    opts = dict(point.options)
+    n = int(opts.pop("closed_loop_samples", min(int(point.samples), 200)))
+    res = closed_loop(system, task, samples=n, seed=ss, **opts)
+    tm = res.timing()
+    return {"status": "closed-loop", "objective": res.cost_mean, "gap": float("nan"),
+            "solve_time": tm.get("median", float("nan")), "solver": "highs-qp+scip",
+            "solver_version": res.info.get("solver_version", ""), "violation": res.rate, "ci_low": res.ci_low,
+            "ci_high": res.ci_high, "violations": res.violations, "lcp_unsolved": res.lcp_unsolved,
+            "closed_loop_samples": n, **{f"time_{k}": v for k, v in tm.items()}, "cost_std": res.cost_std,
+            "open_loop_objective": res.open_loop_objective, "no_plan": res.no_plan, "budget": res.budget}
+
+
+#: Sweep methods that are more than one compile + solve: name -> function(system, task, point,
+#: seed) -> row fields.  Any other method name is a compiler of
+#: :data:`sdlcs.formulations.base.METHODS`, solved once and evaluated.
+VARIANTS: dict[str, Callable[[Any, Any, SweepPoint, np.random.SeedSequence], dict[str, Any]]] = {
+    "certified": _certified,
+    "riskalloc": _riskalloc,
+    "closed-loop": _closed_loop,
+}
 
 
 def run_point(point: SweepPoint) -> dict[str, Any]:
     """Solve and evaluate one point; failures become rows with an error, never exceptions."""
-    from sdlcs.api import solve
-    from sdlcs.evaluation.montecarlo import evaluate
     from sdlcs.presets import get_preset
 
     t0 = time.perf_counter()
@@ -95,19 +154,10 @@ def run_point(point: SweepPoint) -> dict[str, Any]:
     try:
         preset = get_preset(point.system)
         task = preset.task.with_delta(point.delta)
-        ss = point.seed_sequence()
-        if point.method in VARIANTS:
-            plan, ev, extra = VARIANTS[point.method](preset.system, task, point, ss)
-        else:
-            plan = solve(preset.system, task, method=point.method, **dict(point.options))
-            ev = evaluate(plan, point.samples, seed=ss, replay=point.replay)
-            extra = {}
-        row.update(status=plan.status, objective=plan.objective, gap=plan.gap, solve_time=plan.solve_time,
-                   solver=plan.solver, solver_version=plan.solver_version, violation=ev.rate, ci_low=ev.ci_low,
-                   ci_high=ev.ci_high, violations=ev.violations, lcp_unsolved=ev.lcp_unsolved,
-                   system_hash=_system_hash(preset.system), task=json.dumps(jsonable(task.to_dict())),
-                   error="", **{k: (json.dumps(jsonable(v)) if isinstance(v, (dict, list, tuple)) else v)
-                                for k, v in extra.items()})
+        fields = VARIANTS.get(point.method, _plain)(preset.system, task, point, point.seed_sequence())
+        row.update({k: (json.dumps(jsonable(v)) if isinstance(v, (dict, list, tuple)) else v)
+                    for k, v in fields.items()})
+        row.update(system_hash=_system_hash(preset.system), task=json.dumps(jsonable(task.to_dict())), error="")
     except SdlcsError as exc:
         row.update(status="no plan", error=f"{type(exc).__name__}: {exc}")
     row["elapsed"] = time.perf_counter() - t0

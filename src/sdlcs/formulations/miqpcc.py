@@ -61,10 +61,12 @@ from sdlcs.solvers.modesearch import polish_modes
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.formulations.base import Compiled
-from sdlcs.formulations.common import (Cutoff, ModeBounds, _trivial_bounds, hull_cuts, layout, linear_blocks, lp_bounds, precheck,
-                     prepare, reachability_bounds)
+from sdlcs.formulations.common import layout, linear_blocks, precheck, prepare
+from sdlcs.formulations.strengthen import (Cutoff, ModeBounds, hull_cuts, lp_bounds, reachability_bounds,
+                                           trivial_bounds)
 
-__all__ = ["compile_miqpcc", "compile_deterministic", "FORMULATIONS", "DEFAULT_OPTIONS", "resolve_options"]
+__all__ = ["compile_miqpcc", "compile_deterministic", "FORMULATIONS", "DEFAULT_OPTIONS", "resolve_options",
+           "x0_free_options"]
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +89,17 @@ FORMULATIONS: dict[str, dict[str, Any]] = {"default": DEFAULT_OPTIONS, "paper": 
                                            "strengthened": STRENGTHENED_OPTIONS}
 
 _CHOICES = {"big_m": ("paper", "tight"), "bounds": (None, "interval", "lp"), "cuts": (None, "hull")}
+
+
+def x0_free_options() -> dict[str, Any]:
+    """Compiler options whose model does not depend on x0 except through x̄_0's bounds.
+
+    A fixed-mode QP compiled once and reused for many initial states (the closed loop's
+    re-plans, the risk allocation's trial QPs) must not carry bounds or fixed modes derived
+    from one x0.  With the strengthened default (LP bound tightening, fixed modes) that is
+    the paper's plain formulation.
+    """
+    return {"formulation": "paper"}
 
 
 def resolve_options(formulation: str | None = None, **options: Any) -> dict[str, Any]:
@@ -124,7 +137,7 @@ def resolve_options(formulation: str | None = None, **options: Any) -> dict[str,
 def _derive_bounds(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndarray], opts: dict[str, Any],
                    cutoff: Cutoff | None = None) -> ModeBounds:
     if opts["bounds"] is None:
-        return _trivial_bounds(system, task, m, pre)
+        return trivial_bounds(system, task, m, pre)
     b = reachability_bounds(system, task, m, pre)
     if opts["bounds"] == "lp" and opts["bound_rounds"] > 0:
         b = lp_bounds(system, task, m, b, rounds=opts["bound_rounds"], cutoff=cutoff)
@@ -261,7 +274,7 @@ def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndar
     """Check a full start against the paper's feasible set, polish its modes, and turn its
     cost into an objective cutoff for the LP bounds (module docstring)."""
     info: dict[str, Any] = {}
-    base = _assemble(system, task, m, blk, lay, _trivial_bounds(system, task, m, pre),
+    base = _assemble(system, task, m, blk, lay, trivial_bounds(system, task, m, pre),
                      {**opts, "big_m": "tight", "cuts": None, "fix_modes": False})
     ref = MIQP(P=P, q=np.zeros(blk["n"]), c=0.0, A_eq=blk["dyn"], b_eq=blk["dyn_rhs"], A_in=base["A_in"],
                b_in=base["b_in"], lb=base["lb"], ub=base["ub"], integer=integer, layout=lay)
@@ -327,7 +340,7 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: 
 
     need_bounds = opts["big_m"] == "tight" or opts["fix_modes"] or opts["cuts"] is not None
     bnd = (_derive_bounds(system, task, m, pre, opts, cutoff) if need_bounds
-           else _trivial_bounds(system, task, m, pre))
+           else trivial_bounds(system, task, m, pre))
     if not opts["fix_modes"]:
         # bounds may still be used for the M's, but every mode stays allowed
         bnd = ModeBounds(bnd.method, bnd.lam_hi, bnd.y_hi_free, np.ones((N, nc), bool), np.ones((N, nc), bool),

@@ -15,9 +15,10 @@ from typing import Any, Sequence
 import numpy as np
 
 from sdlcs.io.npz import jsonable
-from sdlcs.errors import SdlcsError
+from sdlcs.errors import SdlcsError, TaskError
 
-__all__ = ["table_markdown", "write_tables", "plot_plans", "plot_samples", "plot_pareto", "claims_paragraph", "BAND_Z"]
+__all__ = ["table_markdown", "write_tables", "plot_plans", "plot_samples", "plot_pareto", "claims_paragraph",
+           "draw_bounds", "save_figure", "pyplot", "BAND_Z"]
 
 #: z-score of the two-sided 99 % band drawn in Figs. 6-8.
 BAND_Z = 2.5758293035489004
@@ -66,15 +67,40 @@ def write_tables(rows: Sequence[dict[str, Any]], out: Path, stem: str = "tables"
     return {"csv": csv_path, "json": json_path}
 
 
-def _plt():
-    try:
-        import matplotlib
+def pyplot() -> Any:
+    """``matplotlib.pyplot``, or an :class:`SdlcsError` saying which ``pip install`` adds it.
 
-        matplotlib.use("Agg")
+    The backend is not chosen here: that is left to the application (the ``sdlcs`` command
+    selects the file-only "Agg").
+    """
+    try:
         import matplotlib.pyplot as plt
-    except ImportError as exc:  # pragma: no cover - optional extra
-        raise SdlcsError("figures need matplotlib: pip install 'sdlcs[plot]'") from exc
+    except ImportError:  # pragma: no cover - optional extra
+        raise SdlcsError("figures need matplotlib: pip install 'sdlcs[plot]'") from None
     return plt
+
+
+def _axes(ax: Any, shape: tuple[int, int], figsize: tuple[float, float], **kw: Any) -> tuple[Any, np.ndarray]:
+    """The figure and a (rows, cols) array of axes: new ones, or ``ax`` (any array-like of that many)."""
+    if ax is None:
+        fig, axes = pyplot().subplots(*shape, figsize=figsize, squeeze=False, **kw)
+        return fig, axes
+    axes = np.asarray(ax, dtype=object).reshape(-1)
+    if axes.size != shape[0] * shape[1]:
+        raise TaskError(f"ax: this figure needs {shape[0] * shape[1]} axes ({shape[0]} x {shape[1]}), got {axes.size}")
+    return axes[0].figure, axes.reshape(shape)
+
+
+def save_figure(fig: Any, stem: str | Path, suffixes: Sequence[str] = (".png", ".pdf"), dpi: int = 200) -> list[Path]:
+    """Write ``fig`` as ``stem`` with each suffix, close it, and return the paths."""
+    stem = Path(stem)
+    out = [stem.with_suffix(s) for s in suffixes]
+    try:
+        for f in out:
+            fig.savefig(f, dpi=dpi)
+    finally:
+        pyplot().close(fig)
+    return out
 
 
 def _bounds_of(task: Any, state: int) -> list[tuple[str, float, list[int]]]:
@@ -92,7 +118,8 @@ def _bounds_of(task: Any, state: int) -> list[tuple[str, float, list[int]]]:
     return out
 
 
-def _draw_bounds(ax: Any, task: Any, state: int, dt: float) -> list[Any]:
+def draw_bounds(ax: Any, task: Any, state: int, dt: float) -> list[Any]:
+    """Draw the chance-constraint bounds of one coordinate: dashed over steps, a bar at a single step."""
     arts = []
     first = True
     for side, val, steps in _bounds_of(task, state):
@@ -107,7 +134,7 @@ def _draw_bounds(ax: Any, task: Any, state: int, dt: float) -> list[Any]:
     return arts
 
 
-def plot_plans(plans: Sequence[Any], dt: float, title: str, path: Path) -> list[Path]:
+def plot_plans(plans: Sequence[Any], dt: float, title: str = "", ax: Any = None) -> Any:
     """Figs. 3-5: planned states (those with chance constraints) and inputs for each Δ.
 
     Parameters
@@ -117,16 +144,21 @@ def plot_plans(plans: Sequence[Any], dt: float, title: str, path: Path) -> list[
     dt : float
         Time step (s), for the time axis.
     title : str
-    path : Path
-        Output stem; ``.png`` and ``.pdf`` are written.
+    ax : sequence of matplotlib Axes, optional
+        One per panel (the constrained states, then the inputs); default a new figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
-    plt = _plt()
+    from matplotlib import colormaps
+
     p0 = plans[0]
     states = sorted({int(np.flatnonzero(c.a)[0]) for c in p0.task.constraints if np.count_nonzero(c.a) == 1})
     nu = p0.u.shape[1]
     n = len(states) + nu
-    fig, axes = plt.subplots(n, 1, figsize=(3.5, 1.7 * n + 0.6), sharex=True, squeeze=False)
-    cmap = plt.get_cmap("viridis")
+    fig, axes = _axes(ax, (n, 1), (3.5, 1.7 * n + 0.6), sharex=True)
+    cmap = colormaps["viridis"]
     t_x = np.arange(p0.N + 1) * dt
     t_u = np.arange(p0.N) * dt
     for j, pl in enumerate(plans):
@@ -138,7 +170,7 @@ def plot_plans(plans: Sequence[Any], dt: float, title: str, path: Path) -> list[
             axes[len(states) + i, 0].step(t_u, pl.u[:, i], where="post", color=col, lw=1.2, label=lab)
     names = p0.system.state_names
     for r, s in enumerate(states):
-        _draw_bounds(axes[r, 0], p0.task, s, dt)
+        draw_bounds(axes[r, 0], p0.task, s, dt)
         axes[r, 0].set_ylabel(f"x{s + 1}: {names[s]}", fontsize=7)
     for i in range(nu):
         axes[len(states) + i, 0].set_ylabel(f"u{i + 1}: {p0.system.input_names[i]}", fontsize=7)
@@ -147,17 +179,14 @@ def plot_plans(plans: Sequence[Any], dt: float, title: str, path: Path) -> list[
     for ax in axes[:, 0]:
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
-    fig.suptitle(title, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=8)
     fig.tight_layout()
-    out = [path.with_suffix(".png"), path.with_suffix(".pdf")]
-    for f in out:
-        fig.savefig(f, dpi=200)
-    plt.close(fig)
-    return out
+    return fig
 
 
-def plot_samples(panels: Sequence[tuple[str, Any, Any]], state: int, dt: float, title: str, path: Path,
-                 max_lines: int = 1000) -> list[Path]:
+def plot_samples(panels: Sequence[tuple[str, Any, Any]], state: int, dt: float, title: str = "", ax: Any = None,
+                 max_lines: int = 1000) -> Any:
     """Figs. 6-8: sampled trajectories of one coordinate, with the plan's 99 % band and the bounds.
 
     Parameters
@@ -166,11 +195,21 @@ def plot_samples(panels: Sequence[tuple[str, Any, Any]], state: int, dt: float, 
         Each evaluation must hold trajectories.  Laid out in rows of two.
     state : int
         The coordinate to show.
+    dt : float
+        Time step (s).
+    title : str
+    ax : sequence of matplotlib Axes, optional
+        ``2 · ceil(len(panels) / 2)`` axes, row by row; default a new figure.
+    max_lines : int
+        Most sampled trajectories drawn per panel.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
-    plt = _plt()
     ncol = 2
     nrow = -(-len(panels) // ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(7.0, 2.3 * nrow + 0.5), squeeze=False, sharex=True)
+    fig, axes = _axes(ax, (nrow, ncol), (7.0, 2.3 * nrow + 0.5), sharex=True)
     for idx, (label, plan, ev) in enumerate(panels):
         ax = axes[idx // ncol, idx % ncol]
         t = np.arange(plan.N + 1) * dt
@@ -180,7 +219,7 @@ def plot_samples(panels: Sequence[tuple[str, Any, Any]], state: int, dt: float, 
         ax.plot(t, plan.x[:, state], color="k", lw=1.0, label="plan x̄")
         ax.plot(t, plan.x[:, state] + BAND_Z * sd, color="tab:red", lw=1.0, label="99 % band")
         ax.plot(t, plan.x[:, state] - BAND_Z * sd, color="tab:red", lw=1.0)
-        _draw_bounds(ax, plan.task, state, dt)
+        draw_bounds(ax, plan.task, state, dt)
         lo = min(X.min(), plan.x[:, state].min())
         hi = max(X.max(), plan.x[:, state].max())
         for _, val, _ in _bounds_of(plan.task, state):
@@ -197,13 +236,10 @@ def plot_samples(panels: Sequence[tuple[str, Any, Any]], state: int, dt: float, 
         ax.set_xlabel("time t (s)")
     for j in range(len(panels), nrow * ncol):
         axes[j // ncol, j % ncol].axis("off")
-    fig.suptitle(title, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=8)
     fig.tight_layout()
-    out = [path.with_suffix(".png"), path.with_suffix(".pdf")]
-    for f in out:
-        fig.savefig(f, dpi=200)
-    plt.close(fig)
-    return out
+    return fig
 
 
 def _min_slack(plan: Any, state: int) -> float:
@@ -264,15 +300,26 @@ def claims_paragraph(system: str, rows: Sequence[dict[str, Any]], plans: Sequenc
     return " ".join(parts)
 
 
-def plot_pareto(rows: Sequence[dict[str, Any]], path: str | Path, title: str = "") -> list[Path]:
+def plot_pareto(rows: Sequence[dict[str, Any]], title: str = "", ax: Any = None) -> Any:
     """Cost against measured violation, one series per method, with the Δ of each point.
 
     The paper's method ("miqpcc") is drawn as the reference; the line y = x marks where the
     measured violation equals Δ on the second panel.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        Sweep rows (:func:`sdlcs.control.sweep.sweep`) with method, delta, violation, objective.
+    title : str
+    ax : pair of matplotlib Axes, optional
+        Default a new figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
-    plt = _plt()
-    path = Path(path)
-    fig, axes = plt.subplots(1, 2, figsize=(7.0, 3.0))
+    fig, axes2 = _axes(ax, (1, 2), (7.0, 3.0))
+    axes = axes2[0]
     methods = list(dict.fromkeys(r["method"] for r in rows))
     for m in methods:
         pts = sorted(((float(r["violation"]), float(r["objective"]), float(r["delta"])) for r in rows
@@ -296,10 +343,7 @@ def plot_pareto(rows: Sequence[dict[str, Any]], path: str | Path, title: str = "
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=7)
         ax.legend(fontsize=6)
-    fig.suptitle(title, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=8)
     fig.tight_layout()
-    out = [path.with_suffix(".png"), path.with_suffix(".pdf")]
-    for f in out:
-        fig.savefig(f, dpi=200)
-    plt.close(fig)
-    return out
+    return fig

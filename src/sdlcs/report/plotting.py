@@ -13,18 +13,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from sdlcs.errors import SdlcsError, TaskError
-from sdlcs.report.figures import BAND_Z, _draw_bounds
+from sdlcs.errors import TaskError
+from sdlcs.report.figures import BAND_Z, draw_bounds, pyplot
 
-__all__ = ["plot"]
-
-
-def _pyplot() -> Any:
-    try:
-        import matplotlib.pyplot as plt
-    except ImportError:  # pragma: no cover - optional extra
-        raise SdlcsError("plots need matplotlib: pip install 'sdlcs[plot]'") from None
-    return plt
+__all__ = ["plot", "default_states"]
 
 
 def _state_index(plan: Any, s: int | str) -> int:
@@ -75,7 +67,7 @@ def plot(plan: Any, ev: Any = None, ax: Any = None, *, states: Sequence[int | st
     matplotlib.figure.Figure
         The figure drawn into (``ax.figure`` when ``ax`` is given).
     """
-    plt = _pyplot()
+    plt = pyplot()
     idx = [_state_index(plan, s) for s in states] if states is not None else default_states(plan)
     if not idx:
         raise TaskError("plot: give at least one state")
@@ -107,7 +99,7 @@ def plot(plan: Any, ev: Any = None, ax: Any = None, *, states: Sequence[int | st
         if np.any(sd > 0):
             a.plot(t, plan.x[:, s] + BAND_Z * sd, color="tab:red", lw=0.9, label="99 % band")
             a.plot(t, plan.x[:, s] - BAND_Z * sd, color="tab:red", lw=0.9)
-        _draw_bounds(a, plan.task, s, step)
+        draw_bounds(a, plan.task, s, step)
         a.set_ylabel(f"x{s + 1}: {names[s]}", fontsize=8)
         a.grid(alpha=0.3)
         a.tick_params(labelsize=7)

@@ -177,7 +177,8 @@ def reproduce(systems: Sequence[str] = PRESETS, samples: int = 1000, seed: int =
     dict
         ``rows`` (every table row), ``report`` (path of report.md), ``elapsed`` (s).
     """
-    from sdlcs.report.figures import claims_paragraph, plot_plans, plot_samples, table_markdown, write_tables
+    from sdlcs.report.figures import (claims_paragraph, plot_plans, plot_samples, save_figure, table_markdown,
+                                      write_tables)
 
     if quick:
         systems, samples = ("cartpole",), min(samples, 200)
@@ -237,13 +238,14 @@ def reproduce(systems: Sequence[str] = PRESETS, samples: int = 1000, seed: int =
         tag = Path(name).stem if name.endswith(".toml") else name
         if miq_plans:
             say(f"{name}: figures")
-            p1 = plot_plans(miq_plans, dt, f"Fig. {fig_no[0]}: {name}, MIQPCC plans for each Δ", fig_dir / f"fig{fig_no[0]}_{tag}_plans")
+            p1 = save_figure(plot_plans(miq_plans, dt, f"Fig. {fig_no[0]}: {name}, MIQPCC plans for each Δ"),
+                             fig_dir / f"fig{fig_no[0]}_{tag}_plans")
             dmin, dmax = min(p.task.delta for p in miq_plans), max(p.task.delta for p in miq_plans)
             panels = [(f"{rp}, Δ = {d:g}", pl, ev) for d0 in (dmax, dmin) for (d, rp, pl, ev) in miq_evals if d == d0]
             panels = sorted(panels, key=lambda t: (0 if t[0].startswith("exact") else 1, -t[1].task.delta))
-            p2 = plot_samples(panels, preset.constrained_state, dt,
-                              f"Fig. {fig_no[1]}: {name}, {samples} sampled trajectories (rows: exact, ε-consistent replay)",
-                              fig_dir / f"fig{fig_no[1]}_{tag}_samples")
+            p2 = save_figure(plot_samples(panels, preset.constrained_state, dt,
+                                          f"Fig. {fig_no[1]}: {name}, {samples} sampled trajectories (rows: exact, "
+                                          "ε-consistent replay)"), fig_dir / f"fig{fig_no[1]}_{tag}_samples")
             figures += [str(p) for p in p1 + p2]
         sections.append(table_markdown(rows, f"{preset.table}: {name} ({samples} samples, seed {seed})"))
         if miq_plans:
