@@ -450,8 +450,7 @@ Cost against exact-replay violation (left) and violation against Δ (right), per
 the paper's open-loop plan (black, the reference), the consistent plan, the certified plan, the
 re-allocated plans and the closed loop (cost = mean realized cost). `sdlcs sweep SYSTEM
 --methods miqpcc,certified,riskalloc,closed-loop --plot pareto.png` draws the same view for any
-Δ grid (the sweep variants are registered by `sdlcs.control.certify`, `sdlcs.control.riskalloc`,
-`sdlcs.control.closedloop`).
+Δ grid (the sweep variants are the table `sdlcs.control.sweep.VARIANTS`).
 
 {{FIGURES}}
 
