@@ -123,15 +123,15 @@ def test_python_wrong_shape_nan_psd_std():
     ok = dict(A=np.eye(2), B=[[0], [1]], C=[[0], [1]], g=[0, 0], D=[[1, 0]], E=[[0]], F=[[1]], h=[0])
     with pytest.raises(ModelError, match="B must have 2 rows"):  # (a ModelError, not yet a ShapeError)
         sdlcs.SDLCS(**{**ok, "B": [[0, 1], [1, 0], [0, 0]]})
-    with pytest.raises(ShapeError, match="D must have shape"):
+    with pytest.raises(ShapeError, match=r"D: must be 1×2: 1 row \(one per contact: lambda1\)"):
         sdlcs.SDLCS(**{**ok, "D": [[1, 0, 0]]})
-    with pytest.raises(ModelError, match="non-finite"):
+    with pytest.raises(ModelError, match=r"A\[x1, x2\]: is nan"):
         sdlcs.SDLCS(**{**ok, "A": [[1, np.nan], [0, 1]]})
     with pytest.raises(ModelError, match="positive semidefinite"):
         sdlcs.SDLCS(**ok, W=[[1, 2], [2, 1]])
     with pytest.raises(ModelError, match="symmetric"):
         sdlcs.SDLCS(**ok, W=[[1, 0.5], [0, 1]])
-    with pytest.raises(ModelError, match="non-negative"):
+    with pytest.raises(ModelError, match=r"std_h\[lambda1\]: is -1.0, negative"):
         sdlcs.SDLCS(**ok, std_h=[-1.0])
     with pytest.raises(ModelTypeError):
         sdlcs.SDLCS(**{**ok, "A": "eye"})

@@ -23,7 +23,8 @@ def test_shape_error_names_matrix_shapes_and_fix():
     with pytest.raises(ShapeError) as e:
         small(D=np.ones((1, 3)))
     msg = str(e.value)
-    assert "D" in msg and "(1, 2)" in msg and "(1, 3)" in msg and "column per state" in msg
+    assert msg.startswith("SDLCS 'system': D: must be 1×2") and "got a 1×3 matrix" in msg
+    assert "1 row (one per contact: lambda1) and 2 columns (one per state: x1, x2)" in msg
     assert isinstance(e.value, ValueError) and isinstance(e.value, SdlcsError)
 
 
@@ -34,8 +35,29 @@ def test_wrong_row_count():
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
 def test_non_finite(bad):
-    with pytest.raises(ModelError, match="non-finite"):
+    with pytest.raises(ModelError, match=rf"A\[x1, x2\]: is {bad!r}; every entry must be a"):
         small(A=[[1.0, bad], [0.0, 1.0]])
+
+
+def test_entries_are_named_by_the_systems_names():
+    names = dict(state_names=["p", "v"], input_names=["push"], contact_names=["wall"])
+    with pytest.raises(ModelError, match=r"W: must be symmetric, but W\[p, v\] = 0.5 and W\[v, p\] = 0.0"):
+        small(W=[[1.0, 0.5], [0.0, 1.0]], **names)
+    with pytest.raises(ModelError, match=r"std_F\[wall, wall\]: is -1e-05, negative"):
+        small(std_F=[[-1e-5]], **names)
+    with pytest.raises(ShapeError, match=r"1 row \(one per contact: wall\) and 2 columns \(one per state: p, v\)"):
+        small(D=[[1.0, 0.0, 0.0]], **names)
+
+
+def test_symmetry_and_psd_tolerances_are_relative_to_the_largest_entry():
+    # the same matrix in other units is accepted or refused alike
+    for scale in (1e-8, 1.0, 1e8):
+        small(W=scale * np.array([[1.0, 1e-10], [0.0, 1.0]]))  # asymmetry 1e-10 of the largest entry
+        with pytest.raises(ModelError, match="symmetric"):
+            small(W=scale * np.array([[1.0, 1e-8], [0.0, 1.0]]))
+        small(W=scale * np.array([[1.0, 1.0], [1.0, 1.0]]))  # singular, PSD
+        with pytest.raises(ModelError, match="positive semidefinite"):
+            small(W=scale * np.array([[1.0, 1.0 + 1e-8], [1.0 + 1e-8, 1.0]]))
 
 
 def test_type_error_for_strings():
@@ -52,7 +74,7 @@ def test_covariance_checks():
 
 
 def test_negative_std():
-    with pytest.raises(ModelError, match="non-negative"):
+    with pytest.raises(ModelError, match="negative; a standard deviation is >= 0"):
         small(std_F=[[-1e-5]])
 
 

@@ -64,3 +64,16 @@ def test_cartpole_budget():
     # Δ/(4N) per constraint per step and per terminal pair, Δ/2 for complementarity (BENCHMARKS.md)
     assert p.task.total_risk(p.system) == pytest.approx(0.5 + 0.5 + 2 / 80)
     assert p.task.theta(p.system) == pytest.approx(0.1 / (2 * 20 * 2))
+
+
+def test_r_definite_to_a_relative_tolerance_and_bounds_named_by_the_system():
+    task(R=np.diag([1.0, 1e-9]))  # cond 1e9: positive definite
+    with pytest.raises(TaskError, match=r"R: must be positive definite .* counts as 0"):
+        task(R=np.diag([1.0, 1e-12]))
+    with pytest.raises(TaskError, match=r"R: must be positive definite .* it is zero"):
+        task(R=np.zeros((1, 1)))
+    p = sdlcs.get_preset("cartpole")
+    with pytest.raises(TaskError, match=r"lambda_u: must be a list of 2 numbers \(one per contact: wall 1, wall 2\)"):
+        p.task.replace(lambda_u=[1.0, 2.0, 3.0]).bounds(p.system)
+    with pytest.raises(TaskError, match=r"u_max\[force\]: is nan"):
+        p.task.replace(u_max=[np.nan]).bounds(p.system)

@@ -18,7 +18,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from sdlcs.model.validate import as_matrix, as_vector, check_nonneg, check_psd
+from sdlcs.model.validate import Axis, as_matrix, as_vector, check_nonneg, check_psd
 from sdlcs.errors import ModelError, ModelTypeError, ShapeError
 
 __all__ = ["SDLCS", "SharedEntry"]
@@ -101,31 +101,38 @@ class SDLCS:
         nc = C0.shape[1]
         if nx == 0 or nc == 0:
             raise ModelError(f"{where}need at least one state and one contact, got nx={nx}, nc={nc}")
+        X = Axis("state", _names("states", self.state_names, nx, "x"))
+        U = Axis("input", _names("inputs", self.input_names, nu, "u"))
+        L = Axis("contact", _names("contacts", self.contact_names, nc, "lambda"))
         set_ = object.__setattr__
-        set_(self, "A", _freeze(as_matrix("A", A, (nx, nx), where=where)))
-        set_(self, "B", _freeze(as_matrix("B", B0, (nx, nu), where=where, fix="B has one row per state and one column per input.")))
-        set_(self, "C", _freeze(as_matrix("C", C0, (nx, nc), where=where, fix="C has one row per state and one column per contact.")))
-        set_(self, "g", _freeze(as_vector("g", self.g, nx, where=where, fix="g has one entry per state.")))
-        set_(self, "D", _freeze(as_matrix("D", self.D, (nc, nx), where=where, fix="D has one row per contact and one column per state.")))
-        set_(self, "E", _freeze(as_matrix("E", self.E, (nc, nu), where=where, fix="E has one row per contact and one column per input.")))
-        set_(self, "F", _freeze(as_matrix("F", self.F, (nc, nc), where=where, fix="F is (nc, nc).")))
-        set_(self, "h", _freeze(as_vector("h", self.h, nc, where=where, fix="h has one entry per contact.")))
-        W = np.zeros((nx, nx)) if self.W is None else as_matrix("W", self.W, (nx, nx), where=where, fix="W is the (nx, nx) covariance of w_k.")
-        V = np.zeros((nc, nc)) if self.V is None else as_matrix("V", self.V, (nc, nc), where=where, fix="V is the (nc, nc) covariance of v_k.")
-        set_(self, "W", _freeze(check_psd("W", W, where=where)))
-        set_(self, "V", _freeze(check_psd("V", V, where=where)))
-        for nm, shp in (("std_C", (nx, nc)), ("std_F", (nc, nc))):
+        set_(self, "A", _freeze(as_matrix("A", A, (nx, nx), where=where, axes=(X, X))))
+        set_(self, "B", _freeze(as_matrix("B", B0, (nx, nu), where=where, axes=(X, U))))
+        set_(self, "C", _freeze(as_matrix("C", C0, (nx, nc), where=where, axes=(X, L))))
+        set_(self, "g", _freeze(as_vector("g", self.g, nx, where=where, axes=(X,))))
+        set_(self, "D", _freeze(as_matrix("D", self.D, (nc, nx), where=where, axes=(L, X))))
+        set_(self, "E", _freeze(as_matrix("E", self.E, (nc, nu), where=where, axes=(L, U))))
+        set_(self, "F", _freeze(as_matrix("F", self.F, (nc, nc), where=where, axes=(L, L))))
+        set_(self, "h", _freeze(as_vector("h", self.h, nc, where=where, axes=(L,))))
+        W = np.zeros((nx, nx)) if self.W is None else as_matrix("W", self.W, (nx, nx), where=where, axes=(X, X),
+                                                                fix="W is the covariance of w_k")
+        V = np.zeros((nc, nc)) if self.V is None else as_matrix("V", self.V, (nc, nc), where=where, axes=(L, L),
+                                                                fix="V is the covariance of v_k")
+        set_(self, "W", _freeze(check_psd("W", W, where=where, axes=(X, X))))
+        set_(self, "V", _freeze(check_psd("V", V, where=where, axes=(L, L))))
+        for nm, ax in (("std_C", (X, L)), ("std_F", (L, L))):
             val = getattr(self, nm)
-            arr = np.zeros(shp) if val is None else as_matrix(nm, val, shp, where=where, fix=f"{nm} gives one std per entry of {nm[-1]}.")
-            check_nonneg(nm, arr, where=where)
+            shp = (len(ax[0]), len(ax[1]))
+            arr = np.zeros(shp) if val is None else as_matrix(nm, val, shp, where=where, axes=ax,
+                                                              fix=f"{nm} gives one std per entry of {nm[-1]}")
+            check_nonneg(nm, arr, where=where, axes=ax)
             set_(self, nm, _freeze(arr))
-        sh = np.zeros(nc) if self.std_h is None else as_vector("std_h", self.std_h, nc, where=where)
-        check_nonneg("std_h", sh, where=where)
+        sh = np.zeros(nc) if self.std_h is None else as_vector("std_h", self.std_h, nc, where=where, axes=(L,))
+        check_nonneg("std_h", sh, where=where, axes=(L,))
         set_(self, "std_h", _freeze(sh))
         set_(self, "shared", self._check_shared(self.shared, where))
-        set_(self, "state_names", _names("states", self.state_names, nx, "x"))
-        set_(self, "input_names", _names("inputs", self.input_names, nu, "u"))
-        set_(self, "contact_names", _names("contacts", self.contact_names, nc, "lambda"))
+        set_(self, "state_names", X.names)
+        set_(self, "input_names", U.names)
+        set_(self, "contact_names", L.names)
 
     def _check_shared(self, groups: Iterable[Any], where: str) -> tuple[tuple[tuple[Any, ...], ...], ...]:
         seen: set[tuple[Any, ...]] = set()
@@ -224,9 +231,11 @@ class SDLCS:
             raise ModelError(f"{where}Ac must be square (nx, nx), got shape {Ac_.shape}")
         Bc_ = _as_2d("Bc", Bc, where, rows=nx)
         Cc_ = _as_2d("Cc", Cc, where, rows=nx)
-        gc_ = as_vector("gc", gc, nx, where=where)
+        X = _axis("state", kwargs.get("state_names"), nx, "x")
+        gc_ = as_vector("gc", gc, nx, where=where, axes=(X,))
         if std_Cc is not None:
-            kwargs["std_C"] = dt * as_matrix("std_Cc", std_Cc, Cc_.shape, where=where)
+            L = _axis("contact", kwargs.get("contact_names"), Cc_.shape[1], "lambda")
+            kwargs["std_C"] = dt * as_matrix("std_Cc", std_Cc, Cc_.shape, where=where, axes=(X, L))
         return cls(A=np.eye(nx) + dt * Ac_, B=dt * Bc_, C=dt * Cc_, g=dt * gc_, D=D, E=E, F=F, h=h, **kwargs)
 
     def replace(self, **changes: Any) -> "SDLCS":
@@ -246,6 +255,13 @@ class SDLCS:
 
     def __repr__(self) -> str:
         return f"SDLCS(name={self.name!r}, nx={self.nx}, nu={self.nu}, nc={self.nc})"
+
+
+def _axis(what: str, given: Any, n: int, prefix: str) -> Axis:
+    """The axis of ``n`` entries named ``given`` if those are ``n`` names, else numbered (for messages only)."""
+    if isinstance(given, Sequence) and not isinstance(given, str) and len(given) == n:
+        return Axis(what, given)
+    return Axis.numbered(what, n, prefix)
 
 
 def _as_2d(name: str, value: Any, where: str, rows: int | None = None) -> np.ndarray:

@@ -12,7 +12,7 @@ from typing import Any, Iterable, Literal, Sequence
 
 import numpy as np
 
-from sdlcs.model.validate import as_array, as_matrix, as_vector, check_pd, check_psd
+from sdlcs.model.validate import Axis, as_array, as_matrix, as_vector, check_finite, check_pd, check_psd
 from sdlcs.errors import ModelTypeError, TaskError
 from sdlcs.model.system import SDLCS
 
@@ -67,7 +67,9 @@ class ChanceConstraint:
     def __post_init__(self) -> None:
         where = f"chance constraint '{self.name}': "
         a = as_array("a", self.a, where=where).ravel()
-        if a.size == 0 or not np.all(np.isfinite(a)) or not np.any(a != 0):
+        if a.size:
+            check_finite("a", a, where=where, error=TaskError, axes=(Axis.numbered("state", a.size, "x"),))
+        if a.size == 0 or not np.any(a != 0):
             raise TaskError(f"{where}a must be a non-zero finite row vector, got {a!r}")
         a.setflags(write=False)
         object.__setattr__(self, "a", a)
@@ -196,11 +198,15 @@ class Task:
             raise TaskError(f"{where}the horizon N={self.N} is above 10000 steps; shorten it or use a coarser dt")
         set_(self, "N", int(self.N))
         x0 = as_array("x0", self.x0, where=where).ravel()
-        if x0.size == 0 or not np.all(np.isfinite(x0)):
+        if x0.size == 0:
             raise TaskError(f"{where}x0 must be a non-empty finite vector, got {x0!r}")
         nx = x0.size
+        X = Axis.numbered("state", nx, "x")  # a task does not know the names of its system's states
+        check_finite("x0", x0, where=where, error=TaskError, axes=(X,))
         set_(self, "x0", x0)
-        set_(self, "Q", check_psd("Q", as_matrix("Q", self.Q, (nx, nx), where=where, error=TaskError, fix=f"Q must match x0, which has {nx} states; check that x0 and Q describe the same system."), where=where, error=TaskError))
+        Q = as_matrix("Q", self.Q, (nx, nx), where=where, error=TaskError, axes=(X, X),
+                      fix=f"Q must match x0, which has {nx} states; check that x0 and Q describe the same system")
+        set_(self, "Q", check_psd("Q", Q, where=where, error=TaskError, axes=(X, X)))
         R = as_array("R", self.R, where=where)
         if R.ndim == 0:
             R = R.reshape(1, 1)
@@ -208,9 +214,12 @@ class Task:
             R = np.diag(R)
         if R.ndim != 2 or R.shape[0] != R.shape[1]:
             raise TaskError(f"{where}R must be a square (nu, nu) matrix, got shape {R.shape}")
-        set_(self, "R", check_pd("R", as_matrix("R", R, R.shape, where=where, error=TaskError), where=where, error=TaskError))
-        S0 = np.zeros((nx, nx)) if self.Sigma0 is None else as_matrix("Sigma0", self.Sigma0, (nx, nx), where=where, error=TaskError)
-        set_(self, "Sigma0", check_psd("Sigma0", S0, where=where, error=TaskError))
+        U = Axis.numbered("input", R.shape[0], "u")
+        R = as_matrix("R", R, R.shape, where=where, error=TaskError, axes=(U, U))
+        set_(self, "R", check_pd("R", R, where=where, error=TaskError, axes=(U, U)))
+        S0 = np.zeros((nx, nx)) if self.Sigma0 is None else as_matrix("Sigma0", self.Sigma0, (nx, nx), where=where,
+                                                                      error=TaskError, axes=(X, X))
+        set_(self, "Sigma0", check_psd("Sigma0", S0, where=where, error=TaskError, axes=(X, X)))
         for nm in ("delta", "eps", "M"):
             v = getattr(self, nm)
             try:
@@ -256,15 +265,17 @@ class Task:
         """Return ``(u_min, u_max, lambda_u, lambda_wc)`` as vectors sized for ``system``."""
         where = "Task: "
         nu, nc = system.nu, system.nc
-        u_min = as_vector("u_min", self.u_min, nu, where=where, error=TaskError, allow_inf=True)
-        u_max = as_vector("u_max", self.u_max, nu, where=where, error=TaskError, allow_inf=True)
+        U, L = (Axis("input", system.input_names),), (Axis("contact", system.contact_names),)
+        u_min = as_vector("u_min", self.u_min, nu, where=where, error=TaskError, axes=U, allow_inf=True)
+        u_max = as_vector("u_max", self.u_max, nu, where=where, error=TaskError, axes=U, allow_inf=True)
         if np.any(u_min > u_max):
             i = int(np.argmax(u_min > u_max))
             raise TaskError(f"{where}u_min[{i}]={u_min[i]} exceeds u_max[{i}]={u_max[i]}; the input box is empty")
-        lam_u = as_vector("lambda_u", self.lambda_u, nc, where=where, error=TaskError)
+        lam_u = as_vector("lambda_u", self.lambda_u, nc, where=where, error=TaskError, axes=L)
         if np.any(lam_u <= 0):
             raise TaskError(f"{where}lambda_u must be positive, got {lam_u}")
-        lam_wc = lam_u if self.lambda_wc is None else as_vector("lambda_wc", self.lambda_wc, nc, where=where, error=TaskError)
+        lam_wc = lam_u if self.lambda_wc is None else as_vector("lambda_wc", self.lambda_wc, nc, where=where,
+                                                                error=TaskError, axes=L)
         if np.any(lam_wc < 0):
             raise TaskError(f"{where}lambda_wc must be non-negative, got {lam_wc}")
         return u_min, u_max, lam_u, lam_wc
