@@ -73,10 +73,10 @@ class Axis:
     """
 
     what: str
-    names: tuple[str, ...]
+    names: Sequence[str]
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "names", tuple(str(s) for s in self.names))
+        object.__setattr__(self, "names", tuple(str(s) for s in self.names))  # stored as a tuple
 
     @classmethod
     def numbered(cls, what: str, n: int, prefix: str) -> "Axis":

@@ -24,9 +24,10 @@ import numpy as np
 from sdlcs.errors import ModelError, SdlcsError, ShapeError
 from sdlcs.io.files.expressions import evaluate_expression
 from sdlcs.io.files.messages import FileFormatError, kind, short
+from sdlcs.model.validate import Axis, as_matrix, as_vector, check_finite, check_nonneg, check_pd, check_psd
 
 __all__ = ["Context", "MATRIX_SUFFIXES", "MAX_FILE_BYTES", "MAX_MAGNITUDE", "scalar", "raw_array", "matrix", "vector",
-           "psd", "nonneg", "located", "load_matrix_file", "shape_desc", "check_entries"]
+           "psd", "nonneg", "located", "load_matrix_file"]
 
 #: Largest file read (bytes), for system files and matrix files alike.
 MAX_FILE_BYTES = 64 * 2 ** 20
@@ -174,120 +175,68 @@ def raw_array(spec: Any, loc: str, ctx: Context) -> np.ndarray:
     raise ctx.fail(loc, f"expected a matrix, got {kind(spec)}")
 
 
-def _names_desc(names: Sequence[str], what: str) -> str:
-    shown = ", ".join(names[:6]) + (", ..." if len(names) > 6 else "")
-    return f"one per {what}: {shown}" if names else f"no {what}s"
+@contextmanager
+def _in_field(ctx: Context, loc: str) -> Iterator[None]:
+    """Give the errors of :mod:`sdlcs.model.validate` their ``path`` and ``field``, as :meth:`Context.fail` does.
 
-
-def _plural(n: int, word: str) -> str:
-    return f"{n} {word}" + ("" if n == 1 else "s")
-
-
-def shape_desc(arr: np.ndarray) -> str:
-    if arr.ndim == 0:
-        return "a number"
-    if arr.ndim == 1:
-        return f"a list of {arr.shape[0]} numbers"
-    return f"a {arr.shape[0]}×{arr.shape[1]} matrix"
-
-
-def _entry(loc: str, idx: tuple[int, ...], axes: Sequence[Sequence[str]]) -> str:
-    return f"{loc}[{', '.join(str(axes[d][i]) for d, i in enumerate(idx))}]"
-
-
-def check_entries(arr: np.ndarray, loc: str, ctx: Context, axes: Sequence[Sequence[str]], error: type[Exception],
-                   allow_inf: bool = False) -> None:
-    """Every entry finite (or ±inf where ``allow_inf``) and at most :data:`MAX_MAGNITUDE` in size."""
-    bad = np.isnan(arr) | (np.abs(np.nan_to_num(arr, posinf=0.0, neginf=0.0)) > MAX_MAGNITUDE)
-    if not allow_inf:
-        bad |= np.isinf(arr)
-    if not bad.any():
-        return
-    idx = tuple(int(i) for i in np.argwhere(bad)[0])
-    label = _entry(loc, idx, axes) if arr.ndim and axes else loc
-    v = arr[idx]
-    if np.isnan(v):
-        why = "every entry must be a number" + (" or ±inf" if allow_inf else " (no NaN)")
-    elif np.isinf(v):
-        why = "every entry must be a finite number (no ±inf)"
-    else:
-        why = f"entries larger than {MAX_MAGNITUDE:g} in size are refused (check the units)"
-    raise ctx.fail(label, f"is {float(v)!r}; {why}", error)
-
-
-def matrix(spec: Any, loc: str, ctx: Context, rows: Sequence[str], cols: Sequence[str], rwhat: str, cwhat: str, *,
-            identity: bool = False, error: type[Exception] = ShapeError, raw: np.ndarray | None = None) -> np.ndarray:
-    """A (len(rows), len(cols)) matrix; a number means c·I if ``identity`` else every entry."""
-    r, c = len(rows), len(cols)
-    arr = raw_array(spec, loc, ctx) if raw is None else raw
-    if arr.ndim == 0:
-        arr = float(arr) * np.eye(r) if identity else np.full((r, c), float(arr))
-    elif arr.ndim == 1:
-        if identity and arr.size == r:
-            arr = np.diag(arr)
-        elif (r == 1 or c == 1) and arr.size == r * c:
-            arr = arr.reshape(r, c)
-    if arr.shape != (r, c):
-        alt = " (or a number c for c·I, or a list for the diagonal)" if identity else ""
-        raise ctx.fail(loc, f"must be {r}×{c}{alt}: {_plural(r, 'row')} ({_names_desc(rows, rwhat)}) and "
-                            f"{_plural(c, 'column')} ({_names_desc(cols, cwhat)}); got {shape_desc(arr)}", error)
-    check_entries(arr, loc, ctx, (rows, cols), error if error is not ShapeError else ModelError)
-    return arr
-
-
-def vector(spec: Any, loc: str, ctx: Context, names: Sequence[str], what: str, *, error: type[Exception] = ShapeError,
-            allow_inf: bool = False, keep_scalar: bool = False) -> np.ndarray | float:
-    arr = raw_array(spec, loc, ctx)
-    if arr.ndim == 0:
-        val = float(arr)
-        check_entries(np.array(val), loc, ctx, (), error if error is not ShapeError else ModelError, allow_inf)
-        return val if keep_scalar else np.full(len(names), val)
-    if arr.ndim == 2 and 1 in arr.shape:
-        arr = arr.ravel()
-    if arr.shape != (len(names),):
-        raise ctx.fail(loc, f"must be a list of {len(names)} numbers ({_names_desc(names, what)}) or one number; got "
-                            f"{shape_desc(arr)}", error)
-    check_entries(arr, loc, ctx, (names,), error if error is not ShapeError else ModelError, allow_inf)
-    return arr
-
-
-def psd(arr: np.ndarray, loc: str, ctx: Context, names: Sequence[str], error: type[Exception],
-         definite: bool = False) -> None:
-    """Symmetric and positive semidefinite (definite), with the entries named."""
-    if not arr.size:
-        return
-    if not np.any(arr):
-        if definite:
-            raise ctx.fail(loc, "must be positive definite (eq. (14): R = R' > 0), but it is zero; give every "
-                                "input a positive weight", error)
-        return
-    scale = float(np.abs(arr).max())
-    asym = np.abs(arr / scale - arr.T / scale)
-    if float(asym.max()) > 1e-9:
-        i, j = (int(v) for v in np.unravel_index(np.argmax(asym), arr.shape))
-        raise ctx.fail(loc, f"must be symmetric, but {_entry(loc, (i, j), (names, names))} = {float(arr[i, j])!r} and "
-                            f"{_entry(loc, (j, i), (names, names))} = {float(arr[j, i])!r}; a covariance or weight is "
-                            "symmetric (use (M + M')/2 or fix the entry)", error)
-    s = arr / scale
+    Their messages already name the file and the field: they are called with
+    ``where=ctx.prefix`` and ``name=loc``.  An error about one entry names it
+    ``<loc>[<row>, <column>]``, and that is its ``field`` (names cannot contain ``]``).
+    """
     try:
-        lam = float(np.linalg.eigvalsh(0.5 * (s + s.T)).min()) * scale
-    except np.linalg.LinAlgError:
-        raise ctx.fail(loc, "its eigenvalues cannot be computed; check the entries", error) from None
-    lam = 0.0 if abs(lam) <= 1e-14 * scale else lam
-    if lam < -1e-10 * scale:
-        raise ctx.fail(loc, f"must be positive semidefinite, but its smallest eigenvalue is {lam:.3g}; a covariance or "
-                            "cost weight cannot have negative eigenvalues (check the signs of the off-diagonal "
-                            "entries)", error)
-    if definite and lam <= 0.0:
-        raise ctx.fail(loc, f"must be positive definite (eq. (14): R = R' > 0), but its smallest eigenvalue is "
-                            f"{lam:.3g}; give every input a positive weight", error)
+        yield
+    except SdlcsError as exc:
+        if getattr(exc, "path", None) is None:
+            setattr(exc, "path", ctx.path)
+        if getattr(exc, "field", None) is None:
+            text = str(exc)[len(ctx.prefix):]
+            entry = text.startswith(f"{loc}[") and "]" in text
+            setattr(exc, "field", text[:text.index("]") + 1] if entry else loc)
+        raise
 
 
-def nonneg(arr: np.ndarray, loc: str, ctx: Context, axes: Sequence[Sequence[str]]) -> None:
-    if (arr < 0).any():
-        idx = tuple(int(i) for i in np.argwhere(arr < 0)[0])
-        raise ctx.fail(_entry(loc, idx, axes), f"is {float(arr[idx])!r}, negative; a standard deviation is >= 0",
-                       ModelError)
+def matrix(spec: Any, loc: str, ctx: Context, rows: Axis, cols: Axis, *, identity: bool = False,
+           error: type[Exception] = ShapeError, raw: np.ndarray | None = None) -> np.ndarray:
+    """The (len(rows), len(cols)) matrix that the field ``loc`` writes as ``spec`` (or ``raw``, already read).
+
+    A number is c·I if ``identity`` (covariances and weights, where a list is the diagonal
+    too), else every entry.  A wrong shape raises ``error``; a NaN, ±inf or an entry above
+    :data:`MAX_MAGNITUDE` raises :class:`~sdlcs.errors.ModelError` (``error`` if that is not
+    :class:`~sdlcs.errors.ShapeError`), naming the entry by its row and column.
+    """
+    arr = raw_array(spec, loc, ctx) if raw is None else raw
+    with _in_field(ctx, loc):
+        return as_matrix(loc, arr, (len(rows), len(cols)), where=ctx.prefix, error=error, axes=(rows, cols),
+                         scalar="identity" if identity else "fill", max_abs=MAX_MAGNITUDE)
+
+
+def vector(spec: Any, loc: str, ctx: Context, axis: Axis, *, error: type[Exception] = ShapeError,
+           allow_inf: bool = False, keep_scalar: bool = False) -> np.ndarray | float:
+    """The vector of ``len(axis)`` entries that the field ``loc`` writes; a number is every entry.
+
+    With ``keep_scalar`` a number is returned as a float (``lambda_u = 10`` stays a number
+    in the task); ``allow_inf`` accepts ±inf (input bounds).  Errors as for :func:`matrix`.
+    """
+    arr = raw_array(spec, loc, ctx)
+    with _in_field(ctx, loc):
+        if keep_scalar and arr.ndim == 0:
+            check_finite(loc, arr, where=ctx.prefix, error=ModelError if error is ShapeError else error,
+                         allow_inf=allow_inf, max_abs=MAX_MAGNITUDE)
+            return float(arr)
+        return as_vector(loc, arr, len(axis), where=ctx.prefix, error=error, axes=(axis,), allow_inf=allow_inf,
+                         max_abs=MAX_MAGNITUDE)
+
+
+def psd(arr: np.ndarray, loc: str, ctx: Context, axis: Axis, error: type[Exception], definite: bool = False) -> None:
+    """Raise ``error`` unless the matrix of the field ``loc`` is symmetric positive semidefinite (definite)."""
+    with _in_field(ctx, loc):
+        (check_pd if definite else check_psd)(loc, arr, where=ctx.prefix, error=error, axes=(axis, axis))
+
+
+def nonneg(arr: np.ndarray, loc: str, ctx: Context, axes: Sequence[Axis]) -> None:
+    """Raise :class:`~sdlcs.errors.ModelError` if an entry of the stds of the field ``loc`` is negative."""
+    with _in_field(ctx, loc):
+        check_nonneg(loc, arr, where=ctx.prefix, error=ModelError, axes=axes)
 
 
 @contextmanager

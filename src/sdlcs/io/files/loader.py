@@ -21,13 +21,13 @@ import numpy as np
 from pydantic import ValidationError
 
 from sdlcs.errors import ModelError, SdlcsError, ShapeError, TaskError
-from sdlcs.io.files.arrays import (MAX_FILE_BYTES, Context, located, matrix, nonneg, psd, raw_array, scalar,
-                                   shape_desc, vector)
+from sdlcs.io.files.arrays import MAX_FILE_BYTES, Context, located, matrix, nonneg, psd, raw_array, scalar, vector
 from sdlcs.io.files.expressions import RESERVED_NAMES, evaluate_expression
 from sdlcs.io.files.messages import FileFormatError, kind, short, suggest, translate
 from sdlcs.io.files.schema import FILE_FORMAT, MAX_HORIZON, ProblemFile, SystemModel, TaskModel, UncertaintyModel
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import ChanceConstraint, Task
+from sdlcs.model.validate import Axis, describe_shape
 
 if TYPE_CHECKING:  # pragma: no cover
     from sdlcs.model.preset import Preset
@@ -113,9 +113,10 @@ def _parameters(raw: Mapping[str, Any], overrides: Mapping[str, Any], ctx: Conte
     return out
 
 
-def _names(given: list[str] | None, n: int | None, loc: str, prefix: str, ctx: Context) -> list[str] | None:
+def _names(given: list[str] | None, n: int, loc: str, prefix: str, ctx: Context) -> list[str]:
+    """The names of the ``n`` states (inputs, contacts): ``given``, checked, or ``<prefix>1 .. <prefix>n``."""
     if given is None:
-        return None if n is None else [f"{prefix}{i + 1}" for i in range(n)]
+        return [f"{prefix}{i + 1}" for i in range(n)]
     for i, s in enumerate(given):
         if not s.strip() or any(ch in s for ch in ",[]"):
             raise ctx.fail(f"{loc}#{i + 1}", f"{s!r} is not a usable name: it must be non-empty and must not contain "
@@ -245,46 +246,45 @@ def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDL
     rawC = raw_array(getattr(sm, nC), f"system.{nC}", ctx)
     nx = len(sm.states) if sm.states is not None else (rawA.shape[0] if rawA.ndim == 2 else None)
     if nx is None:
-        raise ctx.fail(f"system.{nA}", f"cannot tell the number of states from {shape_desc(rawA)}: give {nA} as a "
+        raise ctx.fail(f"system.{nA}", f"cannot tell the number of states from {describe_shape(rawA)}: give {nA} as a "
                                        "full nx×nx matrix or list the states", ShapeError)
     if nx == 0:
         raise ctx.fail("system", "needs at least one state", ModelError)
     nu = len(sm.inputs) if sm.inputs is not None else (
         rawB.shape[1] if rawB.ndim == 2 else 1 if rawB.ndim == 1 and rawB.size == nx else None)
     if nu is None:
-        raise ctx.fail(f"system.{nB}", f"cannot tell the number of inputs from {shape_desc(rawB)}: give {nB} as an "
+        raise ctx.fail(f"system.{nB}", f"cannot tell the number of inputs from {describe_shape(rawB)}: give {nB} as an "
                                        f"{nx}×nu matrix or list the inputs", ShapeError)
     if nu == 0:
         raise ctx.fail("system", "needs at least one input (there is nothing to plan without one)", ModelError)
     nc = len(sm.contacts) if sm.contacts is not None else (
         rawC.shape[1] if rawC.ndim == 2 else 1 if rawC.ndim == 1 and rawC.size == nx else None)
     if nc is None:
-        raise ctx.fail(f"system.{nC}", f"cannot tell the number of contacts from {shape_desc(rawC)}: give {nC} as an "
+        raise ctx.fail(f"system.{nC}", f"cannot tell the number of contacts from {describe_shape(rawC)}: give {nC} as an "
                                        f"{nx}×nc matrix or list the contacts", ShapeError)
     if nc == 0:
         raise ctx.fail("system", "needs at least one contact (an LCS without contacts is a linear system)", ModelError)
-    X = _names(sm.states, nx, "system.states", "x", ctx)
-    U = _names(sm.inputs, nu, "system.inputs", "u", ctx)
-    L = _names(sm.contacts, nc, "system.contacts", "lambda", ctx)
-    assert X is not None and U is not None and L is not None
+    X = Axis("state", _names(sm.states, nx, "system.states", "x", ctx))
+    U = Axis("input", _names(sm.inputs, nu, "system.inputs", "u", ctx))
+    L = Axis("contact", _names(sm.contacts, nc, "system.contacts", "lambda", ctx))
     if sm.states is None and rawA.ndim == 2 and rawA.shape[0] != rawA.shape[1]:
-        raise ctx.fail(f"system.{nA}", f"must be square (nx×nx), got {shape_desc(rawA)}; {nA} maps x_k to x_(k+1)",
+        raise ctx.fail(f"system.{nA}", f"must be square (nx×nx), got {describe_shape(rawA)}; {nA} maps x_k to x_(k+1)",
                        ShapeError)
-    A = matrix(None, f"system.{nA}", ctx, X, X, "state", "state", raw=rawA)
-    B = matrix(None, f"system.{nB}", ctx, X, U, "state", "input", raw=rawB)
-    C = matrix(None, f"system.{nC}", ctx, X, L, "state", "contact", raw=rawC)
-    g = vector(0.0 if getattr(sm, ng) is None else getattr(sm, ng), f"system.{ng}", ctx, X, "state")
-    D = matrix(sm.D, "system.D", ctx, L, X, "contact", "state")
-    E = matrix(0.0 if sm.E is None else sm.E, "system.E", ctx, L, U, "contact", "input")
-    F = matrix(sm.F, "system.F", ctx, L, L, "contact", "contact")
-    h = vector(0.0 if sm.h is None else sm.h, "system.h", ctx, L, "contact")
+    A = matrix(None, f"system.{nA}", ctx, X, X, raw=rawA)
+    B = matrix(None, f"system.{nB}", ctx, X, U, raw=rawB)
+    C = matrix(None, f"system.{nC}", ctx, X, L, raw=rawC)
+    g = vector(0.0 if getattr(sm, ng) is None else getattr(sm, ng), f"system.{ng}", ctx, X)
+    D = matrix(sm.D, "system.D", ctx, L, X)
+    E = matrix(0.0 if sm.E is None else sm.E, "system.E", ctx, L, U)
+    F = matrix(sm.F, "system.F", ctx, L, L)
+    h = vector(0.0 if sm.h is None else sm.h, "system.h", ctx, L)
     loc = "system.uncertainty"
     kw: dict[str, Any] = {}
-    for nm, names, what in (("W", X, "state"), ("V", L, "contact")):
+    for nm, axis in (("W", X), ("V", L)):
         spec = getattr(u, nm)
         if spec is not None:
-            arr = matrix(spec, f"{loc}.{nm}", ctx, names, names, what, what, identity=True)
-            psd(arr, f"{loc}.{nm}", ctx, names, ModelError)
+            arr = matrix(spec, f"{loc}.{nm}", ctx, axis, axis, identity=True)
+            psd(arr, f"{loc}.{nm}", ctx, axis, ModelError)
             kw[nm] = arr
     if u.std_C is not None and u.std_Cc is not None:
         raise ctx.fail(loc, "give std_C (discrete C) or std_Cc (continuous Cc, scaled by dt), not both", ModelError)
@@ -294,31 +294,31 @@ def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDL
     std_Cc = None
     for nm, spec in (("std_C", u.std_C), ("std_Cc", u.std_Cc)):
         if spec is not None:
-            arr = matrix(spec, f"{loc}.{nm}", ctx, X, L, "state", "contact")
+            arr = matrix(spec, f"{loc}.{nm}", ctx, X, L)
             nonneg(arr, f"{loc}.{nm}", ctx, (X, L))
             if nm == "std_C":
                 kw["std_C"] = arr
             else:
                 std_Cc = arr
     if u.std_F is not None:
-        arr = matrix(u.std_F, f"{loc}.std_F", ctx, L, L, "contact", "contact")
+        arr = matrix(u.std_F, f"{loc}.std_F", ctx, L, L)
         nonneg(arr, f"{loc}.std_F", ctx, (L, L))
         kw["std_F"] = arr
     if u.std_h is not None:
-        arr = np.asarray(vector(u.std_h, f"{loc}.std_h", ctx, L, "contact"))
+        arr = np.asarray(vector(u.std_h, f"{loc}.std_h", ctx, L))
         nonneg(arr, f"{loc}.std_h", ctx, (L,))
         kw["std_h"] = arr
     if u.shared:
-        kw["shared"] = _shared(u.shared, ctx, X, L)
+        kw["shared"] = _shared(u.shared, ctx, X.names, L.names)
     name = sm.name or default_name
     with located(ctx):
         if continuous:
             assert dt is not None
-            system = SDLCS.from_continuous(A, B, C, g, D, E, F, h, dt, std_Cc=std_Cc, state_names=X, input_names=U,
-                                           contact_names=L, name=name, **kw)
+            system = SDLCS.from_continuous(A, B, C, g, D, E, F, h, dt, std_Cc=std_Cc, state_names=X.names,
+                                           input_names=U.names, contact_names=L.names, name=name, **kw)
         else:
-            system = SDLCS(A=A, B=B, C=C, g=g, D=D, E=E, F=F, h=h, state_names=X, input_names=U, contact_names=L,
-                           name=name, **kw)
+            system = SDLCS(A=A, B=B, C=C, g=g, D=D, E=E, F=F, h=h, state_names=X.names, input_names=U.names,
+                           contact_names=L.names, name=name, **kw)
     return system, dt
 
 
@@ -382,7 +382,7 @@ def _share(spec: Any, N: int, loc: str, ctx: Context) -> float:
 
 
 def _build_task(tm: TaskModel, system: SDLCS, ctx: Context) -> Task:
-    X, U, L = list(system.state_names), list(system.input_names), list(system.contact_names)
+    X, U, L = Axis("state", system.state_names), Axis("input", system.input_names), Axis("contact", system.contact_names)
     N = tm.N
     if N < 1:
         raise ctx.fail("task.N", f"the horizon N must be at least 1, got {N}; an empty horizon has nothing to plan",
@@ -390,25 +390,25 @@ def _build_task(tm: TaskModel, system: SDLCS, ctx: Context) -> Task:
     if N > MAX_HORIZON:
         raise ctx.fail("task.N", f"N = {N} is more than {MAX_HORIZON} steps; no MIQP of that size can be solved",
                        TaskError)
-    x0 = vector(tm.x0, "task.x0", ctx, X, "state", error=TaskError)
+    x0 = vector(tm.x0, "task.x0", ctx, X, error=TaskError)
     S0 = None
     if tm.Sigma0 is not None:
-        S0 = matrix(tm.Sigma0, "task.Sigma0", ctx, X, X, "state", "state", identity=True, error=TaskError)
+        S0 = matrix(tm.Sigma0, "task.Sigma0", ctx, X, X, identity=True, error=TaskError)
         psd(S0, "task.Sigma0", ctx, X, TaskError)
-    Q = matrix(0.0 if tm.Q is None else tm.Q, "task.Q", ctx, X, X, "state", "state", identity=True, error=TaskError)
+    Q = matrix(0.0 if tm.Q is None else tm.Q, "task.Q", ctx, X, X, identity=True, error=TaskError)
     psd(Q, "task.Q", ctx, X, TaskError)
-    R = matrix(tm.R, "task.R", ctx, U, U, "input", "input", identity=True, error=TaskError)
+    R = matrix(tm.R, "task.R", ctx, U, U, identity=True, error=TaskError)
     psd(R, "task.R", ctx, U, TaskError, definite=True)
     scal = {nm: scalar(getattr(tm, nm), f"task.{nm}", ctx) for nm in ("delta", "eps", "M")}
-    lam_u = vector(tm.lambda_u, "task.lambda_u", ctx, L, "contact", error=TaskError, keep_scalar=True)
-    lam_wc = None if tm.lambda_wc is None else vector(tm.lambda_wc, "task.lambda_wc", ctx, L, "contact",
-                                                       error=TaskError, keep_scalar=True)
-    u_min = vector(tm.u_min, "task.u_min", ctx, U, "input", error=TaskError, allow_inf=True, keep_scalar=True)
-    u_max = vector(tm.u_max, "task.u_max", ctx, U, "input", error=TaskError, allow_inf=True, keep_scalar=True)
+    lam_u = vector(tm.lambda_u, "task.lambda_u", ctx, L, error=TaskError, keep_scalar=True)
+    lam_wc = None if tm.lambda_wc is None else vector(tm.lambda_wc, "task.lambda_wc", ctx, L, error=TaskError,
+                                                       keep_scalar=True)
+    u_min = vector(tm.u_min, "task.u_min", ctx, U, error=TaskError, allow_inf=True, keep_scalar=True)
+    u_max = vector(tm.u_max, "task.u_max", ctx, U, error=TaskError, allow_inf=True, keep_scalar=True)
     lu = np.broadcast_to(np.asarray(lam_u, dtype=float), (len(L),))
     if math.isfinite(scal["M"]) and np.any(lu > scal["M"]):
         i = int(np.argmax(lu > scal["M"]))
-        raise ctx.fail("task.M", f"M = {scal['M']:g} is smaller than lambda_u[{L[i]}] = {lu[i]:g}; M is the big-M of "
+        raise ctx.fail("task.M", f"M = {scal['M']:g} is smaller than lambda_u[{L.names[i]}] = {lu[i]:g}; M is the big-M of "
                                  "eq. (14g) and must bound λ: raise M or lower lambda_u", TaskError)
     comp_share = None if tm.comp_share is None else scalar(tm.comp_share, "task.comp_share", ctx)
     # chance constraints
@@ -420,13 +420,13 @@ def _build_task(tm: TaskModel, system: SDLCS, ctx: Context) -> Task:
                                 "a = [...]", TaskError)
         if c.row is not None:
             a = np.zeros(len(X))
-            a[_resolve(c.row, X, "x", "state", f"{loc}.row", ctx)] = 1.0
+            a[_resolve(c.row, X.names, "x", "state", f"{loc}.row", ctx)] = 1.0
         elif isinstance(c.a, dict):
             a = np.zeros(len(X))
             for k, v in c.a.items():
-                a[_resolve(k, X, "x", "state", f"{loc}.a", ctx)] = scalar(v, f"{loc}.a.{k}", ctx)
+                a[_resolve(k, X.names, "x", "state", f"{loc}.a", ctx)] = scalar(v, f"{loc}.a.{k}", ctx)
         else:
-            a = np.asarray(vector(c.a, f"{loc}.a", ctx, X, "state", error=TaskError))
+            a = np.asarray(vector(c.a, f"{loc}.a", ctx, X, error=TaskError))
         if c.b is not None and c.le is not None:
             raise ctx.fail(loc, "give le or b (they mean the same: a'x <= b), not both", TaskError)
         hi_spec = c.le if c.le is not None else c.b
