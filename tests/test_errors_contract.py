@@ -149,6 +149,27 @@ def test_python_wrong_shape_nan_psd_std():
         sdlcs.Task(**{**base, "x0": [0, 0, 0], "Q": np.zeros((3, 3))}).check_against(s)
 
 
+@pytest.mark.parametrize("W,ok", [
+    ([[1e-8, 1e-9], [0.0, 1e-8]], False),              # asymmetric by 0.1 of the largest entry
+    ([[1e-8, 1e-18], [0.0, 1e-8]], True),              # by 1e-10 of it
+    ([[1e-8, 1e-8], [1e-8, 1e-8]], True),              # singular: semidefinite
+    ([[1e-8, 1.0001e-8], [1.0001e-8, 1e-8]], False),   # smallest eigenvalue -1e-12 = -1e-4 of the largest entry
+])
+def test_a_file_and_python_judge_a_covariance_alike(tmp_path, W, ok):
+    system = load(ROOT / "examples" / "block_wall.toml").system
+    f = variant(tmp_path, "W = { diag = [1e-8, 1e-8] }", f"W = {W!r}")
+    if ok:
+        assert np.array_equal(load(f).system.W, system.replace(W=W).W)
+        return
+    with pytest.raises(ModelError) as from_file:
+        load(f)
+    with pytest.raises(ModelError) as from_python:
+        system.replace(W=W)
+    # the same check and message, after the prefix (the file names the file and the field, Python the system)
+    in_file = str(from_file.value).split(": ", 2)[2].replace("system.uncertainty.W", "W")
+    assert in_file == str(from_python.value).split(": ", 2)[2]
+
+
 def test_cli_delta_eps_outside_range_exit_2(capsys):
     f = str(ROOT / "examples" / "block_wall.toml")
     for args in (["--delta", "0.7"], ["--delta", "0"], ["--eps", "0"], ["--eps", "-1"]):
