@@ -123,15 +123,15 @@ def test_python_wrong_shape_nan_psd_std():
     ok = dict(A=np.eye(2), B=[[0], [1]], C=[[0], [1]], g=[0, 0], D=[[1, 0]], E=[[0]], F=[[1]], h=[0])
     with pytest.raises(ModelError, match="B must have 2 rows"):  # (a ModelError, not yet a ShapeError)
         sdlcs.SDLCS(**{**ok, "B": [[0, 1], [1, 0], [0, 0]]})
-    with pytest.raises(ShapeError, match="D must have shape"):
+    with pytest.raises(ShapeError, match=r"D: must be 1×2: 1 row \(one per contact: lambda1\)"):
         sdlcs.SDLCS(**{**ok, "D": [[1, 0, 0]]})
-    with pytest.raises(ModelError, match="non-finite"):
+    with pytest.raises(ModelError, match=r"A\[x1, x2\]: is nan"):
         sdlcs.SDLCS(**{**ok, "A": [[1, np.nan], [0, 1]]})
     with pytest.raises(ModelError, match="positive semidefinite"):
         sdlcs.SDLCS(**ok, W=[[1, 2], [2, 1]])
     with pytest.raises(ModelError, match="symmetric"):
         sdlcs.SDLCS(**ok, W=[[1, 0.5], [0, 1]])
-    with pytest.raises(ModelError, match="non-negative"):
+    with pytest.raises(ModelError, match=r"std_h\[lambda1\]: is -1.0, negative"):
         sdlcs.SDLCS(**ok, std_h=[-1.0])
     with pytest.raises(ModelTypeError):
         sdlcs.SDLCS(**{**ok, "A": "eye"})
@@ -147,6 +147,27 @@ def test_python_wrong_shape_nan_psd_std():
         sdlcs.Task(**{**base, "M": 1.0}).check_against(s)
     with pytest.raises(TaskError, match="x0 has 3 entries"):
         sdlcs.Task(**{**base, "x0": [0, 0, 0], "Q": np.zeros((3, 3))}).check_against(s)
+
+
+@pytest.mark.parametrize("W,ok", [
+    ([[1e-8, 1e-9], [0.0, 1e-8]], False),              # asymmetric by 0.1 of the largest entry
+    ([[1e-8, 1e-18], [0.0, 1e-8]], True),              # by 1e-10 of it
+    ([[1e-8, 1e-8], [1e-8, 1e-8]], True),              # singular: semidefinite
+    ([[1e-8, 1.0001e-8], [1.0001e-8, 1e-8]], False),   # smallest eigenvalue -1e-12 = -1e-4 of the largest entry
+])
+def test_a_file_and_python_judge_a_covariance_alike(tmp_path, W, ok):
+    system = load(ROOT / "examples" / "block_wall.toml").system
+    f = variant(tmp_path, "W = { diag = [1e-8, 1e-8] }", f"W = {W!r}")
+    if ok:
+        assert np.array_equal(load(f).system.W, system.replace(W=W).W)
+        return
+    with pytest.raises(ModelError) as from_file:
+        load(f)
+    with pytest.raises(ModelError) as from_python:
+        system.replace(W=W)
+    # the same check and message, after the prefix (the file names the file and the field, Python the system)
+    in_file = str(from_file.value).split(": ", 2)[2].replace("system.uncertainty.W", "W")
+    assert in_file == str(from_python.value).split(": ", 2)[2]
 
 
 def test_cli_delta_eps_outside_range_exit_2(capsys):
