@@ -16,8 +16,7 @@ import pytest
 
 import sdlcs
 from sdlcs import SDLCS, ChanceConstraint, Task
-from sdlcs.evaluation.kernels import LANES, factor_all, standard_normals
-from sdlcs.evaluation.lcp import _basis_tables, _fill_structure
+from sdlcs.evaluation.kernels import LANES, basis_tables, factor_all, factor_lanes, fill_structure, standard_normals
 from sdlcs.evaluation.montecarlo import BLOCK, REPLAYS, RolloutModel, _block_stats, evaluate, rollout_block
 
 PRESETS = {"cartpole": 0.1, "sliding_box": 0.01, "dual_manipulators": 0.3}
@@ -196,11 +195,11 @@ def test_factorization_port_is_bit_identical():
             F[rng.random((n, n)) < 0.5] = 0.0
         elif kind == 3:
             F = np.outer(rng.normal(size=n), rng.normal(size=n))
-        kk, members, off = _basis_tables(n)
+        kk, members, off = basis_tables(n)
         nb = 1 << n
         ref = [np.full(off[nb], 7.0), np.zeros(nb, bool), np.zeros(nb, np.int64), np.zeros(nb)]
         got = [np.full(off[nb], 7.0), np.zeros(nb, bool), np.zeros(nb, np.int64), np.zeros(nb)]
-        p_ref = _fill_structure(F, kk, members, off, 1e-12, *ref, np.empty((n, n)), np.empty((n, n)),
+        p_ref = fill_structure(F, kk, members, off, 1e-12, *ref, np.empty((n, n)), np.empty((n, n)),
                                 np.empty(n, np.int64))
         p_got = factor_all(F, kk, members, off, 1e-12, *got, np.zeros(nb, bool))
         assert p_ref == p_got
@@ -254,8 +253,6 @@ def test_many_contacts_take_the_general_path():
 
 
 def test_lane_factorization_equals_one_lane_at_a_time():
-    from sdlcs.evaluation.kernels import _factor_lanes
-
     rng = np.random.default_rng(5)
     for trial in range(300):
         n = int(rng.integers(1, 6))
@@ -271,13 +268,13 @@ def test_lane_factorization_equals_one_lane_at_a_time():
         else:  # singular structure, perturbed in one entry
             Fl = np.repeat(np.outer(rng.normal(size=n), rng.normal(size=n))[None], V, axis=0)
             Fl[:, 0, 0] += np.where(rng.random(V) < 0.5, 0.0, rng.normal(size=V))
-        kk, members, off = _basis_tables(n)
+        kk, members, off = basis_tables(n)
         nb = 1 << n
         FS = np.ascontiguousarray(Fl.reshape(V, n * n).T)
         invS, condS = np.full((off[nb], V), 7.0), np.zeros((nb, V))
         regS, nnullS, posS = np.zeros((nb, V), bool), np.zeros((nb, V), np.int64), np.zeros((nb, V), bool)
         ispS, fmaxS = np.zeros(V, bool), np.zeros(V)
-        _factor_lanes(FS, V, kk, members, off, 1e-12, np.arange(1, nb), invS, condS, regS, nnullS, posS, ispS,
+        factor_lanes(FS, V, kk, members, off, 1e-12, np.arange(1, nb), invS, condS, regS, nnullS, posS, ispS,
                       fmaxS, np.empty((n * n, V)), np.empty((n * n, V)), np.empty((8, V)),
                       np.empty((2, V), np.int64), np.empty(n, np.int64), np.empty((n, n)), np.empty(off[nb]),
                       np.empty(nb, bool), np.empty(nb, np.int64), np.empty(nb), np.empty(nb, bool),

@@ -1,5 +1,53 @@
-"""Fused numba kernel of the Monte Carlo rollouts (:mod:`sdlcs.evaluation.montecarlo`).
+"""Every numba kernel of the evaluation: the certified LCP solvers and the fused Monte Carlo rollout.
 
+Why one module
+--------------
+All kernels are ``njit(cache=True)``.  Numba keys a cached function on the file it is
+defined in (path, modification time, size) and nothing else: the kernels a function calls
+are compiled into it (inlined, or linked into its machine code) without being recorded, so
+a cached caller in one file silently keeps the old code of a callee edited in another
+file.  The LCP solver and the rollout kernel share their pieces (the factorization of the
+principal blocks, the sign test, the choice rule, the C λ range test), so they are all
+defined here: editing any of them invalidates the cache of every kernel that could contain
+it.  :mod:`sdlcs.evaluation.lcp` is the Python API (validation, results, the LP fallbacks)
+and the specification of the solver; :mod:`sdlcs.evaluation.montecarlo` prepares the
+arrays of :func:`rollout_kernel` and calls it.
+
+Every kernel is single-threaded, without ``fastmath`` and without ``parallel``, so its
+results are a function of its inputs, bit for bit.  The status values :data:`SOLVED`,
+:data:`NO_SOLUTION`, :data:`FAILED` and the solver values :data:`SOLVER_ENUM`,
+:data:`SOLVER_LEMKE`, :data:`SOLVER_LP` are defined here once; ``LCPStatus`` and
+``LCPSolver`` of :mod:`sdlcs.evaluation.lcp` take their values from them.
+
+The LCP kernels
+---------------
+The methods, the certificate, the statuses and the choice among several solutions are
+specified in the docstring of :mod:`sdlcs.evaluation.lcp`; here is how they are built.
+
+- :func:`basis_tables` lists the 2^n complementary bases (popcount, members, packed offsets
+  of the block inverses).
+- :func:`fill_structure` factors every principal block F_BB by complete-pivoting
+  Gauss-Jordan (its kernel ``_factor_blocks``): the inverse of a nonsingular block, the left
+  null vectors of a singular one, the condition numbers, and whether F is a P-matrix.
+- :func:`enum_batch` enumerates over a batch with one F (factored once) or one F per sample
+  (factored again only when the bits of F change): ``_enum_one`` tries the bases
+  (``_try_basis``: ``lam_B = -F_BB^-1 q_B``, the sign test ``_sign_test``, then the
+  certificate ``_certify_kernel``), removes duplicates, tracks the C λ range
+  (``_c_extend``, ``_c_spread``) and applies the choice rule (``_better``).
+- :func:`lemke_batch` runs Lemke's method (``_lemke_one``) with the re-solve of the final
+  basis and the Farkas test of a secondary ray.
+- Both batch kernels end every sample with the same write-out, ``_store_certified``: the
+  certificate of the returned point recomputed from the data, or NaN for an unsolved one.
+- :func:`undecided_bases` lists the bases of one sample that enumeration could not decide,
+  the LPs :mod:`sdlcs.evaluation.lcp` then solves.
+
+Why numba: against a vectorised NumPy enumeration with the same precomputed inverses (the
+"numpy enum" column of the speed table in :mod:`sdlcs.evaluation.lcp`) these kernels do
+more work (counting, C λ, degeneracy, the scaled certificate) and are still on par at
+n <= 3 (1.0-1.3x) and 3-10x faster at n = 5, and they need no (S, n) temporaries per basis.
+
+The fused rollout kernel
+------------------------
 One call of :func:`rollout_kernel` rolls out a whole block of samples, :data:`LANES` of
 them side by side ("lanes"; the inner loops run over the lanes, so that they vectorize).
 Per sample it builds the sampled C, F and h and factors the principal blocks of F once
@@ -9,15 +57,13 @@ LCPs, advances the states; at the end it checks the state inequalities and adds 
 trajectories to the block's partial sums.  Nothing of size (S, N, ...) is allocated
 unless the trajectories are asked for.
 
-The LCP
--------
-The enumeration is that of :mod:`sdlcs.evaluation.lcp` (its module docstring is the specification),
-ported operation by operation so that the results are bit-identical; the pieces that need
-no lanes are its own kernels, called from here.  :func:`_factor` is ``_fill_structure``
-(block by block; blocks of three or more members are its ``_factor_blocks``),
-:func:`_vec_basis` is ``_try_basis`` (with its ``_sign_test``) and ``_certify_kernel`` for
-one basis and all lanes, and the choice per lane is ``_enum_one`` (with its ``_better``,
-``_c_extend`` and ``_c_spread``) with the certificate of ``_enum_batch``: the same scaled
+The enumeration is that of the LCP kernels above, ported operation by operation so that
+the results are bit-identical; the pieces that need no lanes are called as they are.
+:func:`factor_all` and :func:`factor_lanes` are :func:`fill_structure` (block by block;
+blocks of one and two members written out, larger ones by ``_factor_blocks``),
+``_vec_basis`` is ``_try_basis`` (with its ``_sign_test``) and ``_certify_kernel`` for one
+basis and all lanes, and the choice per lane is ``_enum_one`` (with its ``_better``,
+``_c_extend`` and ``_c_spread``) with the certificate of :func:`enum_batch`: the same scaled
 certificate and tolerances, the same statuses, for a P-matrix the same search order (the
 previous step's basis as warm start, then the guess ``{i : q_i < 0}``, then basis-index
 order), and for other matrices the full enumeration with duplicate removal,
@@ -38,38 +84,990 @@ unsolved and not rolled on: ``lam = 0`` and NaN states from then on, in both pat
 
 Arithmetic order: every matrix-vector product is a left-to-right sum over the columns,
 ``q = ((D x + E u) + h) - shift (+ Lv v)`` and ``x' = (((A x + B u) + C λ) + g) (+ Lw w)``;
-the reference path uses the same order, so the two agree bit for bit.  Exact zeros of
-A, C, D, Lw, Lv, F and of the inequality rows are skipped, which for finite data can only
-change the sign of a zero sum.
+the general path (:func:`sdlcs.evaluation.step.lcs_step` with
+:func:`sdlcs.evaluation.step.matvec_lr`) uses the same order, so the two agree bit for bit.
+Exact zeros of A, C, D, Lw, Lv, F and of the inequality rows are skipped, which for finite
+data can only change the sign of a zero sum.
 
 Random numbers: :func:`standard_normals` is NumPy's ``Generator(SFC64)`` normal stream,
 compiled (see there).
-
-All functions are ``njit(cache=True)`` without ``fastmath`` and without ``parallel``.  The
-kernels of :mod:`sdlcs.evaluation.lcp` used here are inlined (``inline="always"``), so they are
-compiled with the flags of the function that calls them; numba's cache checks only the
-file a function is defined in, so after editing them in ``lcp.py`` touch this file too
-(or clear its ``__pycache__``).
 """
 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from numba import njit
 
-from sdlcs.evaluation.lcp import (_RANK_TOL, _basis_tables, _better, _c_extend, _c_spread, _factor_blocks, _fmax,
-                  _sign_test)
+__all__ = [
+    # constants
+    "SOLVED", "NO_SOLUTION", "FAILED", "SOLVER_ENUM", "SOLVER_LEMKE", "SOLVER_LP", "RANK_TOL", "LANES",
+    # the LCP kernels
+    "basis_tables", "fill_structure", "enum_batch", "lemke_batch", "undecided_bases",
+    # the fused rollout
+    "rollout_kernel", "sample_stats", "finish_sums", "factor_all", "factor_lanes", "dependent_blocks",
+    "standard_normals",
+]
 
-__all__ = ["rollout_kernel", "sample_stats", "finish_sums", "factor_all", "basis_tables", "dependent_blocks",
-           "RANK_TOL", "standard_normals"]
-
-RANK_TOL = _RANK_TOL
-basis_tables = _basis_tables
-
-_SOLVED, _NO_SOLUTION, _FAILED = 0, 1, 2
+#: Status of one LCP (``LCPStatus`` of :mod:`sdlcs.evaluation.lcp`): certified solution,
+#: proved to have none, neither.
+SOLVED, NO_SOLUTION, FAILED = 0, 1, 2
+#: The solver that decided a sample (``LCPSolver``): enumeration, Lemke, one LP per basis.
+SOLVER_ENUM, SOLVER_LEMKE, SOLVER_LP = 0, 1, 2
+#: Relative pivot threshold below which a principal block counts as singular.
+RANK_TOL = 1e-12
+# outcome of one basis: certified, cleanly rejected, undecided (round-off level)
 _OK, _REJECT, _UNCLEAN = 0, 1, 2
+
+
+@lru_cache(maxsize=None)
+def basis_tables(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 2^n complementary bases of an n-contact LCP, as the kernels index them.
+
+    Basis ``b`` is the set ``B = {i : bit i of b}`` (the contacts with lambda basic).
+
+    Parameters
+    ----------
+    n : int
+
+    Returns
+    -------
+    kk : ndarray of int64, shape (2^n,)
+        ``|B|`` of every basis.
+    members : ndarray of int64, shape (2^n, n)
+        The members of every basis in increasing order (then the others).
+    off : ndarray of int64, shape (2^n + 1,)
+        Packed offsets: block b's inverse (or null vectors) is stored at ``off[b]:off[b+1]``.
+
+    The arrays are read-only and cached per n.
+    """
+    nb = 1 << n
+    bits = (np.arange(nb, dtype=np.int64)[:, None] >> np.arange(n, dtype=np.int64)) & 1
+    kk = bits.sum(axis=1).astype(np.int64)
+    members = np.argsort(1 - bits, axis=1, kind="stable").astype(np.int64)
+    off = np.zeros(nb + 1, dtype=np.int64)
+    np.cumsum(kk * kk, out=off[1:])
+    for a in (kk, members, off):
+        a.setflags(write=False)
+    return kk, np.ascontiguousarray(members), off
+
+
+# =====================================================================================
+# the LCP kernels (specification: the docstring of sdlcs.evaluation.lcp)
+# =====================================================================================
+
+
+@njit(cache=True, inline="always")
+def _factor_blocks(F, kk, members, off, rank_tol, lo, hi, inv, regular, nnull, cond, W, X,
+                   cperm):  # pragma: no cover - numba
+    """Factor the principal blocks F_BB, ``lo <= b < hi`` (b >= 1), by complete-pivoting Gauss-Jordan.
+
+    The kernel of :func:`fill_structure`, shared with the fused rollout kernel
+    (:func:`factor_all`, :func:`factor_lanes`) so that both do exactly the same operations.
+
+    Parameters
+    ----------
+    F : ndarray, shape (n, n)
+    kk, members, off : ndarray of int64
+        The basis tables (:func:`basis_tables`).
+    rank_tol : float
+        A pivot ``<= rank_tol * max|F_BB|`` ends the elimination (rank r < |B|).
+    lo, hi : int
+        The bases to factor.
+    inv, regular, nnull, cond : ndarray
+        Receive, for each b: at ``inv[off[b]:]`` the inverse (row-major) of a nonsingular
+        block or the ``nnull[b] = |B| - r`` left null vectors (max-norm 1) of a singular one;
+        ``regular[b]``; ``cond[b]``, the infinity-norm condition number (inf if singular).
+    W, X : ndarray, shape (n, n)
+        Scratch.
+    cperm : ndarray of int64, shape (n,)
+        Scratch.
+
+    Returns
+    -------
+    bool
+        Whether every block is nonsingular with a positive determinant.
+    """
+    is_p = True
+    for b in range(lo, hi):
+        k = kk[b]
+        amax = 0.0
+        for a in range(k):
+            ia = members[b, a]
+            for c in range(k):
+                v = F[ia, members[b, c]]
+                W[a, c] = v
+                X[a, c] = 1.0 if a == c else 0.0
+                if abs(v) > amax:
+                    amax = abs(v)
+            cperm[a] = a
+        thr = rank_tol * amax
+        sgn = 1.0
+        r = k
+        for j in range(k):
+            best = -1.0
+            p = j
+            pc = j
+            for i in range(j, k):
+                for c in range(j, k):
+                    v = abs(W[i, c])
+                    if v > best:
+                        best = v
+                        p = i
+                        pc = c
+            if best <= thr:
+                r = j
+                break
+            if p != j:
+                for c in range(k):
+                    t = W[p, c]
+                    W[p, c] = W[j, c]
+                    W[j, c] = t
+                    t = X[p, c]
+                    X[p, c] = X[j, c]
+                    X[j, c] = t
+                sgn = -sgn
+            if pc != j:
+                for i in range(k):
+                    t = W[i, pc]
+                    W[i, pc] = W[i, j]
+                    W[i, j] = t
+                ti = cperm[pc]
+                cperm[pc] = cperm[j]
+                cperm[j] = ti
+                sgn = -sgn
+            piv = W[j, j]
+            if piv < 0.0:
+                sgn = -sgn
+            for c in range(k):
+                W[j, c] = W[j, c] / piv
+                X[j, c] = X[j, c] / piv
+            for i in range(k):
+                if i != j:
+                    f = W[i, j]
+                    if f != 0.0:
+                        for c in range(k):
+                            W[i, c] -= f * W[j, c]
+                            X[i, c] -= f * X[j, c]
+        base = off[b]
+        if r == k:
+            regular[b] = True
+            nnull[b] = 0
+            if sgn < 0.0:
+                is_p = False
+            for j in range(k):
+                row = cperm[j]
+                for c in range(k):
+                    inv[base + row * k + c] = X[j, c]
+            na = 0.0
+            ni = 0.0
+            for a in range(k):
+                sa = 0.0
+                si = 0.0
+                for c in range(k):
+                    sa += abs(F[members[b, a], members[b, c]])
+                    si += abs(inv[base + a * k + c])
+                na = max(na, sa)
+                ni = max(ni, si)
+            cond[b] = na * ni
+        else:
+            cond[b] = np.inf
+            regular[b] = False
+            nnull[b] = k - r
+            is_p = False
+            for t2 in range(k - r):
+                m = 0.0
+                for c in range(k):
+                    if abs(X[r + t2, c]) > m:
+                        m = abs(X[r + t2, c])
+                if m == 0.0:
+                    m = 1.0
+                for c in range(k):
+                    inv[base + t2 * k + c] = X[r + t2, c] / m
+    return is_p
+
+
+@njit(cache=True)
+def fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm):  # pragma: no cover - numba
+    """Factor every principal block F_BB; return whether F is a P-matrix.
+
+    Parameters
+    ----------
+    F : ndarray, shape (n, n)
+    kk, members, off : ndarray of int64
+        The basis tables (:func:`basis_tables`).
+    rank_tol : float
+        Relative pivot threshold (:data:`RANK_TOL`).
+    inv : ndarray, shape (off[2^n],)
+        Receives, for a nonsingular block b, its inverse row-major at ``inv[off[b]:]``; for
+        a singular one (complete-pivoting rank < |B|) its ``nnull[b]`` left null vectors
+        (max-norm 1).
+    regular, nnull, cond : ndarray, shape (2^n,)
+        Receive whether each block is nonsingular, its null-space dimension and its
+        infinity-norm condition number (inf if singular).
+    W, X : ndarray, shape (n, n)
+        Scratch.
+    cperm : ndarray of int64, shape (n,)
+        Scratch.
+
+    Returns
+    -------
+    bool
+        Whether every principal minor is positive.  See ``_factor_blocks``.
+    """
+    regular[0] = True
+    nnull[0] = 0
+    cond[0] = 1.0
+    return _factor_blocks(F, kk, members, off, rank_tol, 1, kk.shape[0], inv, regular, nnull, cond, W, X, cperm)
+
+
+@njit(cache=True)
+def _certify_kernel(F, fmax, sq, q, lam, tol, w):  # pragma: no cover - numba
+    """Check a clipped ``lam`` against the data; fill ``w = F lam + q``.
+
+    Returns (code, lam_min, w_min, comp_max, s_lam, s_w) with code _OK, _REJECT (a sign
+    condition fails by more than tol) or _UNCLEAN (only complementarity fails).
+    """
+    n = q.shape[0]
+    lmin = np.inf
+    lmax = 0.0
+    for i in range(n):
+        v = lam[i]
+        if v < lmin:
+            lmin = v
+        if abs(v) > lmax:
+            lmax = abs(v)
+    s_lam = max(1.0, lmax)
+    s_w = max(sq, fmax * lmax)
+    wmin = np.inf
+    comp = 0.0
+    finite = True
+    for i in range(n):
+        s = q[i]
+        for j in range(n):
+            s += F[i, j] * lam[j]
+        w[i] = s
+        if s < wmin:
+            wmin = s
+        c = abs(lam[i] * s)
+        if c > comp:
+            comp = c
+        if not (np.isfinite(s) and np.isfinite(lam[i])):
+            finite = False
+    code = _OK
+    if not finite or not (lmin >= -tol * s_lam and wmin >= -tol * s_w):
+        code = _REJECT
+    elif not (comp <= tol * s_lam * s_w):
+        code = _UNCLEAN
+    return code, lmin, wmin, comp, s_lam, s_w
+
+
+@njit(cache=True, inline="always")
+def _sign_test(vmin, vmax, cond_b, tol):  # pragma: no cover - numba
+    """The sign test of :func:`_try_basis` on ``lam_B = -F_BB^-1 q_B``.
+
+    ``vmin = min(0, min lam_B)``, ``vmax = max|lam_B|``, ``cond_b = cond(F_BB)``.  Returns
+    (code, margin) with ``margin = max(tol, 1e3 eps cond_b)`` and code _OK, _REJECT (``vmin``
+    below ``-margin`` times the scale) or _UNCLEAN (below ``-tol`` only).  Shared with
+    the fused rollout kernel.
+    """
+    margin = max(tol, 2.3e-13 * cond_b)
+    m1 = max(1.0, vmax)
+    code = _OK
+    if vmin < -tol * m1:
+        code = _REJECT if vmin < -margin * m1 else _UNCLEAN
+    return code, margin
+
+
+@njit(cache=True)
+def _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w):  # pragma: no cover - numba
+    """Evaluate the regular basis b: lam_B = -F_BB^-1 q_B, lam_N = 0, then certify.
+
+    A sign violation counts as a clean rejection (_REJECT) only if it exceeds
+    ``max(tol, 1e3 eps cond(F_BB))`` times its scale, i.e. clearly more than the round-off of
+    the block solve; smaller violations are _UNCLEAN (undecided).
+    """
+    n = q.shape[0]
+    k = kk[b]
+    base = off[b]
+    for i in range(n):
+        lam[i] = 0.0
+    vmin = 0.0
+    vmax = 0.0
+    for a in range(k):
+        s = 0.0
+        rb = base + a * k
+        for c in range(k):
+            s += inv[rb + c] * q[members[b, c]]
+        v = -s
+        lam[members[b, a]] = v
+        if v < vmin:
+            vmin = v
+        if abs(v) > vmax:
+            vmax = abs(v)
+    code, margin = _sign_test(vmin, vmax, cond[b], tol)
+    if code != _OK:
+        return code, 0.0, 0.0, 0.0, 0.0, 0.0
+    for a in range(k):
+        i = members[b, a]
+        if lam[i] <= 0.0:
+            lam[i] = 0.0
+    code, lmin, wmin, comp, s_lam, s_w = _certify_kernel(F, fmax, sq, q, lam, tol, w)
+    if code == _REJECT and wmin >= -margin * s_w:
+        code = _UNCLEAN
+    return code, lmin, wmin, comp, s_lam, s_w
+
+
+@njit(cache=True)
+def _consistent(b, kk, members, off, inv, nnull, q, ctol):  # pragma: no cover - numba
+    """Whether q_B lies in the range of the singular block F_BB (to ctol)."""
+    k = kk[b]
+    base = off[b]
+    for t in range(nnull[b]):
+        s = 0.0
+        for c in range(k):
+            s += inv[base + t * k + c] * q[members[b, c]]
+        if abs(s) > ctol:
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def _popcount(x):  # pragma: no cover - numba
+    c = 0
+    while x:
+        x &= x - 1
+        c += 1
+    return c
+
+
+@njit(cache=True, inline="always")
+def _c_extend(s, sa, first, lo, hi, cscale):  # pragma: no cover - numba
+    """Add a candidate's ``s = (C lam)_r`` to the range ``[lo, hi]`` of row r (``[s, s]`` if ``first``).
+
+    ``sa = (|C| lam)_r``.  Returns the new ``(lo, hi, max(cscale, sa))``.  Shared with
+    the fused rollout kernel.
+    """
+    if sa > cscale:
+        cscale = sa
+    if first:
+        return s, s, cscale
+    if s < lo:
+        lo = s
+    if s > hi:
+        hi = s
+    return lo, hi, cscale
+
+
+@njit(cache=True, inline="always")
+def _c_spread(clo, chi, m, cscale, tol):  # pragma: no cover - numba
+    """Whether the candidates differ in C lam: ``chi[t] - clo[t] > tol * max(1, cscale)`` for a t < m."""
+    lim = tol * max(1.0, cscale)
+    for t in range(m):
+        if chi[t] - clo[t] > lim:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _better(act, tot, prefer, best_act, best_sum, tol):  # pragma: no cover - numba
+    """Whether a new distinct solution beats the chosen one, by the rule of :mod:`sdlcs.evaluation.lcp`.
+
+    ``act``/``best_act`` are the active-set masks and ``tot``/``best_sum`` the ``sum(lam)`` of
+    the new and the chosen solution: the active set nearer (Hamming) to the ``prefer`` mask
+    (if >= 0) wins, then the clearly smaller sum; a tie keeps the chosen one (the lower basis
+    index).  Shared with the fused rollout kernel.
+    """
+    if prefer >= 0:
+        dn = _popcount(act ^ prefer)
+        do = _popcount(best_act ^ prefer)
+        if dn != do:
+            return dn < do
+    return tot < best_sum - tol * max(1.0, best_sum)
+
+
+@njit(cache=True)
+def _enum_one(F, fmax, is_p, kk, members, off, inv, regular, nnull, cond, q, warm, prefer, C, has_c, tol,
+              lam, w, best_lam, cand, cslam, csum, cact, clo, chi):  # pragma: no cover - numba
+    """Solve one LCP by basis enumeration; the chosen solution is left in ``best_lam``."""
+    n = q.shape[0]
+    nb = kk.shape[0]
+    m = C.shape[0]
+    sq = 1.0
+    for i in range(n):
+        if not np.isfinite(q[i]):
+            return FAILED, -1, 0, False, False, 0  # never "proved" on non-finite data
+        if abs(q[i]) > sq:
+            sq = abs(q[i])
+    undecided = False
+    ntest = 0
+    if is_p:
+        guess = 0
+        for i in range(n):
+            if q[i] < 0.0:
+                guess |= 1 << i
+        for step in range(nb + 2):
+            if step == 0:
+                if warm < 0 or warm >= nb:
+                    continue
+                b = warm
+            elif step == 1:
+                if guess == warm:
+                    continue
+                b = guess
+            else:
+                b = step - 2
+                if b == warm or b == guess:
+                    continue
+            ntest += 1
+            code, lmin, wmin, comp, s_lam, s_w = _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w)
+            if code == _OK:
+                for i in range(n):
+                    best_lam[i] = lam[i]
+                return SOLVED, b, 1, False, False, ntest
+            if code == _UNCLEAN:
+                undecided = True
+        # A P-matrix LCP always has a solution: never claim NO_SOLUTION here.
+        return FAILED, -1, 0, False, True, ntest
+
+    ncand = 0
+    best = -1
+    best_b = -1
+    cscale = 0.0
+    ctol = tol * sq
+    for b in range(nb):
+        ntest += 1
+        if not regular[b]:
+            if _consistent(b, kk, members, off, inv, nnull, q, ctol):
+                undecided = True
+            continue
+        code, lmin, wmin, comp, s_lam, s_w = _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w)
+        if code == _UNCLEAN:
+            undecided = True
+            continue
+        if code != _OK:
+            continue
+        dup = False
+        for j in range(ncand):
+            d = 0.0
+            for i in range(n):
+                e = abs(lam[i] - cand[j, i])
+                if e > d:
+                    d = e
+            if d <= tol * max(s_lam, cslam[j]):
+                dup = True
+                break
+        if dup:
+            continue
+        tot = 0.0
+        act = 0
+        for i in range(n):
+            cand[ncand, i] = lam[i]
+            tot += lam[i]
+            if lam[i] > tol * s_lam:
+                act |= 1 << i
+        cslam[ncand] = s_lam
+        csum[ncand] = tot
+        cact[ncand] = act
+        if has_c:
+            for r in range(m):
+                s = 0.0
+                sa = 0.0
+                for i in range(n):
+                    s += C[r, i] * lam[i]
+                    sa += abs(C[r, i]) * lam[i]
+                lo, hi, cscale = _c_extend(s, sa, ncand == 0, clo[r], chi[r], cscale)
+                clo[r] = lo
+                chi[r] = hi
+        if best < 0 or _better(act, tot, prefer, cact[best], csum[best], tol):
+            best = ncand
+            best_b = b
+        ncand += 1
+    if ncand == 0:
+        if undecided:
+            return FAILED, -1, 0, False, True, ntest
+        return NO_SOLUTION, -1, 0, False, False, ntest
+    for i in range(n):
+        best_lam[i] = cand[best, i]
+    if has_c:
+        amb = _c_spread(clo, chi, m, cscale, tol)
+    else:
+        amb = ncand > 1
+    return SOLVED, best_b, ncand, amb, undecided, ntest
+
+
+@njit(cache=True)
+def _same_bits(Fb, a, b):  # pragma: no cover - numba
+    n = Fb.shape[1]
+    for i in range(n):
+        for j in range(n):
+            if Fb[a, i, j] != Fb[b, i, j]:
+                return False
+    return True
+
+
+@njit(cache=True)
+def _fmax(F):  # pragma: no cover - numba
+    m = 0.0
+    for i in range(F.shape[0]):
+        for j in range(F.shape[1]):
+            if abs(F[i, j]) > m:
+                m = abs(F[i, j])
+    return m
+
+
+@njit(cache=True, inline="always")
+def _scratch(n, nb, ninv):  # pragma: no cover - numba
+    """Buffers of one structure and one sample: inv, regular, nnull, cond, W, X, cperm, lam, w."""
+    return (np.empty(ninv), np.empty(nb, np.bool_), np.empty(nb, np.int64), np.empty(nb), np.empty((n, n)),
+            np.empty((n, n)), np.empty(n, np.int64), np.empty(n), np.empty(n))
+
+
+@njit(cache=True)
+def enum_batch(F3, F3bits, kk, members, off, q, warm, prefer, C, has_c, tol, rank_tol,
+                lam_out, w_out, status, basis, nsol, amb, degen, lmin_o, wmin_o, comp_o, slam_o, sw_o,
+                iters):  # pragma: no cover - numba
+    """Solve S LCPs by basis enumeration (the ``"enum"`` method of :mod:`sdlcs.evaluation.lcp`).
+
+    Parameters
+    ----------
+    F3 : ndarray, shape (1, n, n) (shared) or (S, n, n)
+    F3bits : ndarray of int64
+        ``F3.view(np.int64)``: a sample reuses the factorization of the previous one while
+        its F has the same bits.
+    kk, members, off : ndarray of int64
+        The basis tables (:func:`basis_tables`).
+    q : ndarray, shape (S, n)
+    warm, prefer : ndarray of int64, shape (S,)
+        Basis index tried first and the preferred active set as a bit mask (-1: none).
+    C : ndarray, shape (m, n)
+        The map of the ``ambiguous_Clam`` test (used if ``has_c``).
+    has_c : bool
+    tol, rank_tol : float
+        Certificate tolerance and :data:`RANK_TOL`.
+    lam_out, w_out : ndarray, shape (S, n)
+    status, basis, nsol, amb, degen, lmin_o, wmin_o, comp_o, slam_o, sw_o, iters : ndarray, shape (S,)
+        Receive the fields of ``LCPBatchResult`` of the same names (``nsol`` =
+        ``n_solutions``, ``amb`` = ``ambiguous_Clam``, ``degen`` = ``degenerate``, the
+        certificate ``lam_min``, ``w_min``, ``comp_max``, ``lam_scale``, ``w_scale``, and
+        ``iterations``); NaN rows and certificates where the status is not :data:`SOLVED`.
+    """
+    S = q.shape[0]
+    n = q.shape[1]
+    nb = kk.shape[0]
+    m = C.shape[0]
+    inv, regular, nnull, cond, W, X, cperm, lam, w = _scratch(n, nb, off[nb])
+    best_lam = np.empty(n)
+    cand = np.empty((nb, n))
+    cslam = np.empty(nb)
+    csum = np.empty(nb)
+    cact = np.empty(nb, np.int64)
+    clo = np.empty(max(m, 1))
+    chi = np.empty(max(m, 1))
+    per = F3.shape[0] > 1
+    have = -1
+    is_p = False
+    fmax = 0.0
+    for s in range(S):
+        fi = s if per else 0
+        if have < 0 or (fi != have and not _same_bits(F3bits, fi, have)):
+            is_p = fill_structure(F3[fi], kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm)
+            fmax = _fmax(F3[fi])
+        have = fi
+        Fs = F3[fi]
+        qs = q[s]
+        st, b, ns, am, dg, nt = _enum_one(Fs, fmax, is_p, kk, members, off, inv, regular, nnull, cond, qs,
+                                          warm[s], prefer[s], C, has_c, tol,
+                                          lam, w, best_lam, cand, cslam, csum, cact, clo, chi)
+        status[s] = st
+        basis[s] = b
+        nsol[s] = ns
+        amb[s] = am
+        degen[s] = dg
+        iters[s] = nt
+        if st == SOLVED:
+            sq = 1.0
+            for i in range(n):
+                if abs(qs[i]) > sq:
+                    sq = abs(qs[i])
+            code, lmin, wmin, comp, s_lam, s_w = _certify_kernel(Fs, fmax, sq, qs, best_lam, tol, w)
+            for i in range(n):
+                lam_out[s, i] = best_lam[i]
+                w_out[s, i] = w[i]
+            lmin_o[s] = lmin
+            wmin_o[s] = wmin
+            comp_o[s] = comp
+            slam_o[s] = s_lam
+            sw_o[s] = s_w
+        else:
+            for i in range(n):
+                lam_out[s, i] = np.nan
+                w_out[s, i] = np.nan
+            lmin_o[s] = np.nan
+            wmin_o[s] = np.nan
+            comp_o[s] = np.nan
+            slam_o[s] = np.nan
+            sw_o[s] = np.nan
+
+
+@njit(cache=True)
+def undecided_bases(F, kk, members, off, rank_tol, q, tol):  # pragma: no cover - numba
+    """The bases of one LCP that enumeration could not decide, for the LP fallback.
+
+    Parameters
+    ----------
+    F : ndarray, shape (n, n)
+    kk, members, off : ndarray of int64
+        The basis tables (:func:`basis_tables`).
+    rank_tol, tol : float
+    q : ndarray, shape (n,)
+
+    Returns
+    -------
+    undecided : ndarray of bool, shape (2^n,)
+        Singular blocks consistent with q_B, and regular ones not cleanly rejected.
+    is_p : bool
+        Whether F is a P-matrix.
+    """
+    n = q.shape[0]
+    nb = kk.shape[0]
+    inv, regular, nnull, cond, W, X, cperm, lam, w = _scratch(n, nb, off[nb])
+    is_p = fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm)
+    fmax = _fmax(F)
+    sq = 1.0
+    for i in range(n):
+        if abs(q[i]) > sq:
+            sq = abs(q[i])
+    out = np.zeros(nb, np.bool_)
+    for b in range(nb):
+        if regular[b]:
+            code = _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w)[0]
+            out[b] = code != _REJECT
+        else:
+            out[b] = _consistent(b, kk, members, off, inv, nnull, q, tol * sq)
+    return out, is_p
+
+
+@njit(cache=True)
+def _solve_block(F, q, mask, A, rhs, out):  # pragma: no cover - numba
+    """Solve F_BB lam_B = -q_B (B = bits of mask) by partial-pivoting elimination.
+
+    Writes the clipped full vector into ``out`` (lam_N = 0); returns False if singular.
+    """
+    n = q.shape[0]
+    k = 0
+    idx = np.empty(n, np.int64)
+    for i in range(n):
+        out[i] = 0.0
+        if (mask >> i) & 1:
+            idx[k] = i
+            k += 1
+    amax = 0.0
+    for a in range(k):
+        rhs[a] = -q[idx[a]]
+        for c in range(k):
+            A[a, c] = F[idx[a], idx[c]]
+            if abs(A[a, c]) > amax:
+                amax = abs(A[a, c])
+    if k == 0:
+        return True
+    if amax == 0.0:
+        return False
+    for j in range(k):
+        p = j
+        for i in range(j + 1, k):
+            if abs(A[i, j]) > abs(A[p, j]):
+                p = i
+        if abs(A[p, j]) <= 1e-14 * amax:
+            return False
+        if p != j:
+            for c in range(k):
+                t = A[p, c]
+                A[p, c] = A[j, c]
+                A[j, c] = t
+            t = rhs[p]
+            rhs[p] = rhs[j]
+            rhs[j] = t
+        for i in range(j + 1, k):
+            f = A[i, j] / A[j, j]
+            if f != 0.0:
+                for c in range(j, k):
+                    A[i, c] -= f * A[j, c]
+                rhs[i] -= f * rhs[j]
+    for a in range(k - 1, -1, -1):
+        s = rhs[a]
+        for c in range(a + 1, k):
+            s -= A[a, c] * out[idx[c]]
+        v = s / A[a, a]
+        out[idx[a]] = v
+    for a in range(k):
+        if out[idx[a]] <= 0.0:
+            out[idx[a]] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _pivot(T, bv, r, e):  # pragma: no cover - numba
+    n = T.shape[0]
+    ncol = T.shape[1]
+    p = T[r, e]
+    for c in range(ncol):
+        T[r, c] = T[r, c] / p
+    bv[r] = bv[r] / p
+    T[r, e] = 1.0
+    for i in range(n):
+        if i != r:
+            f = T[i, e]
+            if f != 0.0:
+                for c in range(ncol):
+                    T[i, c] -= f * T[r, c]
+                bv[i] -= f * bv[r]
+                T[i, e] = 0.0
+
+
+@njit(cache=True)
+def _lemke_one(F, fmax, q, warm, tol, max_iter, T, bv, basic, tied, lam, lam2, w, ray, A,
+               rhs):  # pragma: no cover - numba
+    """Lemke's method for one LCP.
+
+    Returns (status, basis_mask, iterations, farkas_ok, code-values...) and leaves the
+    solution in ``lam`` and, after a ray, the Farkas candidate in ``ray``.
+    """
+    n = q.shape[0]
+    z0 = 2 * n
+    sq = 1.0
+    qmin = np.inf
+    for i in range(n):
+        ray[i] = np.nan
+    for i in range(n):
+        if not np.isfinite(q[i]):
+            return FAILED, -1, 0
+        if abs(q[i]) > sq:
+            sq = abs(q[i])
+        if q[i] < qmin:
+            qmin = q[i]
+    # warm basis, then the trivial solution
+    if warm >= 0 and warm < (1 << n):
+        if _solve_block(F, q, warm, A, rhs, lam):
+            code = _certify_kernel(F, fmax, sq, q, lam, tol, w)[0]
+            if code == _OK:
+                return SOLVED, warm, 0
+    for i in range(n):
+        lam[i] = 0.0
+    if qmin >= 0.0 or _certify_kernel(F, fmax, sq, q, lam, tol, w)[0] == _OK:
+        return SOLVED, 0, 0
+    # pivot on the problem scaled by 1/max|F| (same lam; w and z0 scaled), so that the
+    # pivot and tie tolerances below are relative to the data
+    alpha = fmax if fmax > 0.0 else 1.0
+    ncol = 2 * n + 1
+    for i in range(n):
+        for c in range(ncol):
+            T[i, c] = 0.0
+        T[i, i] = 1.0
+        for j in range(n):
+            T[i, n + j] = -F[i, j] / alpha
+        T[i, z0] = -1.0
+        bv[i] = q[i] / alpha
+        basic[i] = i
+    r = 0
+    for i in range(n):
+        if q[i] <= q[r]:
+            r = i  # ties: the largest index is lexicographically smallest
+    _pivot(T, bv, r, z0)
+    leaving = basic[r]
+    basic[r] = z0
+    e = n + leaving
+    it = 1
+    solved = False
+    while it < max_iter:
+        colmax = 0.0
+        for i in range(n):
+            if abs(T[i, e]) > colmax:
+                colmax = abs(T[i, e])
+        ptol = 1e-12 * max(1.0, colmax)
+        theta = np.inf
+        for i in range(n):
+            if T[i, e] > ptol:
+                rt = max(bv[i], 0.0) / T[i, e]
+                if rt < theta:
+                    theta = rt
+        if theta == np.inf:
+            break  # secondary ray
+        ttol = 1e-10 * max(1.0, theta)
+        nt = 0
+        zrow = -1
+        for i in range(n):
+            if T[i, e] > ptol and max(bv[i], 0.0) / T[i, e] <= theta + ttol:
+                tied[nt] = i
+                nt += 1
+                if basic[i] == z0:
+                    zrow = i
+        if zrow >= 0:
+            r = zrow
+        else:
+            col = 0
+            while nt > 1 and col < n:
+                vmin = np.inf
+                for t in range(nt):
+                    i = tied[t]
+                    v = T[i, col] / T[i, e]
+                    if v < vmin:
+                        vmin = v
+                lim = vmin + 1e-10 * max(1.0, abs(vmin))
+                nt2 = 0
+                for t in range(nt):
+                    i = tied[t]
+                    if T[i, col] / T[i, e] <= lim:
+                        tied[nt2] = i
+                        nt2 += 1
+                nt = nt2
+                col += 1
+            r = tied[0]
+            if nt > 1:
+                for t in range(1, nt):
+                    if T[tied[t], e] > T[r, e]:
+                        r = tied[t]
+        _pivot(T, bv, r, e)
+        leaving = basic[r]
+        basic[r] = e
+        it += 1
+        if leaving == z0:
+            solved = True
+            break
+        e = leaving + n if leaving < n else leaving - n
+    if solved:
+        mask = 0
+        for i in range(n):
+            lam2[i] = 0.0
+        for i in range(n):
+            if basic[i] >= n and basic[i] < 2 * n:
+                j = basic[i] - n
+                mask |= 1 << j
+                lam2[j] = bv[i] if bv[i] > 0.0 else 0.0
+        if _solve_block(F, q, mask, A, rhs, lam):
+            if _certify_kernel(F, fmax, sq, q, lam, tol, w)[0] == _OK:
+                return SOLVED, mask, it
+        for i in range(n):
+            lam[i] = lam2[i]
+        if _certify_kernel(F, fmax, sq, q, lam, tol, w)[0] == _OK:
+            return SOLVED, mask, it
+        return FAILED, -1, it
+    if it >= max_iter:
+        return FAILED, -1, it
+    # secondary ray in direction of the entering column e
+    for i in range(n):
+        ray[i] = 0.0
+    if e >= n and e < 2 * n:
+        ray[e - n] = 1.0
+    for i in range(n):
+        if basic[i] >= n and basic[i] < 2 * n:
+            v = -T[i, e]
+            ray[basic[i] - n] = v if v > 0.0 else 0.0
+    ymax = 0.0
+    for i in range(n):
+        if ray[i] > ymax:
+            ymax = ray[i]
+    if ymax == 0.0:
+        for i in range(n):
+            ray[i] = np.nan
+        return FAILED, -1, it
+    y1 = 0.0
+    qy = 0.0
+    for i in range(n):
+        ray[i] = ray[i] / ymax
+        y1 += ray[i]
+        qy += q[i] * ray[i]
+    gmax = -np.inf
+    for j in range(n):
+        g = 0.0
+        for i in range(n):
+            g += F[i, j] * ray[i]
+        if g > gmax:
+            gmax = g
+    if gmax <= tol * max(1.0, fmax) * y1 and qy < -tol * sq * y1:
+        return NO_SOLUTION, -1, it
+    for i in range(n):
+        ray[i] = np.nan
+    return FAILED, -1, it
+
+
+@njit(cache=True)
+def lemke_batch(F3, q, warm, tol, max_iter, lam_out, w_out, status, basis, iters, lmin_o, wmin_o, comp_o,
+                 slam_o, sw_o, farkas):  # pragma: no cover - numba
+    """Solve S LCPs by Lemke's method (the ``"lemke"`` method of :mod:`sdlcs.evaluation.lcp`).
+
+    Parameters
+    ----------
+    F3 : ndarray, shape (1, n, n) (shared) or (S, n, n)
+    q : ndarray, shape (S, n)
+    warm : ndarray of int64, shape (S,)
+        Basis index tried before pivoting (-1: none).
+    tol : float
+        Certificate tolerance.
+    max_iter : int
+        Pivot cap.
+    lam_out, w_out : ndarray, shape (S, n)
+    status, basis, iters, lmin_o, wmin_o, comp_o, slam_o, sw_o : ndarray, shape (S,)
+        Receive the fields of ``LCPBatchResult`` of the same names (see :func:`enum_batch`).
+    farkas : ndarray, shape (S, n)
+        Receives the verified Farkas vector of a secondary ray, NaN elsewhere.
+    """
+    S = q.shape[0]
+    n = q.shape[1]
+    T = np.empty((n, 2 * n + 1))
+    bv = np.empty(n)
+    basic = np.empty(n, np.int64)
+    tied = np.empty(n, np.int64)
+    lam = np.empty(n)
+    lam2 = np.empty(n)
+    w = np.empty(n)
+    ray = np.empty(n)
+    A = np.empty((n, n))
+    rhs = np.empty(n)
+    per = F3.shape[0] > 1
+    fmax = _fmax(F3[0])
+    for s in range(S):
+        fi = s if per else 0
+        Fs = F3[fi]
+        if per:
+            fmax = _fmax(Fs)
+        qs = q[s]
+        st, b, it = _lemke_one(Fs, fmax, qs, warm[s], tol, max_iter, T, bv, basic, tied, lam, lam2, w, ray, A, rhs)
+        status[s] = st
+        basis[s] = b
+        iters[s] = it
+        for i in range(n):
+            farkas[s, i] = ray[i]
+        if st == SOLVED:
+            sq = 1.0
+            for i in range(n):
+                if abs(qs[i]) > sq:
+                    sq = abs(qs[i])
+            code, lmin, wmin, comp, s_lam, s_w = _certify_kernel(Fs, fmax, sq, qs, lam, tol, w)
+            for i in range(n):
+                lam_out[s, i] = lam[i]
+                w_out[s, i] = w[i]
+            lmin_o[s] = lmin
+            wmin_o[s] = wmin
+            comp_o[s] = comp
+            slam_o[s] = s_lam
+            sw_o[s] = s_w
+        else:
+            for i in range(n):
+                lam_out[s, i] = np.nan
+                w_out[s, i] = np.nan
+            lmin_o[s] = np.nan
+            wmin_o[s] = np.nan
+            comp_o[s] = np.nan
+            slam_o[s] = np.nan
+            sw_o[s] = np.nan
+
+
+# =====================================================================================
+# the fused Monte Carlo rollout
+# =====================================================================================
 
 
 def dependent_blocks(nc: int, f_entries: np.ndarray) -> np.ndarray:
@@ -106,16 +1104,16 @@ def _gj2_step(piv, p0, p1, px0, px1, o0, o1, ox0, ox1, f):  # pragma: no cover -
 
 @njit(cache=True, inline="always")
 def _factor(F, kk, members, off, rank_tol, todo, inv, regular, nnull, cond, pos, W, X, cperm):  # pragma: no cover
-    """``lcp._fill_structure`` for the blocks in ``todo`` (all b >= 1); returns is_p over all blocks.
+    """``fill_structure`` for the blocks in ``todo`` (all b >= 1); returns is_p over all blocks.
 
     ``pos[b]``: block b is nonsingular with a positive determinant.  Blocks of one and two
-    members are written out (the same operations); larger ones are ``lcp._factor_blocks``.
+    members are written out (the same operations); larger ones are ``_factor_blocks``.
     """
     nb = kk.shape[0]
     for t in range(todo.shape[0]):
         b = todo[t]
         k = kk[b]
-        if k == 1:  # the same operations as lcp._factor_blocks, written out
+        if k == 1:  # the same operations as _factor_blocks, written out
             base = off[b]
             i0 = members[b, 0]
             v = F[i0, i0]
@@ -132,7 +1130,7 @@ def _factor(F, kk, members, off, rank_tol, todo, inv, regular, nnull, cond, pos,
                 iv = 1.0 / v
                 inv[base] = iv
                 cond[b] = abs(v) * abs(iv)
-        elif k == 2:  # the same operations as lcp._factor_blocks, written out
+        elif k == 2:  # the same operations as _factor_blocks, written out
             base = off[b]
             m0 = members[b, 0]
             m1 = members[b, 1]
@@ -246,14 +1244,14 @@ def _factor(F, kk, members, off, rank_tol, todo, inv, regular, nnull, cond, pos,
 
 
 @njit(cache=True, error_model="numpy")  # a marked lane may divide by zero: no exception
-def _factor_lanes(FS, nv, kk, members, off, rank_tol, todo, invS, condS, regS, nnullS, posS, ispS, fmaxS,
+def factor_lanes(FS, nv, kk, members, off, rank_tol, todo, invS, condS, regS, nnullS, posS, ispS, fmaxS,
                   WL, XL, lw, li, cpl, Fs1, inv1, reg1, nnull1, cond1, pos1, W, X, cperm, todo1):  # pragma: no cover
     """:func:`_factor` of the blocks in ``todo`` for lanes 0..nv-1 side by side; then is_p and max|F| per lane.
 
     ``FS[i * nc + j, v]`` is lane v's F.  A block is eliminated for all lanes with the pivots
     that the first lane's complete pivoting picks; a lane whose own search picks another
     pivot (or another rank) is marked and factored again on its own by :func:`_factor`,
-    so every lane gets exactly the operations of ``lcp._fill_structure``.  Scratch:
+    so every lane gets exactly the operations of ``fill_structure``.  Scratch:
     ``WL``, ``XL`` (nc*nc, V), ``lw`` (8, V), ``li`` (2, V), ``cpl`` (nc,), and the one-lane
     buffers of :func:`_factor`.
     """
@@ -451,7 +1449,7 @@ def _factor_lanes(FS, nv, kk, members, off, rank_tol, todo, invS, condS, regS, n
 
 @njit(cache=True)
 def factor_all(F, kk, members, off, rank_tol, inv, regular, nnull, cond, pos):  # pragma: no cover - numba
-    """All blocks of F (what ``lcp._fill_structure`` does); returns is_p."""
+    """All blocks of F (what ``fill_structure`` does); returns is_p."""
     n = F.shape[0]
     nb = kk.shape[0]
     regular[0] = True
@@ -526,7 +1524,7 @@ def finish_sums(sum_xx):  # pragma: no cover - numba
 @njit(cache=True)
 def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, pat_j, tol,
                lamB, codeB, lminB, wminB, compB, slamB, wk, fin):  # pragma: no cover - numba
-    """``lcp._try_basis`` (and its certificate) of basis b for lanes 0..nv-1, operation by operation.
+    """``_try_basis`` (and its certificate) of basis b for lanes 0..nv-1, operation by operation.
 
     Fills ``lamB[b]`` (clipped; meaningful where the code is _OK), ``codeB[b]`` and, where
     some lane passed the sign test, ``lminB``/``wminB``/``compB``/``slamB``.  ``wk`` is
@@ -668,7 +1666,7 @@ def _vec_basis(b, nv, kk, members, off, invS, condS, qS, sqS, fmaxS, FS, pat_p, 
         for v in range(nv):
             tv = lt[im, v]
             lt[im, v] = 0.0 if tv <= 0.0 else tv
-    # lcp._certify_kernel
+    # _certify_kernel
     for v in range(nv):
         lmn[v] = inf
         lmx[v] = 0.0
@@ -748,7 +1746,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
     sample; the partial sums (``per_ineq``, ``sum_x``, ``sum_xx`` lower triangle) and
     ``first_k``/``first_l``/``bad`` only for samples that are not ``fallback``.
 
-    Every sample is computed with exactly the scalar operations of :mod:`sdlcs.evaluation.lcp`; the
+    Every sample is computed with exactly the scalar operations of the LCP kernels above; the
     lanes only change the order in which samples are visited (and of the partial sums).
     """
     V = LANES
@@ -880,7 +1878,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                             for j in range(nc):
                                 CS[i * nc + j, v] = Cs1[i, j]
                 if f_rand:
-                    _factor_lanes(FS, nv, kk, members, off, rank_tol, dep, invS, condS, regS, nnullS, posS, ispS,
+                    factor_lanes(FS, nv, kk, members, off, rank_tol, dep, invS, condS, regS, nnullS, posS, ispS,
                                   fmaxS, WL, XL, lw, li, cpl, Fs1, inv1, reg1, nnull1, cond1, pos1, W, X, cperm,
                                   todo1)
             # ---- q = ((D x + E u) + h) - shift (+ Lv v)
@@ -946,7 +1944,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
             else:
                 for v in range(nv):
                     hand[v] = False
-            # ---- the choice per lane (lcp._enum_one)
+            # ---- the choice per lane (_enum_one)
             pref = prefer[k]
             for v in range(nv):
                 if hand[v]:
@@ -1017,7 +2015,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                             if nokB[b] > 0:
                                 actb[nact] = b
                                 nact += 1
-                    for tb in range(nact):  # in basis-index order, as lcp._enum_one
+                    for tb in range(nact):  # in basis-index order, as _enum_one
                         b = actb[tb]
                         if not regS[b, v]:
                             continue  # consistency only matters without any solution (below)

@@ -11,14 +11,19 @@ solves millions of them, so this module is built for many *small* problems (n <=
 share one matrix F (or a few), and for honesty: a problem that was not solved is never
 returned as if it were.
 
+This module is the solver's interface and its specification: it validates the data, runs
+the numba kernels of :mod:`sdlcs.evaluation.kernels` (where every kernel of the evaluation
+lives, including the fused Monte Carlo rollout that ports these ones), decides the rare
+degenerate or Lemke-failed samples by LP, and returns the results.
+
 Methods
 -------
 ``"enum"``
     Enumeration of the 2^n complementary bases B (B = the set of i with lambda_i basic).
     For a shared F the inverses of all principal blocks F_BB are computed once (complete
-    pivoting Gauss-Jordan, :func:`_fill_structure`); a sample then costs only small
-    matrix-vector products.  If F is a P-matrix (all principal minors > 0, found during the
-    same factorizations) the solution is unique and the search stops at the first certified
+    pivoting Gauss-Jordan, :func:`sdlcs.evaluation.kernels.fill_structure`); a sample then
+    costs only small matrix-vector products.  If F is a P-matrix (all principal minors > 0,
+    found during the same factorizations) the solution is unique and the search stops at the first certified
     basis: the ``warm`` basis first, then the guess ``{i : q_i < 0}``, then basis-index
     order.  Otherwise every basis is examined, every distinct certified solution is counted
     (``n_solutions``) and one is chosen by the documented rule below.  Default for n <= 8.
@@ -87,11 +92,12 @@ basis (SciPy HiGHS), ``solver == LCPSolver.LP``.
 
 Determinism
 -----------
-All kernels are single-threaded ``numba.njit(cache=True)`` code without ``fastmath``; every
-sample is solved independently, and the basis structure is a pure function of the bits of
-F (it is reused only while consecutive samples have bit-identical F).  The result for a
-sample therefore depends only on (F, q, warm, prefer, C, tol, method), not on how a batch
-is split, and the shared-F and per-sample-F paths give bit-identical results for equal F.
+The kernels are single-threaded numba code without ``fastmath`` or ``parallel``
+(:mod:`sdlcs.evaluation.kernels`); every sample is solved independently, and the basis
+structure is a pure function of the bits of F (it is reused only while consecutive samples
+have bit-identical F).  The result for a sample therefore depends only on (F, q, warm,
+prefer, C, tol, method), not on how a batch is split, and the shared-F and per-sample-F
+paths give bit-identical results for equal F.
 
 Speed
 -----
@@ -110,9 +116,8 @@ n=5 box + 2 contacts, not P, full      6.5e5/s    6.6e5   2.0e5         1.8e6  2
 
 "numpy enum" is a vectorised NumPy enumeration with the same precomputed inverses that
 only keeps the first certified basis (no counting, no C, no degeneracy handling, no
-scaled certificate).  The numba kernels do more work and are on par with it at n <= 3
-(1.0-1.3x) and 3-10x faster at n = 5, and they need no (S, n) temporaries per basis; that
-is why the kernels are numba.  Lemke is faster than full enumeration on non-P matrices
+scaled certificate): the baseline that made the kernels numba code (see
+:mod:`sdlcs.evaluation.kernels`).  Lemke is faster than full enumeration on non-P matrices
 because it stops at one solution; use it when ``n_solutions`` is not needed.  One
 :func:`solve_lcp` call costs ~40 us (Python overhead); batches of 1 000 already reach
 ~3e6/s for n = 2.  For the sliding box ``degenerate`` is True on every sample (its block
@@ -124,13 +129,11 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from enum import IntEnum
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
-from numba import njit
-
 from sdlcs.errors import ModelError, ModelTypeError, ShapeError
+from sdlcs.evaluation import kernels
 
 __all__ = [
     "LCPStatus",
@@ -152,866 +155,26 @@ MAX_ENUM_N = 16
 AUTO_ENUM_N = 8
 #: ``method="auto"`` retries Lemke failures by enumeration up to this n.
 AUTO_RETRY_ENUM_N = 12
-#: Relative pivot threshold below which a principal block counts as singular.
-_RANK_TOL = 1e-12
-
-_SOLVED, _NO_SOLUTION, _FAILED = 0, 1, 2
-_OK, _REJECT, _UNCLEAN = 0, 1, 2
 
 
 class LCPStatus(IntEnum):
     """Outcome of one LCP; stored as ``int8`` in :attr:`LCPBatchResult.status`."""
 
     #: ``lam`` is certified (see the module docstring).
-    SOLVED = 0
+    SOLVED = kernels.SOLVED
     #: Proved to have no solution at tolerance ``tol``.
-    NO_SOLUTION = 1
+    NO_SOLUTION = kernels.NO_SOLUTION
     #: Not solved and not proved unsolvable; ``lam`` is NaN.
-    FAILED = 2
+    FAILED = kernels.FAILED
 
 
 class LCPSolver(IntEnum):
     """The solver that decided a sample; stored as ``int8`` in :attr:`LCPBatchResult.solver`."""
 
-    ENUM = 0
-    LEMKE = 1
+    ENUM = kernels.SOLVER_ENUM
+    LEMKE = kernels.SOLVER_LEMKE
     #: One LP per basis (SciPy HiGHS), used for degenerate samples enumeration could not decide.
-    LP = 2
-
-
-# =====================================================================================
-# numba kernels
-# =====================================================================================
-
-
-@njit(cache=True, inline="always")
-def _factor_blocks(F, kk, members, off, rank_tol, lo, hi, inv, regular, nnull, cond, W, X,
-                   cperm):  # pragma: no cover - numba
-    """Factor the principal blocks F_BB, ``lo <= b < hi`` (b >= 1), by complete-pivoting Gauss-Jordan.
-
-    The kernel of :func:`_fill_structure`, shared with the fused rollout kernel
-    (``sdlcs.evaluation.kernels``) so that both do exactly the same operations.
-
-    Parameters
-    ----------
-    F : ndarray, shape (n, n)
-    kk, members, off : ndarray of int64
-        The basis tables (:func:`_basis_tables`).
-    rank_tol : float
-        A pivot ``<= rank_tol * max|F_BB|`` ends the elimination (rank r < |B|).
-    lo, hi : int
-        The bases to factor.
-    inv, regular, nnull, cond : ndarray
-        Receive, for each b: at ``inv[off[b]:]`` the inverse (row-major) of a nonsingular
-        block or the ``nnull[b] = |B| - r`` left null vectors (max-norm 1) of a singular one;
-        ``regular[b]``; ``cond[b]``, the infinity-norm condition number (inf if singular).
-    W, X : ndarray, shape (n, n)
-        Scratch.
-    cperm : ndarray of int64, shape (n,)
-        Scratch.
-
-    Returns
-    -------
-    bool
-        Whether every block is nonsingular with a positive determinant.
-    """
-    is_p = True
-    for b in range(lo, hi):
-        k = kk[b]
-        amax = 0.0
-        for a in range(k):
-            ia = members[b, a]
-            for c in range(k):
-                v = F[ia, members[b, c]]
-                W[a, c] = v
-                X[a, c] = 1.0 if a == c else 0.0
-                if abs(v) > amax:
-                    amax = abs(v)
-            cperm[a] = a
-        thr = rank_tol * amax
-        sgn = 1.0
-        r = k
-        for j in range(k):
-            best = -1.0
-            p = j
-            pc = j
-            for i in range(j, k):
-                for c in range(j, k):
-                    v = abs(W[i, c])
-                    if v > best:
-                        best = v
-                        p = i
-                        pc = c
-            if best <= thr:
-                r = j
-                break
-            if p != j:
-                for c in range(k):
-                    t = W[p, c]
-                    W[p, c] = W[j, c]
-                    W[j, c] = t
-                    t = X[p, c]
-                    X[p, c] = X[j, c]
-                    X[j, c] = t
-                sgn = -sgn
-            if pc != j:
-                for i in range(k):
-                    t = W[i, pc]
-                    W[i, pc] = W[i, j]
-                    W[i, j] = t
-                ti = cperm[pc]
-                cperm[pc] = cperm[j]
-                cperm[j] = ti
-                sgn = -sgn
-            piv = W[j, j]
-            if piv < 0.0:
-                sgn = -sgn
-            for c in range(k):
-                W[j, c] = W[j, c] / piv
-                X[j, c] = X[j, c] / piv
-            for i in range(k):
-                if i != j:
-                    f = W[i, j]
-                    if f != 0.0:
-                        for c in range(k):
-                            W[i, c] -= f * W[j, c]
-                            X[i, c] -= f * X[j, c]
-        base = off[b]
-        if r == k:
-            regular[b] = True
-            nnull[b] = 0
-            if sgn < 0.0:
-                is_p = False
-            for j in range(k):
-                row = cperm[j]
-                for c in range(k):
-                    inv[base + row * k + c] = X[j, c]
-            na = 0.0
-            ni = 0.0
-            for a in range(k):
-                sa = 0.0
-                si = 0.0
-                for c in range(k):
-                    sa += abs(F[members[b, a], members[b, c]])
-                    si += abs(inv[base + a * k + c])
-                na = max(na, sa)
-                ni = max(ni, si)
-            cond[b] = na * ni
-        else:
-            cond[b] = np.inf
-            regular[b] = False
-            nnull[b] = k - r
-            is_p = False
-            for t2 in range(k - r):
-                m = 0.0
-                for c in range(k):
-                    if abs(X[r + t2, c]) > m:
-                        m = abs(X[r + t2, c])
-                if m == 0.0:
-                    m = 1.0
-                for c in range(k):
-                    inv[base + t2 * k + c] = X[r + t2, c] / m
-    return is_p
-
-
-@njit(cache=True)
-def _fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm):  # pragma: no cover - numba
-    """Factor every principal block F_BB; return whether F is a P-matrix.
-
-    For a nonsingular block the inverse is stored row-major at ``inv[off[b]:]``; for a
-    singular one (complete-pivoting rank < |B|) the ``nnull[b]`` left null vectors
-    (max-norm 1) are stored there instead.  ``cond[b]`` is the infinity-norm condition
-    number of a nonsingular block (inf for a singular one).  See :func:`_factor_blocks`.
-    """
-    regular[0] = True
-    nnull[0] = 0
-    cond[0] = 1.0
-    return _factor_blocks(F, kk, members, off, rank_tol, 1, kk.shape[0], inv, regular, nnull, cond, W, X, cperm)
-
-
-@njit(cache=True)
-def _certify_kernel(F, fmax, sq, q, lam, tol, w):  # pragma: no cover - numba
-    """Check a clipped ``lam`` against the data; fill ``w = F lam + q``.
-
-    Returns (code, lam_min, w_min, comp_max, s_lam, s_w) with code _OK, _REJECT (a sign
-    condition fails by more than tol) or _UNCLEAN (only complementarity fails).
-    """
-    n = q.shape[0]
-    lmin = np.inf
-    lmax = 0.0
-    for i in range(n):
-        v = lam[i]
-        if v < lmin:
-            lmin = v
-        if abs(v) > lmax:
-            lmax = abs(v)
-    s_lam = max(1.0, lmax)
-    s_w = max(sq, fmax * lmax)
-    wmin = np.inf
-    comp = 0.0
-    finite = True
-    for i in range(n):
-        s = q[i]
-        for j in range(n):
-            s += F[i, j] * lam[j]
-        w[i] = s
-        if s < wmin:
-            wmin = s
-        c = abs(lam[i] * s)
-        if c > comp:
-            comp = c
-        if not (np.isfinite(s) and np.isfinite(lam[i])):
-            finite = False
-    code = _OK
-    if not finite or not (lmin >= -tol * s_lam and wmin >= -tol * s_w):
-        code = _REJECT
-    elif not (comp <= tol * s_lam * s_w):
-        code = _UNCLEAN
-    return code, lmin, wmin, comp, s_lam, s_w
-
-
-@njit(cache=True, inline="always")
-def _sign_test(vmin, vmax, cond_b, tol):  # pragma: no cover - numba
-    """The sign test of :func:`_try_basis` on ``lam_B = -F_BB^-1 q_B``.
-
-    ``vmin = min(0, min lam_B)``, ``vmax = max|lam_B|``, ``cond_b = cond(F_BB)``.  Returns
-    (code, margin) with ``margin = max(tol, 1e3 eps cond_b)`` and code _OK, _REJECT (``vmin``
-    below ``-margin`` times the scale) or _UNCLEAN (below ``-tol`` only).  Shared with
-    ``sdlcs.evaluation.kernels``.
-    """
-    margin = max(tol, 2.3e-13 * cond_b)
-    m1 = max(1.0, vmax)
-    code = _OK
-    if vmin < -tol * m1:
-        code = _REJECT if vmin < -margin * m1 else _UNCLEAN
-    return code, margin
-
-
-@njit(cache=True)
-def _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w):  # pragma: no cover - numba
-    """Evaluate the regular basis b: lam_B = -F_BB^-1 q_B, lam_N = 0, then certify.
-
-    A sign violation counts as a clean rejection (_REJECT) only if it exceeds
-    ``max(tol, 1e3 eps cond(F_BB))`` times its scale, i.e. clearly more than the round-off of
-    the block solve; smaller violations are _UNCLEAN (undecided).
-    """
-    n = q.shape[0]
-    k = kk[b]
-    base = off[b]
-    for i in range(n):
-        lam[i] = 0.0
-    vmin = 0.0
-    vmax = 0.0
-    for a in range(k):
-        s = 0.0
-        rb = base + a * k
-        for c in range(k):
-            s += inv[rb + c] * q[members[b, c]]
-        v = -s
-        lam[members[b, a]] = v
-        if v < vmin:
-            vmin = v
-        if abs(v) > vmax:
-            vmax = abs(v)
-    code, margin = _sign_test(vmin, vmax, cond[b], tol)
-    if code != _OK:
-        return code, 0.0, 0.0, 0.0, 0.0, 0.0
-    for a in range(k):
-        i = members[b, a]
-        if lam[i] <= 0.0:
-            lam[i] = 0.0
-    code, lmin, wmin, comp, s_lam, s_w = _certify_kernel(F, fmax, sq, q, lam, tol, w)
-    if code == _REJECT and wmin >= -margin * s_w:
-        code = _UNCLEAN
-    return code, lmin, wmin, comp, s_lam, s_w
-
-
-@njit(cache=True)
-def _consistent(b, kk, members, off, inv, nnull, q, ctol):  # pragma: no cover - numba
-    """Whether q_B lies in the range of the singular block F_BB (to ctol)."""
-    k = kk[b]
-    base = off[b]
-    for t in range(nnull[b]):
-        s = 0.0
-        for c in range(k):
-            s += inv[base + t * k + c] * q[members[b, c]]
-        if abs(s) > ctol:
-            return False
-    return True
-
-
-@njit(cache=True, inline="always")
-def _popcount(x):  # pragma: no cover - numba
-    c = 0
-    while x:
-        x &= x - 1
-        c += 1
-    return c
-
-
-@njit(cache=True, inline="always")
-def _c_extend(s, sa, first, lo, hi, cscale):  # pragma: no cover - numba
-    """Add a candidate's ``s = (C lam)_r`` to the range ``[lo, hi]`` of row r (``[s, s]`` if ``first``).
-
-    ``sa = (|C| lam)_r``.  Returns the new ``(lo, hi, max(cscale, sa))``.  Shared with
-    ``sdlcs.evaluation.kernels``.
-    """
-    if sa > cscale:
-        cscale = sa
-    if first:
-        return s, s, cscale
-    if s < lo:
-        lo = s
-    if s > hi:
-        hi = s
-    return lo, hi, cscale
-
-
-@njit(cache=True, inline="always")
-def _c_spread(clo, chi, m, cscale, tol):  # pragma: no cover - numba
-    """Whether the candidates differ in C lam: ``chi[t] - clo[t] > tol * max(1, cscale)`` for a t < m."""
-    lim = tol * max(1.0, cscale)
-    for t in range(m):
-        if chi[t] - clo[t] > lim:
-            return True
-    return False
-
-
-@njit(cache=True, inline="always")
-def _better(act, tot, prefer, best_act, best_sum, tol):  # pragma: no cover - numba
-    """Whether a new distinct solution beats the chosen one, by the rule of the module docstring.
-
-    ``act``/``best_act`` are the active-set masks and ``tot``/``best_sum`` the ``sum(lam)`` of
-    the new and the chosen solution: the active set nearer (Hamming) to the ``prefer`` mask
-    (if >= 0) wins, then the clearly smaller sum; a tie keeps the chosen one (the lower basis
-    index).  Shared with ``sdlcs.evaluation.kernels``.
-    """
-    if prefer >= 0:
-        dn = _popcount(act ^ prefer)
-        do = _popcount(best_act ^ prefer)
-        if dn != do:
-            return dn < do
-    return tot < best_sum - tol * max(1.0, best_sum)
-
-
-@njit(cache=True)
-def _enum_one(F, fmax, is_p, kk, members, off, inv, regular, nnull, cond, q, warm, prefer, C, has_c, tol,
-              lam, w, best_lam, cand, cslam, csum, cact, clo, chi):  # pragma: no cover - numba
-    """Solve one LCP by basis enumeration; the chosen solution is left in ``best_lam``."""
-    n = q.shape[0]
-    nb = kk.shape[0]
-    m = C.shape[0]
-    sq = 1.0
-    for i in range(n):
-        if not np.isfinite(q[i]):
-            return _FAILED, -1, 0, False, False, 0  # never "proved" on non-finite data
-        if abs(q[i]) > sq:
-            sq = abs(q[i])
-    undecided = False
-    ntest = 0
-    if is_p:
-        guess = 0
-        for i in range(n):
-            if q[i] < 0.0:
-                guess |= 1 << i
-        for step in range(nb + 2):
-            if step == 0:
-                if warm < 0 or warm >= nb:
-                    continue
-                b = warm
-            elif step == 1:
-                if guess == warm:
-                    continue
-                b = guess
-            else:
-                b = step - 2
-                if b == warm or b == guess:
-                    continue
-            ntest += 1
-            code, lmin, wmin, comp, s_lam, s_w = _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w)
-            if code == _OK:
-                for i in range(n):
-                    best_lam[i] = lam[i]
-                return _SOLVED, b, 1, False, False, ntest
-            if code == _UNCLEAN:
-                undecided = True
-        # A P-matrix LCP always has a solution: never claim NO_SOLUTION here.
-        return _FAILED, -1, 0, False, True, ntest
-
-    ncand = 0
-    best = -1
-    best_b = -1
-    cscale = 0.0
-    ctol = tol * sq
-    for b in range(nb):
-        ntest += 1
-        if not regular[b]:
-            if _consistent(b, kk, members, off, inv, nnull, q, ctol):
-                undecided = True
-            continue
-        code, lmin, wmin, comp, s_lam, s_w = _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w)
-        if code == _UNCLEAN:
-            undecided = True
-            continue
-        if code != _OK:
-            continue
-        dup = False
-        for j in range(ncand):
-            d = 0.0
-            for i in range(n):
-                e = abs(lam[i] - cand[j, i])
-                if e > d:
-                    d = e
-            if d <= tol * max(s_lam, cslam[j]):
-                dup = True
-                break
-        if dup:
-            continue
-        tot = 0.0
-        act = 0
-        for i in range(n):
-            cand[ncand, i] = lam[i]
-            tot += lam[i]
-            if lam[i] > tol * s_lam:
-                act |= 1 << i
-        cslam[ncand] = s_lam
-        csum[ncand] = tot
-        cact[ncand] = act
-        if has_c:
-            for r in range(m):
-                s = 0.0
-                sa = 0.0
-                for i in range(n):
-                    s += C[r, i] * lam[i]
-                    sa += abs(C[r, i]) * lam[i]
-                lo, hi, cscale = _c_extend(s, sa, ncand == 0, clo[r], chi[r], cscale)
-                clo[r] = lo
-                chi[r] = hi
-        if best < 0 or _better(act, tot, prefer, cact[best], csum[best], tol):
-            best = ncand
-            best_b = b
-        ncand += 1
-    if ncand == 0:
-        if undecided:
-            return _FAILED, -1, 0, False, True, ntest
-        return _NO_SOLUTION, -1, 0, False, False, ntest
-    for i in range(n):
-        best_lam[i] = cand[best, i]
-    if has_c:
-        amb = _c_spread(clo, chi, m, cscale, tol)
-    else:
-        amb = ncand > 1
-    return _SOLVED, best_b, ncand, amb, undecided, ntest
-
-
-@njit(cache=True)
-def _same_bits(Fb, a, b):  # pragma: no cover - numba
-    n = Fb.shape[1]
-    for i in range(n):
-        for j in range(n):
-            if Fb[a, i, j] != Fb[b, i, j]:
-                return False
-    return True
-
-
-@njit(cache=True)
-def _fmax(F):  # pragma: no cover - numba
-    m = 0.0
-    for i in range(F.shape[0]):
-        for j in range(F.shape[1]):
-            if abs(F[i, j]) > m:
-                m = abs(F[i, j])
-    return m
-
-
-@njit(cache=True, inline="always")
-def _scratch(n, nb, ninv):  # pragma: no cover - numba
-    """Buffers of one structure and one sample: inv, regular, nnull, cond, W, X, cperm, lam, w."""
-    return (np.empty(ninv), np.empty(nb, np.bool_), np.empty(nb, np.int64), np.empty(nb), np.empty((n, n)),
-            np.empty((n, n)), np.empty(n, np.int64), np.empty(n), np.empty(n))
-
-
-@njit(cache=True)
-def _enum_batch(F3, F3bits, kk, members, off, q, warm, prefer, C, has_c, tol, rank_tol,
-                lam_out, w_out, status, basis, nsol, amb, degen, lmin_o, wmin_o, comp_o, slam_o, sw_o,
-                iters):  # pragma: no cover - numba
-    """Enumeration over a batch; F3 is (1, n, n) (shared) or (S, n, n)."""
-    S = q.shape[0]
-    n = q.shape[1]
-    nb = kk.shape[0]
-    m = C.shape[0]
-    inv, regular, nnull, cond, W, X, cperm, lam, w = _scratch(n, nb, off[nb])
-    best_lam = np.empty(n)
-    cand = np.empty((nb, n))
-    cslam = np.empty(nb)
-    csum = np.empty(nb)
-    cact = np.empty(nb, np.int64)
-    clo = np.empty(max(m, 1))
-    chi = np.empty(max(m, 1))
-    per = F3.shape[0] > 1
-    have = -1
-    is_p = False
-    fmax = 0.0
-    for s in range(S):
-        fi = s if per else 0
-        if have < 0 or (fi != have and not _same_bits(F3bits, fi, have)):
-            is_p = _fill_structure(F3[fi], kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm)
-            fmax = _fmax(F3[fi])
-        have = fi
-        Fs = F3[fi]
-        qs = q[s]
-        st, b, ns, am, dg, nt = _enum_one(Fs, fmax, is_p, kk, members, off, inv, regular, nnull, cond, qs,
-                                          warm[s], prefer[s], C, has_c, tol,
-                                          lam, w, best_lam, cand, cslam, csum, cact, clo, chi)
-        status[s] = st
-        basis[s] = b
-        nsol[s] = ns
-        amb[s] = am
-        degen[s] = dg
-        iters[s] = nt
-        if st == _SOLVED:
-            sq = 1.0
-            for i in range(n):
-                if abs(qs[i]) > sq:
-                    sq = abs(qs[i])
-            code, lmin, wmin, comp, s_lam, s_w = _certify_kernel(Fs, fmax, sq, qs, best_lam, tol, w)
-            for i in range(n):
-                lam_out[s, i] = best_lam[i]
-                w_out[s, i] = w[i]
-            lmin_o[s] = lmin
-            wmin_o[s] = wmin
-            comp_o[s] = comp
-            slam_o[s] = s_lam
-            sw_o[s] = s_w
-        else:
-            for i in range(n):
-                lam_out[s, i] = np.nan
-                w_out[s, i] = np.nan
-            lmin_o[s] = np.nan
-            wmin_o[s] = np.nan
-            comp_o[s] = np.nan
-            slam_o[s] = np.nan
-            sw_o[s] = np.nan
-
-
-@njit(cache=True)
-def _undecided_bases(F, kk, members, off, rank_tol, q, tol):  # pragma: no cover - numba
-    """Bases of one sample that enumeration could not decide (consistent singular / unclean)."""
-    n = q.shape[0]
-    nb = kk.shape[0]
-    inv, regular, nnull, cond, W, X, cperm, lam, w = _scratch(n, nb, off[nb])
-    is_p = _fill_structure(F, kk, members, off, rank_tol, inv, regular, nnull, cond, W, X, cperm)
-    fmax = _fmax(F)
-    sq = 1.0
-    for i in range(n):
-        if abs(q[i]) > sq:
-            sq = abs(q[i])
-    out = np.zeros(nb, np.bool_)
-    for b in range(nb):
-        if regular[b]:
-            code = _try_basis(b, F, fmax, sq, kk, members, off, inv, cond, q, tol, lam, w)[0]
-            out[b] = code != _REJECT
-        else:
-            out[b] = _consistent(b, kk, members, off, inv, nnull, q, tol * sq)
-    return out, is_p
-
-
-@njit(cache=True)
-def _solve_block(F, q, mask, A, rhs, out):  # pragma: no cover - numba
-    """Solve F_BB lam_B = -q_B (B = bits of mask) by partial-pivoting elimination.
-
-    Writes the clipped full vector into ``out`` (lam_N = 0); returns False if singular.
-    """
-    n = q.shape[0]
-    k = 0
-    idx = np.empty(n, np.int64)
-    for i in range(n):
-        out[i] = 0.0
-        if (mask >> i) & 1:
-            idx[k] = i
-            k += 1
-    amax = 0.0
-    for a in range(k):
-        rhs[a] = -q[idx[a]]
-        for c in range(k):
-            A[a, c] = F[idx[a], idx[c]]
-            if abs(A[a, c]) > amax:
-                amax = abs(A[a, c])
-    if k == 0:
-        return True
-    if amax == 0.0:
-        return False
-    for j in range(k):
-        p = j
-        for i in range(j + 1, k):
-            if abs(A[i, j]) > abs(A[p, j]):
-                p = i
-        if abs(A[p, j]) <= 1e-14 * amax:
-            return False
-        if p != j:
-            for c in range(k):
-                t = A[p, c]
-                A[p, c] = A[j, c]
-                A[j, c] = t
-            t = rhs[p]
-            rhs[p] = rhs[j]
-            rhs[j] = t
-        for i in range(j + 1, k):
-            f = A[i, j] / A[j, j]
-            if f != 0.0:
-                for c in range(j, k):
-                    A[i, c] -= f * A[j, c]
-                rhs[i] -= f * rhs[j]
-    for a in range(k - 1, -1, -1):
-        s = rhs[a]
-        for c in range(a + 1, k):
-            s -= A[a, c] * out[idx[c]]
-        v = s / A[a, a]
-        out[idx[a]] = v
-    for a in range(k):
-        if out[idx[a]] <= 0.0:
-            out[idx[a]] = 0.0
-    return True
-
-
-@njit(cache=True)
-def _pivot(T, bv, r, e):  # pragma: no cover - numba
-    n = T.shape[0]
-    ncol = T.shape[1]
-    p = T[r, e]
-    for c in range(ncol):
-        T[r, c] = T[r, c] / p
-    bv[r] = bv[r] / p
-    T[r, e] = 1.0
-    for i in range(n):
-        if i != r:
-            f = T[i, e]
-            if f != 0.0:
-                for c in range(ncol):
-                    T[i, c] -= f * T[r, c]
-                bv[i] -= f * bv[r]
-                T[i, e] = 0.0
-
-
-@njit(cache=True)
-def _lemke_one(F, fmax, q, warm, tol, max_iter, T, bv, basic, tied, lam, lam2, w, ray, A,
-               rhs):  # pragma: no cover - numba
-    """Lemke's method for one LCP.
-
-    Returns (status, basis_mask, iterations, farkas_ok, code-values...) and leaves the
-    solution in ``lam`` and, after a ray, the Farkas candidate in ``ray``.
-    """
-    n = q.shape[0]
-    z0 = 2 * n
-    sq = 1.0
-    qmin = np.inf
-    for i in range(n):
-        ray[i] = np.nan
-    for i in range(n):
-        if not np.isfinite(q[i]):
-            return _FAILED, -1, 0
-        if abs(q[i]) > sq:
-            sq = abs(q[i])
-        if q[i] < qmin:
-            qmin = q[i]
-    # warm basis, then the trivial solution
-    if warm >= 0 and warm < (1 << n):
-        if _solve_block(F, q, warm, A, rhs, lam):
-            code = _certify_kernel(F, fmax, sq, q, lam, tol, w)[0]
-            if code == _OK:
-                return _SOLVED, warm, 0
-    for i in range(n):
-        lam[i] = 0.0
-    if qmin >= 0.0 or _certify_kernel(F, fmax, sq, q, lam, tol, w)[0] == _OK:
-        return _SOLVED, 0, 0
-    # pivot on the problem scaled by 1/max|F| (same lam; w and z0 scaled), so that the
-    # pivot and tie tolerances below are relative to the data
-    alpha = fmax if fmax > 0.0 else 1.0
-    ncol = 2 * n + 1
-    for i in range(n):
-        for c in range(ncol):
-            T[i, c] = 0.0
-        T[i, i] = 1.0
-        for j in range(n):
-            T[i, n + j] = -F[i, j] / alpha
-        T[i, z0] = -1.0
-        bv[i] = q[i] / alpha
-        basic[i] = i
-    r = 0
-    for i in range(n):
-        if q[i] <= q[r]:
-            r = i  # ties: the largest index is lexicographically smallest
-    _pivot(T, bv, r, z0)
-    leaving = basic[r]
-    basic[r] = z0
-    e = n + leaving
-    it = 1
-    solved = False
-    while it < max_iter:
-        colmax = 0.0
-        for i in range(n):
-            if abs(T[i, e]) > colmax:
-                colmax = abs(T[i, e])
-        ptol = 1e-12 * max(1.0, colmax)
-        theta = np.inf
-        for i in range(n):
-            if T[i, e] > ptol:
-                rt = max(bv[i], 0.0) / T[i, e]
-                if rt < theta:
-                    theta = rt
-        if theta == np.inf:
-            break  # secondary ray
-        ttol = 1e-10 * max(1.0, theta)
-        nt = 0
-        zrow = -1
-        for i in range(n):
-            if T[i, e] > ptol and max(bv[i], 0.0) / T[i, e] <= theta + ttol:
-                tied[nt] = i
-                nt += 1
-                if basic[i] == z0:
-                    zrow = i
-        if zrow >= 0:
-            r = zrow
-        else:
-            col = 0
-            while nt > 1 and col < n:
-                vmin = np.inf
-                for t in range(nt):
-                    i = tied[t]
-                    v = T[i, col] / T[i, e]
-                    if v < vmin:
-                        vmin = v
-                lim = vmin + 1e-10 * max(1.0, abs(vmin))
-                nt2 = 0
-                for t in range(nt):
-                    i = tied[t]
-                    if T[i, col] / T[i, e] <= lim:
-                        tied[nt2] = i
-                        nt2 += 1
-                nt = nt2
-                col += 1
-            r = tied[0]
-            if nt > 1:
-                for t in range(1, nt):
-                    if T[tied[t], e] > T[r, e]:
-                        r = tied[t]
-        _pivot(T, bv, r, e)
-        leaving = basic[r]
-        basic[r] = e
-        it += 1
-        if leaving == z0:
-            solved = True
-            break
-        e = leaving + n if leaving < n else leaving - n
-    if solved:
-        mask = 0
-        for i in range(n):
-            lam2[i] = 0.0
-        for i in range(n):
-            if basic[i] >= n and basic[i] < 2 * n:
-                j = basic[i] - n
-                mask |= 1 << j
-                lam2[j] = bv[i] if bv[i] > 0.0 else 0.0
-        if _solve_block(F, q, mask, A, rhs, lam):
-            if _certify_kernel(F, fmax, sq, q, lam, tol, w)[0] == _OK:
-                return _SOLVED, mask, it
-        for i in range(n):
-            lam[i] = lam2[i]
-        if _certify_kernel(F, fmax, sq, q, lam, tol, w)[0] == _OK:
-            return _SOLVED, mask, it
-        return _FAILED, -1, it
-    if it >= max_iter:
-        return _FAILED, -1, it
-    # secondary ray in direction of the entering column e
-    for i in range(n):
-        ray[i] = 0.0
-    if e >= n and e < 2 * n:
-        ray[e - n] = 1.0
-    for i in range(n):
-        if basic[i] >= n and basic[i] < 2 * n:
-            v = -T[i, e]
-            ray[basic[i] - n] = v if v > 0.0 else 0.0
-    ymax = 0.0
-    for i in range(n):
-        if ray[i] > ymax:
-            ymax = ray[i]
-    if ymax == 0.0:
-        for i in range(n):
-            ray[i] = np.nan
-        return _FAILED, -1, it
-    y1 = 0.0
-    qy = 0.0
-    for i in range(n):
-        ray[i] = ray[i] / ymax
-        y1 += ray[i]
-        qy += q[i] * ray[i]
-    gmax = -np.inf
-    for j in range(n):
-        g = 0.0
-        for i in range(n):
-            g += F[i, j] * ray[i]
-        if g > gmax:
-            gmax = g
-    if gmax <= tol * max(1.0, fmax) * y1 and qy < -tol * sq * y1:
-        return _NO_SOLUTION, -1, it
-    for i in range(n):
-        ray[i] = np.nan
-    return _FAILED, -1, it
-
-
-@njit(cache=True)
-def _lemke_batch(F3, q, warm, tol, max_iter, lam_out, w_out, status, basis, iters, lmin_o, wmin_o, comp_o,
-                 slam_o, sw_o, farkas):  # pragma: no cover - numba
-    """Lemke over a batch; F3 is (1, n, n) (shared) or (S, n, n)."""
-    S = q.shape[0]
-    n = q.shape[1]
-    T = np.empty((n, 2 * n + 1))
-    bv = np.empty(n)
-    basic = np.empty(n, np.int64)
-    tied = np.empty(n, np.int64)
-    lam = np.empty(n)
-    lam2 = np.empty(n)
-    w = np.empty(n)
-    ray = np.empty(n)
-    A = np.empty((n, n))
-    rhs = np.empty(n)
-    per = F3.shape[0] > 1
-    fmax = _fmax(F3[0])
-    for s in range(S):
-        fi = s if per else 0
-        Fs = F3[fi]
-        if per:
-            fmax = _fmax(Fs)
-        qs = q[s]
-        st, b, it = _lemke_one(Fs, fmax, qs, warm[s], tol, max_iter, T, bv, basic, tied, lam, lam2, w, ray, A, rhs)
-        status[s] = st
-        basis[s] = b
-        iters[s] = it
-        for i in range(n):
-            farkas[s, i] = ray[i]
-        if st == _SOLVED:
-            sq = 1.0
-            for i in range(n):
-                if abs(qs[i]) > sq:
-                    sq = abs(qs[i])
-            code, lmin, wmin, comp, s_lam, s_w = _certify_kernel(Fs, fmax, sq, qs, lam, tol, w)
-            for i in range(n):
-                lam_out[s, i] = lam[i]
-                w_out[s, i] = w[i]
-            lmin_o[s] = lmin
-            wmin_o[s] = wmin
-            comp_o[s] = comp
-            slam_o[s] = s_lam
-            sw_o[s] = s_w
-        else:
-            for i in range(n):
-                lam_out[s, i] = np.nan
-                w_out[s, i] = np.nan
-            lmin_o[s] = np.nan
-            wmin_o[s] = np.nan
-            comp_o[s] = np.nan
-            slam_o[s] = np.nan
-            sw_o[s] = np.nan
+    LP = kernels.SOLVER_LP
 
 
 # =====================================================================================
@@ -1187,20 +350,6 @@ class LCPBatchResult:
 # =====================================================================================
 
 
-@lru_cache(maxsize=None)
-def _basis_tables(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """popcount, member lists and packed offsets of the 2^n bases (read-only, cached)."""
-    nb = 1 << n
-    bits = (np.arange(nb, dtype=np.int64)[:, None] >> np.arange(n, dtype=np.int64)) & 1
-    kk = bits.sum(axis=1).astype(np.int64)
-    members = np.argsort(1 - bits, axis=1, kind="stable").astype(np.int64)
-    off = np.zeros(nb + 1, dtype=np.int64)
-    np.cumsum(kk * kk, out=off[1:])
-    for a in (kk, members, off):
-        a.setflags(write=False)
-    return kk, np.ascontiguousarray(members), off
-
-
 def _as_float(name: str, value: Any) -> np.ndarray:
     if isinstance(value, (str, bytes)):
         raise ModelTypeError(f"solve_lcp: {name} must be an array of numbers, got the string {value!r}")
@@ -1338,7 +487,10 @@ def certify(F: Any, q: Any, lam: Any, tol: float = 1e-9) -> LCPCertificate:
 
 
 def _farkas_check(F: np.ndarray, q: np.ndarray, y: np.ndarray, tol: float) -> bool:
-    """The test of :func:`_lemke_one`: ``y >= 0``, ``F' y <= tol max(1,|F|) sum(y)``, ``q' y < -tol s_q sum(y)``."""
+    """The Farkas test of Lemke's ray in :func:`sdlcs.evaluation.kernels.lemke_batch`.
+
+    ``y >= 0``, ``F' y <= tol max(1,|F|) sum(y)`` and ``q' y < -tol s_q sum(y)``.
+    """
     if not np.isfinite(y).all() or (y < 0).any() or y.max(initial=0.0) <= 0.0:
         return False
     y1 = float(y.sum())
@@ -1383,11 +535,11 @@ def _lp_decide(F: np.ndarray, q: np.ndarray, tol: float, prefer_bits: int,
     from scipy.optimize import linprog
 
     n = q.size
-    kk, members, off = _basis_tables(n)
+    kk, members, off = kernels.basis_tables(n)
     proved = True
     cands: list[tuple[int, np.ndarray]] = []
     # every other basis was rejected by a clean sign violation: only these need an LP
-    mask, is_p = _undecided_bases(F, kk, members, off, _RANK_TOL, q, tol)
+    mask, is_p = kernels.undecided_bases(F, kk, members, off, kernels.RANK_TOL, q, tol)
     todo = np.flatnonzero(mask)
     for b in todo:
         B = members[b, :kk[b]]
@@ -1428,7 +580,7 @@ def _lp_decide(F: np.ndarray, q: np.ndarray, tol: float, prefer_bits: int,
             proved = False
     if not cands:
         # a P-matrix LCP always has a solution: numerical trouble, never NO_SOLUTION
-        return (_NO_SOLUTION if proved and not is_p else _FAILED), None, -1, 0, False
+        return (kernels.NO_SOLUTION if proved and not is_p else kernels.FAILED), None, -1, 0, False
     distinct: list[tuple[int, np.ndarray]] = []
     for b, lam in cands:
         s = max(1.0, float(lam.max()))
@@ -1446,7 +598,7 @@ def _lp_decide(F: np.ndarray, q: np.ndarray, tol: float, prefer_bits: int,
         amb = bool((cl.max(axis=0) - cl.min(axis=0) > tol * scale).any())
     else:
         amb = len(distinct) > 1
-    return _SOLVED, best, best_b, len(distinct), amb
+    return kernels.SOLVED, best, best_b, len(distinct), amb
 
 
 # =====================================================================================
@@ -1465,14 +617,14 @@ def _alloc(S: int, n: int) -> dict[str, np.ndarray]:
 def _run_enum(F3: np.ndarray, q: np.ndarray, warm: np.ndarray, prefer: np.ndarray, C: np.ndarray, has_c: bool,
               tol: float) -> dict[str, np.ndarray]:
     S, n = q.shape
-    kk, members, off = _basis_tables(n)
+    kk, members, off = kernels.basis_tables(n)
     o = _alloc(S, n)
-    _enum_batch(F3, F3.view(np.int64), kk, members, off, q, warm, prefer, C, has_c, tol, _RANK_TOL,
+    kernels.enum_batch(F3, F3.view(np.int64), kk, members, off, q, warm, prefer, C, has_c, tol, kernels.RANK_TOL,
                 o["lam"], o["w"], o["status"], o["basis"], o["n_solutions"], o["ambiguous_Clam"], o["degenerate"],
                 o["lam_min"], o["w_min"], o["comp_max"], o["lam_scale"], o["w_scale"], o["iterations"])
     o["solver"] = np.zeros(S, np.int8)
     # degenerate samples without an enumerated solution: decide them by LP, one per basis
-    todo = np.flatnonzero((o["status"] == _FAILED) & o["degenerate"])
+    todo = np.flatnonzero((o["status"] == kernels.FAILED) & o["degenerate"])
     if todo.size:
         logger.debug("solve_lcp: %d degenerate sample(s) left undecided by enumeration; deciding by LP", todo.size)
     for s in todo:
@@ -1480,7 +632,7 @@ def _run_enum(F3: np.ndarray, q: np.ndarray, warm: np.ndarray, prefer: np.ndarra
         st, lam, b, ns, amb = _lp_decide(Fs, q[s], tol, int(prefer[s]), C, has_c)
         o["solver"][s] = LCPSolver.LP
         o["status"][s] = st
-        if st == _SOLVED:
+        if st == kernels.SOLVED:
             assert lam is not None
             _store(o, s, Fs, q[s], lam, tol)
             o["basis"][s] = b
@@ -1501,16 +653,16 @@ def _run_lemke(F3: np.ndarray, q: np.ndarray, warm: np.ndarray, tol: float, max_
     S, n = q.shape
     o = _alloc(S, n)
     o["farkas"] = np.empty((S, n))
-    _lemke_batch(F3, q, warm, tol, max_iter, o["lam"], o["w"], o["status"], o["basis"], o["iterations"],
+    kernels.lemke_batch(F3, q, warm, tol, max_iter, o["lam"], o["w"], o["status"], o["basis"], o["iterations"],
                  o["lam_min"], o["w_min"], o["comp_max"], o["lam_scale"], o["w_scale"], o["farkas"])
-    o["n_solutions"][:] = (o["status"] == _SOLVED)
+    o["n_solutions"][:] = (o["status"] == kernels.SOLVED)
     o["solver"] = np.full(S, LCPSolver.LEMKE, np.int8)
     # Lemke gave up (ray without certificate, iteration cap): is the LCP even feasible?
-    for s in np.flatnonzero(o["status"] == _FAILED):
+    for s in np.flatnonzero(o["status"] == kernels.FAILED):
         Fs = F3[s if F3.shape[0] > 1 else 0]
         y = _farkas_lp(Fs, q[s], tol)
         if y is not None:
-            o["status"][s] = _NO_SOLUTION
+            o["status"][s] = kernels.NO_SOLUTION
             o["farkas"][s] = y
             o["solver"][s] = LCPSolver.LP
     return o
@@ -1584,7 +736,7 @@ def solve_lcp_batch(F: Any, q: Any, *, method: str = "auto", tol: float = 1e-9, 
         _prep_C(C, n)
         o = _run_lemke(F3, qa, warm_a, tol, int(max_iter))
         if method == "auto" and n <= AUTO_RETRY_ENUM_N:
-            bad = np.flatnonzero(o["status"] == _FAILED)
+            bad = np.flatnonzero(o["status"] == kernels.FAILED)
             if bad.size:
                 logger.debug("solve_lcp: Lemke failed on %d sample(s); retrying by enumeration", bad.size)
                 Fb = F3 if F3.shape[0] == 1 else np.ascontiguousarray(F3[bad])
