@@ -36,8 +36,8 @@ specified in the docstring of :mod:`sdlcs.evaluation.lcp`; here is how they are 
   (``_c_extend``, ``_c_spread``) and applies the choice rule (``_better``).
 - :func:`lemke_batch` runs Lemke's method (``_lemke_one``) with the re-solve of the final
   basis and the Farkas test of a secondary ray.
-- Both batch kernels end every sample with the same write-out, ``_store_certified``: the
-  certificate of the returned point recomputed from the data, or NaN for an unsolved one.
+- Both batch kernels end with the same write-out, ``_store_certified``: for every sample
+  the certificate of the returned point recomputed from the data, or NaN if unsolved.
 - :func:`undecided_bases` lists the bases of one sample that enumeration could not decide,
   the LPs :mod:`sdlcs.evaluation.lcp` then solves.
 
@@ -626,6 +626,53 @@ def _scratch(n, nb, ninv):  # pragma: no cover - numba
 
 
 @njit(cache=True)
+def _store_certified(F3, q, status, tol, lam_out, w_out, lmin_o, wmin_o, comp_o, slam_o,
+                     sw_o):  # pragma: no cover - numba
+    """The write-out of a batch: certify every solved sample's ``lam_out`` row, NaN the others.
+
+    The certificate is recomputed from the data (``_certify_kernel`` on F, q and the returned
+    lambda), so what is returned is checked whatever the solver did; ``w_out`` and the
+    certificate fields are filled, and every field of a sample whose status is not
+    :data:`SOLVED` is NaN.  The one write-out of :func:`enum_batch` and :func:`lemke_batch`
+    (one pass after the solves: a call per sample would cost more than the write-out).
+    """
+    S = q.shape[0]
+    n = q.shape[1]
+    w = np.empty(n)
+    per = F3.shape[0] > 1
+    Fs = F3[0]
+    fmax = _fmax(Fs)
+    for s in range(S):
+        if status[s] == SOLVED:
+            if per:
+                Fs = F3[s]
+                fmax = _fmax(Fs)
+            qs = q[s]
+            lam = lam_out[s]
+            sq = 1.0
+            for i in range(n):
+                if abs(qs[i]) > sq:
+                    sq = abs(qs[i])
+            code, lmin, wmin, comp, s_lam, s_w = _certify_kernel(Fs, fmax, sq, qs, lam, tol, w)
+            for i in range(n):
+                w_out[s, i] = w[i]
+            lmin_o[s] = lmin
+            wmin_o[s] = wmin
+            comp_o[s] = comp
+            slam_o[s] = s_lam
+            sw_o[s] = s_w
+        else:
+            for i in range(n):
+                lam_out[s, i] = np.nan
+                w_out[s, i] = np.nan
+            lmin_o[s] = np.nan
+            wmin_o[s] = np.nan
+            comp_o[s] = np.nan
+            slam_o[s] = np.nan
+            sw_o[s] = np.nan
+
+
+@njit(cache=True)
 def enum_batch(F3, F3bits, kk, members, off, q, warm, prefer, C, has_c, tol, rank_tol,
                 lam_out, w_out, status, basis, nsol, amb, degen, lmin_o, wmin_o, comp_o, slam_o, sw_o,
                 iters):  # pragma: no cover - numba
@@ -688,28 +735,9 @@ def enum_batch(F3, F3bits, kk, members, off, q, warm, prefer, C, has_c, tol, ran
         degen[s] = dg
         iters[s] = nt
         if st == SOLVED:
-            sq = 1.0
-            for i in range(n):
-                if abs(qs[i]) > sq:
-                    sq = abs(qs[i])
-            code, lmin, wmin, comp, s_lam, s_w = _certify_kernel(Fs, fmax, sq, qs, best_lam, tol, w)
             for i in range(n):
                 lam_out[s, i] = best_lam[i]
-                w_out[s, i] = w[i]
-            lmin_o[s] = lmin
-            wmin_o[s] = wmin
-            comp_o[s] = comp
-            slam_o[s] = s_lam
-            sw_o[s] = s_w
-        else:
-            for i in range(n):
-                lam_out[s, i] = np.nan
-                w_out[s, i] = np.nan
-            lmin_o[s] = np.nan
-            wmin_o[s] = np.nan
-            comp_o[s] = np.nan
-            slam_o[s] = np.nan
-            sw_o[s] = np.nan
+    _store_certified(F3, q, status, tol, lam_out, w_out, lmin_o, wmin_o, comp_o, slam_o, sw_o)
 
 
 @njit(cache=True)
@@ -1041,28 +1069,9 @@ def lemke_batch(F3, q, warm, tol, max_iter, lam_out, w_out, status, basis, iters
         for i in range(n):
             farkas[s, i] = ray[i]
         if st == SOLVED:
-            sq = 1.0
-            for i in range(n):
-                if abs(qs[i]) > sq:
-                    sq = abs(qs[i])
-            code, lmin, wmin, comp, s_lam, s_w = _certify_kernel(Fs, fmax, sq, qs, lam, tol, w)
             for i in range(n):
                 lam_out[s, i] = lam[i]
-                w_out[s, i] = w[i]
-            lmin_o[s] = lmin
-            wmin_o[s] = wmin
-            comp_o[s] = comp
-            slam_o[s] = s_lam
-            sw_o[s] = s_w
-        else:
-            for i in range(n):
-                lam_out[s, i] = np.nan
-                w_out[s, i] = np.nan
-            lmin_o[s] = np.nan
-            wmin_o[s] = np.nan
-            comp_o[s] = np.nan
-            slam_o[s] = np.nan
-            sw_o[s] = np.nan
+    _store_certified(F3, q, status, tol, lam_out, w_out, lmin_o, wmin_o, comp_o, slam_o, sw_o)
 
 
 # =====================================================================================
