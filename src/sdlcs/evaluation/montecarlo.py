@@ -32,10 +32,11 @@ Engines
 Blocks are rolled out by the compiled kernel of :mod:`sdlcs.evaluation.kernels` (all steps of a
 block of samples in one call, the statistics included).  It ports the enumeration of
 :mod:`sdlcs.evaluation.lcp` operation by operation and gives the same numbers as the general path,
-``rollout_block(..., engine="reference")`` (one :func:`~sdlcs.evaluation.lcp.solve_lcp_batch` call
-per step, NumPy dynamics), which stays available and decides the rare samples the kernel
-leaves to it (degenerate LCPs that :mod:`sdlcs.evaluation.lcp` settles by an LP).  Only the order in
-which a block's partial sums are added differs (fixed, so still bit-for-bit reproducible).
+``rollout_block(..., engine="reference")`` (one :func:`~sdlcs.evaluation.step.lcs_step` per
+step: a :func:`~sdlcs.evaluation.lcp.solve_lcp_batch` call and NumPy dynamics), which stays
+available and decides the rare samples the kernel leaves to it (degenerate LCPs that
+:mod:`sdlcs.evaluation.lcp` settles by an LP).  Only the order in which a block's partial
+sums are added differs (fixed, so still bit-for-bit reproducible).
 
 Randomness and determinism
 --------------------------
@@ -68,8 +69,9 @@ from scipy.stats import binomtest
 
 from sdlcs.io.npz import load_npz, save_npz
 from sdlcs.errors import TaskError
-from sdlcs.evaluation.lcp import AUTO_ENUM_N, LCPStatus, solve_lcp_batch
+from sdlcs.evaluation.lcp import AUTO_ENUM_N
 from sdlcs.evaluation.parallel import run_units
+from sdlcs.evaluation.step import lcs_step, matvec_lr
 from sdlcs.plan import Plan, system_from_arrays
 from sdlcs.model.system import SDLCS
 
@@ -211,8 +213,8 @@ class RolloutModel:
         np.cumsum(np.bincount(self.k, minlength=N + 1)[:N + 1], out=istart[1:])
         bits = (self.prefer.astype(np.int64) << np.arange(nc, dtype=np.int64)).sum(axis=1)
         return {
-            "A": f64(s.A), "Bu": f64(_mv(s.B, self.u)), "C": f64(s.C), "g": f64(s.g), "D": f64(s.D),
-            "Eu": f64(_mv(s.E, self.u)), "F": f64(s.F), "h": f64(s.h), "x0": f64(self.x0),
+            "A": f64(s.A), "Bu": f64(matvec_lr(s.B, self.u)), "C": f64(s.C), "g": f64(s.g), "D": f64(s.D),
+            "Eu": f64(matvec_lr(s.E, self.u)), "F": f64(s.F), "h": f64(s.h), "x0": f64(self.x0),
             "shift": f64(self.shift), "prefer": np.ascontiguousarray(bits, np.int64),
             "Lw": f64(self.Lw), "Lv": f64(self.Lv),
             "tgt": np.ascontiguousarray(self.draw_target, np.int64),
@@ -286,21 +288,13 @@ def _patterns(mats: Sequence[np.ndarray]) -> dict[str, np.ndarray]:
     return {"pat_p": ptr, "pat_j": np.array(cols, dtype=np.int64)}
 
 
-def _mv(M: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """``X @ M.T`` for X (S, m), summed left to right over the columns (the kernel's order)."""
-    out = np.zeros((X.shape[0], M.shape[0]))
-    for j in range(M.shape[1]):
-        out = out + X[:, j, None] * M[None, :, j]
-    return out
-
-
 def rollout_block(model: RolloutModel, rnd: dict[str, np.ndarray], keep_lcp: bool = False,
                   engine: str = "auto") -> dict[str, np.ndarray]:
     """Roll out one block of samples with the exact LCP at every step.
 
     ``engine="auto"`` (or ``"fused"``) runs the compiled kernel of :mod:`sdlcs.evaluation.kernels`,
-    ``"reference"`` the general path (one :func:`sdlcs.evaluation.lcp.solve_lcp_batch` call per step,
-    NumPy dynamics); both give bit-identical results on the same random numbers.  With more
+    ``"reference"`` the general path (one :func:`sdlcs.evaluation.step.lcs_step` per step: a
+    :func:`sdlcs.evaluation.lcp.solve_lcp_batch` call and NumPy dynamics); both give bit-identical results on the same random numbers.  With more
     than ``lcp.AUTO_ENUM_N`` contacts (where the LCP solver switches from enumeration to
     Lemke) ``"auto"`` takes the general path.  A sample whose q or state becomes non-finite
     (a diverging rollout) is counted as unsolved.
@@ -338,12 +332,11 @@ def _use_kernel(model: RolloutModel, engine: str) -> bool:
 
 
 def _rollout_reference(model: RolloutModel, rnd: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The general path: one batched LCP solve per step over the block, NumPy dynamics."""
-    with np.errstate(over="ignore", invalid="ignore"):  # a diverging sample is unsolved, not an error
-        return _rollout_reference_steps(model, rnd)
+    """The general path: one :func:`~sdlcs.evaluation.step.lcs_step` per step over the block.
 
-
-def _rollout_reference_steps(model: RolloutModel, rnd: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    Each step is one batched LCP solve with NumPy dynamics; a diverging sample is unsolved
+    and not rolled on (NaN states), not an error.
+    """
     s = model.system
     N, nx, nc = model.N, s.nx, s.nc
     S = rnd["w"].shape[1]
@@ -359,45 +352,25 @@ def _rollout_reference_steps(model: RolloutModel, rnd: dict[str, np.ndarray]) ->
     basis = np.full(S, -1, dtype=np.int64)
     dead = np.zeros(S, bool)
     xi = rnd["xi"]
-    Eu = _mv(s.E, model.u)
-    Bu = _mv(s.B, model.u)
     if not model.per_step_params:
         Cs, Fs, hs = model.params(xi)
     for k in range(N):
         if model.per_step_params:
             Cs, Fs, hs = model.params(xi[:, k])
-        xk = x[:, k]
-        q = ((_mv(s.D, xk) + Eu[k]) + hs) - model.shift[k]
-        if model.Lv.shape[1]:
-            q = q + _mv(model.Lv, rnd["v"][k])
-        fin = np.isfinite(q).all(axis=1) & ~dead
-        if not fin.all():  # a diverged sample: unsolved, kept out of the solver, not rolled on
-            q = np.where(fin[:, None], q, 0.0)
-        res = solve_lcp_batch(s.F if Fs is None else Fs, q, warm=basis, prefer=model.prefer[k],
-                              C=s.C if Cs is None else None)
-        ok = (res.status == LCPStatus.SOLVED) & fin
-        lam = np.where(ok[:, None], res.lam, 0.0)
-        basis = np.where(ok, res.basis, -1)
-        unsolved |= ~ok
+        st = lcs_step(s, x[:, k], model.u[k], h=hs, F=Fs, C=Cs, shift=model.shift[k],
+                      v=matvec_lr(model.Lv, rnd["v"][k]) if model.Lv.shape[1] else None,
+                      w=matvec_lr(model.Lw, rnd["w"][k]) if model.Lw.shape[1] else None,
+                      warm=basis, prefer=model.prefer[k], dead=dead)
+        ok, res = st.ok, st.lcp
+        basis, dead = st.basis, st.dead
+        unsolved |= st.unsolved
         choices += (res.n_solutions > 1) & ok
         ambiguous += res.ambiguous_Clam & ok
         lam_min = np.minimum(lam_min, np.where(ok, res.lam_min, np.inf))
         w_min = np.minimum(w_min, np.where(ok, res.w_min, np.inf))
         comp_max = np.maximum(comp_max, np.where(ok, res.comp_max, 0.0))
-        lam_all[:, k] = lam
-        if Cs is None:
-            Clam = _mv(s.C, lam)
-        else:
-            Clam = np.zeros((S, nx))
-            for j in range(nc):
-                Clam = Clam + Cs[:, :, j] * lam[:, j, None]
-        xn = ((_mv(s.A, xk) + Bu[k]) + Clam) + s.g
-        if model.Lw.shape[1]:
-            xn = xn + _mv(model.Lw, rnd["w"][k])
-        dead |= ~fin | ~np.isfinite(xn).all(axis=1)
-        unsolved |= dead
-        xn[dead] = np.nan
-        x[:, k + 1] = xn
+        lam_all[:, k] = st.lam
+        x[:, k + 1] = st.x
     return {"x": x, "lam": lam_all, "unsolved": unsolved, "choices": choices, "ambiguous": ambiguous,
             "lam_min": lam_min, "w_min": w_min, "comp_max": comp_max}
 
