@@ -5,9 +5,9 @@ preset it solves the plan at the tabulated Δ (cartpole 0.1, sliding box 0.01, d
 manipulators 0.3), warms the kernel up, then times ``evaluate(plan, S, seed=0)`` in this
 process (``jobs=1``) for both replays, R times, and reports the median samples/s (one
 sample = one whole N = 20 step rollout: random numbers, LCP at every step, statistics).
-In the same run it times the general path (per-step ``solve_lcp_batch`` over a block,
-NumPy dynamics and statistics: ``_block_stats(..., engine="reference")``) on fewer samples
-and reports the ratio.  Peak memory at 10^6 samples is measured in a fresh subprocess per
+In the same run it times the general path (``sdlcs.evaluation.step.lcs_step`` over a block:
+one ``solve_lcp_batch`` per step, NumPy dynamics and statistics:
+``_block_stats(..., engine="reference")``) on fewer samples and reports the ratio.  Peak memory at 10^6 samples is measured in a fresh subprocess per
 preset (``ru_maxrss`` before and after, and the ``tracemalloc`` peak of a second run).
 Output: one JSON document, also written to ``benchmarks/results/montecarlo.json`` with the
 machine description and the load average (the machine may be shared: compare within one

@@ -1,10 +1,11 @@
 """The fused rollout kernel (:mod:`sdlcs.evaluation.kernels`) against the general path, number for number.
 
-The general path (``rollout_block(..., engine="reference")``) solves every step with
-:func:`sdlcs.evaluation.lcp.solve_lcp_batch`; the kernel must give the same trajectories, forces and
-diagnostics on the same random numbers, on the three presets (both replays, parameters
-per trajectory or per step), on random small systems (non-P matrices, sampled C, F, h,
-contact noise V), on samples that need the LP fallback and on diverging ones.
+The general path (``rollout_block(..., engine="reference")``) steps with
+:func:`sdlcs.evaluation.step.lcs_step` (one :func:`sdlcs.evaluation.lcp.solve_lcp_batch` per
+step); the kernel must give the same trajectories, forces and diagnostics on the same
+random numbers, on the three presets (both replays, parameters per trajectory or per
+step), on random small systems (non-P matrices, sampled C, F, h, contact noise V), on
+samples that need the LP fallback and on diverging ones.
 """
 
 from __future__ import annotations
