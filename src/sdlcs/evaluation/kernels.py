@@ -2,16 +2,18 @@
 
 Why one module
 --------------
-All kernels are ``njit(cache=True)``.  Numba keys a cached function on the file it is
-defined in (path, modification time, size) and nothing else: the kernels a function calls
-are compiled into it (inlined, or linked into its machine code) without being recorded, so
-a cached caller in one file silently keeps the old code of a callee edited in another
-file.  The LCP solver and the rollout kernel share their pieces (the factorization of the
-principal blocks, the sign test, the choice rule, the C λ range test), so they are all
-defined here: editing any of them invalidates the cache of every kernel that could contain
-it.  :mod:`sdlcs.evaluation.lcp` is the Python API (validation, results, the LP fallbacks)
-and the specification of the solver; :mod:`sdlcs.evaluation.montecarlo` prepares the
-arrays of :func:`rollout_kernel` and calls it.
+All kernels are ``njit(cache=True)``.  To decide whether a cached function is stale, numba
+checks only the source file it is defined in (modification time and size): the kernels it
+calls are compiled into it (inlined, or linked into its machine code) and the module-level
+constants it reads are frozen into it, neither being recorded, so a cached caller in one
+file silently keeps the old code of a callee, or the old value of a constant, edited in
+another file (numba's documented cache limitations).  The LCP solver and the rollout kernel
+share their pieces (the factorization of the principal blocks, the sign test, the choice
+rule, the C λ range test, the status values), so all of them are defined here: editing any
+of them invalidates the cache of every kernel that could contain it.
+:mod:`sdlcs.evaluation.lcp` is the Python API (validation, results, the LP fallbacks) and
+the specification of the solver; :mod:`sdlcs.evaluation.montecarlo` prepares the arrays of
+:func:`rollout_kernel` and calls it.
 
 Every kernel is single-threaded, without ``fastmath`` and without ``parallel``, so its
 results are a function of its inputs, bit for bit.  The status values :data:`SOLVED`,
@@ -126,7 +128,8 @@ _OK, _REJECT, _UNCLEAN = 0, 1, 2
 def basis_tables(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The 2^n complementary bases of an n-contact LCP, as the kernels index them.
 
-    Basis ``b`` is the set ``B = {i : bit i of b}`` (the contacts with lambda basic).
+    Basis ``b`` is the set ``B = {i : bit i of b}`` (the contacts with lambda basic).  The
+    arrays are read-only and cached per n.
 
     Parameters
     ----------
@@ -140,8 +143,6 @@ def basis_tables(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         The members of every basis in increasing order (then the others).
     off : ndarray of int64, shape (2^n + 1,)
         Packed offsets: block b's inverse (or null vectors) is stored at ``off[b]:off[b+1]``.
-
-    The arrays are read-only and cached per n.
     """
     nb = 1 << n
     bits = (np.arange(nb, dtype=np.int64)[:, None] >> np.arange(n, dtype=np.int64)) & 1

@@ -132,6 +132,7 @@ from enum import IntEnum
 from typing import Any
 
 import numpy as np
+
 from sdlcs.errors import ModelError, ModelTypeError, ShapeError
 from sdlcs.evaluation import kernels
 

@@ -294,9 +294,10 @@ def rollout_block(model: RolloutModel, rnd: dict[str, np.ndarray], keep_lcp: boo
 
     ``engine="auto"`` (or ``"fused"``) runs the compiled kernel of :mod:`sdlcs.evaluation.kernels`,
     ``"reference"`` the general path (one :func:`sdlcs.evaluation.step.lcs_step` per step: a
-    :func:`sdlcs.evaluation.lcp.solve_lcp_batch` call and NumPy dynamics); both give bit-identical results on the same random numbers.  With more
-    than ``lcp.AUTO_ENUM_N`` contacts (where the LCP solver switches from enumeration to
-    Lemke) ``"auto"`` takes the general path.  A sample whose q or state becomes non-finite
+    :func:`sdlcs.evaluation.lcp.solve_lcp_batch` call and NumPy dynamics); both give
+    bit-identical results on the same random numbers.  With more than ``lcp.AUTO_ENUM_N``
+    contacts (where the LCP solver switches from enumeration to Lemke) ``"auto"`` takes the
+    general path.  A sample whose q or state becomes non-finite
     (a diverging rollout) is counted as unsolved.
 
     Returns
