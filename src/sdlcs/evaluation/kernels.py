@@ -627,31 +627,32 @@ def _scratch(n, nb, ninv):  # pragma: no cover - numba
 
 
 @njit(cache=True)
-def _store_certified(F3, q, status, tol, lam_out, w_out, lmin_o, wmin_o, comp_o, slam_o,
+def _store_certified(F3, q, status, tol, w, lam_out, w_out, lmin_o, wmin_o, comp_o, slam_o,
                      sw_o):  # pragma: no cover - numba
-    """The write-out of a batch: certify every solved sample's ``lam_out`` row, NaN the others.
+    """The write-out of a batch, after the solves: certify the solved samples, NaN the others.
 
-    The certificate is recomputed from the data (``_certify_kernel`` on F, q and the returned
-    lambda), so what is returned is checked whatever the solver did; ``w_out`` and the
-    certificate fields are filled, and every field of a sample whose status is not
-    :data:`SOLVED` is NaN.  The one write-out of :func:`enum_batch` and :func:`lemke_batch`
-    (one pass after the solves: a call per sample would cost more than the write-out).
+    The certificate of a sample whose status is :data:`SOLVED` is recomputed from the data
+    (``_certify_kernel`` on F, q and its ``lam_out`` row), so what is returned is checked
+    whatever the solver did; ``w_out`` and the certificate fields get its values.  Every
+    field of any other sample is NaN.  ``w`` is scratch (n,).  The one write-out of
+    :func:`enum_batch` and :func:`lemke_batch`; one pass for the batch because a call per
+    sample (inlined or not) cost 10-20 % of their speed at n = 2.
     """
-    S = q.shape[0]
     n = q.shape[1]
-    w = np.empty(n)
+    qs = np.empty(n)  # copies, not views: a view per sample costs its reference counting
+    lam = np.empty(n)
     per = F3.shape[0] > 1
     Fs = F3[0]
     fmax = _fmax(Fs)
-    for s in range(S):
+    for s in range(q.shape[0]):
         if status[s] == SOLVED:
             if per:
                 Fs = F3[s]
                 fmax = _fmax(Fs)
-            qs = q[s]
-            lam = lam_out[s]
             sq = 1.0
             for i in range(n):
+                qs[i] = q[s, i]
+                lam[i] = lam_out[s, i]
                 if abs(qs[i]) > sq:
                     sq = abs(qs[i])
             code, lmin, wmin, comp, s_lam, s_w = _certify_kernel(Fs, fmax, sq, qs, lam, tol, w)
@@ -738,7 +739,7 @@ def enum_batch(F3, F3bits, kk, members, off, q, warm, prefer, C, has_c, tol, ran
         if st == SOLVED:
             for i in range(n):
                 lam_out[s, i] = best_lam[i]
-    _store_certified(F3, q, status, tol, lam_out, w_out, lmin_o, wmin_o, comp_o, slam_o, sw_o)
+    _store_certified(F3, q, status, tol, w, lam_out, w_out, lmin_o, wmin_o, comp_o, slam_o, sw_o)
 
 
 @njit(cache=True)
@@ -1072,7 +1073,7 @@ def lemke_batch(F3, q, warm, tol, max_iter, lam_out, w_out, status, basis, iters
         if st == SOLVED:
             for i in range(n):
                 lam_out[s, i] = lam[i]
-    _store_certified(F3, q, status, tol, lam_out, w_out, lmin_o, wmin_o, comp_o, slam_o, sw_o)
+    _store_certified(F3, q, status, tol, w, lam_out, w_out, lmin_o, wmin_o, comp_o, slam_o, sw_o)
 
 
 # =====================================================================================
