@@ -28,7 +28,8 @@ simulates it.  At every step t = 0..N−1 of every sample:
    it is used.
 4. **Apply** u_t and step the *exact* LCP (ε = 0) with the sample's parameters (drawn once
    per trajectory, by :class:`sdlcs.evaluation.montecarlo.RolloutModel`) and noise w_t, v_t, using
-   :func:`sdlcs.evaluation.lcp.solve_lcp_batch` for all samples at once.
+   :func:`sdlcs.evaluation.step.lcs_step` for all samples at once (a sample whose state
+   diverges is unsolved from then on, and is not re-planned).
 
 A sample violates if any untightened state inequality of the task fails at any step, or an
 LCP could not be solved, as in :mod:`sdlcs.evaluation.montecarlo`.  The violation rate gets an exact
@@ -48,8 +49,8 @@ import numpy as np
 from sdlcs.api import compile as compile_
 from sdlcs.api import default_solver, solve, solve_compiled
 from sdlcs.errors import InfeasibleTaskError, NoPlanError, TaskError, VerificationError
-from sdlcs.evaluation.lcp import LCPStatus, solve_lcp_batch
 from sdlcs.evaluation.montecarlo import BLOCK, RolloutModel, clopper_pearson
+from sdlcs.evaluation.step import lcs_step, matvec_lr
 from sdlcs.formulations.miqpcc import x0_free_options
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
@@ -321,7 +322,6 @@ def _simulate_chunk(args: tuple) -> dict[str, Any]:
     N, nx, nu = task.N, system.nx, system.nu
     S = xi.shape[0]
     Cs, Fs, hs = model.params(xi)
-    Fm = system.F if Fs is None else Fs
     x = np.empty((S, N + 1, nx))
     x[:, 0] = task.x0
     U = np.zeros((S, N, nu))
@@ -334,11 +334,15 @@ def _simulate_chunk(args: tuple) -> dict[str, Any]:
     steps: list[int] = []
     unsolved = np.zeros(S, bool)
     basis = np.full(S, -1, dtype=np.int64)
+    dead = np.zeros(S, bool)
     for t in range(N):
         if t > 0:
             stage = _stage(system, task, t, P0.x[t], method, budget, options)
             relaxed: list[_Stage] = []   # built on first need
             for s in range(S):
+                if dead[s]:  # a diverged sample has no state to re-plan from; it keeps its inputs
+                    cur_u[s], cur_z[s], cur_lam[s] = cur_u[s][1:], cur_z[s][1:], cur_lam[s][1:]
+                    continue
                 t0 = time.perf_counter()
                 zprev = cur_z[s][1:] if cur_z[s].shape[0] > 1 else cur_z[s]
                 sol, how = _replan_chain(stage, relaxed, system, task, t, P0, budget, x[s, t], zprev, neighbors,
@@ -355,20 +359,12 @@ def _simulate_chunk(args: tuple) -> dict[str, Any]:
         u_t = np.array([cu[0] for cu in cur_u])
         U[:, t] = u_t
         prefer = np.array([cl[0] > 1e-9 * max(1.0, float(np.abs(cl[0]).max())) for cl in cur_lam])
-        xt = x[:, t]
-        q = xt @ system.D.T + u_t @ system.E.T + hs
-        if model.Lv.shape[1]:
-            q = q + vn[t] @ model.Lv.T
-        res = solve_lcp_batch(Fm, q, warm=basis, prefer=prefer, C=system.C if Cs is None else None)
-        ok = res.status == LCPStatus.SOLVED
-        lam = np.where(ok[:, None], np.nan_to_num(res.lam), 0.0)
-        basis = np.where(ok, res.basis, -1)
-        unsolved |= ~ok
-        Clam = lam @ system.C.T if Cs is None else np.einsum("sij,sj->si", Cs, lam)
-        xn = xt @ system.A.T + u_t @ system.B.T + Clam + system.g
-        if model.Lw.shape[1]:
-            xn = xn + wn[t] @ model.Lw.T
-        x[:, t + 1] = xn
+        st = lcs_step(system, x[:, t], u_t, h=hs, F=Fs, C=Cs, warm=basis, prefer=prefer, dead=dead,
+                      v=matvec_lr(model.Lv, vn[t]) if model.Lv.shape[1] else None,
+                      w=matvec_lr(model.Lw, wn[t]) if model.Lw.shape[1] else None)
+        basis, dead = st.basis, st.dead
+        unsolved |= st.unsolved
+        x[:, t + 1] = st.x
     return {"x": x, "u": U, "unsolved": unsolved, "times": times, "paths": paths, "steps": steps}
 
 

@@ -224,23 +224,25 @@ def rollout(system: SDLCS, task: Task, u_min: np.ndarray, u_max: np.ndarray,
             lambda_u: np.ndarray) -> dict[str, np.ndarray]:
     """Nominal rollout with u = 0 (clipped to the box) and the exact LCP at every step.
 
-    λ_{k+1} solves ``0 <= λ ⊥ F λ + D x_k + E u_k + h >= 0`` (:func:`sdlcs.evaluation.step.lcs_step`;
-    if F is not a P-matrix the documented choice rule picks one solution), clipped to
-    ``[0, λ_u]``; where the LCP is not solved, λ = 0.
+    λ_{k+1} solves ``0 <= λ ⊥ F λ + D x_k + E u_k + h >= 0`` (:func:`sdlcs.evaluation.step.lcs_step`,
+    the package's one step function; if F is not a P-matrix the documented choice rule picks
+    one solution), clipped to ``[0, λ_u]``; where the LCP is not solved, λ = 0.
     """
-    from sdlcs.evaluation.lcp import solve_lcp
+    from sdlcs.evaluation.step import lcs_step
 
     N = task.N
     u = np.tile(np.clip(0.0, u_min, u_max), (N, 1)).astype(float)
     x = np.empty((N + 1, system.nx))
     lam = np.zeros((N, system.nc))
     x[0] = task.x0
+    dead = np.zeros(1, bool)
     for k in range(N):
-        q = system.D @ x[k] + system.E @ u[k] + system.h
-        res = solve_lcp(system.F, q)
-        if res.solved:
-            lam[k] = np.clip(res.lam, 0.0, lambda_u)
-        x[k + 1] = system.A @ x[k] + system.B @ u[k] + system.C @ lam[k] + system.g
+        st = lcs_step(system, x[k][None], u[k], dead=dead, lam_max=lambda_u)
+        lam[k], x[k + 1], dead = st.lam[0], st.x[0], st.dead
+    if dead[0]:
+        log.warning("initial guess: the nominal rollout diverges (its state is not finite from some step on); "
+                    "IPOPT starts from NaN-free zeros there")
+        x = np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
     return {"x": x, "u": u, "lam": lam}
 
 
