@@ -18,12 +18,12 @@ import scipy.sparse as sp
 
 from sdlcs.errors import InfeasibleTaskError, TaskError
 from sdlcs.solvers.miqp import Block
-from sdlcs.model.propagation import contact_std, propagate_covariance
+from sdlcs.model.propagation import ModeAwareSpread, contact_std, propagate_covariance, propagate_mode_aware
 from sdlcs.model.risk import complementarity_margins, lemma_iv1, state_margin
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import StateInequalities, Task
 
-__all__ = ["Margins", "prepare", "layout", "linear_blocks", "check_options", "interval_gap_bounds", "precheck"]
+__all__ = ["Margins", "prepare", "mode_aware_spread", "layout", "linear_blocks", "check_options", "interval_gap_bounds", "precheck"]
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +54,11 @@ class Margins:
         α κ, subtracted from b_l.
     u_min, u_max, lambda_u, lambda_wc : ndarray
         Bounds sized to the system.
+    propagation : {"paper", "mode-aware"}
+        How Σ and ψ were computed: eq. (13) at λ_wc, or through a given mode sequence
+        (:func:`~sdlcs.model.propagation.propagate_mode_aware`, docs/modeaware.md).
+    spread : ModeAwareSpread or None
+        The mode-aware propagation (its transitions, modes), when ``propagation`` is "mode-aware".
     """
 
     stochastic: bool
@@ -71,6 +76,8 @@ class Margins:
     lambda_u: np.ndarray
     lambda_wc: np.ndarray
     eps: float
+    propagation: str = "paper"
+    spread: ModeAwareSpread | None = None
 
     @property
     def b_tight(self) -> np.ndarray:
@@ -93,7 +100,36 @@ class Margins:
         return self.eps + self.eta * self.psi
 
 
-def prepare(system: SDLCS, task: Task, *, stochastic: bool = True) -> Margins:
+def mode_aware_spread(system: SDLCS, task: Task, reference: Any) -> ModeAwareSpread:
+    """The mode-aware spread of ``task`` for the modes and forces of ``reference``.
+
+    ``reference`` is a plan (anything with ``z`` and ``lam`` of shape (N, nc)) or a pair
+    ``(z, lam)``; its modes and forces are those of the mode sequence the margins are
+    computed for (docs/modeaware.md).
+
+    Raises
+    ------
+    TaskError
+        No reference, or one of the wrong shape.
+    """
+    if reference is None:
+        raise TaskError('propagation="mode-aware" needs reference=: a plan (its modes z and forces lam) or a pair '
+                        "(z, lam) of shape (N, nc)")
+    if hasattr(reference, "z") and hasattr(reference, "lam"):
+        z, lam = reference.z, reference.lam
+    else:
+        try:
+            z, lam = reference
+        except (TypeError, ValueError):
+            raise TaskError("reference must be a plan or a pair (z, lam) of arrays of shape (N, nc)") from None
+    z, lam = np.asarray(z, float), np.asarray(lam, float)
+    if z.shape != (task.N, system.nc) or lam.shape != (task.N, system.nc):
+        raise TaskError(f"reference modes {z.shape} and forces {lam.shape} must both be (N, nc) = "
+                        f"({task.N}, {system.nc})")
+    return propagate_mode_aware(system, task.Sigma0, z, lam, psi_model=task.psi_model)
+
+
+def prepare(system: SDLCS, task: Task, *, stochastic: bool = True, spread: ModeAwareSpread | None = None) -> Margins:
     """Validate ``task`` against ``system`` and compute all margins of eq. (14).
 
     Parameters
@@ -101,15 +137,21 @@ def prepare(system: SDLCS, task: Task, *, stochastic: bool = True) -> Margins:
     system, task
     stochastic : bool
         False gives the deterministic problem (2): Σ = 0 and ψ = 0.
+    spread : ModeAwareSpread, optional
+        Take Σ_x and ψ from this mode-aware propagation instead of eq. (13) at λ_wc
+        (:func:`mode_aware_spread`); the margins α κ, ζψ, ηψ are then formed as usual.
     """
     task.check_against(system)
     u_min, u_max, lam_u, lam_wc = task.bounds(system)
     ineq = task.inequalities()
     N, nc = task.N, system.nc
     theta = task.theta(system)
-    if stochastic:
+    if stochastic and spread is not None:
+        Sigma, psi = spread.Sigma_x, spread.psi
+    elif stochastic:
         Sigma = propagate_covariance(system, task.Sigma0, N, lam_wc)
         psi = contact_std(system, Sigma, lam_wc, task.psi_model)
+    if stochastic:
         zeta, eta = (float(v) for v in complementarity_margins(theta))
         alpha = state_margin(ineq.share * task.delta) if len(ineq) else np.zeros(0)
         kappa = np.sqrt(np.maximum(np.einsum("lj,ljm,lm->l", ineq.a, Sigma[ineq.k], ineq.a), 0.0)) if len(ineq) else np.zeros(0)
@@ -121,7 +163,9 @@ def prepare(system: SDLCS, task: Task, *, stochastic: bool = True) -> Margins:
         kappa = np.zeros(len(ineq))
     m = Margins(stochastic=stochastic, Sigma_x=Sigma, psi=psi, theta=theta, zeta=zeta, eta=eta, ineq=ineq,
                 alpha=alpha, kappa=kappa, tightening=alpha * kappa, u_min=u_min, u_max=u_max,
-                lambda_u=lam_u, lambda_wc=lam_wc, eps=task.eps)
+                lambda_u=lam_u, lambda_wc=lam_wc, eps=task.eps,
+                propagation="mode-aware" if (stochastic and spread is not None) else "paper",
+                spread=spread if stochastic else None)
     return m
 
 

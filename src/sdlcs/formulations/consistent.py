@@ -66,6 +66,7 @@ import scipy.sparse as sp
 
 from sdlcs.errors import TaskError
 from sdlcs.solvers.miqp import MIQP, Block
+from sdlcs.model.propagation import ModeAwareSpread, effective_columns
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.formulations.base import Compiled
@@ -123,8 +124,15 @@ def phantom_bounds(system: SDLCS, zeta: float, psi: np.ndarray, slack: float, bo
     return np.where(bounded[None, :], d, 0.0)
 
 
-def phantom_coefficients(system: SDLCS, k: np.ndarray, a: np.ndarray, bounds: np.ndarray) -> np.ndarray:
-    """c_{l,j,i} = max(0, −a_l' A^{k_l−1−j} C_{:,i}) d_{j,i}: the signed worst case of the phantom force.
+def phantom_coefficients(system: SDLCS, k: np.ndarray, a: np.ndarray, bounds: np.ndarray,
+                         spread: ModeAwareSpread | None = None) -> np.ndarray:
+    """c_{l,j,i} = max(0, −a_l' Φ(k_l, j+1) E_{j,i}) d_{j,i}: the signed worst case of the phantom force.
+
+    With the paper's propagation Φ(k_l, j+1) = A^{k_l−1−j} and E_{j,i} = C_{:,i}.  With a
+    mode-aware ``spread`` (``propagation="mode-aware"``) the deficit is pushed through the
+    modes' affine dynamics instead: Φ(k_l, j+1) = T_{k_l−1} ⋯ T_{j+1} and E_{j,i} the
+    effective column of contact i with the rest of its step's active set responding
+    (:func:`~sdlcs.model.propagation.effective_columns`; docs/modeaware.md, eq. MA-6).
 
     Parameters
     ----------
@@ -135,6 +143,8 @@ def phantom_coefficients(system: SDLCS, k: np.ndarray, a: np.ndarray, bounds: np
         Rows of the one-sided inequalities ``a_l' x_{k_l} <= b_l``.
     bounds : ndarray (N, nc)
         From :func:`phantom_bounds`.
+    spread : ModeAwareSpread, optional
+        The mode-aware propagation of the reference modes.
 
     Returns
     -------
@@ -142,17 +152,17 @@ def phantom_coefficients(system: SDLCS, k: np.ndarray, a: np.ndarray, bounds: np
         Zero for j >= k_l.
     """
     N, nc = bounds.shape
-    A, C = system.A, system.C
-    powC = np.empty((max(N, 1), system.nx, nc))
-    P = C.copy()
-    for m in range(N):
-        powC[m] = P
-        P = A @ P
+    if spread is None:
+        T = np.broadcast_to(system.A, (N, system.nx, system.nx))
+        E = np.broadcast_to(system.C, (N, system.nx, nc))
+    else:
+        T, E = spread.transitions, effective_columns(system, spread.modes)
     out = np.zeros((len(k), N, nc))
     for l, (kl, al) in enumerate(zip(np.asarray(k, int), np.asarray(a, float))):
-        for j in range(min(int(kl), N)):
-            coef = al @ powC[kl - 1 - j]
-            out[l, j] = np.maximum(0.0, -coef) * bounds[j]
+        v = al.copy()
+        for j in range(min(int(kl), N) - 1, -1, -1):
+            out[l, j] = np.maximum(0.0, -(v @ E[j])) * bounds[j]
+            v = v @ T[j]
     return out
 
 
@@ -191,7 +201,10 @@ def compile_consistent(system: SDLCS, task: Task, *, slack: Any = "optimize", co
     tighten : bool
         Add the propagated tightening rows (default True).
     **options
-        Passed to :func:`~.miqpcc.compile_miqpcc` (``big_m``).
+        Passed to :func:`~.miqpcc.compile_miqpcc` (``big_m``, ``propagation``, ``reference``).
+        With ``propagation="mode-aware"`` the margins come from the reference modes, and the
+        phantom deficit is propagated through their affine dynamics
+        (:func:`phantom_coefficients`).
 
     Raises
     ------
@@ -276,7 +289,7 @@ def compile_consistent(system: SDLCS, task: Task, *, slack: Any = "optimize", co
     invF = np.where(bnd_mask, 1.0 / np.where(Fd > 0, Fd, 1.0), 0.0)
     if tighten and len(ineq) and np.any(bnd_mask):
         unit = np.broadcast_to(invF[None, :], (N, nc))
-        coefs = phantom_coefficients(system, ineq.k, ineq.a, unit)          # per unit of gap, (L, N, nc)
+        coefs = phantom_coefficients(system, ineq.k, ineq.a, unit, m.spread)  # per unit of gap, (L, N, nc)
         Lr = len(ineq)
         flat = coefs.reshape(Lr, N * nc)
         cz = flat * np.where(cons_mask[None, :], hi_c, zpsi).ravel()[None, :]  # phantom ζψ + δ in contact

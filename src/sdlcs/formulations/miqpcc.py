@@ -50,6 +50,7 @@ from __future__ import annotations
 import functools
 import logging
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -61,12 +62,12 @@ from sdlcs.solvers.modesearch import polish_modes
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.formulations.base import Compiled
-from sdlcs.formulations.common import layout, linear_blocks, precheck, prepare
+from sdlcs.formulations.common import Margins, layout, linear_blocks, mode_aware_spread, precheck, prepare
 from sdlcs.formulations.strengthen import (Cutoff, ModeBounds, hull_cuts, lp_bounds, reachability_bounds,
                                            trivial_bounds)
 
 __all__ = ["compile_miqpcc", "compile_deterministic", "FORMULATIONS", "DEFAULT_OPTIONS", "resolve_options",
-           "x0_free_options"]
+           "x0_free_options", "PROPAGATIONS", "propagation_margins"]
 
 log = logging.getLogger(__name__)
 
@@ -304,20 +305,21 @@ def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndar
 
 
 def _refine(system: SDLCS, task: Task, stochastic: bool, method: str, options: dict[str, Any],
-            v: np.ndarray) -> MIQP | None:
+            v: np.ndarray, margins: Margins | None = None) -> MIQP | None:
     """:attr:`MIQP.refine`: the same model compiled with the feasible point ``v`` as its start
     (polished, and its cost as the cutoff of the LP bounds); None if ``v`` is not usable."""
-    c = _build(system, task, stochastic, method, **{**options, "start": np.asarray(v, float)})
+    c = _build(system, task, stochastic, method, **{**options, "start": np.asarray(v, float)}, margins=margins)
     if c.problem.start is None or not np.all(np.isfinite(c.problem.start)):
         return None
     c.problem.meta["refined"] = c.info["start"]
     return c.problem
 
 
-def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: Any) -> Compiled:
+def _build(system: SDLCS, task: Task, stochastic: bool, method: str, *, margins: Margins | None = None,
+           **options: Any) -> Compiled:
     t0 = time.perf_counter()
     opts = resolve_options(**options)
-    m = prepare(system, task, stochastic=stochastic)
+    m = prepare(system, task, stochastic=stochastic) if margins is None else margins
     pre = precheck(system, task, m)
     N, nx, nc = task.N, system.nx, system.nc
     lay = layout(system, N)
@@ -388,7 +390,7 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: 
     refine = None
     if opts["start"] is None and _cutoff_applies(opts):
         refine = functools.partial(_refine, system, task, stochastic, method,
-                                   {k: v for k, v in options.items() if k != "start"})
+                                   {k: v for k, v in options.items() if k != "start"}, margins=margins)
     prob = MIQP(P=P, q=np.zeros(n), c=0.0, A_eq=blk["dyn"], b_eq=blk["dyn_rhs"], A_in=A_in, b_in=b_in,
                 lb=lb, ub=ub, integer=integer, layout=lay, row_names_in=names, priority=priority, start=start,
                 indicators=indicators, refine=refine,
@@ -408,7 +410,35 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, **options: 
                     build_time=build, options=recorded, info=info)
 
 
-def compile_miqpcc(system: SDLCS, task: Task, **options: Any) -> Compiled:
+#: How the compilers compute Σ and ψ: eq. (13) at λ_wc, or through a given mode sequence.
+PROPAGATIONS = ("paper", "mode-aware")
+
+
+def propagation_margins(system: SDLCS, task: Task, propagation: str, reference: Any) -> Margins | None:
+    """The margins of ``propagation="mode-aware"`` for the modes and forces of ``reference``
+    (docs/modeaware.md); None for the paper's propagation (the compiler's own eq. 13)."""
+    if propagation not in PROPAGATIONS:
+        raise TaskError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
+    if propagation == "paper":
+        if reference is not None:
+            raise TaskError('reference= is used only with propagation="mode-aware"')
+        return None
+    task.check_against(system)
+    return prepare(system, task, spread=mode_aware_spread(system, task, reference))
+
+
+def _with_propagation(compiled: Compiled, propagation: str, reference: Any) -> Compiled:
+    """Record the propagation (and where the reference modes came from) in the options."""
+    if propagation == "paper":
+        return compiled
+    label = "plan" if hasattr(reference, "z") else "modes"
+    info = {**compiled.info, "propagation": {"kind": propagation, "singular_steps": list(compiled.margins.spread.singular),
+                                             "reference": label}}
+    return replace(compiled, options={**compiled.options, "propagation": propagation, "reference": label}, info=info)
+
+
+def compile_miqpcc(system: SDLCS, task: Task, *, propagation: str = "paper", reference: Any = None,
+                   **options: Any) -> Compiled:
     """Compile the chance-constrained MIQP of eq. (14).
 
     Parameters
@@ -434,8 +464,16 @@ def compile_miqpcc(system: SDLCS, task: Task, **options: Any) -> Compiled:
         Branch on earlier steps first.
     start : Plan, ndarray or None
         A MIP start (a full point or modes only).
+    propagation : {"paper", "mode-aware"}
+        How Σ_x and ψ are computed: eq. (13) at λ_wc (default), or through the affine
+        dynamics of the modes of ``reference`` with the parameter sensitivities at its
+        forces (:func:`~sdlcs.model.propagation.propagate_mode_aware`, docs/modeaware.md).
+        The fixed point with the binaries is :func:`sdlcs.control.modeaware.solve_mode_aware`.
+    reference : Plan or (z, lam), optional
+        The mode sequence and forces of ``propagation="mode-aware"``.
 
-    Every option keeps the feasible set and the optimal objective of the paper's model.
+    Every option but ``propagation`` keeps the feasible set and the optimal objective of the
+    paper's model.
 
     Raises
     ------
@@ -444,7 +482,8 @@ def compile_miqpcc(system: SDLCS, task: Task, **options: Any) -> Compiled:
     TaskError
         An unknown option or value.
     """
-    return _build(system, task, True, "miqpcc", **options)
+    margins = propagation_margins(system, task, propagation, reference)
+    return _with_propagation(_build(system, task, True, "miqpcc", margins=margins, **options), propagation, reference)
 
 
 def compile_deterministic(system: SDLCS, task: Task, **options: Any) -> Compiled:
