@@ -1,0 +1,318 @@
+"""The fixed point of mode-aware margins and the binaries (docs/modeaware.md).
+
+With ``propagation="mode-aware"`` the compilers size the margins from a *given* mode
+sequence; the plan's own modes come out of the solve.  :func:`solve_mode_aware` closes the
+loop:
+
+1. **Iterate 0** is the plan of ``method`` with the paper's propagation (eq. 13), or the
+   ``initial`` plan given.
+2. **Iterate i >= 1** solves the model whose margins are propagated through the modes and
+   forces of iterate i − 1, warm started from that iterate's point
+   (:func:`sdlcs.api.solve_compiled` with ``start=``).
+3. **Own-mode check.** Every iterate is checked against the model built from *its own* modes
+   and forces (the model of the next iterate): eq. (14) with those margins by
+   :func:`sdlcs.verify.verify_point`, and the method's own rows (the consistent variant's
+   consistency and phantom-tightened rows) by their residuals, both to ``VERIFY_TOL``.
+4. **Stop** when an iterate has the modes its margins were computed from and passes its
+   own-mode check (a fixed point); or when an iterate that passed its own-mode check is
+   not beaten by the solve on its own modes' margins (it is optimal for them: a fixed
+   point up to plans of equal cost, whose modes may differ); or when its mode sequence repeats an earlier, different
+   one (a cycle), or after ``max_iter`` solves, or when a solve has no plan.
+5. **Return** the fixed point; otherwise the cheapest iterate that passed its own-mode
+   check (iterate 0 included).  If none passed, :class:`~sdlcs.errors.NoPlanError`: no plan
+   is returned that does not meet the margins of its own modes.
+
+The returned plan carries the spread of its own modes (``Sigma_x``, ``psi``, ``kappa``,
+``tightening``) and the iterations in ``plan.info["mode_aware"]`` (:meth:`ModeAwareResult.to_dict`).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from sdlcs.api import compile as compile_problem
+from sdlcs.api import solve, solve_compiled
+from sdlcs.errors import InfeasibleTaskError, NoPlanError
+from sdlcs.formulations.base import Compiled
+from sdlcs.model.system import SDLCS
+from sdlcs.model.task import Task
+from sdlcs.plan import Plan
+from sdlcs.solvers.base import SolverSettings
+from sdlcs.verify import VERIFY_TOL, verify_point
+
+__all__ = ["ModeAwareIterate", "ModeAwareResult", "solve_mode_aware", "own_mode_check", "mode_aware_of"]
+
+log = logging.getLogger(__name__)
+
+#: Row families of eq. (14) and of the valid strengthening, checked by :func:`sdlcs.verify.verify_point`
+#: or implied by it; every other named row of a compiled model is the method's own and is checked by residual.
+_EQ14_PREFIXES = ("14", "hull cut")
+
+
+@dataclass(frozen=True)
+class ModeAwareIterate:
+    """One solve of the fixed-point iteration.
+
+    Attributes
+    ----------
+    iteration : int
+        0 for the plan with the paper's propagation.
+    propagation : str
+        "paper" (iterate 0) or "mode-aware".
+    objective, gap : float
+    status : str
+    nodes : int
+    build_time, solve_time : float
+    modes_changed : int
+        Modes (k, i) that differ from those its margins were computed from (iterate 0: from
+        nothing, so 0).
+    own_ok : bool
+        Whether it meets the margins computed from its own modes and forces.
+    own_violation : float
+        The largest scaled violation of that check.
+    own_worst : str
+        Where it is worst.
+    error : str
+        Why a solve gave no plan.
+    """
+
+    iteration: int
+    propagation: str
+    objective: float = float("nan")
+    gap: float = float("nan")
+    status: str = ""
+    nodes: int = 0
+    build_time: float = 0.0
+    solve_time: float = 0.0
+    modes_changed: int = 0
+    own_ok: bool = False
+    own_violation: float = float("nan")
+    own_worst: str = ""
+    error: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class ModeAwareResult:
+    """What :func:`solve_mode_aware` returns.
+
+    Attributes
+    ----------
+    plan : Plan
+        The fixed point, or the cheapest iterate that meets the margins of its own modes.
+    iterations : tuple of ModeAwareIterate
+    chosen : int
+        The iteration of ``plan``.
+    converged, cycled : bool
+        Whether a fixed point was reached; whether a mode sequence repeated an earlier one.
+    reason : str
+        Why the iteration stopped.
+    elapsed : float
+        Seconds, all solves and checks included.
+    """
+
+    plan: Plan
+    iterations: tuple[ModeAwareIterate, ...]
+    chosen: int
+    converged: bool
+    cycled: bool
+    reason: str
+    elapsed: float
+
+    @property
+    def solve_time(self) -> float:
+        """Build and solve seconds summed over the iterations."""
+        return float(sum(it.build_time + it.solve_time for it in self.iterations))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (stored in ``plan.info["mode_aware"]``)."""
+        return {"chosen": self.chosen, "converged": self.converged, "cycled": self.cycled, "reason": self.reason,
+                "elapsed": self.elapsed, "iterations": [asdict(it) for it in self.iterations]}
+
+    def lines(self) -> list[str]:
+        """Human-readable lines (the CLI prints them)."""
+        out = [f"mode-aware    {'fixed point' if self.converged else 'no fixed point'} after "
+               f"{len(self.iterations) - 1} mode-aware solve(s): {self.reason}; plan = iterate {self.chosen}"]
+        for it in self.iterations:
+            if it.error:
+                out.append(f"  iterate {it.iteration} ({it.propagation}): no plan ({it.error[:90]})")
+                continue
+            out.append(f"  iterate {it.iteration} ({it.propagation}): cost {it.objective:.6g}, {it.modes_changed} "
+                       f"mode(s) changed, own modes' margins {'met' if it.own_ok else 'NOT met'} "
+                       f"({it.own_violation:.2g}), {it.build_time + it.solve_time:.2f} s")
+        return out
+
+
+def own_mode_check(plan: Plan, own: Compiled, tol: float = VERIFY_TOL) -> tuple[bool, float, str]:
+    """Does ``plan`` meet the model ``own`` built from its own modes and forces?
+
+    Eq. (14) with ``own``'s margins is checked by :func:`sdlcs.verify.verify_point` (system
+    matrices, not compiled rows); the method's own rows of ``own`` (those not of eq. 14 or
+    the strengthening) by their residuals at ``plan.point``, scaled like the verification.
+
+    Returns
+    -------
+    ok, worst violation, where
+    """
+    sol = {"x": plan.x, "u": plan.u, "lam": plan.lam, "z": plan.z}
+    ver = verify_point(own.system, own.task, own.margins, sol, tol=tol, check_modes=True)
+    worst_v = max(ver.violations.values(), default=0.0)
+    worst = ver.worst
+    prob = own.problem
+    names = getattr(prob, "row_names_in", None) or ()
+    extra = np.array([not str(nm).startswith(_EQ14_PREFIXES) for nm in names], bool)
+    if extra.any():
+        if plan.point is None or plan.point.shape != (prob.n,):
+            return False, float("inf"), "the plan has no solver point of this model to check its method's rows"
+        r = prob.A_in[extra] @ plan.point - prob.b_in[extra]
+        s = np.maximum(r, 0.0) / np.maximum(1.0, np.abs(prob.b_in[extra]))
+        if s.size and float(s.max()) > worst_v:
+            j = int(np.argmax(s))
+            worst_v = float(s.max())
+            worst = f"{np.asarray(names, dtype=object)[extra][j]} (row {int(np.flatnonzero(extra)[j])}): {worst_v:.3g}"
+    return bool(worst_v <= tol), float(worst_v), worst
+
+
+def _record(i: int, prop: str, plan: Plan, changed: int, check: tuple[bool, float, str]) -> ModeAwareIterate:
+    return ModeAwareIterate(iteration=i, propagation=prop, objective=float(plan.objective), gap=float(plan.gap),
+                            status=plan.status, nodes=int(plan.nodes), build_time=float(plan.build_time),
+                            solve_time=float(plan.solve_time), modes_changed=int(changed), own_ok=check[0],
+                            own_violation=check[1], own_worst=check[2])
+
+
+def _tie_tol(objective: float, settings: SolverSettings) -> float:
+    """Costs within ten times the solve's relative gap count as equal."""
+    return 10.0 * max(float(settings.mip_gap), 1e-9) * max(1.0, abs(float(objective)))
+
+
+def _key(z: np.ndarray) -> bytes:
+    return np.packbits(np.asarray(z) > 0.5).tobytes()
+
+
+def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, method: str = "miqpcc",
+                     solver: str | None = None, settings: SolverSettings | None = None, max_iter: int = 6,
+                     initial: Plan | None = None, progress: Callable[[str], None] | None = None,
+                     **options: Any) -> ModeAwareResult:
+    """Plan with mode-aware margins: iterate solve → modes → propagate → margins → re-solve (module docstring).
+
+    Parameters
+    ----------
+    system, task
+    delta : float, optional
+        Overrides ``task.delta``.
+    method : {"miqpcc", "miqpcc-consistent"}
+        A compiler that takes ``propagation=`` (the MIQPCC of eq. 14 or its consistent variant).
+    solver, settings
+        Backend and settings of every solve.
+    max_iter : int
+        Mode-aware solves at most (iterate 0 not counted).
+    initial : Plan, optional
+        Iterate 0, already solved (of ``method`` with the paper's propagation, for the same task).
+    progress : callable(str), optional
+        Called with one line per iterate.
+    **options
+        The compiler's options (``propagation`` and ``reference`` are set here).
+
+    Returns
+    -------
+    ModeAwareResult
+
+    Raises
+    ------
+    NoPlanError, InfeasibleTaskError
+        Iterate 0 has no plan, or no iterate meets the margins of its own modes.
+    """
+    if delta is not None:
+        task = task.with_delta(delta)
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        from sdlcs.errors import TaskError
+
+        raise TaskError(f"max_iter must be a positive integer, got {max_iter!r}")
+    options = {k: v for k, v in options.items() if k not in ("propagation", "reference")}
+    t0 = time.perf_counter()
+    say = progress or (lambda line: None)
+    settings = settings or SolverSettings()
+
+    def own_model(p: Plan) -> Compiled:
+        return compile_problem(system, task, method, propagation="mode-aware", reference=p, **options)
+
+    plan0 = initial if initial is not None else solve(system, task, method=method, solver=solver, settings=settings,
+                                                      **options)
+    plans: list[Plan] = [plan0]
+    owns: list[Compiled | None] = []
+    recs: list[ModeAwareIterate] = []
+    ref = plan0
+    compiled = own_model(plan0)
+    chk = own_mode_check(plan0, compiled)
+    owns.append(compiled)
+    recs.append(_record(0, "paper", plan0, 0, chk))
+    say(f"  iterate 0 (paper): cost {plan0.objective:.6g}, own modes' margins {'met' if chk[0] else 'not met'}")
+    seen = {_key(plan0.z): 0}
+    converged = cycled = False
+    fixed = -1
+    reason = f"max_iter = {max_iter} mode-aware solves made"
+    for it in range(1, int(max_iter) + 1):
+        start = ref.point if ref.point is not None and ref.point.shape == (compiled.problem.n,) else None
+        try:
+            p = solve_compiled(compiled, solver, settings, start=start)
+        except (NoPlanError, InfeasibleTaskError) as exc:
+            recs.append(ModeAwareIterate(iteration=it, propagation="mode-aware", error=f"{type(exc).__name__}: {exc}"))
+            reason = f"iterate {it} has no plan"
+            say(f"  iterate {it} (mode-aware): no plan")
+            break
+        changed = int(np.sum((p.z > 0.5) != (ref.z > 0.5)))
+        try:
+            nxt: Compiled | None = own_model(p)
+        except InfeasibleTaskError as exc:  # its own modes' margins close a mode window: it cannot meet them
+            nxt, chk = None, (False, float("inf"), f"precheck of its own modes' margins: {exc}")
+        else:
+            chk = own_mode_check(p, nxt)
+        plans.append(p)
+        owns.append(nxt)
+        recs.append(_record(it, "mode-aware", p, changed, chk))
+        say(f"  iterate {it} (mode-aware): cost {p.objective:.6g}, {changed} mode(s) changed, own modes' margins "
+            f"{'met' if chk[0] else 'not met'} ({chk[1]:.2g})")
+        if changed == 0 and chk[0]:
+            converged, reason = True, f"iterate {it} keeps the modes its margins were computed from and meets them"
+            break
+        if recs[it - 1].own_ok and p.objective >= ref.objective - _tie_tol(ref.objective, settings):
+            # ref meets its own modes' margins and no cheaper plan exists for them: ref is the fixed point
+            # (the modes changed only among plans of equal cost)
+            converged, fixed = True, it - 1
+            reason = (f"iterate {it - 1} meets the margins of its own modes and is optimal for them (iterate {it} "
+                      "found no cheaper plan)")
+            break
+        k = _key(p.z)
+        if changed and k in seen:
+            cycled, reason = True, f"iterate {it} repeats the modes of iterate {seen[k]}"
+            break
+        seen[k] = it
+        if nxt is None:
+            reason = f"the margins of iterate {it}'s own modes leave some pair no mode"
+            break
+        ref, compiled = p, nxt
+    ok = [i for i, r in enumerate(recs) if r.own_ok and i < len(plans)]
+    if not ok:
+        worst = "; ".join(f"iterate {r.iteration}: {r.error or r.own_worst}" for r in recs)
+        raise NoPlanError(f"mode-aware ({method}, Δ={task.delta:g}): no iterate meets the margins of its own modes "
+                          f"({reason}). {worst}")
+    chosen = (fixed if fixed >= 0 else len(plans) - 1) if converged else min(ok, key=lambda i: plans[i].objective)
+    best, own = plans[chosen], owns[chosen]
+    assert own is not None
+    m = own.margins
+    res = ModeAwareResult(plan=best, iterations=tuple(recs), chosen=chosen, converged=converged, cycled=cycled,
+                          reason=reason, elapsed=time.perf_counter() - t0)
+    plan = replace(best, Sigma_x=m.Sigma_x, psi=m.psi, kappa=m.kappa, alpha=m.alpha, tightening=m.tightening,
+                   options={**best.options, "propagation": "mode-aware", "reference": "own modes"},
+                   info={**best.info, "mode_aware": res.to_dict()})
+    log.info("mode-aware %s Δ=%g: %s; iterate %d of %d", method, task.delta, reason, chosen, len(recs) - 1)
+    return replace(res, plan=plan)
+
+
+def mode_aware_of(plan: Plan) -> dict[str, Any] | None:
+    """The iterations stored in ``plan.info`` by :func:`solve_mode_aware` (None for other plans)."""
+    return plan.info.get("mode_aware") or None
