@@ -1,6 +1,7 @@
 """Beyond the paper: methods that call the one pipeline (:func:`sdlcs.api.solve_compiled`) many times.
 
 - :mod:`~sdlcs.control.certify`: plans whose violation rate is certified on fresh samples;
+- :mod:`~sdlcs.control.modeaware`: the fixed point of mode-aware margins and the binaries;
 - :mod:`~sdlcs.control.riskalloc`: iterative risk allocation;
 - :mod:`~sdlcs.control.closedloop`: shrinking-horizon re-planning against the exact LCP;
 - :mod:`~sdlcs.control.sweep`: resumable grids of Δ × methods × seeds, and the table of

@@ -1,0 +1,171 @@
+"""Mode-aware covariance propagation (docs/modeaware.md) against independent oracles.
+
+- The active set's response K = C_A F_AA⁻¹ against finite differences of the certified LCP
+  solver (coupled blocks included).
+- The propagated covariance against Monte Carlo rollouts (exact LCP at every step) of a
+  plan that stays in its modes, where the propagation must be exact: each sample variance
+  must lie in its chi-square interval, n s² / σ² ~ χ²(n − 1), at a Bonferroni-corrected level,
+  for a fixed seed.  The same interval must *reject* eq. (13)'s covariance.
+- The fixed point with the binaries, end to end with SCIP.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+import sdlcs
+from sdlcs.evaluation.lcp import solve_lcp
+from sdlcs.evaluation.montecarlo import evaluate
+from sdlcs.model.propagation import active_response, effective_columns, propagate_mode_aware
+
+
+def _chi2_interval(n: int, sigma2: float, alpha: float) -> tuple[float, float]:
+    """The (1 − alpha) interval of the unbiased sample variance of n Gaussian samples of variance sigma2."""
+    lo, hi = chi2.ppf([alpha / 2, 1 - alpha / 2], n - 1)
+    return sigma2 * lo / (n - 1), sigma2 * hi / (n - 1)
+
+
+def _resting_body(coupling: float = 0.0) -> tuple[sdlcs.SDLCS, sdlcs.Task]:
+    """A mass resting on two compliant supports under gravity (both always in contact), with
+    additive noise on the state and on the contacts and per-trajectory uncertainty in h.
+
+    x = [height, velocity]; y_i = height + (F λ)_i + h_i; F = [[1/k1, c], [c, 1/k2]] (a
+    P-matrix, coupled when c ≠ 0).  The supports carry about m g / 2 each, far above the
+    force spread, so no sample ever leaves its modes.
+    """
+    m, k1, k2, grav, dt = 1.0, 400.0, 250.0, 9.81, 0.02
+    F = [[1 / k1, coupling], [coupling, 1 / k2]]
+    system = sdlcs.SDLCS.from_continuous(
+        Ac=[[0, 1], [0, 0]], Bc=[[0], [1 / m]], Cc=[[0, 0], [1 / m, 1 / m]], gc=[0, -grav],
+        D=[[1, 0], [1, 0]], E=[[0], [0]], F=F, h=[0.0, 0.0], dt=dt,
+        W=np.diag([1e-8, 4e-6]), V=np.diag([1e-10, 4e-10]), std_h=[6e-5, 4e-5],
+        name="resting body", state_names=["height", "velocity"], contact_names=["left", "right"])
+    z_eq = -m * grav / (k1 + k2) if coupling == 0.0 else -m * grav / float(np.sum(np.linalg.inv(np.array(F))))
+    N = 12
+    task = sdlcs.Task(N=N, x0=[z_eq, 0.0], Q=np.zeros((2, 2)), R=[[1.0]], eps=1e-3, M=100, lambda_u=50,
+                      u_min=0, u_max=0, psi_model="param", delta=0.2, constraints=[
+                          sdlcs.ChanceConstraint([1, 0], lo=-0.1, hi=-0.004, steps=range(N + 1), share=1 / (4 * (N + 1)),
+                                                 name="height")])
+    return system, task
+
+
+@pytest.mark.parametrize("coupling", [0.0, 1e-4])
+def test_active_response_matches_lcp_finite_differences(coupling):
+    """δ(Cλ) = −K D δx for the exact LCP near a point in the interior of its active set."""
+    system, task = _resting_body(coupling)
+    x = np.asarray(task.x0, float)
+    act = np.array([True, True])
+    K = active_response(system, act)
+
+    def c_lam(xx: np.ndarray) -> np.ndarray:
+        q = system.D @ xx + system.h
+        return system.C @ solve_lcp(system.F, q).lam
+
+    dx = np.array([1e-6, 0.0])
+    got = (c_lam(x + dx) - c_lam(x - dx)) / 2
+    np.testing.assert_allclose(got, -K @ system.D @ dx, rtol=1e-6, atol=1e-15)
+
+
+def test_effective_columns_of_a_friction_block():
+    """The dual manipulators' left-arm force moves the box by the slope of the friction dead zone in the
+    planned mode: fully while the box slides (γ, λ+ active: the friction force is fixed at μ m g), not at
+    all while it sticks (λ+, λ− active, a singular block answered by least squares)."""
+    p = sdlcs.get_preset("dual_manipulators")
+    s = p.system
+    modes = np.zeros((3, s.nc), bool)
+    modes[0, [0, 2, 3]] = True            # sliding
+    modes[1, [0, 3, 4]] = True            # sticking
+    modes[2, [0]] = True                  # the arm alone
+    E = effective_columns(s, modes)
+    np.testing.assert_allclose(E[0, :, 0], s.C[:, 0], atol=1e-15)
+    np.testing.assert_allclose(E[1, :, 0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(E[2, :, 0], s.C[:, 0], atol=1e-15)
+    # the same slopes from the certified LCP solver, by finite differences in the arm's force
+    for k, lam1 in ((0, 8.0), (1, 0.3)):
+        def box(l1: float) -> float:
+            q = s.F[:, 0] * l1 + s.h
+            q[0] = q[1] = 1.0                  # keep the arms' own rows open: λ_1 enters as a given force
+            lam = solve_lcp(s.F, q).lam
+            return float(s.C[1] @ lam + s.C[1, 0] * l1)
+        slope = (box(lam1 + 1e-4) - box(lam1 - 1e-4)) / 2e-4
+        assert slope == pytest.approx(E[k, 1, 0], abs=1e-9)
+
+
+@pytest.fixture(scope="module")
+def resting_plan():
+    system, task = _resting_body()
+    plan = sdlcs.solve(system, task)
+    assert np.all(plan.z == 1), "the plan must rest on both supports at every step"
+    return system, task, plan
+
+
+@pytest.mark.parametrize("replay,per_step", [("eps-consistent", False), ("exact", False), ("exact", True)])
+def test_mode_aware_covariance_is_exact_on_a_fixed_mode_system(resting_plan, replay, per_step):
+    """Sample variances of every state at four steps lie in their chi-square intervals (fixed seed,
+    family-wise level 1e-3), and eq. (13)'s covariance is rejected by the same intervals."""
+    system, task, plan = resting_plan
+    n = 20_000
+    ev = evaluate(plan, n, seed=11, replay=replay, per_step_params=per_step)
+    assert ev.lcp_unsolved == 0 and ev.rate == 0.0
+    spread = propagate_mode_aware(system, task.Sigma0, plan.z, plan.lam, per_step_params=per_step)
+    steps = [1, 4, 8, task.N]
+    checks = [(k, i) for k in steps for i in range(system.nx)]
+    alpha = 1e-3 / len(checks)
+    rejected_eq13 = 0
+    for k, i in checks:
+        lo, hi = _chi2_interval(n, spread.Sigma_x[k, i, i], alpha)
+        assert lo <= ev.cov[k, i, i] <= hi, (k, i, ev.cov[k, i, i], spread.Sigma_x[k, i, i])
+        lo13, hi13 = _chi2_interval(n, plan.Sigma_x[k, i, i], alpha)
+        rejected_eq13 += not (lo13 <= ev.cov[k, i, i] <= hi13)
+    assert rejected_eq13 >= len(steps), "eq. (13) should be visibly wrong on a system held by its contacts"
+
+
+def test_mode_aware_gap_std_is_exact_on_a_fixed_mode_system(resting_plan):
+    """ψ of the mode-aware propagation is the std of the gap at the planned forces, y = D x + F λ̄ + h + v:
+    checked through its state part, the std of D x_k, by the same chi-square interval."""
+    system, task, plan = resting_plan
+    n = 20_000
+    ev = evaluate(plan, n, seed=12, replay="eps-consistent")
+    spread = propagate_mode_aware(system, task.Sigma0, plan.z, plan.lam, psi_model="state")
+    for k in (3, task.N - 1):
+        d = system.D[0]
+        lo, hi = _chi2_interval(n, spread.psi[k, 0] ** 2, 1e-3 / 2)
+        assert lo <= d @ ev.cov[k] @ d <= hi
+
+
+def test_fixed_point_end_to_end_on_the_cartpole():
+    """The iteration stops at a plan that meets the margins of its own modes, records its iterations,
+    and its Σ_x is the mode-aware one of its own modes."""
+    from sdlcs.control.modeaware import mode_aware_of, own_mode_check, solve_mode_aware
+    from sdlcs.api import compile as compile_
+
+    p = sdlcs.get_preset("cartpole")
+    task = p.task.with_delta(0.1)
+    res = solve_mode_aware(p.system, task, method="miqpcc", max_iter=4)
+    plan = res.plan
+    assert res.converged and res.iterations[res.chosen].own_ok
+    rec = mode_aware_of(plan)
+    assert rec["chosen"] == res.chosen and len(rec["iterations"]) == len(res.iterations)
+    assert plan.options["propagation"] == "mode-aware"
+    own = compile_(p.system, task, "miqpcc", propagation="mode-aware", reference=plan)
+    ok, worst, where = own_mode_check(plan, own)
+    assert ok, where
+    np.testing.assert_allclose(plan.Sigma_x, own.margins.Sigma_x)
+    spread = propagate_mode_aware(p.system, task.Sigma0, plan.z, plan.lam, psi_model=task.psi_model)
+    np.testing.assert_allclose(plan.Sigma_x, spread.Sigma_x)
+    # the paper's plan does not meet its own modes' margins (the wall feeds the cart's noise into the pole)
+    assert not res.iterations[0].own_ok
+
+
+def test_mode_aware_option_errors():
+    from sdlcs.errors import TaskError
+
+    p = sdlcs.get_preset("cartpole")
+    with pytest.raises(TaskError, match="needs reference="):
+        sdlcs.compile(p.system, p.task, "miqpcc", propagation="mode-aware")
+    with pytest.raises(TaskError, match="propagation must be one of"):
+        sdlcs.compile(p.system, p.task, "miqpcc", propagation="eq13")
+    with pytest.raises(TaskError, match=r"must both be \(N, nc\)"):
+        sdlcs.compile(p.system, p.task, "miqpcc", propagation="mode-aware", reference=(np.ones((3, 2)), np.ones((3, 2))))
