@@ -30,6 +30,12 @@ The rule
      compiler carries one chance constraint per (row, step) with bound
      ``b_l − (s − 1) α_l κ_l``).  s grows by ``grow`` (×1.5) until a candidate passes,
      then s is bisected between the largest failing and the smallest passing value.
+   - ``"rows"``: the same knob s, but only on the rows that fail: those whose measured
+     violation in the family's first candidate exceeds their own risk share
+     (``per_inequality_l > Δ r_l``, :func:`failing_rows`; every row when that candidate
+     passes or no single row fails, so an over-conservative plan is loosened as with "margin").  The rows are fixed per family,
+     so the knob stays monotone; κ is the family's first plan's (its mode-aware κ with
+     ``propagation="mode-aware"``).
    - ``"delta"``: hand the compiler a smaller Δ_c (which raises all margins, the
      complementarity ones included): Δ_c = Δ/2, Δ/4, ... until a pass, then bisected in
      log Δ_c.
@@ -41,6 +47,8 @@ The rule
    over-conservative plan is also made cheaper.  Bisection stops when the bracket is
    narrower than ``knob_tol`` (relative).  Each solve counts as one iteration; ``max_iter``
    bounds them.  Of the passing candidates, the cheapest is kept.
+   With ``propagation="mode-aware"`` every candidate is solved by
+   :func:`sdlcs.control.modeaware.solve_mode_aware` (margins from its own modes).
 4. **Certificate** on ``samples`` *fresh* rollouts: the certificate seed is a different
    child of the same :class:`numpy.random.SeedSequence` than the tuning seed
    (``SeedSequence(seed).spawn(2)``), so the samples that tuned the plan never certify it.
@@ -67,6 +75,7 @@ import numpy as np
 from scipy.stats import beta as beta_dist
 
 from sdlcs.api import solve
+from sdlcs.control.modeaware import solve_mode_aware
 from sdlcs.errors import InfeasibleTaskError, NoPlanError, TaskError
 from sdlcs.formulations.common import prepare
 from sdlcs.evaluation.montecarlo import Evaluation, evaluate
@@ -76,11 +85,12 @@ from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.model.transforms import split_task
 
-__all__ = ["Certificate", "CertifiedPlan", "certify", "certificate_of", "upper_bound", "RULES", "CONSISTENT"]
+__all__ = ["Certificate", "CertifiedPlan", "certify", "certificate_of", "upper_bound", "failing_rows", "RULES",
+           "CONSISTENT"]
 
 log = logging.getLogger(__name__)
 
-RULES = ("margin", "delta")
+RULES = ("margin", "rows", "delta")
 CONSISTENT = "miqpcc-consistent"
 
 
@@ -185,8 +195,12 @@ class Certificate:
         """Human-readable lines (the CLI prints them)."""
         verdict = "CERTIFIED" if self.certified else "NOT certified"
         tt = self.tightening
-        if tt.get("rule") == "margin":
-            how = f"margin scale s = {tt.get('margin_scale', 1.0):.4g}"
+        if tt.get("rule") in ("margin", "rows"):
+            rows = tt.get("rows_scaled", "all")
+            on = "every row" if rows == "all" else f"{len(rows)} failing row(s)"
+            how = f"margin scale s = {tt.get('margin_scale', 1.0):.4g} on {on}"
+            if tt.get("propagation") == "mode-aware":
+                how += ", mode-aware margins"
         else:
             how = f"compiler Δ_c = {tt.get('compiler_delta', self.delta):.4g}"
         sw = " after switching to the consistent formulation" if tt.get("switched") else ""
@@ -235,13 +249,30 @@ class _Cand:
     error: str = ""
 
 
-def _tightened_task(system: SDLCS, task: Task, scale: float) -> Task:
-    """The task whose state bounds are b_l − (s − 1) α_l κ_l (one chance constraint per row and step)."""
+def _tightened_task(system: SDLCS, task: Task, scale: float, rows: np.ndarray | None = None,
+                    kappa: np.ndarray | None = None) -> Task:
+    """The task whose state bounds are b_l − (s − 1) α_l κ_l on the rows ``rows`` (all by default),
+    one chance constraint per row and step; κ is ``kappa`` (the family's first plan's) or eq. (13)'s."""
     if scale == 1.0:
         return task
     m = prepare(system, task)
     ineq = m.ineq
-    return split_task(task, b=ineq.b - (scale - 1.0) * m.alpha * m.kappa)
+    kap = m.kappa if kappa is None or len(kappa) != len(ineq) else np.asarray(kappa, float)
+    sel = np.ones(len(ineq), bool) if rows is None else np.asarray(rows, bool)
+    return split_task(task, b=ineq.b - np.where(sel, (scale - 1.0) * m.alpha * kap, 0.0))
+
+
+def failing_rows(task: Task, ev: Evaluation) -> np.ndarray:
+    """Rows whose measured violation exceeds their own risk share: ``per_inequality_l > Δ r_l``.
+
+    Returns
+    -------
+    ndarray of bool (L,), in the order of ``task.inequalities()``.
+    """
+    ineq = task.inequalities()
+    if len(ineq) != len(ev.per_inequality):  # pragma: no cover - the plans keep the original task
+        return np.ones(len(ineq), bool)
+    return np.asarray(ev.per_inequality, float) > ineq.share * task.delta
 
 
 def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: str = "miqpcc",
@@ -251,7 +282,7 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
             max_certificates: int = 3, replay: str = "exact",
             solver: str | None = None, settings: SolverSettings | None = None, jobs: int = 1,
             initial: Plan | None = None, progress: Callable[[str], None] | None = None,
-            **options: Any) -> CertifiedPlan:
+            propagation: str = "paper", **options: Any) -> CertifiedPlan:
     """Solve, measure under the exact replay, tighten until certified, certify on fresh samples.
 
     Parameters
@@ -271,7 +302,7 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
         Root seed; the tuning and certificate seeds are its distinct children.
     max_iter : int
         Solves at most (candidate 0 included).
-    rule : {"margin", "delta"}
+    rule : {"margin", "rows", "delta"}
         The tightening (module docstring).
     switch : "portfolio", bool
         "portfolio" (default, from "miqpcc" only): search both families (the paper's
@@ -299,6 +330,9 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
         An already solved candidate 0 (of ``method`` at Δ), to save its solve.
     progress : callable(str), optional
         Called with one line per candidate.
+    propagation : {"paper", "mode-aware"}
+        "mode-aware": every candidate is the fixed point of mode-aware margins
+        (:func:`sdlcs.control.modeaware.solve_mode_aware`) for its tightened task.
     **options
         The compiler's options.
 
@@ -317,6 +351,8 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
         task = task.with_delta(delta)
     if rule not in RULES:
         raise TaskError(f"rule must be one of {RULES}, got {rule!r}")
+    if propagation not in ("paper", "mode-aware"):
+        raise TaskError(f"propagation must be 'paper' or 'mode-aware', got {propagation!r}")
     if not 0 < confidence < 1:
         raise TaskError(f"confidence must be in (0, 1), got {confidence!r}")
     for nm, v in (("samples", samples), ("tune_samples", tune_samples), ("max_iter", max_iter),
@@ -335,14 +371,23 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
     history: list[dict[str, Any]] = []
     cands: list[_Cand] = []
 
+    row_mask: dict[str, np.ndarray] = {}    # per family: the rows the knob scales
+    kappa_ref: dict[str, np.ndarray] = {}   # per family: the κ the knob scales (its first plan's)
+
+    def plan_for(c: _Cand, tk: Task) -> Plan:
+        first_of_run = initial is not None and not cands and c.method == method and c.scale == 1.0 and c.cdelta == D
+        if propagation == "mode-aware":
+            return solve_mode_aware(system, tk, method=c.method, solver=solver, settings=settings,
+                                    initial=initial if first_of_run else None, **options).plan
+        if first_of_run:
+            return initial
+        return solve(system, tk, method=c.method, solver=solver, settings=settings, **options)
+
     def run(c: _Cand) -> _Cand:
         tk = task if c.cdelta == D else task.with_delta(c.cdelta)
-        tk = _tightened_task(system, tk, c.scale)
+        tk = _tightened_task(system, tk, c.scale, row_mask.get(c.method), kappa_ref.get(c.method))
         try:
-            if initial is not None and not cands and c.method == method and c.scale == 1.0 and c.cdelta == D:
-                plan = initial
-            else:
-                plan = solve(system, tk, method=c.method, solver=solver, settings=settings, **options)
+            plan = plan_for(c, tk)
         except (NoPlanError, InfeasibleTaskError) as exc:
             c.error = f"{type(exc).__name__}: {exc}"
         else:
@@ -350,11 +395,17 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
             c.ev = evaluate(c.plan, int(tune_samples), seed=tune_ss, replay=replay, jobs=jobs)
             c.bound = upper_bound(c.ev.violations, c.ev.samples, confidence)
             c.passed = c.bound <= D
+            if c.method not in row_mask and c.scale == 1.0 and c.cdelta == D:
+                fail = failing_rows(task, c.ev)
+                scale_rows = rule == "rows" and not c.passed and fail.any()
+                row_mask[c.method] = fail if scale_rows else np.ones(len(fail), bool)
+                kappa_ref[c.method] = np.asarray(plan.kappa, float)
         cands.append(c)
         rec = {"iteration": len(cands) - 1, "method": c.method, "margin_scale": c.scale, "compiler_delta": c.cdelta,
                "objective": None if c.plan is None else float(c.plan.objective), "error": c.error,
                "tune_violations": None if c.ev is None else int(c.ev.violations),
-               "tune_rate": None if c.ev is None else float(c.ev.rate), "tune_bound": c.bound, "passed": c.passed}
+               "tune_rate": None if c.ev is None else float(c.ev.rate), "tune_bound": c.bound, "passed": c.passed,
+               "rows_scaled": None if c.method not in row_mask else int(row_mask[c.method].sum())}
         history.append(rec)
         say(f"  candidate {rec['iteration']}: {c.method}, s = {c.scale:.4g}, Δ_c = {c.cdelta:.4g}: "
             + (f"no plan ({c.error[:80]})" if c.plan is None else
@@ -367,7 +418,7 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
     if first.plan is None:
         raise NoPlanError(f"certify: candidate 0 ({method}, Δ={D:g}) has no plan: {first.error}")
     # the tightening knob: s (margin) or log Δ_c (delta); lo = nearest failing, hi = cheapest passing
-    if rule == "margin":
+    if rule in ("margin", "rows"):
         knob0, weakest = 1.0, 0.0
         to_cand = lambda fam, k: _Cand(fam, float(k), D)  # noqa: E731
         stronger = lambda k: k * grow  # noqa: E731
@@ -381,7 +432,7 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
         limit_ok = lambda k: k >= 1e-8  # noqa: E731
 
     def knob(c: _Cand) -> float:
-        return c.scale if rule == "margin" else c.cdelta
+        return c.scale if rule != "delta" else c.cdelta
 
     dead: set[str] = set()
 
@@ -401,7 +452,7 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
         if passing:
             best = min(passing, key=lambda c: c.plan.objective)
             lo = max((knob(c) for c in failing if _weaker(rule, knob(c), knob(best))), default=None,
-                     key=lambda k: k if rule == "margin" else -k)
+                     key=lambda k: k if rule != "delta" else -k)
             if lo is None and loosen and _weaker(rule, weakest, knob(best)) \
                     and not any(knob(c) == weakest for c in mine):
                 run(to_cand(fam, weakest))  # is even the weakest setting enough?
@@ -412,7 +463,7 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
             return False
         if fam in dead:
             return False
-        cur = max((knob(c) for c in mine), key=lambda k: k if rule == "margin" else -k)
+        cur = max((knob(c) for c in mine), key=lambda k: k if rule != "delta" else -k)
         nxt = stronger(cur)
         if not limit_ok(nxt):
             return False
@@ -482,7 +533,8 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
                        bound=cert_bound, replay=replay, method=chosen.method,
                        tightening={"rule": rule, "margin_scale": chosen.scale, "compiler_delta": chosen.cdelta,
                                    "switched": bool(switched and chosen.method != method),
-                                   "from_method": method, "switch": switch},
+                                   "from_method": method, "switch": switch, "propagation": propagation,
+                                   "rows_scaled": _row_names(task, row_mask.get(chosen.method))},
                        iterations=len(cands), attempts=attempts, tune_samples=int(tune_samples),
                        tune_seed=_seed_record(tune_ss), history=history,
                        uncertified_objective=float(first.plan.objective), objective=float(chosen.plan.objective),
@@ -491,9 +543,17 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
     return CertifiedPlan(plan=replace(plan, info={**plan.info, "certificate": cert.to_dict()}), certificate=cert)
 
 
+def _row_names(task: Task, mask: np.ndarray | None) -> list[str] | str:
+    """The names of the scaled rows ("all" when every row is)."""
+    if mask is None or mask.all():
+        return "all"
+    names = task.inequalities().names
+    return [str(names[i]) for i in np.flatnonzero(mask)]
+
+
 def _weaker(rule: str, a: float, b: float) -> bool:
     """Whether knob value ``a`` is a weaker tightening than ``b``."""
-    return a < b if rule == "margin" else a > b
+    return a < b if rule != "delta" else a > b
 
 
 def _rel_gap(a: float, b: float) -> float:
