@@ -159,6 +159,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
         options["beta"] = args.beta
     if getattr(args, "delta_z", None) is not None:
         options["delta_z"] = args.delta_z
+    if getattr(args, "propagation", "paper") == "mode-aware" and not getattr(args, "certify", False):
+        return _solve_mode_aware(args, system, task, method, settings, options)
     compiled = compile_(system, task, method, **options)
     prob = compiled.problem
     out: dict[str, Any] = {"system": system.name, "method": method, "delta": task.delta,
@@ -184,7 +186,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
         res = certify(system, task, method=method, samples=args.samples, tune_samples=args.tune_samples,
                       confidence=args.confidence, max_iter=args.max_iter, seed=args.seed, solver=args.solver,
-                      settings=settings, initial=plan, jobs=args.jobs,
+                      settings=settings, initial=plan, jobs=args.jobs, rule=args.rule, propagation=args.propagation,
                       progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)),
                       **options)
         plan, cert = res.plan, res.certificate
@@ -198,6 +200,34 @@ def cmd_solve(args: argparse.Namespace) -> int:
         if not args.json:
             print("\n".join(cert.lines()))
         return 0 if cert.certified else 1
+    return 0
+
+
+def _solve_mode_aware(args: argparse.Namespace, system: Any, task: Any, method: str, settings: Any,
+                      options: dict[str, Any]) -> int:
+    """``sdlcs solve --propagation mode-aware``: the fixed point of mode-aware margins and the binaries."""
+    from sdlcs.control.modeaware import solve_mode_aware
+
+    out: dict[str, Any] = {"system": system.name, "method": method, "delta": task.delta, "propagation": "mode-aware"}
+    try:
+        res = solve_mode_aware(system, task, method=method, solver=args.solver, settings=settings, **options)
+    except NoPlanError as exc:
+        r = exc.result
+        out.update(status="error" if r is None else r.termination.value, objective=None, bound=None, gap=None,
+                   nodes=0, solve_time=0.0, error=str(exc))
+        _emit(args, out, ok=False)
+        return 1
+    plan = res.plan
+    out.update(status=plan.status, objective=_num(plan.objective), bound=_num(plan.bound), gap=_num(plan.gap),
+               nodes=plan.nodes, solver=plan.solver, solver_version=plan.solver_version,
+               build_time=sum(it.build_time for it in res.iterations),
+               solve_time=sum(it.solve_time for it in res.iterations), n_variables=int(plan.point.size)
+               if plan.point is not None else 0, n_binaries=int(plan.z.size), mode_aware=res.to_dict())
+    if args.out:
+        out["out"] = str(plan.save(args.out))
+    _emit(args, out, ok=True)
+    if not args.json:
+        print("\n".join(res.lines()))
     return 0
 
 
@@ -294,6 +324,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     out = {"system": plan.system.name, "method": plan.method, **ev.summary()}
     if args.out:
         out["out"] = str(ev.save(args.out))
+    report = _spread(args, plan, ev) if (args.spread or args.spread_plot) else None
+    if report is not None:
+        out["spread"] = report.to_dict()
+        if args.spread_plot:
+            out["spread_plot"] = args.spread_plot
     if args.json:
         print(json.dumps(out))
         return 0
@@ -310,7 +345,34 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     print(f"  speed           {ev.samples_per_second:,.0f} samples/s ({ev.elapsed:.2f} s)")
     if "out" in out:
         print(f"  saved           {out['out']}")
+    if report is not None:
+        print("\n".join(report.lines()))
+        if args.spread_plot:
+            print(f"  spread figure   {args.spread_plot}")
     return 0
+
+
+def _spread(args: argparse.Namespace, plan: Any, ev: Any) -> Any:
+    """Evaluate the other replay too (same samples and seed) and build the planned-against-measured report."""
+    from sdlcs.evaluation.montecarlo import REPLAYS, evaluate
+    from sdlcs.evaluation.spread import spread_report
+
+    evs = [ev]
+    for rep in REPLAYS:
+        if rep != ev.replay:
+            evs.append(evaluate(plan, args.samples, seed=args.seed, replay=rep, per_step_params=args.per_step_params,
+                                confidence=args.confidence, jobs=args.jobs, scheduler=args.scheduler))
+    report = spread_report(plan, sorted(evs, key=lambda e: REPLAYS.index(e.replay)))
+    if args.spread_plot:
+        _headless_matplotlib()
+        from sdlcs.report.figures import plot_spread
+
+        fig = plot_spread(report, title=f"{plan.system.name}: {plan.method}, Δ = {plan.task.delta:g}")
+        fig.savefig(args.spread_plot, dpi=150)
+        from sdlcs.report.figures import pyplot
+
+        pyplot().close(fig)
+    return report
 
 
 def _headless_matplotlib() -> None:
@@ -564,6 +626,11 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--confidence", type=float, default=0.95, help="confidence of the certificate's upper bound")
     s.add_argument("--max-iter", dest="max_iter", type=int, default=12, help="solves --certify may make (default 12)")
     s.add_argument("--jobs", type=int, default=1, help="worker processes for the --certify evaluations")
+    s.add_argument("--propagation", choices=("paper", "mode-aware"), default="paper",
+                   help="paper: eq. (13) at λ_wc (default); mode-aware: margins from the plan's own modes, iterated "
+                        "to a fixed point (docs/modeaware.md)")
+    s.add_argument("--rule", choices=("rows", "margin", "delta"), default="rows",
+                   help="the --certify tightening: scale the failing rows' margins (default), every margin, or Δ")
     s.set_defaults(func=cmd_solve)
     e = sub.add_parser("evaluate", help="Monte Carlo evaluation of a plan by exact LCP rollouts")
     e.add_argument("plan", help="a plan file written by 'sdlcs solve --out'")
@@ -577,6 +644,11 @@ def make_parser() -> argparse.ArgumentParser:
     e.add_argument("--keep-trajectories", action="store_true", help="store every trajectory in --out")
     e.add_argument("--out", help="write the evaluation to EVAL.npz (+ EVAL.json)")
     e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.add_argument("--spread", action="store_true",
+                   help="also evaluate the other replay and report the planned against the measured std per state "
+                        "and step (docs/modeaware.md)")
+    e.add_argument("--spread-plot", dest="spread_plot", metavar="FIG",
+                   help="draw the planned against the measured std into FIG (.png, .pdf, .svg); implies --spread")
     e.set_defaults(func=cmd_evaluate)
     r = sub.add_parser("reproduce", help="rebuild the paper's Tables I-III and Figs. 3-8")
     r.add_argument("--systems", help="comma-separated presets or system files (default: the three presets)")

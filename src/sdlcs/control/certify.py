@@ -25,12 +25,12 @@ The rule
    ``switch=False`` never switches.
 3. **Tighten** (``rule``) within a family, bisected on the measured rate:
 
-   - ``"margin"`` (default): scale every state margin of eq. (14e): the bound
+   - ``"margin"``: scale every state margin of eq. (14e): the bound
      ``b_l − α_l κ_l`` becomes ``b_l − s α_l κ_l`` with s >= 1 (the task handed to the
      compiler carries one chance constraint per (row, step) with bound
      ``b_l − (s − 1) α_l κ_l``).  s grows by ``grow`` (×1.5) until a candidate passes,
      then s is bisected between the largest failing and the smallest passing value.
-   - ``"rows"``: the same knob s, but only on the rows that fail: those whose measured
+   - ``"rows"`` (default): the same knob s, but only on the rows that fail: those whose measured
      violation in the family's first candidate exceeds their own risk share
      (``per_inequality_l > Δ r_l``, :func:`failing_rows`; every row when that candidate
      passes or no single row fails, so an over-conservative plan is loosened as with "margin").  The rows are fixed per family,
@@ -277,7 +277,7 @@ def failing_rows(task: Task, ev: Evaluation) -> np.ndarray:
 
 def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: str = "miqpcc",
             samples: int = 100_000, tune_samples: int = 10_000, confidence: float = 0.95,
-            seed: int | np.random.SeedSequence = 0, max_iter: int = 12, rule: str = "margin", switch: bool | str = "portfolio",
+            seed: int | np.random.SeedSequence = 0, max_iter: int = 12, rule: str = "rows", switch: bool | str = "portfolio",
             grow: float = 1.5, max_scale: float = 16.0, loosen: bool = True, knob_tol: float = 0.05,
             max_certificates: int = 3, replay: str = "exact",
             solver: str | None = None, settings: SolverSettings | None = None, jobs: int = 1,

@@ -12,7 +12,7 @@ from sdlcs.errors import ModelError, TaskError
 from sdlcs.model.system import SDLCS
 
 __all__ = ["propagate_covariance", "sigma_clambda", "contact_std", "ModeAwareSpread", "propagate_mode_aware",
-           "active_response", "effective_columns", "SINGULAR_COND"]
+           "active_response", "active_sets", "effective_columns", "SINGULAR_COND", "ACTIVE_TOL"]
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +111,7 @@ class ModeAwareSpread:
         Cov(x_k, ξ): the correlation of the state with the per-trajectory parameter draws ξ
         (zero with per-step draws).
     modes : ndarray of bool (N, nc)
-        The active sets used (True = contact).
+        The active sets used (:func:`active_sets`: contact mode with a positive planned force).
     singular : tuple of int
         Steps whose active block F_AA was singular (least-squares response used).
     per_step_params : bool
@@ -125,6 +125,27 @@ class ModeAwareSpread:
     modes: np.ndarray
     singular: tuple[int, ...] = ()
     per_step_params: bool = False
+
+
+#: A contact in contact mode counts as active when its planned force exceeds this fraction of the
+#: step's largest force (at least 1): with λ̄ = 0 the exact LCP leaves it open at the plan's gap.
+ACTIVE_TOL = 1e-9
+
+
+def active_sets(modes: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """The active set A_k of every step: contact mode (z = 1) with a positive planned force.
+
+    A pair in contact mode with λ̄ = 0 sits at its gap ȳ ∈ [ζψ, ε − ζψ] without force; the
+    exact LCP keeps it open there, so it does not hold the state (docs/modeaware.md).
+    The same threshold picks the evaluator's preferred active set (``RolloutModel.prefer``).
+
+    Returns
+    -------
+    ndarray of bool (N, nc)
+    """
+    lam = np.asarray(lam, dtype=float)
+    scale = np.maximum(1.0, np.abs(lam).max(axis=1, keepdims=True)) if lam.size else 1.0
+    return (np.asarray(modes) > 0.5) & (lam > ACTIVE_TOL * scale)
 
 
 def active_response(system: SDLCS, active: np.ndarray) -> np.ndarray:
@@ -190,7 +211,8 @@ def propagate_mode_aware(system: SDLCS, Sigma0: np.ndarray, modes: np.ndarray, l
     system : SDLCS
     Sigma0 : ndarray (nx, nx)
     modes : array_like (N, nc)
-        1 / True = contact (z of eq. 14).
+        1 / True = contact (z of eq. 14); a contact-mode pair with λ̄ = 0 is not active
+        (:func:`active_sets`).
     lam : array_like (N, nc)
         The planned forces λ̄_1..λ̄_N.
     psi_model : {"state", "param", "full"}
@@ -206,8 +228,8 @@ def propagate_mode_aware(system: SDLCS, Sigma0: np.ndarray, modes: np.ndarray, l
     """
     if psi_model not in ("state", "param", "full"):
         raise TaskError(f"psi_model must be 'state', 'param' or 'full', got {psi_model!r}")
-    modes = np.asarray(modes) > 0.5
     lam = np.asarray(lam, dtype=float)
+    modes = active_sets(modes, lam)
     N, nc = modes.shape
     if lam.shape != (N, nc) or nc != system.nc:
         raise TaskError(f"mode-aware propagation: modes {modes.shape} and lam {lam.shape} must both be "

@@ -17,8 +17,8 @@ import numpy as np
 from sdlcs.io.npz import jsonable
 from sdlcs.errors import SdlcsError, TaskError
 
-__all__ = ["table_markdown", "write_tables", "plot_plans", "plot_samples", "plot_pareto", "claims_paragraph",
-           "draw_bounds", "save_figure", "pyplot", "BAND_Z"]
+__all__ = ["table_markdown", "write_tables", "plot_plans", "plot_samples", "plot_pareto", "plot_spread",
+           "claims_paragraph", "draw_bounds", "save_figure", "pyplot", "BAND_Z"]
 
 #: z-score of the two-sided 99 % band drawn in Figs. 6-8.
 BAND_Z = 2.5758293035489004
@@ -345,5 +345,35 @@ def plot_pareto(rows: Sequence[dict[str, Any]], title: str = "", ax: Any = None)
         ax.legend(fontsize=6)
     if title:
         fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_spread(report: Any, title: str = "", ax: Any = None, dt: float | None = None) -> Any:
+    """Planned against measured std per step, one panel per constrained state.
+
+    ``report`` is a :class:`sdlcs.evaluation.spread.SpreadReport`: the std the plan's margins
+    used (solid), the mode-aware prediction for its modes (dashed) and the Monte Carlo std
+    of each replay (markers).  Returns the figure.
+    """
+    idx = list(report.constrained)
+    fig, axes = _axes(ax, (1, len(idx)), (4.2 * len(idx), 3.2))
+    k = np.arange(report.N + 1)
+    t = k * dt if dt else k
+    marks = {"exact": ("o", "tab:red"), "eps-consistent": ("s", "tab:green")}
+    for a, i in zip(axes.ravel(), idx):
+        a.plot(t, report.planned[:, i], color="black", lw=1.6, label=f"planned ({report.planned_propagation})")
+        a.plot(t, report.mode_aware[:, i], color="tab:blue", lw=1.4, ls="--", label="mode-aware (plan's modes)")
+        for rep, m in report.measured.items():
+            mk, col = marks.get(rep, ("^", "tab:gray"))
+            a.plot(t, m[:, i], ls="none", marker=mk, ms=3.5, color=col,
+                   label=f"Monte Carlo, {rep} ({report.samples.get(rep, 0):,})")
+        a.set_title(report.states[i])
+        a.set_xlabel("time (s)" if dt else "step k")
+        a.set_ylabel("std")
+        a.grid(alpha=0.3)
+    axes.ravel()[0].legend(fontsize=7, loc="upper left")
+    if title:
+        fig.suptitle(title)
     fig.tight_layout()
     return fig
