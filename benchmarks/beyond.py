@@ -38,12 +38,33 @@ from sdlcs.control.riskalloc import iterative_risk_allocation
 from sdlcs.solvers.base import SolverSettings
 
 SYSTEMS = ("cartpole", "sliding_box", "dual_manipulators")
+#: The one-contact compliant-ground file of issue 17 (part "modeaware" only).
+SOFT = "examples/soft_landing.toml"
+MA_SYSTEMS = SYSTEMS + (SOFT,)
 PART_SEED = {"open": 0, "consistent": 1, "certified": 2, "certified-noswitch": 3, "riskalloc": 4,
-             "riskalloc-consistent": 5, "closedloop-miqpcc": 6, "closedloop-consistent": 7, "certified-switch": 8}
+             "riskalloc-consistent": 5, "closedloop-miqpcc": 6, "closedloop-consistent": 7, "certified-switch": 8,
+             "ma-open": 9, "ma-miqpcc": 10, "ma-consistent": 11, "certified-rows": 12, "certified-margin": 13}
 
 
 def seed_of(root: int, system: str, di: int, part: str) -> np.random.SeedSequence:
-    return np.random.SeedSequence(root, spawn_key=(SYSTEMS.index(system), di, PART_SEED[part]))
+    return np.random.SeedSequence(root, spawn_key=(MA_SYSTEMS.index(system), di, PART_SEED[part]))
+
+
+def short(name: str) -> str:
+    """The name in result keys: a preset's name, or a file's stem."""
+    return Path(name).stem if name.endswith(".toml") else name
+
+
+def load_problem(name: str, delta: float | None = None) -> tuple[Any, Any, tuple[float, ...]]:
+    """(system, task at Δ, table Δ) of a preset or of a system file (its own Δ is its table)."""
+    if name.endswith(".toml"):
+        from sdlcs.io.files import load_preset
+
+        p = load_preset(Path(__file__).resolve().parents[1] / name)
+    else:
+        p = sdlcs.get_preset(name)
+    deltas = tuple(p.table_deltas) if p.table_deltas else (p.task.delta,)
+    return p.system, p.task if delta is None else p.task.with_delta(delta), deltas
 
 
 def _ev(plan: Any, n: int, ss: np.random.SeedSequence, jobs: int) -> dict[str, Any]:
@@ -139,7 +160,79 @@ def part_closedloop(name: str, di: int, delta: float, a: argparse.Namespace) -> 
     return res
 
 
-PARTS = {"certify": part_certify, "riskalloc": part_riskalloc, "closedloop": part_closedloop}
+#: The Δ of the issue's spread table, per system.
+SPREAD_DELTA = {"cartpole": 0.1, "sliding_box": 0.1, "dual_manipulators": 0.3, SOFT: 0.1}
+
+
+def _terminal_spread(plan: Any, evs: list[Any]) -> list[dict[str, Any]]:
+    from sdlcs.evaluation.spread import spread_report
+
+    return spread_report(plan, evs).terminal_rows()
+
+
+def _ev_full(plan: Any, n: int, ss: np.random.SeedSequence, jobs: int) -> tuple[dict[str, Any], list[Any]]:
+    out, evs = {}, []
+    for replay in ("exact", "eps-consistent"):
+        e = evaluate(plan, n, seed=ss, replay=replay, jobs=jobs)
+        evs.append(e)
+        out[replay] = {"rate": e.rate, "violations": e.violations, "ci_low": e.ci_low, "ci_high": e.ci_high,
+                       "samples": e.samples}
+    out["seed"] = {"entropy": int(ss.entropy), "spawn_key": list(ss.spawn_key)}
+    return out, evs
+
+
+def part_modeaware(name: str, di: int, delta: float, a: argparse.Namespace) -> dict[str, Any]:
+    """Issue 17: the spread, mode-aware plans (miqpcc and consistent), their time, the exact-contact floor,
+    and certification with rule "rows" beside rule "margin"."""
+    from sdlcs.control.modeaware import solve_mode_aware
+
+    system, task, _ = load_problem(name, delta)
+    res: dict[str, Any] = {}
+    t0 = time.perf_counter()
+    w = time.perf_counter()
+    paper = sdlcs.solve(system, task)
+    res["open_wall"] = time.perf_counter() - w
+    ev, evs = _ev_full(paper, a.eval_samples, seed_of(a.seed, name, di, "ma-open"), a.jobs)
+    res["open"] = {**_plan_row(paper), "build_time": float(paper.build_time), "nodes": int(paper.nodes), **ev,
+                   "spread": _terminal_spread(paper, evs)}
+    for key, method in (("ma-miqpcc", "miqpcc"), ("ma-consistent", "miqpcc-consistent")):
+        w = time.perf_counter()
+        try:
+            r = solve_mode_aware(system, task, method=method, initial=paper if method == "miqpcc" else None)
+        except SdlcsError as exc:
+            res[key] = {"error": f"{type(exc).__name__}: {exc}", "wall": time.perf_counter() - w}
+            continue
+        wall = time.perf_counter() - w
+        ev, evs = _ev_full(r.plan, a.eval_samples, seed_of(a.seed, name, di, key), a.jobs)
+        its = r.iterations
+        res[key] = {**_plan_row(r.plan), "wall": wall, "mode_aware": r.to_dict(),
+                    "time": float(sum(it.build_time + it.solve_time for it in its)),
+                    "nodes": int(sum(it.nodes for it in its)), **ev, "spread": _terminal_spread(r.plan, evs)}
+    # the exact-contact floor: the cheapest plan whose noise-free exact-contact trajectory meets the bounds
+    try:
+        from dataclasses import replace as _replace
+
+        det = sdlcs.solve(system, _replace(task, eps=a.floor_eps), method="deterministic",
+                          time_limit=a.floor_time)
+        res["floor"] = {**_plan_row(det), "eps": a.floor_eps}
+    except SdlcsError as exc:
+        res["floor"] = {"error": f"{type(exc).__name__}: {exc}", "eps": a.floor_eps}
+    rules = ("rows",) if name != SOFT else ("rows", "margin")
+    for rule in rules:
+        key = f"certified-{rule}"
+        try:
+            cp = certify(system, task, samples=a.cert_samples, tune_samples=a.tune_samples,
+                         seed=seed_of(a.seed, name, di, key), max_iter=a.max_iter, jobs=a.jobs, rule=rule,
+                         initial=paper, progress=lambda line: print(line, file=sys.stderr, flush=True))
+            res[key] = {**_plan_row(cp.plan), "certificate": cp.certificate.to_dict()}
+        except SdlcsError as exc:
+            res[key] = {"error": f"{type(exc).__name__}: {exc}"}
+    res["elapsed"] = time.perf_counter() - t0
+    return res
+
+
+PARTS = {"certify": part_certify, "riskalloc": part_riskalloc, "closedloop": part_closedloop,
+         "modeaware": part_modeaware}
 
 
 # ---------------------------------------------------------------------------- docs
@@ -573,6 +666,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cl-samples", default="cartpole=200,sliding_box=200,dual_manipulators=24")
     ap.add_argument("--cl-deltas", help="Δ for the closed loop (default: the table Δ)")
     ap.add_argument("--fallback-time", type=float, default=10.0)
+    ap.add_argument("--floor-eps", type=float, default=1e-6,
+                    help="ε of the exact-contact floor (part modeaware): the deterministic MIQP at this ε")
+    ap.add_argument("--floor-time", type=float, default=120.0, help="time limit of the floor's solve (s)")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=2023)
     ap.add_argument("--quick", action="store_true", help="tiny sample counts (a smoke test, not for the docs)")
@@ -590,16 +686,24 @@ def main(argv: list[str] | None = None) -> int:
     data.setdefault("results", {})
     data.pop("machine", None)
     if not a.docs_only:
-        data["config"] = {k: v for k, v in vars(a).items() if k not in ("force", "docs_only", "out", "docs")}
-        for part in [p for p in a.parts.split(",") if p]:
-            for name in [s for s in a.systems.split(",") if s]:
-                p = sdlcs.get_preset(name)
-                deltas = [float(v) for v in a.deltas.split(",")] if a.deltas else list(p.table_deltas)
+        cfg = {k: v for k, v in vars(a).items() if k not in ("force", "docs_only", "out", "docs")}
+        parts = [p for p in a.parts.split(",") if p]
+        if any(p != "modeaware" for p in parts):
+            data["config"] = cfg
+        if "modeaware" in parts:
+            data["config_modeaware"] = cfg
+        for part in parts:
+            names = [s for s in a.systems.split(",") if s]
+            if part == "modeaware" and a.systems == ",".join(SYSTEMS):
+                names = list(MA_SYSTEMS)
+            for name in names:
+                table = load_problem(name)[2]
+                deltas = [float(v) for v in a.deltas.split(",")] if a.deltas else list(table)
                 if part == "closedloop" and a.cl_deltas:
                     deltas = [float(v) for v in a.cl_deltas.split(",")]
                 for d in deltas:
-                    di = list(p.table_deltas).index(d) if d in p.table_deltas else 100 + deltas.index(d)
-                    key = f"{part}/{name}/{d:g}"
+                    di = list(table).index(d) if d in table else 100 + deltas.index(d)
+                    key = f"{part}/{short(name)}/{d:g}"
                     if key in data["results"] and not a.force:
                         continue
                     print(f"[{time.strftime('%H:%M:%S')}] {key}", file=sys.stderr, flush=True)
