@@ -11,6 +11,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.stats import chi2
@@ -169,3 +172,64 @@ def test_mode_aware_option_errors():
         sdlcs.compile(p.system, p.task, "miqpcc", propagation="eq13")
     with pytest.raises(TaskError, match=r"must both be \(N, nc\)"):
         sdlcs.compile(p.system, p.task, "miqpcc", propagation="mode-aware", reference=(np.ones((3, 2)), np.ones((3, 2))))
+
+
+SOFT_LANDING = Path(__file__).resolve().parents[1] / "examples" / "soft_landing.toml"
+
+
+def test_cli_mode_aware_solve_and_spread_report(tmp_path, capsys):
+    """`solve --propagation mode-aware` records its iterations in the plan file, and `evaluate --spread`
+    reports planned against measured std under both replays, with its figure.  On the one-contact
+    landing file the planned terminal std of the constrained states is within 20 % of the ε-consistent
+    measurement (issue 17's goal), while eq. (13)'s is not."""
+    from sdlcs.cli import main
+    from sdlcs.plan import Plan
+
+    out = tmp_path / "ma.npz"
+    assert main(["solve", str(SOFT_LANDING), "--method", "miqpcc-consistent", "--propagation", "mode-aware",
+                 "--out", str(out), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["mode_aware"]["converged"]
+    plan = Plan.load(out)
+    assert plan.info["mode_aware"]["chosen"] == d["mode_aware"]["chosen"]
+    assert plan.options["propagation"] == "mode-aware"
+    fig = tmp_path / "spread.png"
+    assert main(["evaluate", str(out), "--samples", "8192", "--seed", "5", "--spread-plot", str(fig), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)["spread"]
+    assert fig.stat().st_size > 0
+    assert set(rep["measured"]) == {"exact", "eps-consistent"}
+    assert [r["state"] for r in rep["terminal"]] == ["height", "velocity"]
+    for r in rep["terminal"]:
+        assert 0.8 <= r["ratio_eps-consistent"] <= 1.2, r
+    # the paper's plan of the same file: eq. (13) misses the spread by far more than 20 %
+    paper = tmp_path / "paper.npz"
+    assert main(["solve", str(SOFT_LANDING), "--out", str(paper), "--json"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(paper), "--samples", "8192", "--seed", "5", "--spread", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)["spread"]
+    assert any(not 0.8 <= r["ratio_eps-consistent"] <= 1.2 for r in rep["terminal"])
+
+
+def test_per_row_certification_scales_only_the_failing_rows():
+    """Rule "rows": the rows scaled are exactly those whose tuning violation in candidate 0 exceeds their own
+    share (recomputed here from a fresh evaluation on the tuning seed), and every other row keeps the paper's
+    margin α κ."""
+    from sdlcs.control.certify import certify
+
+    p = sdlcs.get_preset("cartpole")
+    task = p.task.with_delta(0.1)
+    seed = 7
+    res = certify(p.system, task, rule="rows", samples=2000, tune_samples=2000, max_iter=2, switch=False, seed=seed)
+    cert, plan = res.certificate, res.plan
+    paper = sdlcs.solve(p.system, task)
+    tune_ss = np.random.SeedSequence(seed).spawn(2)[0]
+    ev = evaluate(paper, 2000, seed=tune_ss, replay="exact")
+    ineq = task.inequalities()
+    fail = ev.per_inequality > ineq.share * task.delta
+    assert 0 < fail.sum() < len(fail)
+    assert cert.tightening["rows_scaled"] == [str(ineq.names[i]) for i in np.flatnonzero(fail)]
+    s = cert.tightening["margin_scale"]
+    assert s > 1.0
+    base = paper.alpha * paper.kappa
+    np.testing.assert_allclose(plan.tightening[~fail], base[~fail], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(plan.tightening[fail], s * base[fail], rtol=1e-9, atol=1e-12)
