@@ -181,35 +181,52 @@ def _ev_full(plan: Any, n: int, ss: np.random.SeedSequence, jobs: int) -> tuple[
     return out, evs
 
 
-def part_modeaware(name: str, di: int, delta: float, a: argparse.Namespace) -> dict[str, Any]:
+MA_SUBS = ("open", "ma-miqpcc", "ma-consistent", "floor", "certified-rows", "certified-margin")
+
+
+def part_modeaware(name: str, di: int, delta: float, a: argparse.Namespace,
+                   prev: dict[str, Any] | None = None) -> dict[str, Any]:
     """Issue 17: the spread, mode-aware plans (miqpcc and consistent), their time, the exact-contact floor,
-    and certification with rule "rows" beside rule "margin"."""
+    and certification with rule "rows" beside rule "margin".  With ``prev`` only the sub-results named by
+    ``--redo`` are recomputed (the paper's plan is solved again in any case: it is every timing's reference).
+
+    Times are wall-clock seconds of the calls: the default solve (``sdlcs.solve``) and the fixed point
+    started from that same plan (``solve_mode_aware(initial=paper)``), so a mode-aware time includes the
+    default solve it starts from and every compile and own-mode check.
+    """
     from sdlcs.control.modeaware import solve_mode_aware
 
+    redo = set(MA_SUBS) if prev is None else set(a.redo.split(",")) | {"open"}
+    res: dict[str, Any] = {} if prev is None else {k: v for k, v in prev.items() if k not in redo}
     system, task, _ = load_problem(name, delta)
-    res: dict[str, Any] = {}
     t0 = time.perf_counter()
     w = time.perf_counter()
     paper = sdlcs.solve(system, task)
-    res["open_wall"] = time.perf_counter() - w
-    ev, evs = _ev_full(paper, a.eval_samples, seed_of(a.seed, name, di, "ma-open"), a.jobs)
-    res["open"] = {**_plan_row(paper), "build_time": float(paper.build_time), "nodes": int(paper.nodes), **ev,
-                   "spread": _terminal_spread(paper, evs)}
+    open_wall = time.perf_counter() - w
+    res["open_wall"] = open_wall
+    if "open" in redo:
+        ev, evs = _ev_full(paper, a.eval_samples, seed_of(a.seed, name, di, "ma-open"), a.jobs)
+        res["open"] = {**_plan_row(paper), "build_time": float(paper.build_time), "nodes": int(paper.nodes), **ev,
+                       "spread": _terminal_spread(paper, evs)}
+    res["open"]["wall"] = open_wall
     for key, method in (("ma-miqpcc", "miqpcc"), ("ma-consistent", "miqpcc-consistent")):
+        if key not in redo:
+            continue
         w = time.perf_counter()
         try:
-            r = solve_mode_aware(system, task, method=method, initial=paper if method == "miqpcc" else None)
+            r = solve_mode_aware(system, task, method=method, initial=paper)
         except SdlcsError as exc:
-            res[key] = {"error": f"{type(exc).__name__}: {exc}", "wall": time.perf_counter() - w}
+            res[key] = {"error": f"{type(exc).__name__}: {exc}", "wall": open_wall + time.perf_counter() - w}
             continue
-        wall = time.perf_counter() - w
+        wall = open_wall + time.perf_counter() - w
         ev, evs = _ev_full(r.plan, a.eval_samples, seed_of(a.seed, name, di, key), a.jobs)
         its = r.iterations
-        res[key] = {**_plan_row(r.plan), "wall": wall, "mode_aware": r.to_dict(),
-                    "time": float(sum(it.build_time + it.solve_time for it in its)),
+        res[key] = {**_plan_row(r.plan), "wall": wall, "time": wall, "mode_aware": r.to_dict(),
                     "nodes": int(sum(it.nodes for it in its)), **ev, "spread": _terminal_spread(r.plan, evs)}
     # the exact-contact floor: the cheapest plan whose noise-free exact-contact trajectory meets the bounds
     try:
+        if "floor" not in redo:
+            raise KeyError("floor")
         from dataclasses import replace as _replace
 
         det = sdlcs.solve(system, _replace(task, eps=a.floor_eps), method="deterministic",
@@ -217,9 +234,13 @@ def part_modeaware(name: str, di: int, delta: float, a: argparse.Namespace) -> d
         res["floor"] = {**_plan_row(det), "eps": a.floor_eps}
     except SdlcsError as exc:
         res["floor"] = {"error": f"{type(exc).__name__}: {exc}", "eps": a.floor_eps}
+    except KeyError:
+        pass
     rules = ("rows",) if name != SOFT else ("rows", "margin")
     for rule in rules:
         key = f"certified-{rule}"
+        if key not in redo:
+            continue
         try:
             cp = certify(system, task, samples=a.cert_samples, tune_samples=a.tune_samples,
                          seed=seed_of(a.seed, name, di, key), max_iter=a.max_iter, jobs=a.jobs, rule=rule,
@@ -734,8 +755,9 @@ def ma_tables(data: dict[str, Any]) -> str:
             "part above). *floor*: the cheapest plan whose noise-free exact-contact trajectory meets the untightened "
             f"bounds (the deterministic MIQP at ε = {cfg.get('floor_eps', 1e-6):g}); a plan that meets Δ < 0.5 "
             "under the exact replay keeps its median trajectory inside the bounds, so its premium cannot be much "
-            "below the floor's. Time = build + solve seconds (all iterations of the fixed point), nodes beside; "
-            "ratio = mode-aware consistent time / paper time (same run, load in the configuration line).", "",
+            "below the floor's. Time = wall-clock seconds of the default solve and of the fixed point started "
+            "from that plan (the default solve included, every compile and own-mode check too), nodes beside "
+            "(summed over the iterations); ratio = mode-aware consistent / default (same run).", "",
             "| system | Δ | paper cost | paper exact viol. | consistent (eq. 13): premium, exact viol. "
             "| mode-aware miqpcc: premium, exact / ε-cons. viol. | mode-aware consistent: premium | exact viol. "
             "| ≤ Δ | iterations (fixed point?) | time paper / mode-aware cons. (ratio), nodes | floor premium |",
@@ -754,7 +776,7 @@ def ma_tables(data: dict[str, Any]) -> str:
                       "no plan" + (" (own modes' margins infeasible)" if "infeasible" in mm.get("error", "") else ""))
             if "objective" in mc:
                 it = mc["mode_aware"]
-                t_open = op.get("build_time", 0.0) + op.get("solve_time", 0.0)
+                t_open = op.get("wall", op.get("build_time", 0.0) + op.get("solve_time", 0.0))
                 ok = mc["exact"]["rate"] <= d
                 out.append(f"| {name} | {d:g} | {_f(base, '.6g')} | {_f(op.get('exact', {}).get('rate'))} "
                            f"| {cons_txt} | {mm_txt} | {_pct(mc['objective'] / base - 1)} "
@@ -862,7 +884,7 @@ def ma_acceptance(data: dict[str, Any]) -> str:
     ratios, ratios_m = [], []
     for k in pts:
         op, mc, mm = res[k].get("open", {}), res[k].get("ma-consistent", {}), res[k].get("ma-miqpcc", {})
-        t = op.get("build_time", 0.0) + op.get("solve_time", 0.0)
+        t = op.get("wall", op.get("build_time", 0.0) + op.get("solve_time", 0.0))
         if "time" in mc and t > 0:
             ratios.append(mc["time"] / t)
         if "time" in mm and t > 0:
@@ -963,6 +985,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--floor-eps", type=float, default=1e-6,
                     help="ε of the exact-contact floor (part modeaware): the deterministic MIQP at this ε")
     ap.add_argument("--floor-time", type=float, default=120.0, help="time limit of the floor's solve (s)")
+    ap.add_argument("--redo", default="", help=f"part modeaware: recompute only these sub-results of the points "
+                                              f"already stored (comma-separated from {', '.join(MA_SUBS)})")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=2023)
     ap.add_argument("--quick", action="store_true", help="tiny sample counts (a smoke test, not for the docs)")
@@ -998,11 +1022,15 @@ def main(argv: list[str] | None = None) -> int:
                 for d in deltas:
                     di = list(table).index(d) if d in table else 100 + deltas.index(d)
                     key = f"{part}/{short(name)}/{d:g}"
-                    if key in data["results"] and not a.force:
+                    redo = part == "modeaware" and a.redo and key in data["results"]
+                    if key in data["results"] and not a.force and not redo:
                         continue
                     print(f"[{time.strftime('%H:%M:%S')}] {key}", file=sys.stderr, flush=True)
                     t0 = time.perf_counter()
-                    data["results"][key] = PARTS[part](name, di, d, a)
+                    if redo:
+                        data["results"][key] = part_modeaware(name, di, d, a, prev=data["results"][key])
+                    else:
+                        data["results"][key] = PARTS[part](name, di, d, a)
                     data["results"][key]["wall"] = time.perf_counter() - t0
                     write_json(out, data)
                     data.pop("machine", None)

@@ -5,7 +5,7 @@ sequence; the plan's own modes come out of the solve.  :func:`solve_mode_aware` 
 loop:
 
 1. **Iterate 0** is the plan of ``method`` with the paper's propagation (eq. 13), or the
-   ``initial`` plan given.
+   ``initial`` plan given (of another method, it gives the first modes only).
 2. **Iterate i >= 1** solves the model whose margins are propagated through the modes and
    forces of iterate i − 1, warm started from that iterate's point
    (:func:`sdlcs.api.solve_compiled` with ``start=``).
@@ -37,7 +37,7 @@ import numpy as np
 
 from sdlcs.api import compile as compile_problem
 from sdlcs.api import solve, solve_compiled
-from sdlcs.errors import InfeasibleTaskError, NoPlanError
+from sdlcs.errors import InfeasibleTaskError, NoPlanError, TaskError
 from sdlcs.formulations.base import Compiled
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
@@ -211,7 +211,9 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
     max_iter : int
         Mode-aware solves at most (iterate 0 not counted).
     initial : Plan, optional
-        Iterate 0, already solved (of ``method`` with the paper's propagation, for the same task).
+        Iterate 0, already solved with the paper's propagation for the same task: of ``method``,
+        or of another MIQP method (the default plan, say), whose modes and forces then serve
+        as the first reference only (it is not a candidate).
     progress : callable(str), optional
         Called with one line per iterate.
     **options
@@ -229,8 +231,6 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
     if delta is not None:
         task = task.with_delta(delta)
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
-        from sdlcs.errors import TaskError
-
         raise TaskError(f"max_iter must be a positive integer, got {max_iter!r}")
     options = {k: v for k, v in options.items() if k not in ("propagation", "reference")}
     t0 = time.perf_counter()
@@ -247,10 +247,14 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
     recs: list[ModeAwareIterate] = []
     ref = plan0
     compiled = own_model(plan0)
-    chk = own_mode_check(plan0, compiled)
+    if plan0.method == method:
+        chk = own_mode_check(plan0, compiled)
+    else:  # another method's plan (e.g. the default plan for the consistent variant): its modes only
+        chk = (False, float("nan"), f"a {plan0.method} plan: used for its modes only")
     owns.append(compiled)
     recs.append(_record(0, "paper", plan0, 0, chk))
-    say(f"  iterate 0 (paper): cost {plan0.objective:.6g}, own modes' margins {'met' if chk[0] else 'not met'}")
+    say(f"  iterate 0 (paper, {plan0.method}): cost {plan0.objective:.6g}, own modes' margins "
+        f"{'met' if chk[0] else 'not met'}")
     seen = {_key(plan0.z): 0}
     converged = cycled = False
     fixed = -1
