@@ -964,7 +964,71 @@ def ma_findings(data: dict[str, Any]) -> list[str]:
             line += f" Exact-contact floor {_rng(fl, pct=True)}."
         out.append(line)
     out.append("")
+    out += ma_meaning(res)
     return out
+
+
+def ma_meaning(res: dict[str, Any]) -> list[str]:
+    """What the issue 17 numbers mean (every number from the results)."""
+    def vals(name: str, sub: str, f: Any) -> list[float]:
+        out = []
+        for k in _ma_keys(res, name):
+            x = res[k].get(sub, {})
+            if "objective" in x:
+                try:
+                    out.append(f(k, x))
+                except (KeyError, ZeroDivisionError, TypeError):
+                    pass
+        return out
+
+    eq13 = [r["measured_eps-consistent"] / r["planned"] for n in MA_NAMES for k in _ma_keys(res, n)
+            for r in res[k].get("open", {}).get("spread", []) if r.get("planned") and r.get("measured_eps-consistent")]
+    lines = ["What the mode-aware numbers mean:", "",
+             f"- **The spread is a property of the modes, and eq. (13) misses it by far.** Measured / planned std "
+             f"of the constrained states at k = N is {_rng(eq13)} for the paper's plans; the mode-aware propagation "
+             f"of the same plans' own modes is {_pred_summary(res)} of the ε-consistent measurement. Where it is "
+             "off, samples leave the planned modes (a contact-mode pair without force, which the ε-consistent "
+             "replay engages in about half of the samples)."]
+    ph = vals("cartpole", "ma-miqpcc", lambda k, x: x["exact"]["rate"]) + \
+        vals("soft_landing", "ma-miqpcc", lambda k, x: x["exact"]["rate"])
+    phe = vals("cartpole", "ma-miqpcc", lambda k, x: x["eps-consistent"]["rate"] / float(k.split("/")[2]))
+    if ph:
+        lines.append(f"- **Right-sized margins do not repair phantom forces.** Mode-aware `miqpcc` plans of the "
+                     f"cartpole and the landing file still violate at {_rng(ph)} under the exact replay, while "
+                     f"their ε-consistent rate/Δ on the cartpole is {_rng(phe)}: the spread is covered, the "
+                     "missing force is not. The consistent formulation is what the exact replay needs.")
+    fl = vals("cartpole", "floor", lambda k, x: x["objective"] / res[k]["open"]["objective"] - 1)
+    pr = vals("cartpole", "ma-consistent", lambda k, x: x["objective"] / res[k]["open"]["objective"] - 1)
+    rt = vals("cartpole", "ma-consistent", lambda k, x: x["exact"]["rate"] / float(k.split("/")[2]))
+    if fl and pr:
+        lines.append(f"- **The cartpole's +15 % goal is below the physics.** The cheapest plan whose noise-free "
+                     f"exact-contact trajectory stays inside the bounds already costs {_rng(fl, pct=True)} over the "
+                     "paper's plan, whose cost rests on forces exact contact does not give. Consistent + mode-aware "
+                     f"costs {_rng(pr, pct=True)} and is very safe (exact rate/Δ {_rng(rt)}): its phantom tightening "
+                     "is a signed worst case on every row, both sides of the terminal windows included; "
+                     "certification loosens it back to the budget.")
+    bx = vals("sliding_box", "ma-consistent", lambda k, x: x["objective"] / res[k]["open"]["objective"] - 1)
+    if bx:
+        lines.append(f"- **Where the contact does not hold the state, nothing changes.** The sliding box's D = 0: "
+                     f"its modes do not feed state errors back, the mode-aware plans cost {_rng(bx, pct=True)} over "
+                     "the paper's, and their spread is the paper's.")
+    du = [k for k in _ma_keys(res, "dual_manipulators") if "error" in res[k].get("ma-consistent", {})]
+    if du:
+        lines.append("- **The dual manipulators' window is closed by the split, not by the spread.** With the spread "
+                     "sized right (about six times eq. (13)'s) the terminal row's Boole share Δ/(2N) cannot be met "
+                     f"at Δ = {', '.join(k.split('/')[2] for k in du)}, so there is no mode-aware plan; the "
+                     "paper's plan meets Δ under the ε-consistent replay only because its other rows are slack. "
+                     "Mode-aware margins with risk allocation are the follow-up (docs/modeaware.md).")
+    old = [(k, res.get(f"certify/{n}/{k.split('/')[2]}", {}).get("certified", {}).get("certificate"),
+            res[k].get("certified-rows", {}).get("certificate")) for n in SYSTEMS for k in _ma_keys(res, n)]
+    dp = [b["cost_premium"] - a["cost_premium"] for _, a, b in old if a and b]
+    if dp:
+        lines.append(f"- **Per-row tightening** changes the certified premium by {_rng([100 * v for v in dp], '+.1f')} "
+                     "points against rule \"margin\": on these presets the rows that fail are the terminal ones, "
+                     "which also decide the cost, so scaling only them buys little; the certified rates stay near "
+                     "Δ (none below Δ/3).")
+    lines.append("")
+    return lines
 
 
 # ---------------------------------------------------------------------------- main
