@@ -233,3 +233,31 @@ def test_per_row_certification_scales_only_the_failing_rows():
     base = paper.alpha * paper.kappa
     np.testing.assert_allclose(plan.tightening[~fail], base[~fail], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(plan.tightening[fail], s * base[fail], rtol=1e-9, atol=1e-12)
+
+
+def test_consistent_mode_aware_charges_a_forceless_touch_by_its_force():
+    """With a mode-aware reference, a bounded contact touched without force is charged its phantom deficit
+    through λ (min(λ̄, ȳ/F) <= λ̄) instead of the gap: its tightening columns are λ's, not z's or s's."""
+    from sdlcs.formulations.consistent import force_bounded
+
+    p = sdlcs.get_preset("cartpole")
+    task = p.task.with_delta(0.1)
+    N, nc = task.N, p.system.nc
+    z = np.zeros((N, nc))
+    lam = np.zeros((N, nc))
+    z[:5, 1] = 1.0                    # wall 2 touched without force at k = 0..4
+    z[5:8, 1] = 1.0
+    lam[5:8, 1] = 0.02                # and pushed at k = 5..7
+    fb = force_bounded(p.system, (z, lam), np.ones(nc, bool), N)
+    assert fb[:5, 1].all() and not fb[5:8, 1].any()
+    c = sdlcs.compile(p.system, task, "miqpcc-consistent", propagation="mode-aware", reference=(z, lam))
+    prob = c.problem
+    rows = np.array([nm == "phantom-tightened state chance constraint" for nm in prob.row_names_in])
+    A = prob.A_in[rows]
+    lay = prob.layout
+    col = lambda block, k, i: lay[block].offset + k * nc + i  # noqa: E731
+    touched = [col("lam", k, 1) for k in range(5)]
+    pushed_z = [col("z", k, 1) for k in range(5, 8)]
+    assert abs(A[:, touched]).sum() > 0 and abs(A[:, [col("z", k, 1) for k in range(5)]]).sum() == 0
+    assert abs(A[:, [col("s", k, 1) for k in range(5)]]).sum() == 0
+    assert abs(A[:, pushed_z]).sum() > 0 and abs(A[:, [col("lam", k, 1) for k in range(5, 8)]]).sum() == 0

@@ -35,7 +35,10 @@ wraps :func:`~.miqpcc.compile_miqpcc` and adds two families of rows to its MIQP:
        c_{l,j,i} = max(0, −a_l' A^{k_l−1−j} C_{:,i}) / F_ii
 
    The term is linear in (z, s): it costs nothing where a contact is not used, and with an
-   optimized slack the solver trades phantom force against the margin it costs.
+   optimized slack the solver trades phantom force against the margin it costs.  The deficit
+   min(λ̄, ȳ/F_ii) is also at most λ̄; with ``propagation="mode-aware"`` the pairs where the
+   reference plan's force was the smaller bound (:func:`force_bounded`, e.g. a wall touched
+   without force) are charged ``c_{l,j,i} F_ii λ_{j,i}`` instead.
 
 Validity and limits
 -------------------
@@ -73,7 +76,8 @@ from sdlcs.formulations.base import Compiled
 from sdlcs.formulations.common import linear_blocks
 from sdlcs.formulations.miqpcc import compile_miqpcc
 
-__all__ = ["compile_consistent", "isolated_contacts", "phantom_bounds", "phantom_coefficients", "phantom_tightening"]
+__all__ = ["compile_consistent", "isolated_contacts", "phantom_bounds", "phantom_coefficients", "phantom_tightening",
+           "force_bounded"]
 
 log = logging.getLogger(__name__)
 
@@ -164,6 +168,32 @@ def phantom_coefficients(system: SDLCS, k: np.ndarray, a: np.ndarray, bounds: np
             out[l, j] = np.maximum(0.0, -(v @ E[j])) * bounds[j]
             v = v @ T[j]
     return out
+
+
+def force_bounded(system: SDLCS, reference: Any, bounded: np.ndarray, N: int) -> np.ndarray:
+    """Pairs whose phantom deficit is bounded by the planned force λ̄ instead of the gap ȳ/F_ii.
+
+    The deficit λ̄ − λ_exact = min(λ̄, ȳ/F_ii) is at most either, so either bound is valid for
+    every plan; with a reference plan (``propagation="mode-aware"``) each bounded pair takes
+    the one that was smaller there (λ̄_ref F_ii < ȳ_ref, e.g. a contact touched without
+    force), and with a reference of modes and forces only, the pairs without force.
+
+    Returns
+    -------
+    ndarray of bool (N, nc)
+    """
+    nc = system.nc
+    if reference is None:
+        return np.zeros((N, nc), bool)
+    if hasattr(reference, "lam") and hasattr(reference, "y"):
+        lam, y = np.asarray(reference.lam, float), np.asarray(reference.y, float)
+        smaller = lam * np.diag(system.F)[None, :] < np.maximum(y, 0.0)
+    else:
+        lam = np.asarray(reference[1], float)
+        smaller = lam <= 0.0
+    if smaller.shape != (N, nc):
+        return np.zeros((N, nc), bool)
+    return smaller & np.asarray(bounded, bool)[None, :]
 
 
 def _add_columns(prob: MIQP, name: str, shape: tuple[int, ...], lb: np.ndarray, ub: np.ndarray) -> MIQP:
@@ -292,13 +322,21 @@ def compile_consistent(system: SDLCS, task: Task, *, slack: Any = "optimize", co
         coefs = phantom_coefficients(system, ineq.k, ineq.a, unit, m.spread)  # per unit of gap, (L, N, nc)
         Lr = len(ineq)
         flat = coefs.reshape(Lr, N * nc)
-        cz = flat * np.where(cons_mask[None, :], hi_c, zpsi).ravel()[None, :]  # phantom ζψ + δ in contact
+        by_force = (force_bounded(system, options.get("reference"), bnd_mask, N) if m.spread is not None
+                    else np.zeros((N, nc), bool)).ravel()
+        gap_cols = ~by_force[None, :]
+        cz = flat * np.where(cons_mask[None, :], hi_c, zpsi).ravel()[None, :] * gap_cols  # phantom ζψ + δ in contact
         zoff = lay["z"].offset
         r_idx, c_idx = np.nonzero(cz > 0)
         T = sp.csr_matrix((cz[r_idx, c_idx], (r_idx, zoff + c_idx)), shape=(Lr, n))
         if optimize:
-            r2, c2 = np.nonzero(flat * np.broadcast_to(var_mask[None, :], (N, nc)).ravel()[None, :] > 0)
+            r2, c2 = np.nonzero(flat * np.broadcast_to(var_mask[None, :], (N, nc)).ravel()[None, :] * gap_cols > 0)
             T = T + sp.csr_matrix((flat[r2, c2], (r2, lay["s"].offset + c2)), shape=(Lr, n))
+        if by_force.any():
+            # the deficit of these pairs is bounded by the planned force itself: min(λ̄, ȳ/F_ii) <= λ̄
+            cl = flat * np.tile(Fd, N)[None, :] * by_force[None, :]
+            r3, c3 = np.nonzero(cl > 0)
+            T = T + sp.csr_matrix((cl[r3, c3], (r3, lay["lam"].offset + c3)), shape=(Lr, n))
         keep = np.asarray((T != 0).sum(axis=1)).ravel() > 0
         if np.any(keep):
             Xr = pad(blk["X"](ineq.k, ineq.a))
