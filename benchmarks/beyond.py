@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -221,7 +222,7 @@ def part_modeaware(name: str, di: int, delta: float, a: argparse.Namespace,
         wall = open_wall + time.perf_counter() - w
         ev, evs = _ev_full(r.plan, a.eval_samples, seed_of(a.seed, name, di, key), a.jobs)
         its = r.iterations
-        res[key] = {**_plan_row(r.plan), "wall": wall, "time": wall, "mode_aware": r.to_dict(),
+        res[key] = {**_plan_row(r.plan), "wall": wall, "time": wall, "open_wall": open_wall, "mode_aware": r.to_dict(),
                     "nodes": int(sum(it.nodes for it in its)), **ev, "spread": _terminal_spread(r.plan, evs)}
     # the exact-contact floor: the cheapest plan whose noise-free exact-contact trajectory meets the bounds
     try:
@@ -418,9 +419,18 @@ def write_docs(data: dict[str, Any], path: Path, figures: list[str]) -> None:
     text = (template.replace("{{TABLES}}", tables(data) + "\n" + ma_tables(data))
             .replace("{{ACCEPTANCE}}", acceptance(data) + "\n" + ma_acceptance(data))
             .replace("{{MACHINE}}", machine).replace("{{CONFIG}}", json.dumps(data.get("config", {})))
-            .replace("{{CONFIG_MA}}", json.dumps(data.get("config_modeaware", {})))
+            .replace("{{CONFIG_MA}}", _ma_config(data))
             .replace("{{FIGURES}}", figs).replace("{{FINDINGS}}", findings(data)))
     path.write_text(text, encoding="utf-8")
+
+
+def _ma_config(data: dict[str, Any]) -> str:
+    """The issue 17 run's configuration, with its machine and load."""
+    cfg = dict(data.get("config_modeaware", {}))
+    m = cfg.pop("machine", {}) or {}
+    load = f"load {cfg.pop('load_start', '?')} at the start, {cfg.pop('load_end', '?')} at the end"
+    where = f"{m.get('cpu', '?')}, {m.get('cores', '?')} cores" if m else "machine not recorded"
+    return f"`{json.dumps(cfg)}` on {where}, {load} (1-minute averages; timings are ratios within this run)"
 
 
 def pareto(data: dict[str, Any], outdir: Path) -> list[str]:
@@ -603,7 +613,7 @@ sdlcs solve cartpole --delta 0.1 --method miqpcc-consistent --propagation mode-a
 sdlcs evaluate ma.npz --samples 100000 --spread --spread-plot spread.png
 ```
 
-Machine: {{MACHINE}}. Configuration: `{{CONFIG}}`. Issue 17 (part modeaware): `{{CONFIG_MA}}`.
+Machine: {{MACHINE}}. Configuration: `{{CONFIG}}`. Issue 17 (part modeaware): {{CONFIG_MA}}.
 """
 
 
@@ -669,7 +679,6 @@ def findings(data: dict[str, Any]) -> str:
                        f"{' (the rate itself exceeds Δ at ' + ', '.join(over) + ')' if over else ''}; "
                        f"re-plan median {_rng([1e3 * m for m in med], '.2g')} ms, worst {_rng(mx, '.2g')} s.")
         out.append("")
-    out += ma_findings(data)
     out += ["What this means:", "",
             "- **Phantom forces decide the cartpole.** Its plans rest on the pole against a wall with a gap up to "
             "ε, where the ε-relaxation allows a force that exact contact does not produce; the pole is unstable, "
@@ -692,6 +701,7 @@ def findings(data: dict[str, Any]) -> str:
             "closed loop is usable on the cartpole and the box, not on the dual. Certification is the "
             "offline guarantee, the closed loop the online one.",
             ""]
+    out += ma_findings(data)
     return "\n".join(out)
 
 
@@ -776,7 +786,7 @@ def ma_tables(data: dict[str, Any]) -> str:
                       "no plan" + (" (own modes' margins infeasible)" if "infeasible" in mm.get("error", "") else ""))
             if "objective" in mc:
                 it = mc["mode_aware"]
-                t_open = op.get("wall", op.get("build_time", 0.0) + op.get("solve_time", 0.0))
+                t_open = mc.get("open_wall", op.get("wall", op.get("build_time", 0.0) + op.get("solve_time", 0.0)))
                 ok = mc["exact"]["rate"] <= d
                 out.append(f"| {name} | {d:g} | {_f(base, '.6g')} | {_f(op.get('exact', {}).get('rate'))} "
                            f"| {cons_txt} | {mm_txt} | {_pct(mc['objective'] / base - 1)} "
@@ -842,7 +852,12 @@ def ma_acceptance(data: dict[str, Any]) -> str:
                  f"for the mode-aware plans: **{'met' if not bad and not no_plan else 'NOT met'}** "
                  f"({n - len(bad)}/{n} state-plan pairs within 20 %"
                  + (f"; outside: {', '.join(bad)}" if bad else "")
-                 + (f"; no mode-aware plan at {', '.join(no_plan)}" if no_plan else "") + "). For the paper's plans, "
+                 + (f"; no mode-aware plan at {', '.join(no_plan)}" if no_plan else "") + ")."
+                 + (" The pairs outside are plans that touch a contact without force (contact mode, λ̄ = 0): the "
+                    "linear propagation leaves such a contact open, while the samples whose error pushes into it "
+                    "engage it (about half of them under the ε-consistent replay, which shifts the gap to 0); a "
+                    "one-sided closure of touching contacts is the follow-up." if bad else "")
+                 + " For the paper's plans, "
                  "the mode-aware *prediction* of their own modes against the same measurement: "
                  + _pred_summary(res) + ".")
     # G2 consistent + mode-aware meets Δ at >= 10 of 12, premium <= 15 % at each
@@ -886,9 +901,9 @@ def ma_acceptance(data: dict[str, Any]) -> str:
         op, mc, mm = res[k].get("open", {}), res[k].get("ma-consistent", {}), res[k].get("ma-miqpcc", {})
         t = op.get("wall", op.get("build_time", 0.0) + op.get("solve_time", 0.0))
         if "time" in mc and t > 0:
-            ratios.append(mc["time"] / t)
+            ratios.append(mc["time"] / mc.get("open_wall", t))
         if "time" in mm and t > 0:
-            ratios_m.append(mm["time"] / t)
+            ratios_m.append(mm["time"] / mm.get("open_wall", t))
     med = float(np.median(ratios)) if ratios else float("nan")
     medm = float(np.median(ratios_m)) if ratios_m else float("nan")
     lines.append(f"- Mode-aware solve ≤ 3x the default solve's time, median over the table points: "
@@ -1073,7 +1088,8 @@ def main(argv: list[str] | None = None) -> int:
         if any(p != "modeaware" for p in parts):
             data["config"] = cfg
         if "modeaware" in parts:
-            data["config_modeaware"] = cfg
+            # the machine and its load (1-minute average) when the issue 17 numbers were taken
+            data["config_modeaware"] = {**cfg, "machine": machine_info(), "load_start": os.getloadavg()[0]}
         for part in parts:
             names = [s for s in a.systems.split(",") if s]
             if part == "modeaware" and a.systems == ",".join(SYSTEMS):
@@ -1098,6 +1114,8 @@ def main(argv: list[str] | None = None) -> int:
                     data["results"][key]["wall"] = time.perf_counter() - t0
                     write_json(out, data)
                     data.pop("machine", None)
+    if not a.docs_only and "config_modeaware" in data and "modeaware" in a.parts.split(","):
+        data["config_modeaware"]["load_end"] = os.getloadavg()[0]
     Path(a.docs).parent.mkdir(parents=True, exist_ok=True)
     figs = pareto(data, Path(a.docs).parent)
     write_json(out, data)
