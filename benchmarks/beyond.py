@@ -413,12 +413,13 @@ def acceptance(data: dict[str, Any]) -> str:
 
 def write_docs(data: dict[str, Any], path: Path, figures: list[str]) -> None:
     template = TEMPLATE
-    m = data.get("machine", {})
+    # the machine of the issue 8 parts is the one their configuration records (older runs: the page's)
+    m = data.get("config", {}).get("machine") or data.get("machine", {})
     machine = f"{m.get('cpu', '?')}, {m.get('cores', '?')} cores, Python {m.get('python', '?')}, sdlcs {m.get('sdlcs', '?')}"
     figs = "\n".join(f"![{Path(f).stem}]({Path(f).name})" for f in figures)
     text = (template.replace("{{TABLES}}", tables(data) + "\n" + ma_tables(data))
             .replace("{{ACCEPTANCE}}", acceptance(data) + "\n" + ma_acceptance(data))
-            .replace("{{MACHINE}}", machine).replace("{{CONFIG}}", json.dumps(data.get("config", {})))
+            .replace("{{MACHINE}}", machine).replace("{{CONFIG}}", json.dumps({k: v for k, v in data.get("config", {}).items() if k != "machine"}))
             .replace("{{CONFIG_MA}}", _ma_config(data))
             .replace("{{FIGURES}}", figs).replace("{{FINDINGS}}", findings(data)))
     path.write_text(text, encoding="utf-8")
@@ -428,7 +429,8 @@ def _ma_config(data: dict[str, Any]) -> str:
     """The issue 17 run's configuration, with its machine and load."""
     cfg = dict(data.get("config_modeaware", {}))
     m = cfg.pop("machine", {}) or {}
-    load = f"load {cfg.pop('load_start', '?')} at the start, {cfg.pop('load_end', '?')} at the end"
+    ls, le = cfg.pop("load_start", None), cfg.pop("load_end", None)
+    load = f"load {_f(ls, '.1f')} at the start, {_f(le, '.1f')} at the end"
     where = f"{m.get('cpu', '?')}, {m.get('cores', '?')} cores" if m else "machine not recorded"
     return f"`{json.dumps(cfg)}` on {where}, {load} (1-minute averages; timings are ratios within this run)"
 
@@ -1019,9 +1021,10 @@ def ma_meaning(res: dict[str, Any]) -> list[str]:
         lines.append(f"- **The cartpole's +15 % goal is below the physics.** The cheapest plan whose noise-free "
                      f"exact-contact trajectory stays inside the bounds already costs {_rng(fl, pct=True)} over the "
                      "paper's plan, whose cost rests on forces exact contact does not give. Consistent + mode-aware "
-                     f"costs {_rng(pr, pct=True)} and is very safe (exact rate/Δ {_rng(rt)}): its phantom tightening "
-                     "is a signed worst case on every row, both sides of the terminal windows included; "
-                     "certification loosens it back to the budget.")
+                     f"costs {_rng(pr, pct=True)} and is very safe (exact rate/Δ {_rng(rt)}): it rests the pole on "
+                     "a wall without force, which the linear propagation treats as open while the wall catches the "
+                     "samples that push into it, and Boole's split adds its own margin; certification loosens it "
+                     "back to the budget.")
     bx = vals("sliding_box", "ma-consistent", lambda k, x: x["objective"] / res[k]["open"]["objective"] - 1)
     if bx:
         lines.append(f"- **Where the contact does not hold the state, nothing changes.** The sliding box's D = 0: "
@@ -1086,7 +1089,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = {k: v for k, v in vars(a).items() if k not in ("force", "docs_only", "out", "docs")}
         parts = [p for p in a.parts.split(",") if p]
         if any(p != "modeaware" for p in parts):
-            data["config"] = cfg
+            data["config"] = {**cfg, "machine": machine_info()}
         if "modeaware" in parts:
             # the machine and its load (1-minute average) when the issue 17 numbers were taken
             data["config_modeaware"] = {**cfg, "machine": machine_info(), "load_start": os.getloadavg()[0]}
