@@ -15,12 +15,13 @@ SMALL = {
     "certified": (("tune_samples", 300), ("max_iter", 2), ("max_certificates", 1)),
     "riskalloc": (("max_iter", 2),),
     "closed-loop": (("closed_loop_samples", 3),),
+    "mode-aware": (("max_iter", 2),),
 }
 
 
 def test_the_table_lists_the_variants_without_imports_having_run():
     # nothing registers itself: the table is complete as soon as the module is imported
-    assert set(VARIANTS) == {"certified", "riskalloc", "closed-loop"}
+    assert set(VARIANTS) == {"certified", "riskalloc", "closed-loop", "mode-aware"}
 
 
 @pytest.mark.parametrize("method", list(SMALL))

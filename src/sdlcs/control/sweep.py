@@ -41,7 +41,7 @@ class SweepPoint:
         A preset name or a system file.
     method : str
         A compiler ("miqpcc", "deterministic", "erm", "ccc-nlp", ...) or a variant of
-        :data:`VARIANTS` ("certified", "riskalloc", "closed-loop").
+        :data:`VARIANTS` ("certified", "riskalloc", "closed-loop", "mode-aware").
     delta : float
     options : tuple of (str, value)
         Method options.
@@ -117,6 +117,20 @@ def _riskalloc(system: Any, task: Any, point: SweepPoint, ss: np.random.SeedSequ
             "uniform_objective": res.uniform_objective, "cost_reduction": res.cost_reduction}
 
 
+def _mode_aware(system: Any, task: Any, point: SweepPoint, ss: np.random.SeedSequence) -> dict[str, Any]:
+    """:func:`sdlcs.control.modeaware.solve_mode_aware` (option ``method``, default the consistent variant)
+    and the evaluation of its plan."""
+    from sdlcs.control.modeaware import solve_mode_aware
+    from sdlcs.evaluation.montecarlo import evaluate
+
+    opts = dict(point.options)
+    opts.setdefault("method", "miqpcc-consistent")
+    res = solve_mode_aware(system, task, **opts)
+    ev = evaluate(res.plan, point.samples, seed=ss, replay=point.replay)
+    return {**_plan_fields(res.plan), **_eval_fields(ev), "iterations": len(res.iterations) - 1,
+            "converged": res.converged, "ma_method": opts["method"], "ma_time": res.elapsed}
+
+
 def _closed_loop(system: Any, task: Any, point: SweepPoint, ss: np.random.SeedSequence) -> dict[str, Any]:
     """:func:`sdlcs.control.closedloop.closed_loop`; the row's cost is the mean realized cost."""
     from sdlcs.control.closedloop import closed_loop
@@ -140,6 +154,7 @@ VARIANTS: dict[str, Callable[[Any, Any, SweepPoint, np.random.SeedSequence], dic
     "certified": _certified,
     "riskalloc": _riskalloc,
     "closed-loop": _closed_loop,
+    "mode-aware": _mode_aware,
 }
 
 
