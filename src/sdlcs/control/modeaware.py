@@ -14,7 +14,9 @@ loop:
    :func:`sdlcs.verify.verify_point`, and the method's own rows (the consistent variant's
    consistency and phantom-tightened rows) by their residuals, both to ``VERIFY_TOL``.
 4. **Stop** when an iterate has the modes its margins were computed from and passes its
-   own-mode check (a fixed point); or when an iterate that passed its own-mode check is
+   own-mode check (a fixed point); or when its own modes give the very model it was solved
+   on (:func:`same_model`: modes changed without changing a margin, so it is optimal for its
+   own margins); or when an iterate that passed its own-mode check is
    not beaten by the solve on its own modes' margins (it is optimal for them: a fixed
    point up to plans of equal cost, whose modes may differ); or when its mode sequence repeats an earlier, different
    one (a cycle), or after ``max_iter`` solves, or when a solve has no plan.
@@ -45,7 +47,7 @@ from sdlcs.plan import Plan
 from sdlcs.solvers.base import SolverSettings
 from sdlcs.verify import VERIFY_TOL, verify_point
 
-__all__ = ["ModeAwareIterate", "ModeAwareResult", "solve_mode_aware", "own_mode_check", "mode_aware_of"]
+__all__ = ["ModeAwareIterate", "ModeAwareResult", "solve_mode_aware", "own_mode_check", "mode_aware_of", "same_model"]
 
 log = logging.getLogger(__name__)
 
@@ -184,6 +186,27 @@ def _record(i: int, prop: str, plan: Plan, changed: int, check: tuple[bool, floa
                             own_violation=check[1], own_worst=check[2])
 
 
+def same_model(a: Any, b: Any, rtol: float = 1e-12) -> bool:
+    """Whether two compiled MIQPs are the same problem (same rows, right-hand sides, bounds, cost)."""
+    if a.n != b.n or a.A_in.shape != b.A_in.shape or a.A_eq.shape != b.A_eq.shape:
+        return False
+
+    def close(x: Any, y: Any) -> bool:
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        fin = np.isfinite(x) & np.isfinite(y)
+        if not np.array_equal(np.isfinite(x), np.isfinite(y)) or not np.array_equal(x[~fin], y[~fin]):
+            return False
+        return bool(np.all(np.abs(x[fin] - y[fin]) <= rtol * np.maximum(1.0, np.abs(x[fin]))))
+
+    def close_sparse(x: Any, y: Any) -> bool:
+        d = (x - y).tocoo()
+        return d.nnz == 0 or bool(np.all(np.abs(d.data) <= rtol * max(1.0, float(abs(x).max()))))
+
+    return (close_sparse(a.A_in, b.A_in) and close_sparse(a.A_eq, b.A_eq) and close_sparse(a.P, b.P)
+            and close(a.b_in, b.b_in) and close(a.b_eq, b.b_eq) and close(a.lb, b.lb) and close(a.ub, b.ub)
+            and close(a.q, b.q))
+
+
 def _tie_tol(objective: float, settings: SolverSettings) -> float:
     """Costs within ten times the solve's relative gap count as equal."""
     return 10.0 * max(float(settings.mip_gap), 1e-9) * max(1.0, abs(float(objective)))
@@ -282,6 +305,11 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
             f"{'met' if chk[0] else 'not met'} ({chk[1]:.2g})")
         if changed == 0 and chk[0]:
             converged, reason = True, f"iterate {it} keeps the modes its margins were computed from and meets them"
+            break
+        if chk[0] and nxt is not None and same_model(nxt.problem, compiled.problem):
+            # its own modes give the very model it was solved on: it is optimal for its own margins
+            converged, reason = True, (f"iterate {it} meets the margins of its own modes, which give the model it "
+                                       f"was solved on ({changed} mode(s) changed without changing a margin)")
             break
         if recs[it - 1].own_ok and p.objective >= ref.objective - _tie_tol(ref.objective, settings):
             # ref meets its own modes' margins and no cheaper plan exists for them: ref is the fixed point
