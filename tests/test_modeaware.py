@@ -170,6 +170,10 @@ def test_mode_aware_option_errors():
         sdlcs.compile(p.system, p.task, "miqpcc", propagation="mode-aware")
     with pytest.raises(TaskError, match="propagation must be one of"):
         sdlcs.compile(p.system, p.task, "miqpcc", propagation="eq13")
+    from sdlcs.control.modeaware import solve_mode_aware
+
+    with pytest.raises(TaskError, match="is an option of miqpcc, miqpcc-consistent; got method 'erm'"):
+        solve_mode_aware(p.system, p.task, method="erm")
     with pytest.raises(TaskError, match=r"must both be \(N, nc\)"):
         sdlcs.compile(p.system, p.task, "miqpcc", propagation="mode-aware", reference=(np.ones((3, 2)), np.ones((3, 2))))
 

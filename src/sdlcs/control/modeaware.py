@@ -47,9 +47,13 @@ from sdlcs.plan import Plan
 from sdlcs.solvers.base import SolverSettings
 from sdlcs.verify import VERIFY_TOL, verify_point
 
-__all__ = ["ModeAwareIterate", "ModeAwareResult", "solve_mode_aware", "own_mode_check", "mode_aware_of", "same_model"]
+__all__ = ["ModeAwareIterate", "ModeAwareResult", "solve_mode_aware", "own_mode_check", "mode_aware_of", "same_model",
+           "MODE_AWARE_METHODS"]
 
 log = logging.getLogger(__name__)
+
+#: The compilers that take ``propagation="mode-aware"``.
+MODE_AWARE_METHODS = ("miqpcc", "miqpcc-consistent")
 
 #: Row families of eq. (14) and of the valid strengthening, checked by :func:`sdlcs.verify.verify_point`
 #: or implied by it; every other named row of a compiled model is the method's own and is checked by residual.
@@ -255,6 +259,9 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
         task = task.with_delta(delta)
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise TaskError(f"max_iter must be a positive integer, got {max_iter!r}")
+    if method not in MODE_AWARE_METHODS:
+        raise TaskError(f'propagation="mode-aware" is an option of {", ".join(MODE_AWARE_METHODS)}; got method '
+                        f"{method!r} (use --method miqpcc or miqpcc-consistent)")
     options = {k: v for k, v in options.items() if k not in ("propagation", "reference")}
     t0 = time.perf_counter()
     say = progress or (lambda line: None)
