@@ -103,7 +103,7 @@ def _set_value(key: str, value: Any) -> Any:
 
     where = f"--set {key}: "
     shown = json.dumps(value)[:40]
-    if key in ("constraints", "shared"):
+    if key in ("constraints", "shared", "shared_signs"):
         raise TaskError(f"{where}cannot be set on the command line; write it in a system file (docs/files.md)")
     if value is None:
         if key in _SET_NULLABLE:

@@ -200,6 +200,7 @@ def system_from_arrays(sd: dict[str, Any], arrays: dict[str, np.ndarray], prefix
     """Rebuild an :class:`SDLCS` from its saved arrays and its ``to_dict`` description."""
     sys_arrays = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
     return SDLCS(**sys_arrays, shared=[[tuple(e) for e in g] for g in sd.get("shared", [])],
+                 shared_signs=sd.get("shared_signs"),
                  state_names=sd.get("state_names"), input_names=sd.get("input_names"),
                  contact_names=sd.get("contact_names"), name=sd.get("name", "system"))
 

@@ -8,7 +8,8 @@
 with :math:`w_k \\sim N(0, W)`, :math:`v_k \\sim N(0, V)` and independent Gaussian
 perturbations of the entries of C, F and h with the given standard deviations.  Entries
 listed together in a *shared group* are driven by one standard-normal draw (for example the
-stiffness ``1/k`` that appears in two contacts).
+stiffness ``1/k`` that appears in two contacts); an entry of a group may move against the
+draw (its sign is -1), as when one physical parameter raises some entries and lowers others.
 """
 
 from __future__ import annotations
@@ -64,6 +65,9 @@ class SDLCS:
     shared : sequence of sequences of entries, optional
         Groups of uncertain entries driven by one standard-normal draw, each entry written
         ``("C", i, j)``, ``("F", i, j)`` or ``("h", i)``.  An entry is in at most one group.
+    shared_signs : sequence of sequences of +1 or -1, optional
+        One sign per entry of each shared group (default all +1): an entry with sign -1 is
+        ``nominal - std * draw`` where the others are ``nominal + std * draw``.
     state_names, input_names, contact_names : sequence of str, optional
         Names used in errors, tables and plots.
     name : str
@@ -84,6 +88,7 @@ class SDLCS:
     std_F: Any = None
     std_h: Any = None
     shared: Any = ()
+    shared_signs: Any = None
     state_names: Any = None
     input_names: Any = None
     contact_names: Any = None
@@ -130,6 +135,7 @@ class SDLCS:
         check_nonneg("std_h", sh, where=where, axes=(L,))
         set_(self, "std_h", _freeze(sh))
         set_(self, "shared", self._check_shared(self.shared, where))
+        set_(self, "shared_signs", self._check_signs(self.shared_signs, where))
         set_(self, "state_names", X.names)
         set_(self, "input_names", U.names)
         set_(self, "contact_names", L.names)
@@ -165,6 +171,21 @@ class SDLCS:
             out.append(tuple(entries))
         return tuple(out)
 
+    def _check_signs(self, signs: Any, where: str) -> tuple[tuple[float, ...], ...]:
+        if signs is None:
+            return tuple(tuple(1.0 for _ in g) for g in self.shared)
+        try:
+            out = tuple(tuple(float(v) for v in g) for g in signs)
+        except (TypeError, ValueError):
+            raise ModelTypeError(f"{where}shared_signs must be lists of +1 and -1, one per entry of each shared "
+                                 f"group, got {signs!r}") from None
+        if [len(g) for g in out] != [len(g) for g in self.shared]:
+            raise ModelError(f"{where}shared_signs must give one sign per entry of each shared group: the groups have "
+                             f"{[len(g) for g in self.shared]} entries, the signs {[len(g) for g in out]}")
+        if any(v not in (1.0, -1.0) for g in out for v in g):
+            raise ModelError(f"{where}shared_signs must be +1 or -1, got {signs!r}")
+        return out
+
     # ------------------------------------------------------------------ sizes
     @property
     def nx(self) -> int:
@@ -194,10 +215,12 @@ class SDLCS:
         draws : tuple of tuples of entries
             One tuple per independent standard-normal draw: a shared group, or a single entry.
         stds : ndarray
-            For every entry of every draw, in the same flattened order, its std.
+            For every entry of every draw, in the same flattened order, its std times its
+            sign in the group (:attr:`shared_signs`): the change of the entry per unit draw.
         """
         in_group = {e for g in self.shared for e in g}
         draws: list[tuple[tuple[Any, ...], ...]] = list(self.shared)
+        signs = [v for g in self.shared_signs for v in g]
         for mname in ("C", "F", "h"):
             std = getattr(self, "std_" + mname)
             for idx in zip(*np.nonzero(std)):
@@ -205,6 +228,7 @@ class SDLCS:
                 if key not in in_group:
                     draws.append((key,))
         stds = np.array([getattr(self, "std_" + e[0])[e[1:]] for d in draws for e in d], dtype=float)
+        stds[:len(signs)] *= np.asarray(signs, dtype=float)
         return tuple(draws), stds
 
     # ---------------------------------------------------------- constructors
@@ -239,7 +263,12 @@ class SDLCS:
         return cls(A=np.eye(nx) + dt * Ac_, B=dt * Bc_, C=dt * Cc_, g=dt * gc_, D=D, E=E, F=F, h=h, **kwargs)
 
     def replace(self, **changes: Any) -> "SDLCS":
-        """Return a copy with some fields changed (validated again)."""
+        """Return a copy with some fields changed (validated again).
+
+        New ``shared`` groups without ``shared_signs`` get all signs +1.
+        """
+        if "shared" in changes and "shared_signs" not in changes:
+            changes["shared_signs"] = None
         return replace(self, **changes)
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -250,6 +279,7 @@ class SDLCS:
         """JSON-ready description of the non-array fields."""
         return {"name": self.name, "nx": self.nx, "nu": self.nu, "nc": self.nc,
                 "shared": [[list(e) for e in g] for g in self.shared],
+                "shared_signs": [list(g) for g in self.shared_signs],
                 "state_names": list(self.state_names), "input_names": list(self.input_names),
                 "contact_names": list(self.contact_names)}
 

@@ -142,29 +142,33 @@ def _resolve(tok: str, names: Sequence[str], prefix: str, what: str, loc: str, c
                         f"{prefix}{len(names)})", ModelError)
 
 
-_ENTRY_RE = re.compile(r"^\s*(Cc|C|F|h)\s*\[([^\[\]]*)\]\s*$")
+_ENTRY_RE = re.compile(r"^\s*(-?)\s*(Cc|C|F|h)\s*\[([^\[\]]*)\]\s*$")
 
 
-def _shared(groups: list[list[str]], ctx: Context, states: Sequence[str], contacts: Sequence[str]) -> list[list[tuple]]:
-    out = []
+def _shared(groups: list[list[str]], ctx: Context, states: Sequence[str],
+            contacts: Sequence[str]) -> tuple[list[list[tuple]], list[list[float]]]:
+    """The shared groups' entries and their signs (a leading ``-`` moves an entry against the draw)."""
+    out, signs = [], []
     for gi, group in enumerate(groups):
-        entries = []
+        entries, sg = [], []
         for ei, text in enumerate(group):
             loc = f"system.uncertainty.shared#{gi + 1}#{ei + 1}"
             m = _ENTRY_RE.match(text)
             if not m:
                 raise ctx.fail(loc, f"{text!r} is not an entry; write \"F[1,1]\", \"C[x2, wall]\" or \"h[2]\" "
-                                    "(1-based indices or names)", ModelError)
-            mat = "C" if m.group(1) == "Cc" else m.group(1)
-            toks = m.group(2).split(",")
+                                    "(1-based indices or names; \"-h[2]\" moves against the draw)", ModelError)
+            mat = "C" if m.group(2) == "Cc" else m.group(2)
+            toks = m.group(3).split(",")
             axes = {"C": [(states, "x", "state"), (contacts, "lambda", "contact")],
                     "F": [(contacts, "lambda", "contact")] * 2, "h": [(contacts, "lambda", "contact")]}[mat]
             if len(toks) != len(axes):
                 raise ctx.fail(loc, f"{text!r}: {mat} needs {len(axes)} index(es)", ModelError)
             idx = tuple(_resolve(t, ax[0], ax[1], ax[2], loc, ctx) for t, ax in zip(toks, axes))
             entries.append((mat, *idx))
+            sg.append(-1.0 if m.group(1) else 1.0)
         out.append(entries)
-    return out
+        signs.append(sg)
+    return out, signs
 
 
 @dataclass(frozen=True, eq=False)
@@ -309,7 +313,7 @@ def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDL
         nonneg(arr, f"{loc}.std_h", ctx, (L,))
         kw["std_h"] = arr
     if u.shared:
-        kw["shared"] = _shared(u.shared, ctx, X.names, L.names)
+        kw["shared"], kw["shared_signs"] = _shared(u.shared, ctx, X.names, L.names)
     name = sm.name or default_name
     with located(ctx):
         if continuous:

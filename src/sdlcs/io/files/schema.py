@@ -106,7 +106,8 @@ class UncertaintyModel(_Model):
     std_F: ArrayLike | None = Field(None, description="std of each entry of F (nc×nc)")
     std_h: ArrayLike | None = Field(None, description="std of each entry of h (nc)")
     shared: list[list[str]] = Field(default_factory=list, description="groups of entries driven by one draw, "
-                                                                      "e.g. [[\"F[1,1]\", \"F[2,2]\"]]")
+                                                                      "e.g. [[\"F[1,1]\", \"F[2,2]\"]]; a leading "
+                                                                      "- moves an entry against the draw")
 
 
 class SystemModel(_Model):

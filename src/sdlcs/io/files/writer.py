@@ -69,9 +69,9 @@ def dumps(system: SDLCS, task: Task | None = None, *, dt: float | None = None, n
         if np.any(arr != 0):
             out.append(f"{nm} = {_toml_matrix(arr)}")
     if system.shared:
-        def ent(e: tuple) -> str:
-            return f"{e[0]}[{','.join(str(i + 1) for i in e[1:])}]"
-        out.append(f"shared = {_toml_value([[ent(e) for e in g] for g in system.shared])}")
+        def ent(e: tuple, sign: float) -> str:
+            return f"{'-' if sign < 0 else ''}{e[0]}[{','.join(str(i + 1) for i in e[1:])}]"
+        out.append(f"shared = {_toml_value([[ent(e, s) for e, s in zip(g, sg)] for g, sg in zip(system.shared, system.shared_signs)])}")
     if task is not None:
         out += ["", "[task]", f"N = {task.N}", f"x0 = {_toml_value(task.x0)}", f"Sigma0 = {_toml_matrix(task.Sigma0)}",
                 f"Q = {_toml_matrix(task.Q)}", f"R = {_toml_matrix(task.R)}", f"delta = {_toml_value(task.delta)}",
