@@ -75,7 +75,8 @@ from sdlcs.evaluation.step import lcs_step, matvec_lr
 from sdlcs.plan import Plan, system_from_arrays
 from sdlcs.model.system import SDLCS
 
-__all__ = ["BLOCK", "REPLAYS", "Evaluation", "evaluate", "clopper_pearson", "RolloutModel"]
+__all__ = ["BLOCK", "REPLAYS", "Evaluation", "evaluate", "clopper_pearson", "RolloutModel", "trajectory_stats",
+           "combine"]
 
 log = logging.getLogger(__name__)
 
@@ -461,9 +462,24 @@ def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bo
             res["first_l"] = fl
         return res
     out = rollout_block(model, rnd, engine="reference")
-    x = out["x"]
+    return trajectory_stats(model, out["x"], out["unsolved"], keep, out)
+
+
+def trajectory_stats(model: RolloutModel, x: np.ndarray, unsolved: np.ndarray, keep: bool = False,
+                     lcp: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The partial sums of one block from its trajectories ``x`` (S, N+1, nx), for :func:`combine`.
+
+    ``unsolved`` (S,) marks samples counted as violations whatever their states; ``lcp``
+    holds the LCP diagnostics of the block (``choices``, ``ambiguous``, the certificate
+    values), absent for a simulator without an LCP.
+    """
+    size = x.shape[0]
+    L = model.a.shape[0]
+    out = lcp if lcp is not None else {"choices": np.zeros(size, np.int64), "ambiguous": np.zeros(size, np.int64),
+                                       "lam_min": np.full(size, np.inf), "w_min": np.full(size, np.inf),
+                                       "comp_max": np.zeros(size)}
     viol = _violations(model, x)
-    bad = viol.any(axis=1) | out["unsolved"]
+    bad = viol.any(axis=1) | unsolved
     # first failure: the earliest step, then the first inequality in task order at that step
     kk = np.where(viol, model.k[None, :], np.iinfo(np.int64).max)
     first_k = kk.min(axis=1)
@@ -474,7 +490,7 @@ def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bo
         "n": size, "violations": int(bad.sum()), "per_ineq": viol.sum(axis=0).astype(np.int64),
         "first_counts": np.bincount(first_l[first_l >= 0], minlength=L).astype(np.int64),
         "step_counts": np.bincount(first_k[first_k >= 0], minlength=model.N + 1).astype(np.int64),
-        "unsolved": int(out["unsolved"].sum()), "choices": int(out["choices"].sum()),
+        "unsolved": int(np.sum(unsolved)), "choices": int(out["choices"].sum()),
         "choice_samples": int((out["choices"] > 0).sum()), "ambiguous": int(out["ambiguous"].sum()),
         "ambiguous_samples": int((out["ambiguous"] > 0).sum()),
         "lam_min": float(out["lam_min"].min(initial=np.inf)), "w_min": float(out["w_min"].min(initial=np.inf)),
@@ -669,14 +685,14 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
     per_chunk = run_units(_run_blocks, units, jobs=int(jobs), scheduler=scheduler, on_result=arrived)
     results = [r for res in per_chunk for r in res]
     elapsed = time.perf_counter() - t0
-    return _combine(plan, model, results, samples, seed_v, replay, per_step_params, confidence, elapsed,
-                    keep_trajectories, terminal_only)
+    return combine(plan, model, results, samples, seed_v, replay, per_step_params, confidence, elapsed,
+                   keep_trajectories, terminal_only)
 
 
-def _combine(plan: Plan, model: RolloutModel, results: Sequence[dict[str, Any]], samples: int, seed: Any,
-             replay: str, per_step_params: bool, confidence: float, elapsed: float, keep: bool,
-             terminal_only: bool = False) -> Evaluation:
-    """Add the per-block partials in block order (so the sums do not depend on chunking)."""
+def combine(plan: Plan, model: RolloutModel, results: Sequence[dict[str, Any]], samples: int, seed: Any,
+            replay: str, per_step_params: bool, confidence: float, elapsed: float, keep: bool,
+            terminal_only: bool = False) -> Evaluation:
+    """The :class:`Evaluation` of the per-block partials, added in block order (so the sums do not depend on chunking)."""
     tot: dict[str, Any] = {}
     for r in results:
         for key in ("violations", "per_ineq", "first_counts", "step_counts", "unsolved", "choices", "choice_samples",
