@@ -192,6 +192,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
                    status=plan.status, nodes=plan.nodes, build_time=plan.build_time, solve_time=plan.solve_time,
                    certificate=cert.to_dict())
     if args.out:
+        plan = _with_drake_model(plan, args.system, args.set or [])
         out["out"] = str(plan.save(args.out))
     _emit(args, out, ok=True)
     if cert is not None:
@@ -282,15 +283,64 @@ def _progress_bar(enabled: bool):
     return show
 
 
+def _with_drake_model(plan: Any, system_name: str, sets: Sequence[str]) -> Any:
+    """The plan with the Drake model of its system file in ``info["drake"]`` (for ``evaluate --simulator drake``)."""
+    if not _is_file(system_name):
+        return plan
+    from dataclasses import replace
+
+    from sdlcs.io.files import load, parameter_names
+
+    names = set(parameter_names(system_name))
+    params = {}
+    for item in sets:
+        k, _, v = item.partition("=")
+        if k.strip() in names:
+            params[k.strip()] = _parse_value(v.strip())
+    drake = load(system_name, **params).drake  # the Drake build is cached: no second linearization
+    return plan if drake is None else replace(plan, info={**plan.info, "drake": drake.to_dict()})
+
+
+def _drake_model_for(plan: Any, system_file: str | None) -> Any:
+    """The Drake model to replay ``plan`` in: that of ``--system FILE``, else the one the plan file records."""
+    if system_file:
+        from sdlcs.io.files import load
+
+        model = load(system_file).drake
+        if model is None:
+            raise TaskError(f"--system {system_file}: the file has no [system.drake] table, so there is no Drake model "
+                            "to simulate (docs/drake.md)")
+        return model
+    rec = plan.info.get("drake")
+    if rec is None:
+        raise TaskError("--simulator drake: the plan records no Drake model (it was not solved from a system file with "
+                        "a [system.drake] table); give the file with --system FILE.toml")
+    from sdlcs.drake.spec import DrakeModel
+
+    return DrakeModel.from_dict(rec)
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from sdlcs.evaluation.montecarlo import evaluate
     from sdlcs.plan import Plan
 
     plan = Plan.load(args.plan)
     show = _progress_bar(sys.stderr.isatty() and not args.json)
-    ev = evaluate(plan, args.samples, seed=args.seed, replay=args.replay, per_step_params=args.per_step_params,
-                  confidence=args.confidence, jobs=args.jobs, scheduler=args.scheduler, progress=show,
-                  keep_trajectories=args.keep_trajectories)
+    if args.simulator == "drake":
+        if args.replay != "exact" or args.per_step_params or args.scheduler:
+            raise TaskError("--simulator drake replays the physics as it is: --replay eps-consistent, "
+                            "--per-step-params and --scheduler are options of the LCP simulator")
+        from sdlcs.drake.simulate import evaluate_drake
+
+        model = _drake_model_for(plan, args.system)
+        ev = evaluate_drake(plan, model, args.samples, seed=args.seed, confidence=args.confidence, jobs=args.jobs,
+                            substeps=args.substeps, keep_trajectories=args.keep_trajectories, progress=show)
+    else:
+        if args.system or args.substeps is not None:
+            raise TaskError("--system and --substeps are options of --simulator drake")
+        ev = evaluate(plan, args.samples, seed=args.seed, replay=args.replay, per_step_params=args.per_step_params,
+                      confidence=args.confidence, jobs=args.jobs, scheduler=args.scheduler, progress=show,
+                      keep_trajectories=args.keep_trajectories)
     out = {"system": plan.system.name, "method": plan.method, **ev.summary()}
     if args.out:
         out["out"] = str(ev.save(args.out))
@@ -305,8 +355,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     for l in worst:
         if ev.first_failure[l] > 0:
             print(f"  first failure   {ev.inequality_names[l]}: {ev.first_failure[l]:.4g}")
-    print(f"  LCP             {ev.lcp_unsolved} unsolved, {ev.lcp_choices} sample-steps with several solutions "
-          f"({ev.lcp_ambiguous} differ in Cλ)")
+    if ev.replay == "drake":
+        print(f"  Drake           {ev.lcp_unsolved} failed simulations (counted as violations)")
+    else:
+        print(f"  LCP             {ev.lcp_unsolved} unsolved, {ev.lcp_choices} sample-steps with several solutions "
+              f"({ev.lcp_ambiguous} differ in Cλ)")
     print(f"  speed           {ev.samples_per_second:,.0f} samples/s ({ev.elapsed:.2f} s)")
     if "out" in out:
         print(f"  saved           {out['out']}")
@@ -565,8 +618,15 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-iter", dest="max_iter", type=int, default=12, help="solves --certify may make (default 12)")
     s.add_argument("--jobs", type=int, default=1, help="worker processes for the --certify evaluations")
     s.set_defaults(func=cmd_solve)
-    e = sub.add_parser("evaluate", help="Monte Carlo evaluation of a plan by exact LCP rollouts")
+    e = sub.add_parser("evaluate", help="Monte Carlo evaluation of a plan by exact LCP rollouts (or in Drake)")
     e.add_argument("plan", help="a plan file written by 'sdlcs solve --out'")
+    e.add_argument("--simulator", choices=("lcp", "drake"), default="lcp",
+                   help="lcp: the plan's own SDLCS with exact LCPs (default); drake: Drake's simulator of the system "
+                        "file's [system.drake] model (docs/drake.md)")
+    e.add_argument("--system", help="with --simulator drake: the system file of the Drake model (default: the one "
+                                    "the plan file records)")
+    e.add_argument("--substeps", type=int, help="with --simulator drake: Drake steps per plan step (default: the "
+                                                "model's, 1)")
     e.add_argument("--samples", type=int, default=1000)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--replay", choices=("exact", "eps-consistent"), default="exact")

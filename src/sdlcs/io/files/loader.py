@@ -189,6 +189,8 @@ class Problem:
     reproduce : dict
         The ``[reproduce]`` table (empty without one).
     name, description : str
+    drake : DrakeModel or None
+        The model of a ``[system.drake]`` table (:mod:`sdlcs.io.files.drake`), else None.
     """
 
     system: SDLCS
@@ -199,6 +201,7 @@ class Problem:
     reproduce: dict[str, Any] = field(default_factory=dict)
     name: str = ""
     description: str = ""
+    drake: Any = None
 
     def __repr__(self) -> str:
         task = "no task" if self.task is None else f"N={self.task.N}, Δ={self.task.delta:g}"
@@ -209,7 +212,11 @@ _DISCRETE = ("A", "B", "C", "g")
 _CONTINUOUS = ("Ac", "Bc", "Cc", "gc")
 
 
-def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDLCS, float | None]:
+def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDLCS, float | None, Any]:
+    if sm.drake is not None:
+        from sdlcs.io.files.drake import drake_system  # imports pydrake only for such a file
+
+        return drake_system(sm, ctx, default_name)
     if sm.file is not None:
         others = [k for k in sm.model_fields_set if k != "file"]
         if others:
@@ -220,7 +227,7 @@ def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDL
         p = Path(sm.file)
         p = p if p.is_absolute() else ctx.base / p
         prob = _load_path(p, {}, depth=ctx.depth + 1, need_system=True)
-        return prob.system, prob.dt
+        return prob.system, prob.dt, prob.drake
     given = sm.model_fields_set
     disc = [k for k in _DISCRETE if k in given]
     cont = [k for k in _CONTINUOUS if k in given]
@@ -323,7 +330,7 @@ def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDL
         else:
             system = SDLCS(A=A, B=B, C=C, g=g, D=D, E=E, F=F, h=h, state_names=X.names, input_names=U.names,
                            contact_names=L.names, name=name, **kw)
-    return system, dt
+    return system, dt, None
 
 
 def _int_expr(text: str, loc: str, names: Mapping[str, float]) -> int:
@@ -467,12 +474,12 @@ def _build(pf: ProblemFile, ctx: Context, overrides: Mapping[str, Any], default_
            system: SDLCS | None = None) -> Problem:
     params = _parameters(pf.parameters, overrides, ctx)
     ctx = Context(ctx.path, ctx.base, params, ctx.depth)
-    dt = None
+    dt = drake = None
     if system is None:
         if pf.system is None:
             raise ctx.fail("system", "the file has no [system] table; describe the system there, or point to "
                                      "another file with [system] file = \"robot.toml\"")
-        system, dt = _build_system(pf.system, ctx, pf.name or default_name)
+        system, dt, drake = _build_system(pf.system, ctx, pf.name or default_name)
     task = None
     if pf.task is not None:
         assert system is not None
@@ -480,7 +487,7 @@ def _build(pf: ProblemFile, ctx: Context, overrides: Mapping[str, Any], default_
     rep = {} if pf.reproduce is None else pf.reproduce.model_dump(exclude_none=True)
     assert system is not None
     return Problem(system=system, task=task, path=ctx.path, dt=dt, parameters=params, reproduce=rep,
-                   name=pf.name or system.name, description=pf.description or "")
+                   name=pf.name or system.name, description=pf.description or "", drake=drake)
 
 
 def _load_path(path: Path, overrides: Mapping[str, Any], *, depth: int = 0, need_system: bool = False,

@@ -17,7 +17,8 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, WithJsonSche
 
 from sdlcs.io.files.messages import custom_error, kind
 
-__all__ = ["FILE_FORMAT", "MAX_HORIZON", "ProblemFile", "SystemModel", "UncertaintyModel", "TaskModel",
+__all__ = ["FILE_FORMAT", "MAX_HORIZON", "ProblemFile", "SystemModel", "UncertaintyModel", "DrakeModelTable",
+           "DrakeContactModel", "DrakeUncertainModel", "TaskModel",
            "ConstraintModel", "ReproduceModel", "PaperRatesModel", "json_schema"]
 
 #: The version of the file format this package reads and writes (the ``format`` key).
@@ -110,6 +111,46 @@ class UncertaintyModel(_Model):
                                                                       "- moves an entry against the draw")
 
 
+class DrakeContactModel(_Model):
+    """``[[system.drake.contacts]]``: one contact, a pair of collision geometries of the model."""
+
+    name: str = Field(description="the contact's name (its normal row; friction rows add ' slip', ' t+', ...)")
+    between: list[str] = Field(description="[geometry A, geometry B]: collision geometries (or bodies with one); the "
+                                           "force pushes A out of B", min_length=2, max_length=2)
+    stiffness: Number | None = Field(None, description="contact stiffness k (N/m), F_nn = 1/k; omit for rigid")
+    friction: Number = Field(0.0, description="Coulomb coefficient μ (0: frictionless, no tangential rows)")
+    directions: int = Field(2, description="edges of the polyhedral friction cone (2 for planar motion)")
+    tangent: list[Number] | None = Field(None, description="world direction of the first cone edge, [x, y, z]")
+
+
+class DrakeUncertainModel(_Model):
+    """``[[system.drake.uncertain]]``: the std of one physical parameter (one draw of the SDLCS)."""
+
+    parameter: Literal["friction", "stiffness", "offset", "mass"] = Field(
+        description="friction μ, stiffness k (N/m) or gap offset (m) of contacts, or the mass (kg) of a body")
+    std: Number = Field(description="its standard deviation, in its unit")
+    contacts: list[str] | None = Field(None, description="the contacts it acts on (one shared value)")
+    body: str | None = Field(None, description="for a mass: the body")
+    name: str | None = Field(None, description="a name for reports")
+
+
+class DrakeModelTable(_Model):
+    """``[system.drake]``: the SDLCS built from a URDF or SDF model (docs/drake.md)."""
+
+    model: str = Field(description="the URDF (.urdf) or SDF (.sdf) file, inside this file's folder")
+    dt: Number = Field(description="time step (s)")
+    scheme: Literal["stewart-trinkle", "euler"] = Field(
+        "stewart-trinkle", description="time stepping: Stewart-Trinkle (semi-implicit, gap at the next step) or the "
+                                       "paper's explicit Euler (gap at the current state)")
+    q: ArrayLike | None = Field(None, description="nominal positions of the linearization (default 0)")
+    v: ArrayLike | None = Field(None, description="nominal velocities (default 0)")
+    u: ArrayLike | None = Field(None, description="nominal inputs (default 0)")
+    inputs: list[str] | None = Field(None, description="actuators in the order of u (default: all)")
+    substeps: int = Field(1, description="Drake steps per step in the replay (sdlcs evaluate --simulator drake)")
+    contacts: list[DrakeContactModel] = Field(description="the contacts to model")
+    uncertain: list[DrakeUncertainModel] = Field(default_factory=list, description="stds of physical parameters")
+
+
 class SystemModel(_Model):
     """``[system]``: the SDLCS of eq. (3)."""
 
@@ -133,6 +174,8 @@ class SystemModel(_Model):
     F: ArrayLike | None = Field(None, description="contact rows F (nc×nc)")
     h: ArrayLike | None = Field(None, description="contact offsets h (nc), default 0")
     uncertainty: UncertaintyModel | None = None
+    drake: DrakeModelTable | None = Field(None, description="build the system from a URDF/SDF model with Drake "
+                                                            "instead of writing its matrices")
 
 
 class ConstraintModel(_Model):
