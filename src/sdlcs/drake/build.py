@@ -3,8 +3,8 @@
 One function, :func:`build_plant`, serves both halves of :mod:`sdlcs.drake`: the
 linearization (:mod:`sdlcs.drake.lcs`) and the replay in Drake's simulator
 (:mod:`sdlcs.drake.simulate`).  Physical parameter values (masses, stiffnesses, friction
-coefficients, gap offsets) other than the nominal ones are applied here, so a Monte Carlo
-sample of the replay is a plant built with that sample's values.
+coefficients, gap offsets) other than the nominal ones are set in the diagram's context by
+:func:`apply_values`, so one diagram serves every Monte Carlo sample of the replay.
 
 Contact in the plant is Drake's compliant *point* contact with its SAP solver
 (``DiscreteContactApproximation.kSap``), no dissipation, and collisions only between the
@@ -26,7 +26,7 @@ import numpy as np
 from sdlcs.drake.spec import DrakeModel, require_pydrake
 from sdlcs.errors import ModelError
 
-__all__ = ["BuiltPlant", "build_plant", "geometry_materials", "RIGID_STIFFNESS", "HUB_FACTOR"]
+__all__ = ["BuiltPlant", "build_plant", "apply_values", "geometry_materials", "RIGID_STIFFNESS", "HUB_FACTOR"]
 
 #: Point-contact stiffness (N/m) that Drake's replay gives a contact the model calls rigid.
 RIGID_STIFFNESS = 1e6
@@ -49,6 +49,12 @@ class BuiltPlant:
         Geometry A and B of each contact, in the model's order.
     actuators : list of int
         Actuator indices in the order of u.
+    masses : dict
+        The default mass of each body whose mass is uncertain.
+    poses : dict
+        The pose of each contact's geometry B in its frame, as built.
+    normals : dict
+        The contact normals at the nominal point (needed for offsets).
     """
 
     diagram: Any
@@ -58,6 +64,9 @@ class BuiltPlant:
     plant_context: Any
     pairs: list[tuple[Any, Any]]
     actuators: list[int]
+    masses: dict[str, float]
+    poses: dict[Any, Any]
+    normals: dict[str, np.ndarray]
 
     def query(self) -> Any:
         """The geometry QueryObject at the plant context's current state."""
@@ -153,12 +162,9 @@ def build_plant(model: DrakeModel, values: Mapping[str, float] | None = None, *,
         offset (geometry B is moved by the offset along minus the normal).
     """
     require_pydrake()
-    from pydrake.geometry import (AddContactMaterial, CollisionFilterDeclaration, GeometrySet, ProximityProperties,
-                                  Role, RoleAssign)
-    from pydrake.math import RigidTransform
+    from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Role, RoleAssign
     from pydrake.multibody.parsing import Parser
-    from pydrake.multibody.plant import (AddMultibodyPlantSceneGraph, ContactModel, CoulombFriction,
-                                        DiscreteContactApproximation)
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, ContactModel, DiscreteContactApproximation
     from pydrake.systems.framework import DiagramBuilder
 
     values = dict(values or {})
@@ -193,45 +199,10 @@ def build_plant(model: DrakeModel, values: Mapping[str, float] | None = None, *,
         if a == b:
             raise ModelError(f"contact {c.name!r}: geometry_a and geometry_b are the same geometry; a contact is "
                              "between two geometries")
-    # parameter values of the contacts
-    stiff = {c.name: c.stiffness for c in model.contacts}
-    fric = {c.name: c.friction for c in model.contacts}
-    offset = {c.name: 0.0 for c in model.contacts}
-    masses: dict[str, float] = {}
-    for p in model.parameters:
-        if p.label not in values:
-            continue
-        val = float(values[p.label])
-        if p.kind == "mass":
-            masses[p.body] = val  # type: ignore[index]
-        for c in p.contacts:
-            {"stiffness": stiff, "friction": fric, "offset": offset}[p.kind][c] = val
-    for name, k in stiff.items():
-        if not k > 0:
-            raise ModelError(f"contact {name!r}: a sampled stiffness is {k:g} <= 0; its std is too large for its value")
-    for name, mu in fric.items():
-        fric[name] = max(mu, 0.0)
-    k_use = {n: (RIGID_STIFFNESS if not math.isfinite(k) else k) for n, k in stiff.items()}
-    mats = geometry_materials(model, pairs, k_use, fric)
+    mats = geometry_materials(model, pairs, *_contact_values(model, {})[:2])
     src = plant.get_source_id()
     for gid, (k, mu) in mats.items():
-        props = ProximityProperties()
-        AddContactMaterial(dissipation=0.0, point_stiffness=float(k), friction=CoulombFriction(mu, mu),
-                           properties=props)
-        props.AddProperty("material", "relaxation_time", 0.0)
-        sg.AssignRole(src, gid, props, RoleAssign.kReplace)
-    for (a, b), c in zip(pairs, model.contacts):
-        if offset[c.name] != 0.0:
-            if offsets_normals is None or c.name not in offsets_normals:
-                raise ModelError(f"contact {c.name!r}: an offset needs the contact normal at the nominal point")
-            n_W = np.asarray(offsets_normals[c.name], float)
-            fid = inspector.GetFrameId(b)
-            X_FG = inspector.GetPoseInFrame(b)
-            if fid != inspector.world_frame_id() and plant.GetBodyFromFrameId(fid).index() != plant.world_body().index():
-                raise ModelError(f"contact {c.name!r}: an offset moves geometry B, which must be fixed to the world "
-                                 "(a wall, a table); name the fixed geometry second")
-            X_new = RigidTransform(X_FG.rotation(), X_FG.translation() - offset[c.name] * n_W)
-            sg.ChangeShape(src, b, inspector.GetShape(b), X_new)
+        sg.AssignRole(src, gid, _material(k, mu), RoleAssign.kReplace)
     all_ids = GeometrySet(list(geoms.values()))
     cfm = sg.collision_filter_manager()
     cfm.Apply(CollisionFilterDeclaration().ExcludeWithin(all_ids))
@@ -261,14 +232,88 @@ def build_plant(model: DrakeModel, values: Mapping[str, float] | None = None, *,
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     pc = plant.GetMyMutableContextFromRoot(context)
+    for p in model.parameters:
+        if p.kind == "mass" and not plant.HasBodyNamed(p.body):
+            raise ModelError(f"parameter {p.label!r}: no body named {p.body!r} in {path.name}; its bodies are "
+                             f"{', '.join(sorted(b for b in bodies if b != 'world'))}")
+    built = BuiltPlant(diagram=diagram, plant=plant, scene_graph=sg, context=context, plant_context=pc, pairs=pairs,
+                       actuators=act_idx, masses={p.body: plant.GetBodyByName(p.body).default_mass()
+                                                  for p in model.parameters if p.kind == "mass"},
+                       poses={b: inspector.GetPoseInFrame(b) for _, b in pairs}, normals=dict(offsets_normals or {}))
+    if values:
+        apply_values(built, model, values)
+    return built
+
+
+def _material(k: float, mu: float) -> Any:
+    from pydrake.geometry import AddContactMaterial, ProximityProperties
+    from pydrake.multibody.plant import CoulombFriction
+
+    props = ProximityProperties()
+    AddContactMaterial(dissipation=0.0, point_stiffness=float(k), friction=CoulombFriction(mu, mu), properties=props)
+    props.AddProperty("material", "relaxation_time", 0.0)
+    return props
+
+
+def _contact_values(model: DrakeModel, values: Mapping[str, float]) -> tuple[dict[str, float], dict[str, float],
+                                                                               dict[str, float], dict[str, float]]:
+    """Stiffness (rigid -> :data:`RIGID_STIFFNESS`), friction and offset of each contact, and masses by body."""
+    stiff = {c.name: c.stiffness for c in model.contacts}
+    fric = {c.name: c.friction for c in model.contacts}
+    offset = {c.name: 0.0 for c in model.contacts}
+    masses: dict[str, float] = {}
+    for p in model.parameters:
+        if p.label not in values:
+            continue
+        val = float(values[p.label])
+        if p.kind == "mass":
+            masses[p.body] = val  # type: ignore[index]
+        for c in p.contacts:
+            {"stiffness": stiff, "friction": fric, "offset": offset}[p.kind][c] = val
+    for name, k in stiff.items():
+        if not k > 0:
+            raise ModelError(f"contact {name!r}: a sampled stiffness is {k:g} <= 0; its std is too large for its value")
     for bname, m in masses.items():
         if not m > 0:
             raise ModelError(f"body {bname!r}: a sampled mass is {m:g} <= 0; its std is too large for its value")
-        try:
-            body = plant.GetBodyByName(bname)
-        except Exception:
-            raise ModelError(f"drake model {model.name!r}: no body named {bname!r} in {path.name}; its bodies are "
-                             f"{', '.join(sorted(bodies))}") from None
-        body.SetMass(pc, m)
-    return BuiltPlant(diagram=diagram, plant=plant, scene_graph=sg, context=context, plant_context=pc, pairs=pairs,
-                      actuators=act_idx)
+    fric = {n: max(mu, 0.0) for n, mu in fric.items()}
+    k_use = {n: (RIGID_STIFFNESS if not math.isfinite(k) else k) for n, k in stiff.items()}
+    return k_use, fric, offset, masses
+
+
+def apply_values(built: BuiltPlant, model: DrakeModel, values: Mapping[str, float]) -> None:
+    """Set the physical parameters of ``built``'s context: ``values`` by label, the nominal value for the others.
+
+    Masses go into the plant's context (``RigidBody.SetMass``); stiffness and friction into
+    the SceneGraph context's proximity properties, offsets into its geometry poses (geometry
+    B moved along minus the contact normal), so one diagram serves every Monte Carlo sample.
+    """
+    from pydrake.geometry import RoleAssign
+    from pydrake.math import RigidTransform
+
+    k_use, fric, offset, masses = _contact_values(model, values)
+    plant, sg = built.plant, built.scene_graph
+    for bname, m0 in built.masses.items():
+        plant.GetBodyByName(bname).SetMass(built.plant_context, masses.get(bname, m0))
+    sgc = sg.GetMyMutableContextFromRoot(built.context)
+    src = plant.get_source_id()
+    if any(p.kind in ("stiffness", "friction") for p in model.parameters):
+        for gid, (k, mu) in geometry_materials(model, built.pairs, k_use, fric).items():
+            sg.AssignRole(sgc, src, gid, _material(k, mu), RoleAssign.kReplace)
+    shifted = [c for p in model.parameters if p.kind == "offset" for c in p.contacts]
+    if shifted:
+        inspector = sg.model_inspector()
+        fixed = {b.index() for b in plant.GetBodiesWeldedTo(plant.world_body())}
+        for (a, b), c in zip(built.pairs, model.contacts):
+            if c.name not in shifted:
+                continue
+            if c.name not in built.normals:
+                raise ModelError(f"contact {c.name!r}: an offset needs the contact normal at the nominal point")
+            body = plant.GetBodyFromFrameId(inspector.GetFrameId(b))
+            if body.index() not in fixed:
+                raise ModelError(f"contact {c.name!r}: an offset moves geometry B, which must be fixed to the world "
+                                 "(a wall, a table); name the fixed geometry second")
+            R_WB = plant.EvalBodyPoseInWorld(built.plant_context, body).rotation()
+            X0 = built.poses[b]
+            shift_B = R_WB.inverse() @ (-offset[c.name] * np.asarray(built.normals[c.name], float))
+            sg.ChangeShape(sgc, src, b, inspector.GetShape(b), RigidTransform(X0.rotation(), X0.translation() + shift_B))

@@ -23,10 +23,12 @@ of φ with respect to q.  With friction μ > 0 the cone is a polyhedron of ``d``
 
     normal  0 <= λ_n ⊥ φ_next + λ_n / k                >= 0
     slip    0 <= γ   ⊥ μ λ_n − Σ_j λ_j                 >= 0
-    edge j  0 <= λ_j ⊥ dt J_j v⁺ + γ                   >= 0
+    edge j  0 <= λ_j ⊥ J_j v⁺ + γ                      >= 0
 
 where ``1/k`` is the compliance of a soft contact (the paper's soft walls, ``F_ii = 1/k``;
-0 for a rigid one) and γ, in metres, is the slip distance of the step.
+0 for a rigid one) and γ (m/s) is the slip speed.  The rows' units are those of the terms:
+metres for a normal row, newtons for a slip row, metres per second for an edge row (the
+relaxation ε of eq. (12) is read in each row's unit).
 
 Schemes
 -------
@@ -39,7 +41,7 @@ the gap at the current state, ``φ_next = φ(q)`` (eq. (1b): ``y_{k+1} = D x_k +
 needs a stiffness on every contact.  The paper's cartpole is this scheme exactly.
 
 Either way, with ``P`` the position rows (``J_n`` on normal rows), ``R`` the velocity rows
-(``dt J_j`` on edge rows, and ``dt J_n`` on normal rows for Stewart-Trinkle) and ``F_0``
+(``J_j`` on edge rows, and ``dt J_n`` on normal rows for Stewart-Trinkle) and ``F_0``
 the direct terms above::
 
     D = [P + dt R A_q,  R (I + dt A_v)],   E = dt R B_u,   F = F_0 + dt R M⁻¹ Jᵀ,
@@ -289,7 +291,7 @@ def linearize(plant: Any, context: Any, contacts: Sequence[ContactSpec], pairs: 
                 Jt = e @ Jrel
                 rows_J.append(Jt)
                 rows_P.append(np.zeros(nv))
-                rows_R.append(dt * Jt)
+                rows_R.append(Jt)
                 phi_rows.append(0.0)
                 F0_blocks += [(r, slip, 1.0), (slip, r, -1.0)]
     Jc = np.array(rows_J).reshape(-1, nv)
@@ -521,10 +523,11 @@ def build_system(model: DrakeModel) -> DrakeSystem:
             for idx in zip(*np.nonzero(np.abs(arr) > 1e-9 * big)) if big > 0 else ():
                 key = (k, *(int(i) for i in idx))
                 if key in owner:
-                    rn = L.row_names
-                    raise ModelError(f"parameters {owner[key]!r} and {p.label!r} both move {k}{list(idx)} "
-                                     f"({', '.join(rn[i] if k != 'C' else str(i) for i in idx)}); the SDLCS of eq. (3) "
-                                     "drives an entry by one draw: drop one of the two stds")
+                    ax = {"C": (L.state_names, L.row_names), "F": (L.row_names, L.row_names), "h": (L.row_names,)}[k]
+                    entry = f"{k}[{', '.join(names[int(i)] for names, i in zip(ax, idx))}]"
+                    raise ModelError(f"parameters {owner[key]!r} and {p.label!r} both move {entry}; the SDLCS of "
+                                     "eq. (3) drives an entry by one draw: drop one of the two stds (with "
+                                     "scheme = \"euler\" a mass moves C only)")
                 owner[key] = p.label
                 std[k][idx] = abs(arr[idx])
                 entries.append(key)

@@ -3,8 +3,8 @@
 :class:`DrakeSimulator` is a discrete ``MultibodyPlant`` (time step ``dt / substeps``)
 with Drake's compliant point contact and its SAP contact solver, the same stiffnesses and
 friction coefficients as the LCS (:mod:`sdlcs.drake.build`), and no contact model of ours.
-It is a plant object for any harness: :meth:`~DrakeSimulator.reset` builds the plant with
-one sample's physical parameters and puts it at ``x0``; :meth:`~DrakeSimulator.step` holds
+It is a plant object for any harness: :meth:`~DrakeSimulator.reset` sets one sample's
+physical parameters (in the contexts of one diagram, built once) and puts the plant at ``x0``; :meth:`~DrakeSimulator.step` holds
 ``u`` for one LCS step ``dt`` and returns the next state ``[q; v]``.
 
 :func:`evaluate_drake` replays a plan's inputs open loop.  Sample ``i`` draws its numbers
@@ -74,7 +74,6 @@ class DrakeSimulator:
         self._normals = _normals(_model_key(model)) if any(p.kind == "offset" for p in model.parameters) else None
         self._built: Any = None
         self._sim: Any = None
-        self._params: dict[str, float] | None = None
 
     @property
     def dt(self) -> float:
@@ -85,14 +84,14 @@ class DrakeSimulator:
         """Build the plant with the parameter values ``params`` (by label; default nominal) and set it to ``x0``."""
         from pydrake.systems.analysis import Simulator
 
-        key = dict(params or {})
-        if self._built is None or key != self._params:
-            from sdlcs.drake.build import build_plant
+        from sdlcs.drake.build import apply_values, build_plant
 
-            self._built = build_plant(self.model, key, time_step=self.dt / self.substeps, offsets_normals=self._normals)
+        if self._built is None:
+            self._built = build_plant(self.model, time_step=self.dt / self.substeps, offsets_normals=self._normals)
             self._sim = Simulator(self._built.diagram, self._built.context)
-            self._params = key
         b = self._built
+        if self.model.parameters:
+            apply_values(b, self.model, dict(params or {}))
         nx = b.plant.num_positions() + b.plant.num_velocities()
         x0 = np.asarray(x0, float)
         if x0.shape != (nx,):
