@@ -6,9 +6,9 @@ linearization (:mod:`sdlcs.drake.lcs`) and the replay in Drake's simulator
 coefficients, gap offsets) other than the nominal ones are set in the diagram's context by
 :func:`apply_values`, so one diagram serves every Monte Carlo sample of the replay.
 
-Contact in the plant is Drake's compliant *point* contact with its SAP solver
-(``DiscreteContactApproximation.kSap``), no dissipation, and collisions only between the
-pairs the model names.  Drake combines the stiffness of two geometries in series,
+Contact in the plant is Drake's compliant *point* contact with the discrete solver the
+model names (``DrakeModel.contact_solver``, default TAMSI), no dissipation, and collisions
+only between the pairs the model names.  Drake combines the stiffness of two geometries in series,
 ``k = k_a k_b / (k_a + k_b)``, and their friction as ``2 μ_a μ_b / (μ_a + μ_b)``; each
 geometry gets the value that makes every named pair's combination the contact's own
 (:func:`geometry_materials`).  A rigid contact (no stiffness) gets :data:`RIGID_STIFFNESS`.
@@ -210,7 +210,10 @@ def build_plant(model: DrakeModel, values: Mapping[str, float] | None = None, *,
         cfm.Apply(CollisionFilterDeclaration().AllowBetween(GeometrySet(a), GeometrySet(b)))
     plant.set_contact_model(ContactModel.kPoint)
     if time_step > 0:
-        plant.set_discrete_contact_approximation(DiscreteContactApproximation.kSap)
+        plant.set_discrete_contact_approximation({"tamsi": DiscreteContactApproximation.kTamsi,
+                                                  "lagged": DiscreteContactApproximation.kLagged,
+                                                  "sap": DiscreteContactApproximation.kSap,
+                                                  "similar": DiscreteContactApproximation.kSimilar}[model.contact_solver])
     try:
         plant.Finalize()
     except Exception as exc:

@@ -61,7 +61,7 @@ from sdlcs.drake.spec import ContactSpec, DrakeModel, require_pydrake
 from sdlcs.errors import ModelError
 from sdlcs.model.system import SDLCS
 
-__all__ = ["lcs_from_plant", "LcsArrays", "linearize", "checked_jacobian", "DrakeSystem", "build_system", "sensitivities",
+__all__ = ["lcs_from_plant", "LcsArrays", "linearize", "arrays_at", "checked_jacobian", "DrakeSystem", "build_system", "sensitivities",
            "FD_STEP", "FD_TOL"]
 
 log = logging.getLogger(__name__)
@@ -110,6 +110,9 @@ class LcsArrays:
 def checked_jacobian(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, what: str) -> np.ndarray:
     """Central finite-difference Jacobian of ``f`` at ``x0``, checked against a step four times longer.
 
+    The check also compares the forward and backward differences (a kink at ``x0`` itself,
+    which central differences of every step size hide).
+
     Raises
     ------
     ModelError
@@ -117,18 +120,22 @@ def checked_jacobian(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, what
         largest entry): ``f`` is not smooth at ``x0`` (a contact switching, a joint limit).
     """
     x0 = np.asarray(x0, dtype=float)
-    f0 = np.asarray(f(x0), dtype=float)
+    f0 = np.asarray(f(x0), dtype=float).ravel()
     J1 = np.empty((f0.size, x0.size))
     J4 = np.empty_like(J1)
+    kink = np.empty_like(J1)
     for i in range(x0.size):
         h = FD_STEP * max(1.0, abs(x0[i]))
         for J, s in ((J1, h), (J4, 4 * h)):
             xp, xm = x0.copy(), x0.copy()
             xp[i] += s
             xm[i] -= s
-            J[:, i] = (np.asarray(f(xp), float).ravel() - np.asarray(f(xm), float).ravel()) / (2 * s)
+            fp, fm = np.asarray(f(xp), float).ravel(), np.asarray(f(xm), float).ravel()
+            J[:, i] = (fp - fm) / (2 * s)
+            if s == h:
+                kink[:, i] = (fp - 2 * f0 + fm) / h   # forward minus backward difference: h f'' if smooth
     scale = max(1.0, float(np.abs(J1).max(initial=0.0)))
-    err = float(np.abs(J1 - J4).max(initial=0.0))
+    err = max(float(np.abs(J1 - J4).max(initial=0.0)), 1e-2 * float(np.abs(kink).max(initial=0.0)))
     if not np.all(np.isfinite(J1)) or err > FD_TOL * scale:
         raise ModelError(f"{what}: the finite differences of two step sizes disagree by {err:.3g} (relative "
                          f"{err / scale:.3g}); the model is not smooth at the nominal point (a joint limit, a contact "
@@ -425,8 +432,11 @@ def _nominal_values(model: DrakeModel, plant: Any, context: Any) -> dict[str, fl
     return out
 
 
-def _arrays_at(model: DrakeModel, built: Any, values: Mapping[str, float]) -> LcsArrays:
-    """The LCS of ``model`` with some parameters at other values (masses set in the context and restored)."""
+def arrays_at(model: DrakeModel, built: Any, values: Mapping[str, float]) -> LcsArrays:
+    """The LCS of ``model`` built in ``built`` with some parameters at other values, by label.
+
+    Masses are set in the plant context and restored; contact values replace the contacts'.
+    """
     contacts = list(model.contacts)
     offsets: dict[str, float] = {}
     restore = []
@@ -471,8 +481,8 @@ def sensitivities(model: DrakeModel, built: Any, nominal: Mapping[str, float]) -
         size = abs(p0) if p.kind != "offset" else max(10 * p.std, 1e-6)
         est = []
         for step in (1e-4 * size, 4e-4 * size):
-            hi = _arrays_at(model, built, {p.label: p0 + step}).arrays()
-            lo = _arrays_at(model, built, {p.label: p0 - step}).arrays()
+            hi = arrays_at(model, built, {p.label: p0 + step}).arrays()
+            lo = arrays_at(model, built, {p.label: p0 - step}).arrays()
             est.append({k: (hi[k] - lo[k]) / (2 * step) for k in _ARRAY_NAMES})
         scale = max(max(float(np.abs(v).max(initial=0.0)) for v in est[0].values()), 1e-300)
         err = max(float(np.abs(est[0][k] - est[1][k]).max(initial=0.0)) for k in _ARRAY_NAMES)
@@ -506,7 +516,7 @@ def build_system(model: DrakeModel) -> DrakeSystem:
     plant.SetPositions(pc, np.zeros(nq) if model.q is None else np.asarray(model.q, float))
     plant.SetVelocities(pc, np.zeros(nv) if model.v is None else np.asarray(model.v, float))
     nominal = _nominal_values(model, plant, pc)
-    L = _arrays_at(model, built, {})
+    L = arrays_at(model, built, {})
     sens = sensitivities(model, built, nominal) if model.parameters else {}
     nc, nx = L.C.shape[1], L.A.shape[0]
     std = {"C": np.zeros((nx, nc)), "F": np.zeros((nc, nc)), "h": np.zeros(nc)}

@@ -1,8 +1,8 @@
 """A plan checked in Drake's own simulator: the plant as a simulator object, and its Monte Carlo.
 
 :class:`DrakeSimulator` is a discrete ``MultibodyPlant`` (time step ``dt / substeps``)
-with Drake's compliant point contact and its SAP contact solver, the same stiffnesses and
-friction coefficients as the LCS (:mod:`sdlcs.drake.build`), and no contact model of ours.
+with Drake's compliant point contact and one of its discrete contact solvers (TAMSI by
+default, ``DrakeModel.contact_solver``), the same stiffnesses and friction coefficients as the LCS (:mod:`sdlcs.drake.build`), and no contact model of ours.
 It is a plant object for any harness: :meth:`~DrakeSimulator.reset` sets one sample's
 physical parameters (in the contexts of one diagram, built once) and puts the plant at ``x0``; :meth:`~DrakeSimulator.step` holds
 ``u`` for one LCS step ``dt`` and returns the next state ``[q; v]``.

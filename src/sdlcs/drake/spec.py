@@ -21,11 +21,13 @@ from typing import Any
 
 from sdlcs.errors import ModelError, SdlcsError
 
-__all__ = ["SCHEMES", "PARAMETER_KINDS", "ContactSpec", "ParameterStd", "DrakeModel", "DrakeNotAvailableError",
+__all__ = ["SCHEMES", "CONTACT_SOLVERS", "PARAMETER_KINDS", "ContactSpec", "ParameterStd", "DrakeModel", "DrakeNotAvailableError",
            "require_pydrake", "INSTALL_HINT"]
 
 #: Time-stepping schemes of :func:`sdlcs.drake.lcs_from_plant` (docs/drake.md gives their equations).
 SCHEMES = ("stewart-trinkle", "euler")
+#: Drake's discrete contact solvers (``DiscreteContactApproximation``) the replay may use.
+CONTACT_SOLVERS = ("tamsi", "lagged", "sap", "similar")
 #: Physical parameters whose std a model may give.
 PARAMETER_KINDS = ("friction", "stiffness", "offset", "mass")
 #: What fixes a missing pydrake.
@@ -171,6 +173,9 @@ class DrakeModel:
         Names of the states [q; v] (default: Drake's position and velocity names).
     substeps : int
         Drake steps per LCS step in the replay.
+    contact_solver : {"tamsi", "lagged", "sap", "similar"}
+        Drake's discrete contact solver in the replay (docs/drake.md: SAP's and "similar"'s
+        convex approximation lifts a sliding body off its support, at μ times its speed).
     name : str
     """
 
@@ -187,6 +192,7 @@ class DrakeModel:
     V: Any = None
     state_names: tuple[str, ...] | None = None
     substeps: int = 1
+    contact_solver: str = "tamsi"
     name: str = "drake system"
 
     def __post_init__(self) -> None:
@@ -201,6 +207,9 @@ class DrakeModel:
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ModelError(f"{where}the contact name {dup[0]!r} appears twice; names must be unique")
+        if self.contact_solver not in CONTACT_SOLVERS:
+            raise ModelError(f"{where}contact_solver must be one of {', '.join(CONTACT_SOLVERS)}, got "
+                             f"{self.contact_solver!r}")
         if int(self.substeps) != self.substeps or self.substeps < 1:
             raise ModelError(f"{where}substeps must be a positive integer, got {self.substeps!r}")
         if self.scheme == "euler":
@@ -264,7 +273,7 @@ class DrakeModel:
                              for c in d["contacts"])
             params = tuple(ParameterStd(**{**p, "contacts": tuple(p.get("contacts", ()))}) for p in d.get("parameters", ()))
             tup = {k: (None if d.get(k) is None else tuple(d[k])) for k in ("q", "v", "u", "inputs", "state_names")}
-            rest = {k: d[k] for k in ("model", "dt", "scheme", "W", "V", "substeps", "name") if k in d}
+            rest = {k: d[k] for k in ("model", "dt", "scheme", "W", "V", "substeps", "contact_solver", "name") if k in d}
             return cls(contacts=contacts, parameters=params, **tup, **rest)
         except (KeyError, TypeError) as exc:
             raise ModelError(f"a stored Drake model lacks or garbles {exc}; re-create the plan from its system file") \

@@ -114,7 +114,7 @@ def drake_model(sm: SystemModel, ctx: Context, default_name: str) -> "DrakeModel
                           q=_vector(d.q, f"{loc}.q", ctx), v=_vector(d.v, f"{loc}.v", ctx),
                           u=_vector(d.u, f"{loc}.u", ctx), inputs=None if d.inputs is None else tuple(d.inputs),
                           parameters=tuple(params), state_names=None if sm.states is None else tuple(sm.states),
-                          substeps=d.substeps, name=sm.name or default_name)
+                          substeps=d.substeps, contact_solver=d.solver, name=sm.name or default_name)
 
 
 @functools.lru_cache(maxsize=16)

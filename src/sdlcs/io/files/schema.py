@@ -147,6 +147,8 @@ class DrakeModelTable(_Model):
     u: ArrayLike | None = Field(None, description="nominal inputs (default 0)")
     inputs: list[str] | None = Field(None, description="actuators in the order of u (default: all)")
     substeps: int = Field(1, description="Drake steps per step in the replay (sdlcs evaluate --simulator drake)")
+    solver: Literal["tamsi", "lagged", "sap", "similar"] = Field(
+        "tamsi", description="Drake's discrete contact solver in the replay (docs/drake.md)")
     contacts: list[DrakeContactModel] = Field(description="the contacts to model")
     uncertain: list[DrakeUncertainModel] = Field(default_factory=list, description="stds of physical parameters")
 
