@@ -209,9 +209,35 @@ def test_no_private_name_is_used_outside_its_module():
     ("sdlcs.evaluation", ("sdlcs.api", "sdlcs.control", "sdlcs.report", "sdlcs.cli", "sdlcs.formulations")),
     ("sdlcs.control", ("sdlcs.report", "sdlcs.cli")),
     ("sdlcs.report", ("sdlcs.cli",)),
+    # Drake models and the Drake replay stand on the model, the evaluation, io and the pipeline
+    ("sdlcs.drake", ("sdlcs.formulations", "sdlcs.solvers", "sdlcs.control", "sdlcs.report", "sdlcs.cli",
+                     "sdlcs.presets")),
 ])
 def test_no_layer_imports_one_above_it(layer, forbidden):
     graph, _ = _analyse()
     bad = sorted(f"{m} -> {t}" for m, ts in graph.items() if m == layer or m.startswith(layer + ".")
                  for t in ts if any(t == f or t.startswith(f + ".") for f in forbidden))
     assert not bad, f"{layer} imports a layer above it:\n" + "\n".join(bad)
+
+
+def _top_level_imports(path: Path) -> set[str]:
+    """The sdlcs modules a file imports at module level (not inside a function)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    out: set[str] = set()
+    for node in tree.body:
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+    return out
+
+
+def test_only_the_drake_package_imports_it_at_the_top():
+    # `import sdlcs` must not need pydrake: the rest of the package reaches sdlcs.drake lazily,
+    # where a [system.drake] table or `--simulator drake` asks for it
+    bad = sorted(m for m, f in MODULES.items() if not m.startswith("sdlcs.drake")
+                 and any(t == "sdlcs.drake" or t.startswith("sdlcs.drake.") or t.startswith("pydrake")
+                         for t in _top_level_imports(f)))
+    assert not bad, f"modules importing sdlcs.drake or pydrake at the top: {bad}"
+    tops = {t for m, f in MODULES.items() if m.startswith("sdlcs.drake") for t in _top_level_imports(f)}
+    assert not any(t.startswith("pydrake") for t in tops), "sdlcs.drake imports pydrake at the top of a module"

@@ -341,6 +341,20 @@ def test_bad_drake_input_gets_one_line_errors(tmp_path, capsys, case, table, mod
     assert err.startswith("sdlcs: error: ") and "\n" not in err and "Traceback" not in err
 
 
+def test_the_json_schema_describes_the_drake_table(capsys):
+    jsonschema = pytest.importorskip("jsonschema")
+    import tomllib
+
+    assert main(["schema"]) == 0
+    v = jsonschema.Draft202012Validator(json.loads(capsys.readouterr().out))
+    for f in sorted(EX.glob("*.toml")):
+        assert not list(v.iter_errors(tomllib.loads(f.read_text()))), f
+    bad = {"system": {"drake": {"model": "m.urdf", "dt": 0.01, "contacts": [{"name": "c", "between": ["a"]}]}}}
+    assert list(v.iter_errors(bad))                        # a contact is between two geometries
+    bad = {"system": {"drake": {"model": "m.urdf", "dt": 0.01, "contacts": [], "scheme": "rk4"}}}
+    assert list(v.iter_errors(bad))
+
+
 def test_a_symlink_out_of_the_folder_is_refused(tmp_path):
     other = tmp_path / "elsewhere"
     other.mkdir()
@@ -405,3 +419,21 @@ def test_signed_shared_draws_survive_files_and_plans(tmp_path):
     plan = _plan_stub(s)
     plan.save(tmp_path / "p.npz")
     assert Plan.load(tmp_path / "p.npz").system.shared_signs == ((-1.0, 1.0),)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,state", [("sliding_box", "position"), ("two_finger_box", "box position")])
+def test_the_geometry_examples_solve_evaluate_and_plot_from_their_files_alone(tmp_path, capsys, name, state):
+    pytest.importorskip("matplotlib")
+    f = str(EX / f"{name}.toml")
+    plan, ev = str(tmp_path / "plan.npz"), str(tmp_path / "eval.npz")
+    assert main(["solve", f, "--out", plan, "--json"]) == 0
+    sol = json.loads(capsys.readouterr().out)
+    assert sol["status"] in ("optimal", "feasible")
+    assert main(["evaluate", plan, "--samples", "1000", "--keep-trajectories", "--out", ev, "--json"]) == 0
+    lcp = json.loads(capsys.readouterr().out)
+    assert main(["evaluate", plan, "--simulator", "drake", "--samples", "100", "--json"]) == 0
+    drk = json.loads(capsys.readouterr().out)
+    assert lcp["samples"] == 1000 and drk["samples"] == 100 and drk["replay"] == "drake"
+    assert main(["plot", plan, "--eval", ev, "--state", state, "--dt", "0.033", "--out", str(tmp_path / "f.png")]) == 0
+    assert (tmp_path / "f.png").stat().st_size > 10_000
