@@ -54,21 +54,47 @@ def run(args: argparse.Namespace) -> dict:
         row = {"case": label, "file": f"examples/drake/{fname}", "scheme": model.scheme, "method": method,
                "delta": delta, "status": plan.status, "gap": plan.gap, "nodes": plan.nodes, "solve_time": solve_s,
                "objective": plan.objective, "rates": {}}
+        evs = {}
         for replay in ("exact", "eps-consistent"):
-            ev = sdlcs.evaluate(plan, args.lcp_samples, seed=args.seed, replay=replay, jobs=args.jobs)
-            row["rates"][f"lcp {replay}"] = {"rate": ev.rate, "ci": [ev.ci_low, ev.ci_high], "samples": ev.samples,
-                                             "violations": ev.violations, "elapsed": ev.elapsed}
+            evs[f"lcp {replay}"] = sdlcs.evaluate(plan, args.lcp_samples, seed=args.seed, replay=replay, jobs=args.jobs)
         for solver in solvers:
-            ev = evaluate_drake(plan, model.replace(contact_solver=solver), args.drake_samples, seed=args.seed,
-                                jobs=args.jobs)
-            first = {n: float(f) for n, f in zip(ev.inequality_names, ev.first_failure) if f > 0}
-            row["rates"][f"drake {solver}"] = {"rate": ev.rate, "ci": [ev.ci_low, ev.ci_high], "samples": ev.samples,
-                                               "violations": ev.violations, "elapsed": ev.elapsed,
-                                               "failed": ev.lcp_unsolved, "first_failure": first}
+            evs[f"drake {solver}"] = evaluate_drake(plan, model.replace(contact_solver=solver), args.drake_samples,
+                                                    seed=args.seed, jobs=args.jobs)
+        for key, ev in evs.items():
+            row["rates"][key] = {"rate": ev.rate, "ci": [ev.ci_low, ev.ci_high], "samples": ev.samples,
+                                 "violations": ev.violations, "elapsed": ev.elapsed, "failed": ev.lcp_unsolved,
+                                 "first_failure": {n: float(f) for n, f in zip(ev.inequality_names, ev.first_failure)
+                                                   if f > 0}}
+        row["nominal"] = nominal_rollouts(plan, model, evs["drake tamsi"])
         rows.append(row)
         print(f"{label:<28} " + "  ".join(f"{k} {v['rate']:.3f}" for k, v in row["rates"].items()), file=sys.stderr)
     return {"command": " ".join(sys.argv), "seed": args.seed, "lcp_samples": args.lcp_samples,
             "drake_samples": args.drake_samples, "drake_version": version("drake"), "rows": rows}
+
+
+def nominal_rollouts(plan, model, ev_drake) -> dict:
+    """Without noise and at the nominal parameters: the inequality that fails first most often in
+    Drake, a'x at its step for the plan, the exact-LCP rollout and Drake (1 and 10 steps per plan step)."""
+    import numpy as np
+
+    from sdlcs.drake import DrakeSimulator
+    from sdlcs.evaluation.step import lcs_step
+
+    ineq = plan.task.inequalities()
+    ff = np.asarray(ev_drake.first_failure if ev_drake.violations else np.zeros(len(ineq)))
+    l = int(np.argmax(ff))
+    a, k, b = ineq.a[l], int(ineq.k[l]), float(ineq.b[l])
+    x = plan.task.x0[None]
+    lcs = [x[0]]
+    for j in range(plan.N):
+        x = lcs_step(plan.system, x, plan.u[j]).x
+        lcs.append(x[0])
+    out = {"inequality": ineq.names[l], "bound": b, "plan": float(a @ plan.x[k]), "lcp_exact": float(a @ lcs[k])}
+    for sub in (1, 10):
+        sim = DrakeSimulator(model, substeps=sub)
+        xs = [sim.reset(plan.task.x0)] + [sim.step(u) for u in plan.u]
+        out[f"drake_{sub}"] = float(a @ xs[k])
+    return out
 
 
 def _cell(r: dict) -> str:
@@ -89,6 +115,14 @@ def table(payload: dict) -> str:
         plan = f"{row['status']}, {row['nodes']} nodes"
         lines.append(f"| {row['case']} | {row['delta']:g} | {plan} | {_cell(ex)} | {_cell(rt['lcp eps-consistent'])} | "
                      f"{_cell(dr)} | {_cell(rt['drake sap']) if 'drake sap' in rt else '—'} | {verdict} |")
+    lines += ["", "Without noise, at the nominal parameters, the inequality that fails first most often in Drake, "
+                  "a'x at its step (a'x <= bound is met):", "",
+              "| case | inequality | bound | plan x̄ | exact LCP | Drake, 1 step per plan step | Drake, 10 steps |",
+              "|---|---|---|---|---|---|---|"]
+    for row in payload["rows"]:
+        n = row["nominal"]
+        lines.append(f"| {row['case']} | `{n['inequality']}` | {n['bound']:.4g} | {n['plan']:.4g} | {n['lcp_exact']:.4g} | "
+                     f"{n['drake_1']:.4g} | {n['drake_10']:.4g} |")
     m = payload.get("machine", {})
     lines += ["", f"Measured on {m.get('cpu', '?')}, {m.get('cores', '?')} cores, {m.get('date', '?')} "
                   f"(`{payload['command']}`; the JSON is `benchmarks/results/drake_rates.json`)."]

@@ -108,20 +108,6 @@ def test_lcs_from_plant_takes_a_users_plant_and_context():
 
 # ------------------------------------------------------------------- parameter uncertainty
 
-def _loadings(system):
-    """The SDLCS's own covariance of its (C, F, h) entries: Σ over draws of loading loading'."""
-    draws, stds = system.uncertain_entries()
-    keys = [e for d in draws for e in d]
-    idx = {e: i for i, e in enumerate(sorted(set(keys)))}
-    L = np.zeros((len(idx), len(draws)))
-    pos = 0
-    for j, d in enumerate(draws):
-        for e in d:
-            L[idx[e], j] = stds[pos]
-            pos += 1
-    return sorted(idx), L @ L.T
-
-
 def test_parameter_stds_match_derivatives_by_hand_and_a_monte_carlo_of_the_parameters():
     # A box with three uncertain parameters: friction (moves F[slip, table]), mass (C and F,
     # entries of both signs: one shared, signed draw) and a table offset (moves h[table]).

@@ -80,7 +80,8 @@ class LcsArrays:
 
     Attributes
     ----------
-    A, B, C, g, D, E, F, h : ndarray
+    matrices : dict of str to ndarray
+        A, B, C, g, D, E, F, h.
     normals : dict
         The contact normal (world, from B to A) of each contact at the nominal point.
     gaps : dict
@@ -88,14 +89,7 @@ class LcsArrays:
     row_names, state_names, input_names : tuple of str
     """
 
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-    g: np.ndarray
-    D: np.ndarray
-    E: np.ndarray
-    F: np.ndarray
-    h: np.ndarray
+    matrices: dict[str, np.ndarray]
     normals: dict[str, np.ndarray]
     gaps: dict[str, float]
     row_names: tuple[str, ...]
@@ -103,8 +97,8 @@ class LcsArrays:
     input_names: tuple[str, ...]
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The eight matrices by name."""
-        return {k: getattr(self, k) for k in _ARRAY_NAMES}
+        """The eight matrices by name (a copy of the dict)."""
+        return dict(self.matrices)
 
 
 def checked_jacobian(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, what: str) -> np.ndarray:
@@ -325,7 +319,8 @@ def linearize(plant: Any, context: Any, contacts: Sequence[ContactSpec], pairs: 
         xnames = tuple(list(plant.GetPositionNames()) + list(plant.GetVelocityNames()))
     act_names = [plant.get_joint_actuator(i).name() for i in plant.GetJointActuatorIndices()]
     unames = tuple(act_names[i] for i in act)
-    return LcsArrays(A=A, B=B, C=C, g=g, D=D, E=E, F=F, h=h, normals=normals, gaps=gaps, row_names=tuple(names),
+    return LcsArrays(matrices={"A": A, "B": B, "C": C, "g": g, "D": D, "E": E, "F": F, "h": h}, normals=normals,
+                     gaps=gaps, row_names=tuple(names),
                      state_names=xnames, input_names=unames)
 
 
@@ -518,7 +513,8 @@ def build_system(model: DrakeModel) -> DrakeSystem:
     nominal = _nominal_values(model, plant, pc)
     L = arrays_at(model, built, {})
     sens = sensitivities(model, built, nominal) if model.parameters else {}
-    nc, nx = L.C.shape[1], L.A.shape[0]
+    mats = L.arrays()
+    nc, nx = mats["C"].shape[1], mats["A"].shape[0]
     std = {"C": np.zeros((nx, nc)), "F": np.zeros((nc, nc)), "h": np.zeros(nc)}
     owner: dict[tuple, str] = {}
     shared: list[list[tuple]] = []
@@ -547,7 +543,7 @@ def build_system(model: DrakeModel) -> DrakeSystem:
             signs.append(sg)
         rel = {}
         for k in ("A", "B", "g", "D", "E"):
-            ref = max(float(np.abs(getattr(L, k)).max(initial=0.0)), 1e-300)
+            ref = max(float(np.abs(mats[k]).max(initial=0.0)), 1e-300)
             ch = float(np.abs(S[k]).max(initial=0.0)) * p.std
             if ch > 1e-12 * ref:
                 rel[k] = ch / ref

@@ -27,7 +27,7 @@ from sdlcs.io.files.messages import FileFormatError, kind, short
 from sdlcs.model.validate import Axis, as_matrix, as_vector, check_finite, check_nonneg, check_pd, check_psd
 
 __all__ = ["Context", "MATRIX_SUFFIXES", "MAX_FILE_BYTES", "MAX_MAGNITUDE", "scalar", "raw_array", "matrix", "vector",
-           "psd", "nonneg", "located", "load_matrix_file"]
+           "psd", "nonneg", "located", "load_matrix_file", "noise_covariances"]
 
 #: Largest file read (bytes), for system files and matrix files alike.
 MAX_FILE_BYTES = 64 * 2 ** 20
@@ -253,3 +253,16 @@ def located(ctx: Context, loc: str | None = None) -> Iterator[None]:
         if loc and getattr(exc, "field", None) is None:
             setattr(exc, "field", loc)
         raise
+
+
+def noise_covariances(u: Any, ctx: Context, X: Axis, L: Axis) -> dict[str, np.ndarray]:
+    """``W`` and ``V`` of a ``[system.uncertainty]`` table ``u`` (those it gives), checked symmetric PSD."""
+    out = {}
+    for nm, axis in (("W", X), ("V", L)):
+        spec = getattr(u, nm)
+        if spec is not None:
+            arr = matrix(spec, f"system.uncertainty.{nm}", ctx, axis, axis, identity=True)
+            psd(arr, f"system.uncertainty.{nm}", ctx, axis, ModelError)
+            out[nm] = arr
+    return out
+

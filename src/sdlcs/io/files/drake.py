@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sdlcs.errors import ModelError
-from sdlcs.io.files.arrays import Context, located, matrix, psd, raw_array, scalar
+from sdlcs.io.files.arrays import Context, located, noise_covariances, raw_array, scalar
 from sdlcs.io.files.schema import DrakeModelTable, SystemModel
 from sdlcs.model.validate import Axis
 
@@ -137,14 +137,7 @@ def drake_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple["SDL
     system = ds.system
     u = sm.uncertainty
     if u is not None:
-        X, L = Axis("state", system.state_names), Axis("contact", system.contact_names)
-        kw = {}
-        for nm, axis in (("W", X), ("V", L)):
-            spec = getattr(u, nm)
-            if spec is not None:
-                arr = matrix(spec, f"system.uncertainty.{nm}", ctx, axis, axis, identity=True)
-                psd(arr, f"system.uncertainty.{nm}", ctx, axis, ModelError)
-                kw[nm] = arr
+        kw = noise_covariances(u, ctx, Axis("state", system.state_names), Axis("contact", system.contact_names))
         if kw:
             with located(ctx):
                 system = system.replace(**kw)

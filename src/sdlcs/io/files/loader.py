@@ -21,7 +21,8 @@ import numpy as np
 from pydantic import ValidationError
 
 from sdlcs.errors import ModelError, SdlcsError, ShapeError, TaskError
-from sdlcs.io.files.arrays import MAX_FILE_BYTES, Context, located, matrix, nonneg, psd, raw_array, scalar, vector
+from sdlcs.io.files.arrays import (MAX_FILE_BYTES, Context, located, matrix, noise_covariances, nonneg, psd, raw_array,
+                                   scalar, vector)
 from sdlcs.io.files.expressions import RESERVED_NAMES, evaluate_expression
 from sdlcs.io.files.messages import FileFormatError, kind, short, suggest, translate
 from sdlcs.io.files.schema import FILE_FORMAT, MAX_HORIZON, ProblemFile, SystemModel, TaskModel, UncertaintyModel
@@ -290,13 +291,7 @@ def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDL
     F = matrix(sm.F, "system.F", ctx, L, L)
     h = vector(0.0 if sm.h is None else sm.h, "system.h", ctx, L)
     loc = "system.uncertainty"
-    kw: dict[str, Any] = {}
-    for nm, axis in (("W", X), ("V", L)):
-        spec = getattr(u, nm)
-        if spec is not None:
-            arr = matrix(spec, f"{loc}.{nm}", ctx, axis, axis, identity=True)
-            psd(arr, f"{loc}.{nm}", ctx, axis, ModelError)
-            kw[nm] = arr
+    kw: dict[str, Any] = noise_covariances(u, ctx, X, L)
     if u.std_C is not None and u.std_Cc is not None:
         raise ctx.fail(loc, "give std_C (discrete C) or std_Cc (continuous Cc, scaled by dt), not both", ModelError)
     if u.std_Cc is not None and not continuous:
