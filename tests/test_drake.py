@@ -151,6 +151,26 @@ def test_parameter_stds_match_derivatives_by_hand_and_a_monte_carlo_of_the_param
     np.testing.assert_allclose(emp / np.outer(sd_e, sd_e), cov_model / np.outer(sd_m, sd_m), atol=0.05)
 
 
+def test_file_parameter_stds_match_finite_differences_of_the_files_own_parameters():
+    # Independent finite differences through the whole file pipeline: the file built again with
+    # a [parameters] value moved by ±h (the friction μ of the sliding box, the finger stiffness
+    # of the two-finger box: one draw shared by both fingers).
+    for fname, par, std_par, rows in (("sliding_box.toml", "mu", "mu_std", [(1, 0)]),
+                                      ("two_finger_box.toml", "k_finger", "k_std", [(0, 0), (1, 1)])):
+        f = EX / fname
+        prob = load(f)
+        p0, sigma = prob.parameters[par], prob.parameters[std_par]
+        h = 1e-3 * p0
+        dF = (load(f, **{par: p0 + h}).system.F - load(f, **{par: p0 - h}).system.F) / (2 * h)
+        want = np.abs(dF) * sigma
+        for i, j in rows:
+            assert prob.system.std_F[i, j] == pytest.approx(want[i, j], rel=1e-5), (fname, i, j)
+        if fname == "sliding_box.toml":                          # its one uncertain parameter moves one entry
+            assert np.count_nonzero(prob.system.std_F) == 1
+    s = load(EX / "two_finger_box.toml").system
+    assert s.shared == ((("F", 0, 0), ("F", 1, 1)),)          # one stiffness, both fingers: one draw
+
+
 def _model_covariance(system):
     """The SDLCS's own covariance of its uncertain (C, F, h) entries: Σ over draws of loading loading'."""
     draws, stds = system.uncertain_entries()
