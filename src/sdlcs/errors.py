@@ -18,6 +18,7 @@ __all__ = [
     "TaskError",
     "InfeasibleTaskError",
     "SolverNotAvailableError",
+    "DrakeNotAvailableError",
     "SolverLicenseError",
     "SolverError",
     "NoPlanError",
@@ -72,6 +73,10 @@ class InfeasibleTaskError(SdlcsError, ValueError):
 
 class SolverNotAvailableError(SdlcsError, ImportError):
     """A requested solver backend is not installed.  The message says which pip install fixes it."""
+
+
+class DrakeNotAvailableError(SdlcsError, ImportError):
+    """pydrake is not installed (a Drake model or replay was asked for); the message says which pip install fixes it."""
 
 
 class SolverLicenseError(SdlcsError, RuntimeError):

@@ -118,7 +118,8 @@ def _short(exc: BaseException) -> str:
     return text[0][:300] if text else type(exc).__name__
 
 
-def _find_geometry(name: str, geoms: dict[str, Any], bodies: dict[str, list[Any]], contact: str, model: DrakeModel) -> Any:
+def _find_geometry(name: str, geoms: dict[str, Any], bodies: dict[str, list[Any]], contact: str,
+                   model: DrakeModel) -> Any:
     """The GeometryId that ``name`` means: a collision geometry (scoped or not) or a body with one."""
     if name in geoms:
         return geoms[name]
@@ -210,10 +211,9 @@ def build_plant(model: DrakeModel, values: Mapping[str, float] | None = None, *,
         cfm.Apply(CollisionFilterDeclaration().AllowBetween(GeometrySet(a), GeometrySet(b)))
     plant.set_contact_model(ContactModel.kPoint)
     if time_step > 0:
-        plant.set_discrete_contact_approximation({"tamsi": DiscreteContactApproximation.kTamsi,
-                                                  "lagged": DiscreteContactApproximation.kLagged,
-                                                  "sap": DiscreteContactApproximation.kSap,
-                                                  "similar": DiscreteContactApproximation.kSimilar}[model.contact_solver])
+        approx = {"tamsi": DiscreteContactApproximation.kTamsi, "lagged": DiscreteContactApproximation.kLagged,
+                  "sap": DiscreteContactApproximation.kSap, "similar": DiscreteContactApproximation.kSimilar}
+        plant.set_discrete_contact_approximation(approx[model.contact_solver])
     try:
         plant.Finalize()
     except Exception as exc:
@@ -319,4 +319,5 @@ def apply_values(built: BuiltPlant, model: DrakeModel, values: Mapping[str, floa
             R_WB = plant.EvalBodyPoseInWorld(built.plant_context, body).rotation()
             X0 = built.poses[b]
             shift_B = R_WB.inverse() @ (-offset[c.name] * np.asarray(built.normals[c.name], float))
-            sg.ChangeShape(sgc, src, b, inspector.GetShape(b), RigidTransform(X0.rotation(), X0.translation() + shift_B))
+            X_new = RigidTransform(X0.rotation(), X0.translation() + shift_B)
+            sg.ChangeShape(sgc, src, b, inspector.GetShape(b), X_new)

@@ -61,8 +61,8 @@ from sdlcs.drake.spec import ContactSpec, DrakeModel, require_pydrake
 from sdlcs.errors import ModelError
 from sdlcs.model.system import SDLCS
 
-__all__ = ["lcs_from_plant", "LcsArrays", "linearize", "arrays_at", "checked_jacobian", "DrakeSystem", "build_system", "sensitivities",
-           "FD_STEP", "FD_TOL"]
+__all__ = ["lcs_from_plant", "LcsArrays", "linearize", "arrays_at", "checked_jacobian", "DrakeSystem", "build_system",
+           "sensitivities", "FD_STEP", "FD_TOL"]
 
 log = logging.getLogger(__name__)
 
@@ -197,10 +197,9 @@ def linearize(plant: Any, context: Any, contacts: Sequence[ContactSpec], pairs: 
     nq, nv = plant.num_positions(), plant.num_velocities()
     q0 = np.array(plant.GetPositions(context), float)
     v0 = np.array(plant.GetVelocities(context), float)
-    if nq != nv or not np.allclose(plant.MapVelocityToQDot(context, np.eye(nv)[:, 0]) if nv else 0,
-                                   np.eye(nv)[:, 0] if nv else 0):
-        raise ModelError(f"the plant has {nq} positions and {nv} velocities; an LCS state [q; v] needs q̇ = v (prismatic, "
-                         "revolute or planar joints; no floating body with a quaternion: use planar joints)")
+    if nq != nv:
+        raise ModelError(f"the plant has {nq} positions and {nv} velocities; an LCS state [q; v] needs q̇ = v "
+                         "(prismatic, revolute or planar joints; no floating body with a quaternion: use planar joints)")
     for i in range(nv):
         e = np.zeros(nv)
         e[i] = 1.0
@@ -414,8 +413,8 @@ def _nominal_values(model: DrakeModel, plant: Any, context: Any) -> dict[str, fl
                 from pydrake.multibody.tree import BodyIndex
 
                 names = sorted(plant.get_body(BodyIndex(i)).name() for i in range(1, plant.num_bodies()))
-                raise ModelError(f"parameter {p.label!r}: no body named {p.body!r} in {model.model.rsplit('/', 1)[-1]}; "
-                                 f"its bodies are {', '.join(names)}") from None
+                raise ModelError(f"parameter {p.label!r}: no body named {p.body!r} in "
+                                 f"{model.model.rsplit('/', 1)[-1]}; its bodies are {', '.join(names)}") from None
             out[p.label] = float(body.get_mass(context))
         else:
             vals = {c: {"friction": model.contact(c).friction, "stiffness": model.contact(c).stiffness,

@@ -2,9 +2,11 @@
 
 :class:`DrakeSimulator` is a discrete ``MultibodyPlant`` (time step ``dt / substeps``)
 with Drake's compliant point contact and one of its discrete contact solvers (TAMSI by
-default, ``DrakeModel.contact_solver``), the same stiffnesses and friction coefficients as the LCS (:mod:`sdlcs.drake.build`), and no contact model of ours.
+default, ``DrakeModel.contact_solver``), the same stiffnesses and friction coefficients as
+the LCS (:mod:`sdlcs.drake.build`), and no contact model of ours.
 It is a plant object for any harness: :meth:`~DrakeSimulator.reset` sets one sample's
-physical parameters (in the contexts of one diagram, built once) and puts the plant at ``x0``; :meth:`~DrakeSimulator.step` holds
+physical parameters (in the contexts of one diagram, built once) and puts the plant at
+``x0``; :meth:`~DrakeSimulator.step` holds
 ``u`` for one LCS step ``dt`` and returns the next state ``[q; v]``.
 
 :func:`evaluate_drake` replays a plan's inputs open loop.  Sample ``i`` draws its numbers

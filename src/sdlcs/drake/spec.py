@@ -19,10 +19,10 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from sdlcs.errors import ModelError, SdlcsError
+from sdlcs.errors import DrakeNotAvailableError, ModelError
 
-__all__ = ["SCHEMES", "CONTACT_SOLVERS", "PARAMETER_KINDS", "ContactSpec", "ParameterStd", "DrakeModel", "DrakeNotAvailableError",
-           "require_pydrake", "INSTALL_HINT"]
+__all__ = ["SCHEMES", "CONTACT_SOLVERS", "PARAMETER_KINDS", "ContactSpec", "ParameterStd", "DrakeModel",
+           "DrakeNotAvailableError", "require_pydrake", "INSTALL_HINT"]
 
 #: Time-stepping schemes of :func:`sdlcs.drake.lcs_from_plant` (docs/drake.md gives their equations).
 SCHEMES = ("stewart-trinkle", "euler")
@@ -32,10 +32,6 @@ CONTACT_SOLVERS = ("tamsi", "lagged", "sap", "similar")
 PARAMETER_KINDS = ("friction", "stiffness", "offset", "mass")
 #: What fixes a missing pydrake.
 INSTALL_HINT = "pip install 'sdlcs[drake]' (or pip install drake)"
-
-
-class DrakeNotAvailableError(SdlcsError, ImportError):
-    """pydrake is not installed; the message says which ``pip install`` fixes it."""
 
 
 def require_pydrake() -> Any:
@@ -271,7 +267,8 @@ class DrakeModel:
             contacts = tuple(ContactSpec(**{**c, "stiffness": math.inf if c.get("stiffness") is None else c["stiffness"],
                                             "tangent": None if c.get("tangent") is None else tuple(c["tangent"])})
                              for c in d["contacts"])
-            params = tuple(ParameterStd(**{**p, "contacts": tuple(p.get("contacts", ()))}) for p in d.get("parameters", ()))
+            params = tuple(ParameterStd(**{**p, "contacts": tuple(p.get("contacts", ()))})
+                           for p in d.get("parameters", ()))
             tup = {k: (None if d.get(k) is None else tuple(d[k])) for k in ("q", "v", "u", "inputs", "state_names")}
             rest = {k: d[k] for k in ("model", "dt", "scheme", "W", "V", "substeps", "contact_solver", "name") if k in d}
             return cls(contacts=contacts, parameters=params, **tup, **rest)
