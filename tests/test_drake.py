@@ -287,6 +287,24 @@ def test_the_cartpole_file_solves_and_is_evaluated_in_both_simulators(tmp_path, 
     assert lcp["violation_rate"] < 0.2            # the plan at Δ = 0.1 meets its budget in the ε-consistent replay
 
 
+def test_drake_files_work_with_every_command_that_takes_a_system(tmp_path, capsys):
+    f = str(EX / "cartpole.toml")
+    plan_file = tmp_path / "cp.npz"
+    assert main(["solve", f, "--out", str(plan_file)]) == 0
+    capsys.readouterr()
+    # --system names the model explicitly; two Drake steps per plan step
+    assert main(["evaluate", str(plan_file), "--simulator", "drake", "--system", f, "--substeps", "2",
+                 "--samples", "5", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["samples"] == 5
+    assert main(["evaluate", str(plan_file), "--substeps", "2"]) == 2          # an option of --simulator drake only
+    assert "--simulator drake" in capsys.readouterr().err
+    assert main(["closed-loop", f, "--samples", "2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)
+    assert main(["reproduce", "--systems", f, "--samples", "50", "--no-baselines", "--out", str(tmp_path / "r"),
+                 "--json"]) == 0
+    assert (tmp_path / "r" / "report.md").exists()
+
+
 def test_check_reports_the_drake_built_system(capsys):
     assert main(["check", str(EX / "cartpole.toml"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
