@@ -453,6 +453,13 @@ def cmd_check(args: argparse.Namespace) -> int:
                                       "contacts": list(system.contact_names),
                                       "uncertain_draws": len(system.uncertain_entries()[0])}}
     notes: list[str] = []
+    if _is_file(args.file) and problem.drake is not None:
+        from sdlcs.io.files.drake import drake_build
+
+        for label, rel in drake_build(problem.drake).dropped.items():
+            notes.append(f"parameter {label} also moves {', '.join(rel)} (by up to {max(rel.values()):.2g} of their "
+                         "largest entry per std), which eq. (3) holds deterministic: the LCP Monte Carlo leaves that "
+                         "out, the Drake replay has it")
     if task is not None:
         m = prepare(system, task, stochastic=not args.deterministic)
         bad = [nm for nm, v in (("covariances", m.Sigma_x), ("psi", m.psi), ("margins", m.tightening))

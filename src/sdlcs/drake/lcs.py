@@ -312,10 +312,11 @@ def linearize(plant: Any, context: Any, contacts: Sequence[ContactSpec], pairs: 
     E = dt * R @ Bu
     F = F0 + dt * R @ MJ
     h = np.array(phi_rows) - P @ q0 + dt * R @ c
-    strip = (lambda s: s.split("_", 1)[1] if "_" in s else s)  # noqa: E731  drop Drake's model-instance prefix
-    xnames = tuple(strip(s) for s in list(plant.GetPositionNames()) + list(plant.GetVelocityNames()))
+    # Drake's names without the model-instance prefix ("slider_x", "slider_v"), with it where that is ambiguous
+    xnames = tuple(plant.GetPositionNames(add_model_instance_prefix=False)
+                   + plant.GetVelocityNames(add_model_instance_prefix=False))
     if len(set(xnames)) != len(xnames):
-        xnames = tuple(list(plant.GetPositionNames()) + list(plant.GetVelocityNames()))
+        xnames = tuple(plant.GetPositionNames() + plant.GetVelocityNames())
     act_names = [plant.get_joint_actuator(i).name() for i in plant.GetJointActuatorIndices()]
     unames = tuple(act_names[i] for i in act)
     return LcsArrays(matrices={"A": A, "B": B, "C": C, "g": g, "D": D, "E": E, "F": F, "h": h}, normals=normals,

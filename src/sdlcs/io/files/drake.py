@@ -31,7 +31,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from sdlcs.drake.spec import DrakeModel
     from sdlcs.model.system import SDLCS
 
-__all__ = ["contained_path", "drake_model", "drake_system"]
+__all__ = ["contained_path", "drake_model", "drake_system", "drake_build"]
 
 #: Keys of [system] that a drake table replaces (the matrices and their time step).
 _MATRIX_KEYS = ("A", "B", "C", "g", "Ac", "Bc", "Cc", "gc", "D", "E", "F", "h", "dt", "inputs", "contacts", "file")
@@ -125,6 +125,11 @@ def _built(model_json: str) -> Any:
     return build_system(DrakeModel.from_dict(json.loads(model_json)))
 
 
+def drake_build(model: "DrakeModel") -> Any:
+    """The :class:`~sdlcs.drake.lcs.DrakeSystem` of ``model``, built once per process (cached)."""
+    return _built(json.dumps(model.to_dict(), sort_keys=True))
+
+
 def drake_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple["SDLCS", float, "DrakeModel"]:
     """The SDLCS of a ``[system]`` with a ``drake`` table, its time step, and the model.
 
@@ -133,7 +138,7 @@ def drake_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple["SDL
     """
     model = drake_model(sm, ctx, default_name)
     with located(ctx, "system.drake"):
-        ds = _built(json.dumps(model.to_dict(), sort_keys=True))
+        ds = drake_build(model)
     system = ds.system
     u = sm.uncertainty
     if u is not None:
