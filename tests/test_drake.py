@@ -18,7 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("pydrake", reason="the Drake tests need pydrake: pip install 'sdlcs[drake]'")
+if os.environ.get("CI"):
+    import pydrake  # noqa: F401  CI installs the test extra, which has Drake: a missing pydrake fails there
+else:
+    pytest.importorskip("pydrake", reason="the Drake tests need pydrake: pip install 'sdlcs[drake]'")
 
 import sdlcs  # noqa: E402
 from sdlcs.cli import main  # noqa: E402
