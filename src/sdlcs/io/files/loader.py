@@ -21,7 +21,8 @@ import numpy as np
 from pydantic import ValidationError
 
 from sdlcs.errors import ModelError, SdlcsError, ShapeError, TaskError
-from sdlcs.io.files.arrays import MAX_FILE_BYTES, Context, located, matrix, nonneg, psd, raw_array, scalar, vector
+from sdlcs.io.files.arrays import (MAX_FILE_BYTES, Context, located, matrix, noise_covariances, nonneg, psd, raw_array,
+                                   scalar, vector)
 from sdlcs.io.files.expressions import RESERVED_NAMES, evaluate_expression
 from sdlcs.io.files.messages import FileFormatError, kind, short, suggest, translate
 from sdlcs.io.files.schema import FILE_FORMAT, MAX_HORIZON, ProblemFile, SystemModel, TaskModel, UncertaintyModel
@@ -142,29 +143,33 @@ def _resolve(tok: str, names: Sequence[str], prefix: str, what: str, loc: str, c
                         f"{prefix}{len(names)})", ModelError)
 
 
-_ENTRY_RE = re.compile(r"^\s*(Cc|C|F|h)\s*\[([^\[\]]*)\]\s*$")
+_ENTRY_RE = re.compile(r"^\s*(-?)\s*(Cc|C|F|h)\s*\[([^\[\]]*)\]\s*$")
 
 
-def _shared(groups: list[list[str]], ctx: Context, states: Sequence[str], contacts: Sequence[str]) -> list[list[tuple]]:
-    out = []
+def _shared(groups: list[list[str]], ctx: Context, states: Sequence[str],
+            contacts: Sequence[str]) -> tuple[list[list[tuple]], list[list[float]]]:
+    """The shared groups' entries and their signs (a leading ``-`` moves an entry against the draw)."""
+    out, signs = [], []
     for gi, group in enumerate(groups):
-        entries = []
+        entries, sg = [], []
         for ei, text in enumerate(group):
             loc = f"system.uncertainty.shared#{gi + 1}#{ei + 1}"
             m = _ENTRY_RE.match(text)
             if not m:
                 raise ctx.fail(loc, f"{text!r} is not an entry; write \"F[1,1]\", \"C[x2, wall]\" or \"h[2]\" "
-                                    "(1-based indices or names)", ModelError)
-            mat = "C" if m.group(1) == "Cc" else m.group(1)
-            toks = m.group(2).split(",")
+                                    "(1-based indices or names; \"-h[2]\" moves against the draw)", ModelError)
+            mat = "C" if m.group(2) == "Cc" else m.group(2)
+            toks = m.group(3).split(",")
             axes = {"C": [(states, "x", "state"), (contacts, "lambda", "contact")],
                     "F": [(contacts, "lambda", "contact")] * 2, "h": [(contacts, "lambda", "contact")]}[mat]
             if len(toks) != len(axes):
                 raise ctx.fail(loc, f"{text!r}: {mat} needs {len(axes)} index(es)", ModelError)
             idx = tuple(_resolve(t, ax[0], ax[1], ax[2], loc, ctx) for t, ax in zip(toks, axes))
             entries.append((mat, *idx))
+            sg.append(-1.0 if m.group(1) else 1.0)
         out.append(entries)
-    return out
+        signs.append(sg)
+    return out, signs
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,6 +190,8 @@ class Problem:
     reproduce : dict
         The ``[reproduce]`` table (empty without one).
     name, description : str
+    drake : DrakeModel or None
+        The model of a ``[system.drake]`` table (:mod:`sdlcs.io.files.drake`), else None.
     """
 
     system: SDLCS
@@ -195,6 +202,7 @@ class Problem:
     reproduce: dict[str, Any] = field(default_factory=dict)
     name: str = ""
     description: str = ""
+    drake: Any = None
 
     def __repr__(self) -> str:
         task = "no task" if self.task is None else f"N={self.task.N}, Δ={self.task.delta:g}"
@@ -205,7 +213,11 @@ _DISCRETE = ("A", "B", "C", "g")
 _CONTINUOUS = ("Ac", "Bc", "Cc", "gc")
 
 
-def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDLCS, float | None]:
+def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDLCS, float | None, Any]:
+    if sm.drake is not None:
+        from sdlcs.io.files.drake import drake_system  # imports pydrake only for such a file
+
+        return drake_system(sm, ctx, default_name)
     if sm.file is not None:
         others = [k for k in sm.model_fields_set if k != "file"]
         if others:
@@ -216,7 +228,7 @@ def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDL
         p = Path(sm.file)
         p = p if p.is_absolute() else ctx.base / p
         prob = _load_path(p, {}, depth=ctx.depth + 1, need_system=True)
-        return prob.system, prob.dt
+        return prob.system, prob.dt, prob.drake
     given = sm.model_fields_set
     disc = [k for k in _DISCRETE if k in given]
     cont = [k for k in _CONTINUOUS if k in given]
@@ -279,13 +291,7 @@ def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDL
     F = matrix(sm.F, "system.F", ctx, L, L)
     h = vector(0.0 if sm.h is None else sm.h, "system.h", ctx, L)
     loc = "system.uncertainty"
-    kw: dict[str, Any] = {}
-    for nm, axis in (("W", X), ("V", L)):
-        spec = getattr(u, nm)
-        if spec is not None:
-            arr = matrix(spec, f"{loc}.{nm}", ctx, axis, axis, identity=True)
-            psd(arr, f"{loc}.{nm}", ctx, axis, ModelError)
-            kw[nm] = arr
+    kw: dict[str, Any] = noise_covariances(u, ctx, X, L)
     if u.std_C is not None and u.std_Cc is not None:
         raise ctx.fail(loc, "give std_C (discrete C) or std_Cc (continuous Cc, scaled by dt), not both", ModelError)
     if u.std_Cc is not None and not continuous:
@@ -309,7 +315,7 @@ def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDL
         nonneg(arr, f"{loc}.std_h", ctx, (L,))
         kw["std_h"] = arr
     if u.shared:
-        kw["shared"] = _shared(u.shared, ctx, X.names, L.names)
+        kw["shared"], kw["shared_signs"] = _shared(u.shared, ctx, X.names, L.names)
     name = sm.name or default_name
     with located(ctx):
         if continuous:
@@ -319,7 +325,7 @@ def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDL
         else:
             system = SDLCS(A=A, B=B, C=C, g=g, D=D, E=E, F=F, h=h, state_names=X.names, input_names=U.names,
                            contact_names=L.names, name=name, **kw)
-    return system, dt
+    return system, dt, None
 
 
 def _int_expr(text: str, loc: str, names: Mapping[str, float]) -> int:
@@ -463,12 +469,12 @@ def _build(pf: ProblemFile, ctx: Context, overrides: Mapping[str, Any], default_
            system: SDLCS | None = None) -> Problem:
     params = _parameters(pf.parameters, overrides, ctx)
     ctx = Context(ctx.path, ctx.base, params, ctx.depth)
-    dt = None
+    dt = drake = None
     if system is None:
         if pf.system is None:
             raise ctx.fail("system", "the file has no [system] table; describe the system there, or point to "
                                      "another file with [system] file = \"robot.toml\"")
-        system, dt = _build_system(pf.system, ctx, pf.name or default_name)
+        system, dt, drake = _build_system(pf.system, ctx, pf.name or default_name)
     task = None
     if pf.task is not None:
         assert system is not None
@@ -476,7 +482,7 @@ def _build(pf: ProblemFile, ctx: Context, overrides: Mapping[str, Any], default_
     rep = {} if pf.reproduce is None else pf.reproduce.model_dump(exclude_none=True)
     assert system is not None
     return Problem(system=system, task=task, path=ctx.path, dt=dt, parameters=params, reproduce=rep,
-                   name=pf.name or system.name, description=pf.description or "")
+                   name=pf.name or system.name, description=pf.description or "", drake=drake)
 
 
 def _load_path(path: Path, overrides: Mapping[str, Any], *, depth: int = 0, need_system: bool = False,
