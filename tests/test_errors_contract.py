@@ -209,8 +209,8 @@ def test_not_utf8_and_directory(tmp_path, capsys):
     (np.ones((2, 2, 2)), "npy", "3-D"),
     (np.array(["a", "b"]), "npy", "real numbers"),
     ("1,2,3\n4,5,6\n", "csv", "must be 2×2"),
-    ("1,2\nx,y\n", "csv", "cannot read matrix file"),
-    (b"\x93NUMPY garbage", "npy", "cannot read matrix file"),
+    ("1,2\nx,y\n", "csv", "'A.csv', line 2, column 1: is not a number"),
+    (b"\x93NUMPY garbage", "npy", "is not a valid numpy file"),
 ])
 def test_matrix_file_of_wrong_shape_or_content(tmp_path, capsys, content, kind, frag):
     m = tmp_path / f"A.{kind}"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import functools
 import inspect
 import json
 import logging
@@ -528,6 +529,28 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_allow_path(sub: argparse.ArgumentParser) -> None:
+    """Give a command that reads system files the option ``--allow-path DIR`` (docs/files.md, *Paths*)."""
+    sub.add_argument("--allow-path", dest="allow_path", action="append", metavar="DIR",
+                     help="a folder where files named by a system file may also be (by default they must be inside "
+                          "the folder of the file that names them); repeatable")
+    sub.set_defaults(func=functools.partial(_allowing, sub.get_default("func")))
+
+
+def _allowing(run: Any, args: argparse.Namespace) -> int:
+    """Run the command ``run`` with the folders of ``--allow-path`` allowed (also in its worker processes)."""
+    from pathlib import Path
+
+    from sdlcs.io.files.paths import allowing
+
+    dirs = list(getattr(args, "allow_path", None) or [])
+    for d in dirs:
+        if not Path(d).expanduser().is_dir():
+            raise TaskError(f"--allow-path {d!r}: no such folder; give an existing folder")
+    with allowing(dirs):
+        return run(args)
+
+
 def make_parser() -> argparse.ArgumentParser:
     from sdlcs._version import __version__
 
@@ -565,6 +588,7 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-iter", dest="max_iter", type=int, default=12, help="solves --certify may make (default 12)")
     s.add_argument("--jobs", type=int, default=1, help="worker processes for the --certify evaluations")
     s.set_defaults(func=cmd_solve)
+    _add_allow_path(s)
     e = sub.add_parser("evaluate", help="Monte Carlo evaluation of a plan by exact LCP rollouts")
     e.add_argument("plan", help="a plan file written by 'sdlcs solve --out'")
     e.add_argument("--samples", type=int, default=1000)
@@ -589,6 +613,7 @@ def make_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-baselines", action="store_true", help="skip ERM and [14]")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_reproduce)
+    _add_allow_path(r)
     w = sub.add_parser("sweep", help="solve and evaluate a grid of Δ × methods (× seeds), resumably")
     w.add_argument("system")
     w.add_argument("--deltas", help="comma-separated Δ values (default: the preset's table)")
@@ -603,6 +628,7 @@ def make_parser() -> argparse.ArgumentParser:
     w.add_argument("--plot", help="write a cost-against-violation figure (PNG/PDF)")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_sweep)
+    _add_allow_path(w)
     cl = sub.add_parser("closed-loop", help="simulate shrinking-horizon re-planning against the exact LCP with noise")
     cl.add_argument("system", help="a preset name")
     cl.add_argument("--delta", type=float, help="joint violation budget Δ (default: the preset's)")
@@ -615,6 +641,7 @@ def make_parser() -> argparse.ArgumentParser:
     cl.add_argument("--jobs", type=int, default=1, help="worker processes (results do not depend on it)")
     cl.add_argument("--json", action="store_true")
     cl.set_defaults(func=cmd_closed_loop)
+    _add_allow_path(cl)
     sy = sub.add_parser("systems", help="list the benchmark presets")
     sy.add_argument("--json", action="store_true")
     sy.set_defaults(func=cmd_systems)
@@ -629,6 +656,7 @@ def make_parser() -> argparse.ArgumentParser:
     c.add_argument("--set", action="append", metavar="KEY=VALUE", help="as for 'sdlcs solve'; repeatable")
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.set_defaults(func=cmd_check)
+    _add_allow_path(c)
     sc = sub.add_parser("schema", help="print the JSON Schema of system files (for editors)")
     sc.add_argument("--out", help="write it to this file instead")
     sc.set_defaults(func=cmd_schema)

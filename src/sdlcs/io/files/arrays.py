@@ -13,7 +13,8 @@ and contacts.  A :class:`Context` carries the file, its folder and the parameter
 from __future__ import annotations
 
 import json
-import warnings
+import re
+import zipfile
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,10 +25,11 @@ import numpy as np
 from sdlcs.errors import ModelError, SdlcsError, ShapeError
 from sdlcs.io.files.expressions import evaluate_expression
 from sdlcs.io.files.messages import FileFormatError, kind, short
+from sdlcs.io.files.paths import contained_path
 from sdlcs.model.validate import Axis, as_matrix, as_vector, check_finite, check_nonneg, check_pd, check_psd
 
 __all__ = ["Context", "MATRIX_SUFFIXES", "MAX_FILE_BYTES", "MAX_MAGNITUDE", "scalar", "raw_array", "matrix", "vector",
-           "psd", "nonneg", "located", "load_matrix_file"]
+           "psd", "nonneg", "located", "load_matrix_file", "parse_number_table", "strip_bom"]
 
 #: Largest file read (bytes), for system files and matrix files alike.
 MAX_FILE_BYTES = 64 * 2 ** 20
@@ -51,12 +53,16 @@ class Context:
         The values of the ``[parameters]`` read so far, for expressions.
     depth : int
         How many ``[system] file = ...`` includes led here (to stop cycles).
+    allow : tuple of Path
+        Folders besides ``base`` that the files it names may be in (``allow_paths``,
+        ``--allow-path``; see :mod:`sdlcs.io.files.paths`).
     """
 
     path: str | None
     base: Path
     names: dict[str, float]
     depth: int = 0
+    allow: tuple[Path, ...] = ()
 
     @property
     def prefix(self) -> str:
@@ -90,21 +96,100 @@ def scalar(v: Any, loc: str, ctx: Context) -> float:
         raise ctx.fail(loc, f"the integer {short(v)} is too large for a float") from None
 
 
+#: A number in a .csv or .txt matrix file (NaN and ±inf are read, then refused by the entry checks).
+_TEXT_NUMBER = re.compile(r"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf|infinity|nan)", re.IGNORECASE)
+
+
+def strip_bom(text: str) -> str:
+    """``text`` without a leading UTF-8 byte-order mark (editors on Windows write one)."""
+    return text[1:] if text.startswith("\ufeff") else text
+
+
+def parse_number_table(text: str, delimiter: str | None) -> np.ndarray:
+    """The numbers of a text matrix: one row per line, ``#`` starts a comment, blank lines are skipped.
+
+    ``delimiter`` is ``","`` (.csv) or None (whitespace, .txt).  One row or one column gives
+    a vector (as :func:`numpy.loadtxt` with ``ndmin=1`` does).  Errors name the line (1-based,
+    as an editor counts it) and the column (the position of the number in its line), never
+    the text found there, so that a file which is not a matrix is not shown in a message.
+
+    Raises
+    ------
+    ValueError
+        ``"line 3, column 2: is not a number"``, ``"line 4 has 3 columns, line 1 has 2"``,
+        ``"holds no numbers"``.
+    """
+    rows: list[list[float]] = []
+    first = 0
+    for ln, line in enumerate(strip_bom(text).splitlines(), start=1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        cells = [c.strip() for c in line.split(delimiter)] if delimiter else line.split()
+        row = []
+        for j, c in enumerate(cells, start=1):
+            if not _TEXT_NUMBER.fullmatch(c):
+                what = "is empty" if not c else "is not a number"
+                raise ValueError(f"line {ln}, column {j}: {what}")
+            row.append(float(c))
+        if rows and len(row) != len(rows[0]):
+            raise ValueError(f"line {ln} has {len(row)} columns, line {first} has {len(rows[0])}; every row of a "
+                             "matrix has the same number of columns")
+        if not rows:
+            first = ln
+        rows.append(row)
+    if not rows:
+        raise ValueError("holds no numbers")
+    arr = np.array(rows, dtype=float)
+    return arr.ravel() if 1 in arr.shape else arr
+
+
+def _npy_problem(exc: Exception) -> str:
+    """What is wrong with an .npy/.npz that numpy cannot read, without quoting its bytes."""
+    text = str(exc)
+    if "pickle" in text:
+        return "holds Python objects (pickled data), which sdlcs never loads; save plain numbers with numpy.save"
+    if isinstance(exc, zipfile.BadZipFile):
+        return "is not a valid .npz (zip) archive"
+    return "is not a valid numpy file (its header or its data cannot be read; is it truncated?)"
+
+
 def load_matrix_file(name: str, key: str | None, loc: str, ctx: Context) -> np.ndarray:
-    """The array in the matrix file ``name`` (the array ``key`` of an ``.npz``), as a 1- or 2-D float array."""
-    p = Path(name)
-    if not p.is_absolute():
-        p = ctx.base / p
+    """The array in the matrix file ``name`` (the array ``key`` of an ``.npz``), as a 1- or 2-D float array.
+
+    The path must lie inside the folder of the file (or an allowed folder), after symlinks:
+    :func:`~sdlcs.io.files.paths.contained_path`.  Messages name the file, and for text
+    files the line and column, but never quote what the file holds.
+    """
+    p = contained_path(name, ctx.base, what="matrix file", where=f"{ctx.where(loc)}: ", allow=ctx.allow,
+                       path=ctx.path, field=loc)
     rel = f"(looked for {p}; paths are relative to the folder of the file)"
     if not p.is_file():
-        raise ctx.fail(loc, f"matrix file {name!r} not found {rel}")
+        raise ctx.fail(loc, f"matrix file {name!r} not found {rel}" if not p.exists() else
+                            f"matrix file {name!r} is not a file")
     suffix = p.suffix.lower()
+    if suffix not in MATRIX_SUFFIXES:
+        raise ctx.fail(loc, f"matrix file {name!r}: use .npy, .npz, .csv or .txt")
     try:
         if p.stat().st_size > MAX_FILE_BYTES:
             raise ctx.fail(loc, f"matrix file {name!r} is larger than {MAX_FILE_BYTES >> 20} MB")
-        if suffix == ".npy":
+        if suffix in (".csv", ".txt"):
+            data = p.read_bytes()
+            try:
+                text = data.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise ctx.fail(loc, f"matrix file {name!r} is not UTF-8 text (byte {exc.start}); write numbers "
+                                    "separated by " + ("commas" if suffix == ".csv" else "spaces")) from None
+            try:
+                arr = parse_number_table(text, "," if suffix == ".csv" else None)
+            except ValueError as exc:
+                sep = "commas" if suffix == ".csv" else "spaces"
+                raise ctx.fail(loc, f"matrix file {name!r}, {exc}; write one row per line, numbers separated by "
+                                    f"{sep} ('#' starts a comment)", ShapeError if "columns" in str(exc)
+                               else FileFormatError) from None
+        elif suffix == ".npy":
             arr = np.load(p, allow_pickle=False)
-        elif suffix == ".npz":
+        else:
             with np.load(p, allow_pickle=False) as z:
                 keys = list(z.files)
                 if key is None:
@@ -115,17 +200,12 @@ def load_matrix_file(name: str, key: str | None, loc: str, ctx: Context) -> np.n
                 if key not in keys:
                     raise ctx.fail(loc, f"{name!r} has no array {key!r}; it holds {keys}")
                 arr = z[key]
-        elif suffix in (".csv", ".txt"):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                arr = np.loadtxt(p, delimiter="," if suffix == ".csv" else None, comments="#", dtype=float, ndmin=1)
-        else:
-            raise ctx.fail(loc, f"matrix file {name!r}: use .npy, .npz, .csv or .txt")
     except SdlcsError:
         raise
-    except Exception as exc:  # numpy raises many kinds for corrupt files
-        detail = f"{type(exc).__name__}: {exc}".replace("\n", " ")
-        raise ctx.fail(loc, f"cannot read matrix file {name!r}: {detail}") from None
+    except OSError as exc:
+        raise ctx.fail(loc, f"cannot read matrix file {name!r}: {exc.strerror or type(exc).__name__}") from None
+    except Exception as exc:  # numpy raises many kinds for corrupt files; their text may quote the file
+        raise ctx.fail(loc, f"matrix file {name!r} {_npy_problem(exc)}") from None
     if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "iuf":
         kind = getattr(arr, "dtype", type(arr))
         raise ctx.fail(loc, f"matrix file {name!r} holds {kind} values; it must hold real numbers")

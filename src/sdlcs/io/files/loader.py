@@ -21,9 +21,11 @@ import numpy as np
 from pydantic import ValidationError
 
 from sdlcs.errors import ModelError, SdlcsError, ShapeError, TaskError
-from sdlcs.io.files.arrays import MAX_FILE_BYTES, Context, located, matrix, nonneg, psd, raw_array, scalar, vector
+from sdlcs.io.files.arrays import (MAX_FILE_BYTES, Context, located, matrix, nonneg, psd, raw_array, scalar, strip_bom,
+                                   vector)
 from sdlcs.io.files.expressions import RESERVED_NAMES, evaluate_expression
 from sdlcs.io.files.messages import FileFormatError, kind, short, suggest, translate
+from sdlcs.io.files.paths import allowed_roots, contained_path
 from sdlcs.io.files.schema import FILE_FORMAT, MAX_HORIZON, ProblemFile, SystemModel, TaskModel, UncertaintyModel
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import ChanceConstraint, Task
@@ -58,12 +60,39 @@ def _read_text(path: Path) -> str:
                               path=str(path)) from None
 
 
+_TOML_AT = re.compile(r"\s*\((at line \d+, column \d+|at end of document)\)\s*$")
+#: tomllib messages that quote the file, and what they are said as instead.
+_TOML_QUOTING = (("Found invalid character", "an invalid character"), ("Illegal character", "an invalid character"),
+                 ("Cannot declare", "a table or key is declared twice"),
+                 ("Cannot mutate immutable namespace", "a table or key is declared twice"),
+                 ("Cannot redefine namespace", "a table is declared twice"),
+                 ("Duplicate inline table key", "a key appears twice in an inline table"))
+
+
+def toml_error_text(exc: tomllib.TOMLDecodeError) -> str:
+    """tomllib's message, with its line and column, but without any text of the file it may quote.
+
+    ``"Cannot declare ('secret',) twice (at line 3, column 9)"`` becomes ``"a table or key is
+    declared twice (at line 3, column 9)"``; messages of fixed text are kept as they are.
+    """
+    msg = str(exc).replace("\n", " ")
+    m = _TOML_AT.search(msg)
+    at = f" ({m.group(1)})" if m else ""
+    base = msg[:m.start()] if m else msg
+    for prefix, said in _TOML_QUOTING:
+        if base.startswith(prefix):
+            return said + at
+    if re.fullmatch(r"Expected '.{1,3}'", base) or not re.search(r"['\"(]", base):
+        return base + at
+    return "invalid syntax" + at
+
+
 def _parse(text: str, where: str, path: str | None) -> ProblemFile:
     try:
-        raw = tomllib.loads(text)
+        raw = tomllib.loads(strip_bom(text))
     except tomllib.TOMLDecodeError as exc:
-        raise FileFormatError(f"{where}not valid TOML: {exc} (is the file truncated, or a quote or bracket "
-                              "missing?)", path=path) from None
+        raise FileFormatError(f"{where}not valid TOML: {toml_error_text(exc)} (is the file truncated, or a quote or "
+                              "bracket missing?)", path=path) from None
     except (RecursionError, MemoryError):
         raise FileFormatError(f"{where}not valid TOML: nested too deeply", path=path) from None
     return _validate(raw, where, path)
@@ -107,7 +136,7 @@ def _parameters(raw: Mapping[str, Any], overrides: Mapping[str, Any], ctx: Conte
             if isinstance(ov, bool) or not isinstance(ov, (int, float, str)):
                 raise ctx.fail(loc, f"the override must be a number, got {kind(ov)} {short(ov)}", TaskError)
             v = ov
-        sub = Context(ctx.path, ctx.base, dict(out))
+        sub = Context(ctx.path, ctx.base, dict(out), ctx.depth, ctx.allow)
         val = scalar(v, loc, sub)
         out[k] = val
     return out
@@ -213,9 +242,12 @@ def _build_system(sm: SystemModel, ctx: Context, default_name: str) -> tuple[SDL
                                      f"has no other keys; remove {', '.join(sorted(others))}")
         if ctx.depth >= 4:
             raise ctx.fail("system.file", "files include each other too deeply (a cycle?)")
-        p = Path(sm.file)
-        p = p if p.is_absolute() else ctx.base / p
-        prob = _load_path(p, {}, depth=ctx.depth + 1, need_system=True)
+        contained_path(sm.file, ctx.base, what="system file", where=f"{ctx.where('system.file')}: ", allow=ctx.allow,
+                       path=ctx.path, field="system.file")
+        # the included file is read from where it is named (its own folder is then the root of what it names)
+        named = Path(sm.file).expanduser()
+        prob = _load_path(named if named.is_absolute() else ctx.base / named, {}, depth=ctx.depth + 1,
+                          need_system=True, allow=ctx.allow)
         return prob.system, prob.dt
     given = sm.model_fields_set
     disc = [k for k in _DISCRETE if k in given]
@@ -462,7 +494,7 @@ def _build_task(tm: TaskModel, system: SDLCS, ctx: Context) -> Task:
 def _build(pf: ProblemFile, ctx: Context, overrides: Mapping[str, Any], default_name: str, need_system: bool,
            system: SDLCS | None = None) -> Problem:
     params = _parameters(pf.parameters, overrides, ctx)
-    ctx = Context(ctx.path, ctx.base, params, ctx.depth)
+    ctx = Context(ctx.path, ctx.base, params, ctx.depth, ctx.allow)
     dt = None
     if system is None:
         if pf.system is None:
@@ -480,11 +512,11 @@ def _build(pf: ProblemFile, ctx: Context, overrides: Mapping[str, Any], default_
 
 
 def _load_path(path: Path, overrides: Mapping[str, Any], *, depth: int = 0, need_system: bool = False,
-               system: SDLCS | None = None) -> Problem:
+               system: SDLCS | None = None, allow: Any = None) -> Problem:
     text = _read_text(path)
     where = f"{path}: "
     pf = _parse(text, where, str(path))
-    ctx = Context(str(path), path.parent, {}, depth)
+    ctx = Context(str(path), path.parent, {}, depth, allowed_roots(allow))
     prob = _build(pf, ctx, overrides, path.stem, need_system, system)
     log.debug("read %s: %r", path, prob)
     return prob
@@ -500,13 +532,17 @@ def is_problem_file(name: str | Path) -> bool:
     return s.lower().endswith(".toml") or "/" in s or "\\" in s
 
 
-def load(path: str | Path, **parameters: Any) -> Problem:
+def load(path: str | Path, *, allow_paths: Sequence[str | Path] | None = None, **parameters: Any) -> Problem:
     """Read a system/task file.
 
     Parameters
     ----------
     path : str or Path
         A TOML file; matrix files it names are found relative to its folder.
+    allow_paths : sequence of paths, optional
+        Folders besides the folder of each file where the files it names may be (matrix
+        files, ``[system] file = ...``).  Without it every named path must resolve, after
+        symlinks, inside the folder of the file that names it (:mod:`sdlcs.io.files.paths`).
     **parameters
         Overrides of the file's ``[parameters]`` (e.g. ``m_p=0.2``).
 
@@ -518,26 +554,37 @@ def load(path: str | Path, **parameters: Any) -> Problem:
     Raises
     ------
     FileFormatError
-        Missing or unreadable file, invalid TOML, unknown or missing fields, bad expressions.
+        Missing or unreadable file, invalid TOML, unknown or missing fields, bad expressions,
+        a named file outside the allowed folders (:class:`~sdlcs.io.files.paths.PathOutsideError`).
     ModelError, ShapeError, TaskError
         A value the system or the task rejects, with the file and field in the message.
     """
-    return _load_path(Path(path), parameters)
+    return _load_path(_as_path(path), parameters, allow=allow_paths)
 
 
-def loads(text: str, *, base: str | Path = ".", name: str = "system", **parameters: Any) -> Problem:
-    """Like :func:`load` for the text of a file; matrix files are found relative to ``base``."""
+def loads(text: str, *, base: str | Path = ".", name: str = "system", allow_paths: Sequence[str | Path] | None = None,
+          **parameters: Any) -> Problem:
+    """Like :func:`load` for the text of a file; the files it names are relative to (and inside) ``base``."""
     pf = _parse(text, "", None)
-    ctx = Context(None, Path(base), {})
+    ctx = Context(None, Path(base), {}, 0, allowed_roots(allow_paths))
     return _build(pf, ctx, parameters, name, False)
 
 
-def load_system(path: str | Path, **parameters: Any) -> SDLCS:
+def load_system(path: str | Path, *, allow_paths: Sequence[str | Path] | None = None, **parameters: Any) -> SDLCS:
     """The :class:`~sdlcs.model.system.SDLCS` of a file's ``[system]`` (see :func:`load`)."""
-    return _load_path(Path(path), parameters, need_system=True).system
+    return _load_path(_as_path(path), parameters, need_system=True, allow=allow_paths).system
 
 
-def load_task(path: str | Path, system: SDLCS | None = None, **parameters: Any) -> Task:
+def _as_path(path: Any) -> Path:
+    if not isinstance(path, (str, Path)) or not str(path):
+        from sdlcs.errors import ModelTypeError
+
+        raise ModelTypeError(f"expected the path of a system file (a str or Path), got {short(path)}")
+    return Path(path)
+
+
+def load_task(path: str | Path, system: SDLCS | None = None, *, allow_paths: Sequence[str | Path] | None = None,
+              **parameters: Any) -> Task:
     """The :class:`~sdlcs.model.task.Task` of a file's ``[task]``.
 
     Parameters
@@ -546,10 +593,16 @@ def load_task(path: str | Path, system: SDLCS | None = None, **parameters: Any) 
     system : SDLCS, optional
         The system the task is for (state names in the constraints refer to it).  Default:
         the file's own ``[system]``.
+    allow_paths : sequence of paths, optional
+        As for :func:`load`.
     **parameters
         Overrides of ``[parameters]``.
     """
-    prob = _load_path(Path(path), parameters, system=system)
+    if system is not None and not isinstance(system, SDLCS):
+        from sdlcs.errors import ModelTypeError
+
+        raise ModelTypeError(f"load_task: system must be an sdlcs.SDLCS or None, got {type(system).__name__}")
+    prob = _load_path(_as_path(path), parameters, system=system, allow=allow_paths)
     if prob.task is None:
         raise FileFormatError(f"{path}: the file has no [task] table; add one with at least N, x0 and R",
                               path=str(path), field="task")
@@ -558,21 +611,24 @@ def load_task(path: str | Path, system: SDLCS | None = None, **parameters: Any) 
 
 def parameter_names(path: str | Path) -> tuple[str, ...]:
     """The names in a file's ``[parameters]`` (the keys ``--set`` may override)."""
-    p = Path(path)
+    p = _as_path(path)
     return tuple(_parse(_read_text(p), f"{p}: ", str(p)).parameters)
 
 
-def load_preset(path: str | Path, delta: float | None = None, **parameters: Any) -> "Preset":
+def load_preset(path: str | Path, delta: float | None = None, *, allow_paths: Sequence[str | Path] | None = None,
+                **parameters: Any) -> "Preset":
     """A :class:`~sdlcs.presets.Preset` from a file, for ``sdlcs reproduce --systems FILE``.
 
     The preset's ``name`` is the resolved path, so ``get_preset(preset.name)`` reads it again
     (worker processes do).  ``table_deltas`` come from ``[reproduce] deltas`` (default: the
     task's Δ), paper rates from ``[reproduce.paper_rates]`` (default: none, shown as —).
+    Worker processes read it without ``allow_paths``: the command line passes ``--allow-path``
+    to them in :data:`~sdlcs.io.files.paths.ALLOW_PATH_ENV`.
     """
     from sdlcs.model.preset import Preset
 
-    p = Path(path)
-    prob = _load_path(p, parameters)
+    p = _as_path(path)
+    prob = _load_path(p, parameters, allow=allow_paths)
     if prob.task is None:
         raise FileFormatError(f"{path}: the file has no [task] table; a preset needs one", path=str(path), field="task")
     task = prob.task if delta is None else _with_delta(prob.task, delta, str(path))
@@ -580,7 +636,7 @@ def load_preset(path: str | Path, delta: float | None = None, **parameters: Any)
     deltas = tuple(rep.get("deltas") or (task.delta,))
     betas = tuple(rep.get("erm_betas") or (1e3, 1e4, 1e5))
     rates = rep.get("paper_rates") or {}
-    ctx = Context(str(p), p.parent, prob.parameters)
+    ctx = Context(str(p), p.parent, prob.parameters, 0, allowed_roots(allow_paths))
     for key, n in (("miqpcc", len(deltas)), ("erm", len(betas))):
         if rates.get(key) is not None and len(rates[key]) != n:
             raise ctx.fail(f"reproduce.paper_rates.{key}", f"has {len(rates[key])} rates for {n} table entries")

@@ -1,0 +1,271 @@
+"""The inputs half of the hardening contract (docs/errors.md, section "Inputs").
+
+Every case runs the real command (``sdlcs.cli.main`` in-process) or the real API call and
+checks the exit code or the error class, that the message is one line without a traceback,
+that it does not quote what a file holds, and that no file in the working folder was lost
+or changed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sdlcs
+from sdlcs.cli import main
+from sdlcs.errors import ModelTypeError, PlanFileError, SdlcsError, TaskError
+from sdlcs.io.files import FileFormatError, load, loads
+from sdlcs.io.files.paths import ALLOW_PATH_ENV, PathOutsideError, allowed_roots, allowing, contained_path
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+BLOCK = (EXAMPLES / "block_wall.toml").read_text()
+SECRET = "SECRET_TOKEN=abc123"
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    """Every file under ``folder`` (symlinks not followed) and the hash of its bytes."""
+    out = {}
+    for p in sorted(folder.rglob("*")):
+        if p.is_file() and not p.is_symlink():
+            out[str(p.relative_to(folder))] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def cli(capsys, folder: Path, *args: str) -> tuple[int, str, str]:
+    """Run ``sdlcs ARGS`` in-process; check that no file under ``folder`` was lost or changed."""
+    before = snapshot(folder)
+    code = main([str(a) for a in args])
+    cap = capsys.readouterr()
+    after = snapshot(folder)
+    assert {k: v for k, v in after.items() if k in before} == before, "a file was lost or changed"
+    return code, cap.out, cap.err.strip()
+
+
+def assert_one_line(err: str, *absent: str) -> None:
+    assert err.startswith("sdlcs: error: "), err
+    assert "\n" not in err and "Traceback" not in err, err
+    for a in absent:
+        assert a not in err, err
+
+
+@pytest.fixture
+def layout(tmp_path):
+    """``tmp_path/outside/secret.txt`` (not a matrix) and ``tmp_path/proj/robot.toml`` (a good file)."""
+    out = tmp_path / "outside"
+    out.mkdir()
+    (out / "secret.txt").write_text(SECRET + "\n")
+    (out / "secret.csv").write_text(SECRET + "\n")
+    (out / "D.csv").write_text("-1, 0\n")
+    proj = tmp_path / "proj"
+    proj.mkdir()
+    (proj / "robot.toml").write_text(BLOCK)
+    return tmp_path
+
+
+def with_D(layout: Path, value: str, name: str = "robot.toml", where: str = "proj") -> Path:
+    f = layout / where / name
+    f.parent.mkdir(parents=True, exist_ok=True)
+    assert "D = [[-1, 0]]" in BLOCK
+    f.write_text(BLOCK.replace("D = [[-1, 0]]", f"D = {value}"))
+    return f
+
+
+# --------------------------------------------------------------------------- containment
+
+
+@pytest.mark.parametrize("value", ['"../outside/secret.txt"', '"../outside/D.csv"', '{ file = "../outside/D.csv" }',
+                                   '"sub/../../outside/D.csv"'])
+def test_dotdot_matrix_path_is_refused_before_reading(layout, capsys, value):
+    f = with_D(layout, value)
+    with pytest.raises(PathOutsideError) as ei:
+        load(f)
+    assert ei.value.field == "system.D" and ei.value.path == str(f)
+    assert "outside the folder of the file" in str(ei.value) and "--allow-path" in str(ei.value)
+    code, _, err = cli(capsys, layout, "check", f)
+    assert code == 2
+    assert_one_line(err, SECRET, "SECRET")
+
+
+def test_absolute_matrix_path_outside_is_refused(layout, capsys):
+    f = with_D(layout, json.dumps(str(layout / "outside" / "D.csv")))
+    code, _, err = cli(capsys, layout, "check", f)
+    assert code == 2 and "system.D" in err and "outside the folder" in err
+    assert_one_line(err)
+    # an absolute path inside the folder is fine
+    (layout / "proj" / "D.csv").write_text("-1, 0\n")
+    g = with_D(layout, json.dumps(str(layout / "proj" / "D.csv")), name="abs_inside.toml")
+    assert np.array_equal(load(g).system.D, [[-1.0, 0.0]])
+
+
+def test_symlink_out_of_the_folder_is_refused(layout, capsys):
+    proj = layout / "proj"
+    (proj / "D.csv").symlink_to(layout / "outside" / "secret.csv")
+    (proj / "passwd.csv").symlink_to("/etc/passwd")
+    for target in ("D.csv", "passwd.csv"):
+        f = with_D(layout, f'"{target}"', name=f"link_{target}.toml")
+        code, _, err = cli(capsys, layout, "check", f)
+        assert code == 2 and "is a symlink that points outside the folder" in err, err
+        assert_one_line(err, SECRET, "root:")
+    # a symlink that stays inside the folder is followed
+    (proj / "real.csv").write_text("-1, 0\n")
+    (proj / "inside.csv").symlink_to(proj / "real.csv")
+    assert np.array_equal(load(with_D(layout, '"inside.csv"', name="in.toml")).system.D, [[-1.0, 0.0]])
+    # and a folder that is itself a symlink out is refused too
+    (proj / "linked").symlink_to(layout / "outside")
+    with pytest.raises(PathOutsideError, match="symlink"):
+        load(with_D(layout, '"linked/D.csv"', name="dirlink.toml"))
+
+
+def test_system_file_chains_stay_in_each_folder(layout, capsys):
+    proj = layout / "proj"
+    sub = proj / "sub"
+    sub.mkdir()
+    (sub / "base.toml").write_text(BLOCK)
+    (proj / "D.csv").write_text("-1, 0\n")
+    top = proj / "top.toml"
+    top.write_text(BLOCK.split("[system]")[0] + '[system]\nfile = "sub/base.toml"\n\n[task]' + BLOCK.split("[task]")[1])
+    assert load(top).system.nx == 2  # deeper is fine
+    # the included file names a matrix one level up: outside *its* folder, although inside the top one
+    (sub / "base.toml").write_text(BLOCK.replace("D = [[-1, 0]]", 'D = "../D.csv"'))
+    with pytest.raises(PathOutsideError) as ei:
+        load(top)
+    assert str(sub / "base.toml") in str(ei.value) and ei.value.field == "system.D"
+    assert load(top, allow_paths=[proj]).system.nx == 2
+    code, _, err = cli(capsys, layout, "check", top)
+    assert code == 2 and "base.toml: system.D" in err
+    assert_one_line(err)
+    assert cli(capsys, layout, "check", top, "--allow-path", proj)[0] == 0
+    # file = chains out of the folder, relative and absolute, are refused before the file is opened
+    for name, target in (("up.toml", "../outside/x.toml"), ("etc.toml", "/etc/os-release"),
+                         ("far.toml", "../../../../../../../etc/passwd")):
+        f = proj / name
+        f.write_text(f'[system]\nfile = "{target}"\n')
+        code, _, err = cli(capsys, layout, "check", f)
+        assert code == 2 and "system.file: the system file" in err and "outside the folder" in err, err
+        assert_one_line(err, "root:", "NAME=")
+    # a chain that leaves through an included file
+    (sub / "hop.toml").write_text('[system]\nfile = "../../outside/x.toml"\n')
+    (layout / "outside" / "x.toml").write_text(BLOCK)
+    f = proj / "hop_top.toml"
+    f.write_text('[system]\nfile = "sub/hop.toml"\n')
+    with pytest.raises(PathOutsideError, match="hop.toml: system.file"):
+        load(f)
+    assert load(f, allow_paths=[layout / "outside"]).system.nx == 2
+
+
+def test_allow_path_widens_only_what_it_names(layout, capsys):
+    f = with_D(layout, '"../outside/D.csv"')
+    assert cli(capsys, layout, "check", f, "--allow-path", layout / "outside")[0] == 0
+    assert os.environ.get(ALLOW_PATH_ENV) is None  # restored after the command
+    code, _, err = cli(capsys, layout, "check", f, "--allow-path", layout / "proj")
+    assert code == 2 and "outside the folder" in err
+    code, _, err = cli(capsys, layout, "check", f, "--allow-path", layout / "nowhere")
+    assert code == 2 and "--allow-path" in err and "no such folder" in err
+    assert_one_line(err)
+    # in Python
+    assert load(f, allow_paths=[layout / "outside"]).system.D.shape == (1, 2)
+    assert loads(f.read_text(), base=layout / "proj", allow_paths=[layout / "outside"]).system.D.shape == (1, 2)
+    with pytest.raises(PathOutsideError):
+        loads(f.read_text(), base=layout / "proj")
+    assert sdlcs.load_system(f, allow_paths=[layout / "outside"]).nx == 2
+    assert sdlcs.load_task(f, allow_paths=[layout / "outside"]).N == 20
+    assert sdlcs.load_preset(f, allow_paths=[layout / "outside"]).task.N == 20
+
+
+def test_allowing_passes_folders_to_worker_processes_and_restores(tmp_path, monkeypatch):
+    monkeypatch.delenv(ALLOW_PATH_ENV, raising=False)
+    with allowing([tmp_path]):
+        assert os.environ[ALLOW_PATH_ENV] == str(tmp_path.resolve())
+        assert allowed_roots() == (tmp_path.resolve(),)
+        with allowing([tmp_path / ".."]):
+            assert allowed_roots() == (tmp_path.parent.resolve(), tmp_path.resolve())
+        assert allowed_roots() == (tmp_path.resolve(),)
+    assert ALLOW_PATH_ENV not in os.environ
+
+
+def test_contained_path_is_one_rule_for_any_table(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "m.npy").write_bytes(b"")
+    assert contained_path("m.npy", tmp_path / "a", what="mesh") == (tmp_path / "a" / "m.npy").resolve()
+    assert contained_path(".", tmp_path / "a", what="folder") == (tmp_path / "a").resolve()
+    with pytest.raises(PathOutsideError, match=r"^x\.toml: drake\.urdf: the mesh '\.\./b' is outside") as ei:
+        contained_path("../b", tmp_path / "a", what="mesh", where="x.toml: drake.urdf: ", field="drake.urdf")
+    assert ei.value.field == "drake.urdf" and isinstance(ei.value, FileFormatError)
+    assert contained_path("../b", tmp_path / "a", what="mesh", allow=[tmp_path]) == (tmp_path / "b").resolve()
+    # a prefix of the folder's name is not inside it
+    (tmp_path / "ab").mkdir()
+    with pytest.raises(PathOutsideError):
+        contained_path("../ab/x", tmp_path / "a", what="mesh")
+
+
+# --------------------------------------------------------------------------- what errors quote
+
+
+@pytest.mark.parametrize("content,frag", [
+    (SECRET + "\n", "line 1, column 1: is not a number"),
+    ("1, 2\n# comment\n3, SECRET\n", "line 3, column 2: is not a number"),
+    ("1, 2\n3\n", "line 2 has 1 columns, line 1 has 2"),
+    ("1,,2\n", "line 1, column 2: is empty"),
+    ("# nothing\n\n", "holds no numbers"),
+    (b"\xff\xfeSECRET", "not UTF-8 text"),
+])
+def test_matrix_text_errors_name_line_and_column_not_the_text(tmp_path, capsys, content, frag):
+    m = tmp_path / "D.csv"
+    m.write_bytes(content if isinstance(content, bytes) else content.encode())
+    f = tmp_path / "robot.toml"
+    f.write_text(BLOCK.replace("D = [[-1, 0]]", 'D = "D.csv"'))
+    with pytest.raises(SdlcsError) as ei:
+        load(f)
+    assert frag in str(ei.value) and "'D.csv'" in str(ei.value), str(ei.value)
+    code, _, err = cli(capsys, tmp_path, "check", f)
+    assert code == 2
+    assert_one_line(err, "SECRET")
+
+
+def test_npy_errors_do_not_quote_the_header(tmp_path, capsys):
+    m = tmp_path / "D.npy"
+    m.write_bytes(b"\x93NUMPY\x01\x00\x20\x00{'descr': 'SECRET', 'fortran_order': False, 'shape': (2,), }\n")
+    f = tmp_path / "robot.toml"
+    f.write_text(BLOCK.replace("D = [[-1, 0]]", 'D = "D.npy"'))
+    code, _, err = cli(capsys, tmp_path, "check", f)
+    assert code == 2 and "'D.npy' is not a valid numpy file" in err
+    assert_one_line(err, "SECRET", "descr")
+    np.save(m, np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    code, _, err = cli(capsys, tmp_path, "check", f)
+    assert code == 2 and "pickled" in err
+    assert_one_line(err)
+
+
+@pytest.mark.parametrize("text,frag", [
+    (f"{SECRET}\n", "Invalid value (at line 1, column 14)"),
+    ("[secret_table]\na = 1\n[secret_table]\n", "a table or key is declared twice (at line 3, column"),
+    ("x = { secret = 1, secret = 2 }\n", "a key appears twice in an inline table (at line 1"),
+    ("x = 1\n\x01secret = 2\n", "(at line 2, column 1)"),
+])
+def test_toml_errors_give_line_and_column_not_the_text(tmp_path, capsys, text, frag):
+    f = tmp_path / "robot.toml"
+    f.write_text(text)
+    with pytest.raises(FileFormatError) as ei:
+        load(f)
+    assert frag in str(ei.value) and "not valid TOML" in str(ei.value), str(ei.value)
+    code, _, err = cli(capsys, tmp_path, "check", f)
+    assert code == 2
+    assert_one_line(err, "secret", "SECRET")
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path, capsys):
+    f = tmp_path / "bom.toml"
+    f.write_bytes(b"\xef\xbb\xbf" + BLOCK.encode())
+    assert load(f).system.nx == 2
+    assert cli(capsys, tmp_path, "check", f)[0] == 0
+    m = tmp_path / "D.csv"
+    m.write_bytes(b"\xef\xbb\xbf-1, 0\n")
+    g = tmp_path / "bom_csv.toml"
+    g.write_bytes(b"\xef\xbb\xbf" + BLOCK.replace("D = [[-1, 0]]", 'D = "D.csv"').encode())
+    assert np.array_equal(load(g).system.D, [[-1.0, 0.0]])
