@@ -269,3 +269,79 @@ def test_a_utf8_byte_order_mark_is_accepted(tmp_path, capsys):
     g = tmp_path / "bom_csv.toml"
     g.write_bytes(b"\xef\xbb\xbf" + BLOCK.replace("D = [[-1, 0]]", 'D = "D.csv"').encode())
     assert np.array_equal(load(g).system.D, [[-1.0, 0.0]])
+
+
+# --------------------------------------------------------------------------- numbers and expressions
+
+
+@pytest.mark.parametrize("text,names,value", [
+    ("1e2", {"e2": 7.0}, 100.0),          # a parameter named e2 does not change a number
+    ("1e2*m", {"m": 2.0}, 200.0),         # and without one the number is not 'unknown name e2'
+    ("1E2", {"E2": 7.0}, 100.0),
+    ("2.5e-3", {"e": 1.0}, 0.0025),
+    (".5e+1", {}, 5.0),
+    ("1.e2", {}, 100.0),
+    ("2e3x", {"x": 3.0}, 6000.0),         # scientific notation, then implicit multiplication
+    ("2e", {"e": 5.0}, 10.0),             # no exponent digits: 2 times the parameter e
+    ("4N", {"N": 3.0}, 12.0),
+    ("1e-3*Delta", {"Delta": 0.5}, 5e-4),
+])
+def test_scientific_notation_is_a_number_in_expressions(text, names, value):
+    from sdlcs.io.files import evaluate_expression
+
+    assert evaluate_expression(text, names) == value
+
+
+def test_scientific_notation_is_a_number_everywhere_in_a_file(tmp_path, capsys):
+    text = BLOCK.replace("b = 0.5 ", "b = 0.5\ne2 = 7.0\n").replace('F = [["1/k"]]', 'F = [["1e-2"]]')
+    text = text.replace('le = "p_wall + 0.06"', 'le = "3e-1 + 6e-2"').replace('share = "Delta/40"',
+                                                                              'share = "2.5e-2*Delta"')
+    text = text.replace('steps = "N-4..N"', 'steps = "2e1-4..2e1"').replace("k = 100.0", 'k = "1e2"')
+    f = tmp_path / "sci.toml"
+    f.write_text(text)
+    prob = load(f)
+    assert prob.system.F[0, 0] == 0.01 and prob.parameters["k"] == 100.0
+    cons = prob.task.constraints
+    assert cons[0].hi == pytest.approx(0.36) and cons[1].steps == tuple(range(16, 21))
+    assert cons[1].share == 0.025
+    (tmp_path / "F.csv").write_text("1e-2\n")
+    g = tmp_path / "sci_csv.toml"
+    g.write_text(text.replace('F = [["1e-2"]]', 'F = "F.csv"'))
+    assert load(g).system.F[0, 0] == 0.01
+    # --set takes it too, as JSON or as an expression string
+    assert cli(capsys, tmp_path, "check", f, "--set", "k=1e2", "--set", 'm="1e0"')[0] == 0
+    assert cli(capsys, tmp_path, "check", "cartpole", "--set", "u_max=4e0", "--set", "eps=3e-3")[0] == 0
+
+
+@pytest.mark.parametrize("value,frag", [
+    ('"10**200*10**200"', "overflows"),
+    ('"1e308*10"', "overflows"),
+    ('"1/5e-324"', "overflows"),
+    ('"exp(1000)"', "overflows"),
+    ('"1e400"', "overflows"),
+    ("1e400", "a parameter must be a finite number"),        # TOML reads 1e400 as inf
+    ('"inf"', "a parameter must be a finite number"),
+    ('"inf - inf"', "NaN"),
+])
+def test_a_parameter_that_is_not_finite_is_refused(tmp_path, capsys, value, frag):
+    f = tmp_path / "robot.toml"
+    f.write_text(BLOCK.replace("k = 100.0 ", f"k = {value} "))
+    with pytest.raises(FileFormatError) as ei:
+        load(f)
+    assert "parameters.k" in str(ei.value) and frag in str(ei.value), str(ei.value)
+    code, _, err = cli(capsys, tmp_path, "check", f)
+    assert code == 2
+    assert_one_line(err)
+
+
+def test_an_overflowing_entry_is_refused_but_inf_stays_where_it_is_allowed(tmp_path, capsys):
+    f = tmp_path / "robot.toml"
+    f.write_text(BLOCK.replace('F = [["1/k"]]', 'F = [["1e200*1e200"]]'))
+    with pytest.raises(FileFormatError, match=r"system\.F\[1,1\].*overflows"):
+        load(f)
+    f.write_text(BLOCK.replace("u_max = 10", 'u_max = "inf"'))
+    assert load(f).task.u_max == np.inf
+    # an override that is not finite (JSON reads 1e400 as inf) names the parameter
+    code, _, err = cli(capsys, tmp_path, "check", f, "--set", "k=1e400")
+    assert code == 2 and "parameters.k" in err and "finite" in err
+    assert_one_line(err)

@@ -12,6 +12,7 @@ import ast
 import math
 import operator
 import re
+import sys
 from typing import Any, Mapping
 
 from sdlcs.io.files.messages import FileFormatError, suggest
@@ -24,11 +25,13 @@ MAX_EXPRESSION = 300
 _FUNCS: dict[str, Any] = {"sqrt": math.sqrt, "exp": math.exp, "log": math.log, "sin": math.sin, "cos": math.cos,
                           "tan": math.tan, "abs": abs, "min": min, "max": max}
 _CONSTS = {"pi": math.pi, "inf": math.inf}
-#: Names that a ``[parameters]`` entry may not take: those of steps and shares, functions and constants.
-RESERVED_NAMES = frozenset({"N", "Delta", "delta", "Δ", *_FUNCS, *_CONSTS})
+#: Names that a ``[parameters]`` entry may not take: those of steps and shares, functions and constants, and the
+#: keyword ``allow_paths`` of the loaders (which take parameters as keywords too).
+RESERVED_NAMES = frozenset({"N", "Delta", "delta", "Δ", "allow_paths", *_FUNCS, *_CONSTS})
 _BINOPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv,
            ast.Pow: operator.pow}
-_NUM = r"(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
+# A number, taken whole (the atomic group stops "1e2" being read as 1 times a name e2).
+_NUM = r"(?>(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)"
 _IMPLICIT_NUM = re.compile(rf"(?<![\w.])({_NUM})\s*(?=[^\W\d]|\()")
 _IMPLICIT_PAREN = re.compile(r"\)\s*(?=[\w(])")
 
@@ -42,6 +45,8 @@ def _ev(node: ast.AST, names: Mapping[str, float]) -> float:
         v = node.value
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise _ExprError(f"{v!r} is not a number")
+        if isinstance(v, float) and math.isinf(v):  # a literal such as 1e400
+            raise _ExprError(f"a number overflows: it is larger than {sys.float_info.max:.3g} in size")
         return float(v)
     if isinstance(node, ast.Name):
         if node.id in names:
@@ -51,31 +56,42 @@ def _ev(node: ast.AST, names: Mapping[str, float]) -> float:
         raise _ExprError(f"unknown name {node.id!r}" + (hint or (f"; known names: {', '.join(known)}" if known else
                                                              "; define it in [parameters]")))
     if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
-        out = _BINOPS[type(node.op)](_ev(node.left, names), _ev(node.right, names))
+        a, b = _ev(node.left, names), _ev(node.right, names)
+        out = _BINOPS[type(node.op)](a, b)
         if isinstance(out, complex):
             raise _ExprError("the result is complex (a negative number to a fractional power)")
-        return float(out)
+        out = float(out)
+        if math.isinf(out) and math.isfinite(a) and math.isfinite(b):
+            raise _ExprError(f"overflows: the result is larger than {sys.float_info.max:.3g} in size")
+        return out
     if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
         v = _ev(node.operand, names)
         return -v if isinstance(node.op, ast.USub) else v
     if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in _FUNCS
             and not node.keywords):
         args = [_ev(a, names) for a in node.args]
-        return float(_FUNCS[node.func.id](*args))
+        out = float(_FUNCS[node.func.id](*args))
+        if math.isinf(out) and all(math.isfinite(a) for a in args):
+            raise _ExprError(f"overflows: the result is larger than {sys.float_info.max:.3g} in size")
+        return out
     raise _ExprError("only numbers, names, + - * / ** ( ) and " + ", ".join(_FUNCS) + " are allowed")
 
 
 def evaluate_expression(text: str, names: Mapping[str, float], where: str = "expression") -> float:
     """Evaluate an arithmetic expression such as ``"g*m_p/m_c"`` or ``"Delta/(4N)"``.
 
-    Numbers followed by a name or a parenthesis multiply (``4N`` is ``4*N``).  Only
-    arithmetic on numbers and the given names is allowed (no attribute access, no calls
-    other than sqrt, exp, log, sin, cos, tan, abs, min, max); ``pi`` and ``inf`` are known.
+    Numbers followed by a name or a parenthesis multiply (``4N`` is ``4*N``); a number in
+    scientific notation is one number (``1e2`` is 100 even with a parameter named ``e2``,
+    and ``2e3x`` is ``2000*x``).  Only arithmetic on numbers and the given names is allowed
+    (no attribute access, no calls other than sqrt, exp, log, sin, cos, tan, abs, min, max);
+    ``pi`` and ``inf`` are known.
 
     Raises
     ------
     FileFormatError
-        If the text is not such an expression, or the value is NaN or complex.
+        If the text is not such an expression, the value is NaN or complex, or a step
+        overflows (finite numbers whose result is ±inf, e.g. ``10**200*10**200``); ``inf``
+        itself may be written, for the fields that allow it.
     """
     text = str(text)
     if len(text) > MAX_EXPRESSION:

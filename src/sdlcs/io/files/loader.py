@@ -138,6 +138,9 @@ def _parameters(raw: Mapping[str, Any], overrides: Mapping[str, Any], ctx: Conte
             v = ov
         sub = Context(ctx.path, ctx.base, dict(out), ctx.depth, ctx.allow)
         val = scalar(v, loc, sub)
+        if not math.isfinite(val):
+            raise ctx.fail(loc, f"is {val!r}; a parameter must be a finite number (write inf directly where a "
+                                "field allows it, e.g. u_max = inf)", TaskError if k in overrides else FileFormatError)
         out[k] = val
     return out
 
