@@ -313,22 +313,24 @@ def test_scientific_notation_is_a_number_everywhere_in_a_file(tmp_path, capsys):
     assert cli(capsys, tmp_path, "check", "cartpole", "--set", "u_max=4e0", "--set", "eps=3e-3")[0] == 0
 
 
-@pytest.mark.parametrize("value,frag", [
-    ('"10**200*10**200"', "overflows"),
-    ('"1e308*10"', "overflows"),
-    ('"1/5e-324"', "overflows"),
-    ('"exp(1000)"', "overflows"),
-    ('"1e400"', "overflows"),
-    ("1e400", "a parameter must be a finite number"),        # TOML reads 1e400 as inf
-    ('"inf"', "a parameter must be a finite number"),
-    ('"inf - inf"', "NaN"),
+@pytest.mark.parametrize("value,loc,frag", [
+    ('"10**200*10**200"', "parameters.k", "overflows"),
+    ('"1e308*10"', "parameters.k", "overflows"),
+    ('"1/5e-324"', "parameters.k", "overflows"),
+    ('"exp(1000)"', "parameters.k", "overflows"),
+    ('"1e400"', "parameters.k", "overflows"),
+    ('"inf - inf"', "parameters.k", "NaN"),
+    # an infinite k (TOML reads 1e400 as inf) may not vanish into F = 1/k = 0
+    ("1e400", "system.F[1,1]", "only because a value in it is infinite"),
+    ('"inf"', "system.F[1,1]", "only because a value in it is infinite"),
 ])
-def test_a_parameter_that_is_not_finite_is_refused(tmp_path, capsys, value, frag):
+def test_an_expression_that_is_not_finite_is_refused(tmp_path, capsys, value, loc, frag):
+    """k = "10**200*10**200" gave inf, so F = 1/k = 0, and 'sdlcs check' passed it."""
     f = tmp_path / "robot.toml"
     f.write_text(BLOCK.replace("k = 100.0 ", f"k = {value} "))
     with pytest.raises(FileFormatError) as ei:
         load(f)
-    assert "parameters.k" in str(ei.value) and frag in str(ei.value), str(ei.value)
+    assert loc in str(ei.value) and frag in str(ei.value), str(ei.value)
     code, _, err = cli(capsys, tmp_path, "check", f)
     assert code == 2
     assert_one_line(err)
@@ -341,7 +343,97 @@ def test_an_overflowing_entry_is_refused_but_inf_stays_where_it_is_allowed(tmp_p
         load(f)
     f.write_text(BLOCK.replace("u_max = 10", 'u_max = "inf"'))
     assert load(f).task.u_max == np.inf
-    # an override that is not finite (JSON reads 1e400 as inf) names the parameter
+    # an infinite parameter may be a bound (as u_max = "u_max" in examples/cartpole.toml) ...
+    code, _, err = cli(capsys, tmp_path, "check", EXAMPLES / "cartpole.toml", "--set", "u_max=inf")
+    assert code == 0, err
+    # ... but not vanish into a finite entry (JSON reads 1e400 as inf)
     code, _, err = cli(capsys, tmp_path, "check", f, "--set", "k=1e400")
-    assert code == 2 and "parameters.k" in err and "finite" in err
+    assert code == 2 and "system.F[1,1]" in err and "infinite" in err
     assert_one_line(err)
+    code, _, err = cli(capsys, tmp_path, "check", f, "--set", "k=NaN")
+    assert code == 2 and "parameters.k: the override is nan" in err
+
+
+# --------------------------------------------------------------------------- --set and preset choices
+
+
+@pytest.mark.parametrize("system", ["cartpole", str(EXAMPLES / "cartpole.toml")])
+@pytest.mark.parametrize("value,frags", [
+    ("N=0", ["N", "at least 1"]),
+    ("N=2.5", ["N", "integer"]),
+    ('N="abc"', ["N", "integer"]),
+    ('u_max={"a":1}', ["u_max"]),
+    ("u_max=NaN", ["u_max", "nan"]),
+    ("x0=[1,2]", ["--set x0", "list of 4 numbers", "cart position, pole angle, cart velocity, pole rate",
+                  "got a list of 2 numbers"]),
+    ("x0=[0,0,NaN,0]", ["--set x0[cart velocity]", "nan"]),
+    ("Q=[[1,2],[3,4]]", ["--set Q", "must be 4×4"]),
+    ("R=-1", ["R"]),
+    ('lambda_u=[1,2,3]', ["--set lambda_u", "one per contact: wall 1, wall 2"]),
+    ("std_F=-1", ["--set std_F[wall 1, wall 1]", "negative"]),
+    ("W=[[1,2],[2,1]]", ["--set W", "must be 4×4"]),
+    ('state_names=["a"]', ["--set state_names", "4 names"]),
+    ("u_mx=3", ["--set u_mx: unknown key", "did you mean 'u_max'?"]),
+])
+def test_set_values_are_named_by_their_key(capsys, tmp_path, system, value, frags):
+    code, out, err = cli(capsys, tmp_path, "solve", system, "--set", value)
+    assert code == 2 and not out
+    assert_one_line(err, "object cannot be interpreted", "unsupported operand", "bad operand", "Traceback")
+    for frag in frags:
+        assert frag in err, (frag, err)
+    if value.startswith(("u_max=NaN",)):
+        assert "u_min" not in err
+    if value.startswith("x0="):
+        assert "Q" not in err
+
+
+def test_set_task_fields_work_on_files_as_on_presets(capsys, tmp_path):
+    """`--set eps=0.003` and `--set delta=0.2` on examples/cartpole.toml (they were 'unknown key')."""
+    from sdlcs.cli import build_problem
+
+    f = EXAMPLES / "cartpole.toml"
+    for name in ("cartpole", str(f)):
+        _, system, task = build_problem(name, ["eps=0.003", "delta=0.2", "N=12", "x0=0", "Q=2", "u_max=inf"], None,
+                                        None)
+        assert task.eps == 0.003 and task.delta == 0.2 and task.N == 12
+        assert np.array_equal(task.x0, np.zeros(4)) and np.array_equal(task.Q, 2 * np.eye(4))
+        assert max(max(c.steps) for c in task.constraints) == 12  # the file's steps follow its N
+    code, out, err = cli(capsys, tmp_path, "solve", f, "--set", "eps=0.003", "--set", "delta=0.2",
+                         "--out", tmp_path / "plan.npz", "--json")
+    assert code == 0, err
+    plan = sdlcs.Plan.load(tmp_path / "plan.npz")
+    assert plan.task.eps == 0.003 and plan.task.delta == 0.2 and json.loads(out)["delta"] == 0.2
+
+
+def test_set_conflicts_are_refused(capsys, tmp_path):
+    for args in (["--set", "N=3", "--set", "N=4"], ["--set", "delta=0.2", "--delta", "0.3"],
+                 ["--set", "eps=0.01", "--eps", "0.02"]):
+        code, _, err = cli(capsys, tmp_path, "check", "cartpole", *args)
+        assert code == 2 and ("given twice" in err or "give it once" in err), err
+        assert_one_line(err)
+    assert cli(capsys, tmp_path, "check", "cartpole", "--set", "N=3", "--set", "N=3")[0] == 0
+
+
+@pytest.mark.parametrize("preset,kw,frag", [
+    ("cartpole", {"N": 0}, "horizon N must be at least 1"),
+    ("cartpole", {"N": 20.0}, "N must be a whole number"),
+    ("cartpole", {"dt": 0}, "dt must be a positive"),
+    ("cartpole", {"k1": float("inf")}, "k1 must be a positive finite"),
+    ("cartpole", {"u_max": -1}, "u_max must be positive"),
+    ("cartpole", {"u_max": "inf"}, "u_max must be a positive number or inf, got str"),
+    ("cartpole", {"noise_std": -1e-4}, "noise_std must be a finite number >= 0"),
+    ("sliding_box", {"mu": float("nan")}, "mu must be a number >= 0, got nan"),
+    ("sliding_box", {"psi_model": "ful"}, "psi_model must be one of"),
+    ("dual_manipulators", {"share_stiffness_draw": "yes"}, "share_stiffness_draw must be true or false"),
+    ("dual_manipulators", {"alpha": 0}, "alpha must be a positive"),
+])
+def test_presets_check_their_own_choices(preset, kw, frag):
+    with pytest.raises(SdlcsError) as ei:
+        sdlcs.get_preset(preset, **kw)
+    assert f"preset {preset!r}: " in str(ei.value) and frag in str(ei.value), str(ei.value)
+    assert str(ei.value).count("preset ") == 1
+
+
+def test_dual_manipulators_without_stiffness_noise_has_no_shared_draw():
+    assert sdlcs.get_preset("dual_manipulators", inv_k_std=0.0).system.shared == ()
+    assert len(sdlcs.get_preset("dual_manipulators").system.shared) == 1

@@ -33,10 +33,16 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+_FLOAT_WORDS = {"inf", "+inf", "-inf", "infinity", "+infinity", "-infinity", "nan"}
+
+
 def _parse_value(text: str) -> Any:
+    """The value of ``--set KEY=VALUE``: JSON, or ``inf``/``-inf``/``nan`` as numbers, else the text itself."""
     try:
         return json.loads(text)
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
+        if text.strip().lower() in _FLOAT_WORDS:
+            return float(text)
         return text
 
 
@@ -45,8 +51,12 @@ def build_problem(system_name: str, sets: Sequence[str], delta: float | None, ep
 
     ``system_name`` is a preset name or the path of a system file (``*.toml``, see
     docs/files.md).  Keys may be preset choices (e.g. ``u_max``) or, for a file, its
-    ``[parameters]``; fields of the system (``W``, ``std_F``...) or fields of the task
-    (``x0``, ``N``...).  Values are JSON.
+    ``[parameters]`` and the horizon ``N`` (the file is read again with it, so that its
+    ``steps`` follow); fields of the system (``W``, ``std_F``...) or fields of the task
+    (``x0``, ``delta``, ``eps``...).  Values are JSON (``inf`` and ``nan`` are numbers too).
+    A system or task field is checked against the system before it is used, with the
+    conversions of system files (a number is c·I for ``Q, R, W, V, Sigma0``, every entry
+    otherwise), so a message names the ``--set`` key and the entry by the system's names.
     """
     from sdlcs.model.system import SDLCS
     from sdlcs.presets import BUILDERS, get_preset
@@ -57,32 +67,42 @@ def build_problem(system_name: str, sets: Sequence[str], delta: float | None, ep
         if "=" not in item:
             raise TaskError(f"--set {item!r}: write KEY=VALUE, e.g. --set u_max=4")
         k, v = item.split("=", 1)
-        overrides[k.strip()] = _parse_value(v.strip())
+        k, val = k.strip(), _parse_value(v.strip())
+        if k in overrides and json.dumps(overrides[k]) != json.dumps(val):
+            raise TaskError(f"--set {k}: given twice, as {v.strip()[:40]} and before as "
+                            f"{json.dumps(overrides[k])[:40]}; give it once")
+        overrides[k] = val
+    for k, flag_value in (("delta", delta), ("eps", eps)):
+        if flag_value is not None and k in overrides:
+            raise TaskError(f"--set {k} and --{k} both set {k}; give it once")
     reg = BUILDERS
     key = system_name.replace("-", "_")
     fn = reg.get(key)
     choice_names = set(inspect.signature(fn).parameters) - {"delta"} if fn else set()
-    if _is_file(system_name):
+    is_file = _is_file(system_name)
+    if is_file:
         from sdlcs.io.files import parameter_names
 
-        choice_names = set(parameter_names(system_name))
+        choice_names = set(parameter_names(system_name)) | {"N"}  # N: the file is read again with that horizon
     sys_fields = {f.name for f in fields(SDLCS)}
-    task_fields = {f.name for f in fields(Task)} - {"delta", "eps"}
+    task_fields = {f.name for f in fields(Task)}
     pre_kw = {k: v for k, v in overrides.items() if k in choice_names}
-    preset = get_preset(system_name, **pre_kw)
-    system, task = preset.system, preset.task
-    sys_kw = {k: v for k, v in overrides.items() if k not in pre_kw and k in sys_fields}
-    task_kw = {k: v for k, v in overrides.items() if k not in pre_kw and k not in sys_kw and k in task_fields}
-    unknown = set(overrides) - set(pre_kw) - set(sys_kw) - set(task_kw)
+    unknown = sorted(set(overrides) - set(pre_kw) - sys_fields - task_fields)
     if unknown:
-        k = sorted(unknown)[0]
+        k = unknown[0]
         known = sorted(choice_names | sys_fields | task_fields)
         close = difflib.get_close_matches(k, known, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(known)}"
         raise TaskError(f"--set {k}: unknown key{hint}")
+    if is_file and "N" in pre_kw:
+        pre_kw["N"] = _set_value("N", pre_kw["N"], None)
+    preset = get_preset(system_name, **pre_kw)
+    system, task = preset.system, preset.task
+    sys_kw = {k: v for k, v in overrides.items() if k not in pre_kw and k in sys_fields}
+    task_kw = {k: v for k, v in overrides.items() if k not in pre_kw and k not in sys_kw and k in task_fields}
     if sys_kw:
-        system = system.replace(**{k: _set_value(k, v) for k, v in sys_kw.items()})
-    task_kw = {k: _set_value(k, v) for k, v in task_kw.items()}
+        system = system.replace(**{k: _set_value(k, v, system) for k, v in sys_kw.items()})
+    task_kw = {k: _set_value(k, v, system) for k, v in task_kw.items()}
     if delta is not None:
         task_kw["delta"] = delta
     if eps is not None:
@@ -94,42 +114,89 @@ def build_problem(system_name: str, sets: Sequence[str], delta: float | None, ep
 
 _SET_NUMBERS = {"delta", "eps", "M", "comp_share"}
 _SET_TEXT = {"psi_model", "name"}
-_SET_NAMES = {"state_names", "input_names", "contact_names"}
-_SET_NULLABLE = {"W", "V", "std_C", "std_F", "std_h", "Sigma0", "lambda_wc", "comp_share"} | _SET_NAMES
+_SET_NAMES = {"state_names": "state", "input_names": "input", "contact_names": "contact"}
+_SET_NULLABLE = {"W", "V", "std_C", "std_F", "std_h", "Sigma0", "lambda_wc", "comp_share"}
 
 
-def _set_value(key: str, value: Any) -> Any:
-    """Check the JSON value of ``--set key=value`` for a system or task field and convert lists to arrays."""
-    from sdlcs.model.validate import as_array
+def _set_axes(system: Any) -> dict[str, Any]:
+    """The rows and columns of every array field of a system and a task, by the system's names."""
+    from sdlcs.model.validate import Axis
 
-    where = f"--set {key}: "
+    X, U, L = (Axis("state", system.state_names), Axis("input", system.input_names),
+               Axis("contact", system.contact_names))
+    return {"A": (X, X), "B": (X, U), "C": (X, L), "D": (L, X), "E": (L, U), "F": (L, L), "W": (X, X), "V": (L, L),
+            "std_C": (X, L), "std_F": (L, L), "Q": (X, X), "R": (U, U), "Sigma0": (X, X), "g": (X,), "h": (L,),
+            "std_h": (L,), "x0": (X,), "lambda_u": (L,), "lambda_wc": (L,), "u_min": (U,), "u_max": (U,)}
+
+
+def _set_value(key: str, value: Any, system: Any) -> Any:
+    """Check the JSON value of ``--set key=value`` for a field of ``system`` or of its task; return it converted.
+
+    Arrays get the shape of the field in ``system`` (named rows and columns in messages), a
+    number is c·I for covariances and weights and every entry otherwise, entries must be
+    finite (±inf only in ``u_min``, ``u_max``) and at most 1e100 in size, covariances and
+    ``Q`` PSD, ``R`` positive definite, stds non-negative.
+    """
+    from sdlcs.errors import ModelError, ShapeError
+    from sdlcs.io.files.arrays import MAX_MAGNITUDE
+    from sdlcs.model.validate import as_array, as_matrix, as_vector, check_finite, check_nonneg, check_pd, check_psd
+
+    where = "--set "
     shown = json.dumps(value)[:40]
     if key in ("constraints", "shared"):
-        raise TaskError(f"{where}cannot be set on the command line; write it in a system file (docs/files.md)")
+        raise TaskError(f"{where}{key}: cannot be set on the command line; write it in a system file (docs/files.md)")
     if value is None:
         if key in _SET_NULLABLE:
             return None
-        raise TaskError(f"{where}expected a value, got null")
+        raise TaskError(f"{where}{key}: expected a value, got null")
     if key in _SET_TEXT:
         if not isinstance(value, str):
-            raise TaskError(f"{where}expected a string, e.g. --set {key}='\"full\"', got {shown}")
+            raise TaskError(f"{where}{key}: expected a string, e.g. --set {key}='\"full\"', got {shown}")
         return value
     if key in _SET_NAMES:
+        n = len(getattr(system, key))
         if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
-            raise TaskError(f"{where}expected a JSON list of names, got {shown}")
+            raise TaskError(f"{where}{key}: expected a JSON list of {n} names, got {shown}")
+        if len(value) != n:
+            raise TaskError(f"{where}{key}: expected {n} names (one per {_SET_NAMES[key]}), got {len(value)}")
+        return value
+    if key == "N":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TaskError(f"{where}N: expected an integer horizon, got {shown}")
+        if value < 1:
+            raise TaskError(f"{where}N: the horizon N must be at least 1, got {value}; an empty horizon has nothing "
+                            "to plan")
         return value
     if isinstance(value, (bool, str, dict)):
-        raise TaskError(f"{where}expected a number or a JSON list of numbers, got {shown}")
-    if key == "N":
-        if not isinstance(value, int):
-            raise TaskError(f"{where}expected an integer horizon, got {shown}")
-        return value
-    if key in _SET_NUMBERS and not isinstance(value, (int, float)):
-        raise TaskError(f"{where}expected a number, got {shown}")
-    arr = as_array(f"--set {key}", value) if isinstance(value, list) else np.asarray(float(value))
-    if np.any(np.abs(np.nan_to_num(arr, nan=0.0, posinf=0.0, neginf=0.0)) > 1e100):
-        raise TaskError(f"{where}entries larger than 1e100 in size are refused (check the units)")
-    return arr if isinstance(value, list) else value
+        raise TaskError(f"{where}{key}: expected a number or a JSON list of numbers, got {shown}")
+    if key in _SET_NUMBERS:
+        if not isinstance(value, (int, float)):
+            raise TaskError(f"{where}{key}: expected a number, got {shown}")
+        check_finite(key, np.asarray(float(value)), where=where, error=TaskError, max_abs=MAX_MAGNITUDE)
+        return float(value)
+    arr = as_array(key, value, where=where)
+    axes = _set_axes(system)[key]
+    task_field = key in ("Q", "R", "Sigma0", "x0", "lambda_u", "lambda_wc", "u_min", "u_max")
+    error = TaskError if task_field else ShapeError
+    if len(axes) == 1:
+        bounds = key in ("u_min", "u_max")
+        if key in ("lambda_u", "lambda_wc", "u_min", "u_max") and arr.ndim == 0:
+            check_finite(key, arr, where=where, error=error, allow_inf=bounds, max_abs=MAX_MAGNITUDE)
+            return float(arr)
+        out = as_vector(key, arr, len(axes[0]), where=where, error=error, axes=axes, allow_inf=bounds,
+                        max_abs=MAX_MAGNITUDE)
+    else:
+        ident = key in ("Q", "R", "W", "V", "Sigma0")
+        out = as_matrix(key, arr, (len(axes[0]), len(axes[1])), where=where, error=error, axes=axes,
+                        scalar="identity" if ident else "fill", max_abs=MAX_MAGNITUDE)
+        entry_error = TaskError if task_field else ModelError
+        if key == "R":
+            out = check_pd(key, out, where=where, error=entry_error, axes=axes)
+        elif ident:
+            out = check_psd(key, out, where=where, error=entry_error, axes=axes)
+    if key.startswith("std_"):
+        check_nonneg(key, out, where=where, error=ModelError, axes=axes)
+    return out
 
 
 def _is_file(name: str) -> bool:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-from sdlcs.errors import TaskError
+from sdlcs.errors import SdlcsError, TaskError
 from sdlcs.model.preset import Preset
 from sdlcs.presets.cartpole import cartpole
 from sdlcs.presets.dual_manipulators import dual_manipulators
@@ -55,4 +55,6 @@ def get_preset(name: str, **choices: Any) -> Preset:
     try:
         return reg[key](**choices)
     except TypeError as exc:
+        if isinstance(exc, SdlcsError):  # a choice of the wrong type, already named by the preset
+            raise
         raise TaskError(f"preset {key!r}: {exc}") from None

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from sdlcs.model.system import SDLCS
-from sdlcs.model.task import ChanceConstraint, Task
+from sdlcs.model.task import PSI_MODELS, ChanceConstraint, Task
 from sdlcs.model.preset import Preset
+from sdlcs.presets import params as chk
 
 __all__ = ["dual_manipulators"]
 
@@ -32,8 +33,25 @@ def dual_manipulators(delta: float = 0.3, *, alpha: float = 4.0, u_max: float = 
     psi_model : str
         ψ sources (a choice: "state").
     share_stiffness_draw : bool
-        One draw of 1/k shared by both arm contacts (a choice).
+        One draw of 1/k shared by both arm contacts (a choice; with ``inv_k_std = 0`` there
+        is no draw to share).
+
+    Raises
+    ------
+    TaskError, ModelTypeError
+        For an argument of the wrong type or outside its range (named, before anything is built).
     """
+    name = "dual_manipulators"
+    N = chk.horizon(name, N)
+    u_max = chk.bound(name, "u_max", u_max)
+    lambda_wc = chk.positive(name, "lambda_wc", lambda_wc)
+    psi_model = chk.option(name, "psi_model", psi_model, PSI_MODELS)
+    share_stiffness_draw = chk.flag(name, "share_stiffness_draw", share_stiffness_draw)
+    alpha, dt, m, k, M, R, eps = (chk.positive(name, n, v) for n, v in (
+        ("alpha", alpha), ("dt", dt), ("m", m), ("k", k), ("M", M), ("R", R), ("eps", eps)))
+    g = chk.number(name, "g", g)
+    mu, noise_std, mu_std, inv_k_std = (chk.nonnegative(name, n, v) for n, v in (
+        ("mu", mu), ("noise_std", noise_std), ("mu_std", mu_std), ("inv_k_std", inv_k_std)))
     Ac = np.zeros((6, 6))
     Ac[0, 1] = Ac[2, 3] = Ac[4, 5] = 1.0
     Bc = np.zeros((6, 2))
@@ -54,7 +72,7 @@ def dual_manipulators(delta: float = 0.3, *, alpha: float = 4.0, u_max: float = 
     W[0, 0] = noise_std ** 2
     std_F = np.zeros((5, 5))
     std_F[0, 0] = std_F[1, 1] = inv_k_std
-    shared = ((("F", 0, 0), ("F", 1, 1)),) if share_stiffness_draw else ()
+    shared = ((("F", 0, 0), ("F", 1, 1)),) if share_stiffness_draw and inv_k_std > 0 else ()
     system = SDLCS.from_continuous(Ac, Bc, Cc, np.zeros(6), D, E, F, h, dt, W=W, std_F=std_F,
                                    std_h=[0.0, 0.0, m * g * mu_std, 0.0, 0.0], shared=shared,
                                    name="dual_manipulators",

@@ -13,7 +13,7 @@ import math
 import operator
 import re
 import sys
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from sdlcs.io.files.messages import FileFormatError, suggest
 
@@ -40,6 +40,16 @@ class _ExprError(Exception):
     pass
 
 
+def _checked(out: float, args: Sequence[float], node: ast.AST) -> float:
+    """``out``, unless finite operands overflowed to ±inf or an infinite operand vanished into a finite result."""
+    if math.isinf(out) and all(math.isfinite(a) for a in args):
+        raise _ExprError(f"overflows: {ast.unparse(node)} is larger than {sys.float_info.max:.3g} in size")
+    if math.isfinite(out) and any(math.isinf(a) for a in args):
+        raise _ExprError(f"{ast.unparse(node)} is {out:g} only because a value in it is infinite (as 1/inf is 0); an "
+                         "infinite value may only give ±inf, so give a finite number")
+    return out
+
+
 def _ev(node: ast.AST, names: Mapping[str, float]) -> float:
     if isinstance(node, ast.Constant):
         v = node.value
@@ -60,10 +70,7 @@ def _ev(node: ast.AST, names: Mapping[str, float]) -> float:
         out = _BINOPS[type(node.op)](a, b)
         if isinstance(out, complex):
             raise _ExprError("the result is complex (a negative number to a fractional power)")
-        out = float(out)
-        if math.isinf(out) and math.isfinite(a) and math.isfinite(b):
-            raise _ExprError(f"overflows: the result is larger than {sys.float_info.max:.3g} in size")
-        return out
+        return _checked(float(out), (a, b), node)
     if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
         v = _ev(node.operand, names)
         return -v if isinstance(node.op, ast.USub) else v
@@ -71,9 +78,7 @@ def _ev(node: ast.AST, names: Mapping[str, float]) -> float:
             and not node.keywords):
         args = [_ev(a, names) for a in node.args]
         out = float(_FUNCS[node.func.id](*args))
-        if math.isinf(out) and all(math.isfinite(a) for a in args):
-            raise _ExprError(f"overflows: the result is larger than {sys.float_info.max:.3g} in size")
-        return out
+        return out if node.func.id in ("min", "max") else _checked(out, args, node)
     raise _ExprError("only numbers, names, + - * / ** ( ) and " + ", ".join(_FUNCS) + " are allowed")
 
 
@@ -89,9 +94,12 @@ def evaluate_expression(text: str, names: Mapping[str, float], where: str = "exp
     Raises
     ------
     FileFormatError
-        If the text is not such an expression, the value is NaN or complex, or a step
-        overflows (finite numbers whose result is ±inf, e.g. ``10**200*10**200``); ``inf``
-        itself may be written, for the fields that allow it.
+        If the text is not such an expression, the value is NaN or complex, a step
+        overflows (finite numbers whose result is ±inf, e.g. ``10**200*10**200``, or a
+        literal such as ``1e400``), or an infinite value vanishes into a finite one
+        (``1/k`` with ``k = inf``).  ``inf`` itself may be written, and an infinite value
+        may give ±inf (``-u_max``) or be passed through ``min``/``max``: the fields then
+        refuse ±inf except where they allow it (``u_min``, ``u_max``).
     """
     text = str(text)
     if len(text) > MAX_EXPRESSION:

@@ -138,9 +138,9 @@ def _parameters(raw: Mapping[str, Any], overrides: Mapping[str, Any], ctx: Conte
             v = ov
         sub = Context(ctx.path, ctx.base, dict(out), ctx.depth, ctx.allow)
         val = scalar(v, loc, sub)
-        if not math.isfinite(val):
-            raise ctx.fail(loc, f"is {val!r}; a parameter must be a finite number (write inf directly where a "
-                                "field allows it, e.g. u_max = inf)", TaskError if k in overrides else FileFormatError)
+        if math.isnan(val):
+            raise ctx.fail(loc, "the override is nan; give a number" if k in overrides else "is nan; give a number",
+                           TaskError if k in overrides else FileFormatError)
         out[k] = val
     return out
 
@@ -515,10 +515,12 @@ def _build(pf: ProblemFile, ctx: Context, overrides: Mapping[str, Any], default_
 
 
 def _load_path(path: Path, overrides: Mapping[str, Any], *, depth: int = 0, need_system: bool = False,
-               system: SDLCS | None = None, allow: Any = None) -> Problem:
+               system: SDLCS | None = None, allow: Any = None, horizon: int | None = None) -> Problem:
     text = _read_text(path)
     where = f"{path}: "
     pf = _parse(text, where, str(path))
+    if horizon is not None and pf.task is not None:  # before the steps and shares, which may use N, are read
+        pf = pf.model_copy(update={"task": pf.task.model_copy(update={"N": horizon})})
     ctx = Context(str(path), path.parent, {}, depth, allowed_roots(allow))
     prob = _build(pf, ctx, overrides, path.stem, need_system, system)
     log.debug("read %s: %r", path, prob)
@@ -618,20 +620,24 @@ def parameter_names(path: str | Path) -> tuple[str, ...]:
     return tuple(_parse(_read_text(p), f"{p}: ", str(p)).parameters)
 
 
-def load_preset(path: str | Path, delta: float | None = None, *, allow_paths: Sequence[str | Path] | None = None,
-                **parameters: Any) -> "Preset":
+def load_preset(path: str | Path, delta: float | None = None, *, N: int | None = None,
+                allow_paths: Sequence[str | Path] | None = None, **parameters: Any) -> "Preset":
     """A :class:`~sdlcs.presets.Preset` from a file, for ``sdlcs reproduce --systems FILE``.
 
     The preset's ``name`` is the resolved path, so ``get_preset(preset.name)`` reads it again
     (worker processes do).  ``table_deltas`` come from ``[reproduce] deltas`` (default: the
     task's Δ), paper rates from ``[reproduce.paper_rates]`` (default: none, shown as —).
-    Worker processes read it without ``allow_paths``: the command line passes ``--allow-path``
-    to them in :data:`~sdlcs.io.files.paths.ALLOW_PATH_ENV`.
+    ``N`` replaces the task's horizon before its ``steps`` and ``share`` (which may use
+    ``N``) are read, as ``N`` of a Python preset does.  Worker processes read the file
+    without ``allow_paths``: the command line passes ``--allow-path`` to them in
+    :data:`~sdlcs.io.files.paths.ALLOW_PATH_ENV`.
     """
     from sdlcs.model.preset import Preset
 
     p = _as_path(path)
-    prob = _load_path(p, parameters, allow=allow_paths)
+    if N is not None and (isinstance(N, bool) or not isinstance(N, (int, np.integer))):
+        raise TaskError(f"{path}: the horizon N must be an integer, got {short(N)}")
+    prob = _load_path(p, parameters, allow=allow_paths, horizon=None if N is None else int(N))
     if prob.task is None:
         raise FileFormatError(f"{path}: the file has no [task] table; a preset needs one", path=str(path), field="task")
     task = prob.task if delta is None else _with_delta(prob.task, delta, str(path))
