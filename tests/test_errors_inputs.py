@@ -437,3 +437,199 @@ def test_presets_check_their_own_choices(preset, kw, frag):
 def test_dual_manipulators_without_stiffness_noise_has_no_shared_draw():
     assert sdlcs.get_preset("dual_manipulators", inv_k_std=0.0).system.shared == ()
     assert len(sdlcs.get_preset("dual_manipulators").system.shared) == 1
+
+
+# --------------------------------------------------------------------------- plan and evaluation files
+
+
+@pytest.fixture(scope="module")
+def plans(tmp_path_factory):
+    """Plans of the sliding box and the cartpole (saved), and an evaluation of the sliding-box plan."""
+    from sdlcs.api import plan_from_result
+    from conftest import reference_solve
+
+    d = tmp_path_factory.mktemp("plans")
+    out = {}
+    for name in ("sliding_box", "cartpole"):
+        c, r = reference_solve(name, 0.1)
+        out[name] = plan_from_result(c, r)
+        out[name].save(d / f"{name}.npz")
+    ev = sdlcs.evaluate(out["sliding_box"], 200, seed=1, keep_trajectories=True)
+    ev.save(d / "sb_eval.npz")
+    sdlcs.evaluate(out["cartpole"], 100, seed=1).save(d / "cp_eval.npz")
+    out["dir"] = d
+    return out
+
+
+def _parts(path: Path) -> tuple[dict[str, np.ndarray], dict]:
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    return arrays, json.loads(arrays.pop("__manifest__").tobytes().decode())
+
+
+def _write(path: Path, arrays: dict[str, np.ndarray], man: dict, twin: bool = True) -> Path:
+    text = json.dumps(man, indent=1, sort_keys=True)
+    np.savez(path, **arrays, __manifest__=np.frombuffer(text.encode(), dtype=np.uint8))
+    if twin:
+        path.with_suffix(".json").write_text(text + "\n")
+    return path
+
+
+def _edited(plans, tmp_path: Path, name: str = "sliding_box", arrays: dict | None = None, **man_changes) -> Path:
+    a, m = _parts(plans["dir"] / f"{name}.npz")
+    a.update(arrays or {})
+    for key, v in man_changes.items():
+        node = m
+        *head, last = key.split("__")
+        for h in head:
+            node = node[h]
+        if v is None:
+            node.pop(last)
+        else:
+            node[last] = v
+    return _write(tmp_path / "edited.npz", a, m)
+
+
+def check_refused(capsys, tmp_path, path: Path, *frags: str) -> None:
+    with pytest.raises(PlanFileError) as ei:
+        sdlcs.Plan.load(path)
+    for f in frags:
+        assert f in str(ei.value), (f, str(ei.value))
+    for args in (["evaluate", path, "--samples", "10"], ["plot", path, "--out", tmp_path / "fig.png"]):
+        code, out, err = cli(capsys, tmp_path, *args)
+        assert code == 2 and not (tmp_path / "fig.png").exists(), err
+        assert_one_line(err, "Traceback", "RuntimeWarning")
+
+
+def test_a_good_plan_and_its_twin_load(plans, tmp_path, capsys):
+    p = sdlcs.Plan.load(plans["dir"] / "sliding_box.npz")
+    np.testing.assert_array_equal(p.u, plans["sliding_box"].u)
+    # a plan travels without its .json
+    a, m = _parts(plans["dir"] / "sliding_box.npz")
+    alone = _write(tmp_path / "alone.npz", a, m, twin=False)
+    assert sdlcs.Plan.load(alone).N == 20
+
+
+@pytest.mark.parametrize("edit,frags", [
+    ("version", ["disagrees with the manifest inside", "first at format"]),
+    ("truncated", ["is not valid JSON (line", "is it truncated?"]),
+    ("delta", ["first at task.delta"]),
+])
+def test_the_json_twin_is_read_and_must_agree(plans, tmp_path, capsys, edit, frags):
+    a, m = _parts(plans["dir"] / "sliding_box.npz")
+    path = _write(tmp_path / "p.npz", a, m)
+    twin = path.with_suffix(".json")
+    text = twin.read_text()
+    if edit == "version":
+        twin.write_text(text.replace('"format": "1.0"', '"format": "2.0"'))
+    elif edit == "truncated":
+        twin.write_text(text[: len(text) // 2])
+    else:
+        other = json.loads(text)
+        other["task"]["delta"] = 0.2
+        twin.write_text(json.dumps(other))
+    check_refused(capsys, tmp_path, path, *frags)
+
+
+@pytest.mark.parametrize("case,frags", [
+    ("x-shape", ["the array x is 3×2", "N=20 steps", "21×2"]),
+    ("u-nan", ["u[0, 0] is not finite", "re-create it"]),
+    ("u-huge", ["u[0, 0] is larger than 1e+100"]),
+    ("u-edited", ["does not satisfy its own model", "planned gaps"]),
+    ("x-edited", ["does not satisfy its own model", "initial state"]),
+    ("z-not-binary", ["modes z are not all 0 or 1"]),
+    ("nx", ["describes system 'sliding_box' with nx=3", "its A is 2×2, not 3×3"]),
+    ("N", ["the array x is 21×2", "N=30 steps", "31×2"]),
+    ("N-short", ["its task is not a valid task", "outside 0..N=10"]),
+    ("names", ["names 3 states"]),
+    ("nodes-missing", ["the manifest: nodes: required field is missing"]),
+    ("nodes-text", ["the manifest: nodes: expected an integer"]),
+    ("status", ["the manifest: status"]),
+    ("other-system", ["its task is not a valid task of system"]),
+])
+def test_plans_that_are_not_plans_are_refused_on_load(plans, tmp_path, capsys, case, frags):
+    a, _ = _parts(plans["dir"] / "sliding_box.npz")
+    ca, cm = _parts(plans["dir"] / "cartpole.npz")
+    u = a["u"].copy()
+    edits = {
+        "x-shape": dict(arrays={"x": a["x"][:3]}),
+        "u-nan": dict(arrays={"u": np.full_like(u, np.nan)}),
+        "u-huge": dict(arrays={"u": np.full_like(u, 1e300)}),
+        "u-edited": dict(arrays={"u": u + 0.5}),
+        "x-edited": dict(arrays={"x": a["x"] + 0.1}),
+        "z-not-binary": dict(arrays={"z": a["z"] * 0.5}),
+        "nx": dict(system__nx=3),
+        "N": dict(task__N=30),
+        "N-short": dict(task__N=10),
+        "names": dict(system__state_names=["a", "b", "c"]),
+        "nodes-missing": dict(nodes=None),
+        "nodes-text": dict(nodes="12"),
+        "status": dict(status="infeasible"),
+        # the cartpole's system arrays with the sliding box's manifest: 'another system'
+        "other-system": dict(arrays={k: v for k, v in ca.items() if k.startswith("system.")}, system=cm["system"]),
+    }[case]
+    check_refused(capsys, tmp_path, _edited(plans, tmp_path, **edits), *frags)
+
+
+def test_plan_file_limits_and_kinds(plans, tmp_path, capsys):
+    from sdlcs.io.npz import load_npz
+
+    with pytest.raises(PlanFileError, match="unpacks to more than"):
+        load_npz(plans["dir"] / "sliding_box.npz", "plan", "1.0", "", max_bytes=1000)
+    (tmp_path / "afolder.npz").mkdir()
+    with pytest.raises(PlanFileError, match="is a folder"):
+        sdlcs.Plan.load(tmp_path / "afolder.npz")
+    with pytest.raises(ModelTypeError):
+        sdlcs.Plan.load(None)
+    a, m = _parts(plans["dir"] / "sliding_box.npz")
+    a["x"] = np.array(["SECRET"] * 3)
+    check_refused(capsys, tmp_path, _write(tmp_path / "text.npz", a, m), "the array 'x' holds")
+    bad = tmp_path / "bad_manifest.npz"
+    np.savez(bad, **{k: v for k, v in _parts(plans["dir"] / "sliding_box.npz")[0].items()},
+             __manifest__=np.frombuffer(b'{"kind": "sdlcs.plan", SECRET', dtype=np.uint8))
+    check_refused(capsys, tmp_path, bad, "the manifest is not valid JSON (line 1, column")
+
+
+def test_evaluation_files_are_checked_on_load(plans, tmp_path, capsys):
+    good = plans["dir"] / "sb_eval.npz"
+    assert sdlcs.Evaluation.load(good).samples == 200
+    a, m = _parts(good)
+    cases = [({"samples": None}, {}, "samples: required field is missing"),
+             ({"violations": 100000}, {}, "do not agree with its 200 samples"),
+             ({}, {"mean": a["mean"][:5]}, "but an evaluation of 200 samples of a plan with N=4 steps"),
+             ({}, {"trajectories": a["trajectories"][:10]}, "the array trajectories is"),
+             ({}, {"per_step": a["per_step"] + 2}, "not all in [0, 1]")]
+    for mc, ac, frag in cases:
+        mm, aa = json.loads(json.dumps(m)), dict(a)
+        for k, v in mc.items():
+            if v is None:
+                mm.pop(k)
+            else:
+                mm[k] = v
+        aa.update(ac)
+        path = _write(tmp_path / "e.npz", aa, mm)
+        with pytest.raises(PlanFileError, match=frag.replace("[", r"\[").replace("]", r"\]")):
+            sdlcs.Evaluation.load(path)
+        code, _, err = cli(capsys, tmp_path, "plot", plans["dir"] / "sliding_box.npz", "--eval", path, "--out",
+                           tmp_path / "f.png")
+        assert code == 2 and not (tmp_path / "f.png").exists()
+        assert_one_line(err)
+
+
+def test_plot_refuses_an_evaluation_of_another_plan(plans, tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    d = plans["dir"]
+    code, _, err = cli(capsys, tmp_path, "plot", d / "sliding_box.npz", "--eval", d / "cp_eval.npz", "--out",
+                       tmp_path / "mixed.png")
+    assert code == 2 and not (tmp_path / "mixed.png").exists()
+    assert "evaluation is of another plan (system 'cartpole'" in err and "sliding_box" in err
+    assert_one_line(err)
+    assert cli(capsys, tmp_path, "plot", d / "sliding_box.npz", "--eval", d / "sb_eval.npz", "--out",
+               tmp_path / "ok.png")[0] == 0
+    from sdlcs.report.plotting import plot
+
+    with pytest.raises(TaskError, match="another plan"):
+        plot(plans["cartpole"], sdlcs.Evaluation.load(d / "sb_eval.npz"))
+    with pytest.raises(ModelTypeError, match="plan must be an sdlcs.Plan"):
+        plot(None)
+

@@ -12,21 +12,35 @@ import html
 import platform
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sdlcs.io.npz import jsonable, load_npz, save_npz
-from sdlcs.errors import PlanFileError
+from sdlcs.errors import PlanFileError, SdlcsError
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 
-__all__ = ["Plan", "PLAN_FORMAT", "library_version", "system_from_arrays"]
+if TYPE_CHECKING:  # pragma: no cover
+    from sdlcs.io.manifests import PlanManifest
+
+__all__ = ["Plan", "PLAN_FORMAT", "MAX_PLAN_BYTES", "MAX_PLAN_MAGNITUDE", "LOAD_TOL_FACTOR",
+           "library_version", "system_from_arrays"]
 
 #: Version of the plan file layout; a file with another major version is refused.
 PLAN_FORMAT = "1.0"
+#: Largest plan file read, unpacked (bytes): a horizon of 1000 steps with 100 states takes 80 MB.
+MAX_PLAN_BYTES = 512 * 2 ** 20
+#: Largest magnitude of a number in a loaded plan (that of system files' entries).
+MAX_PLAN_MAGNITUDE = 1e100
+#: A loaded plan must meet the model checks to this multiple of the tolerance it was verified with.
+LOAD_TOL_FACTOR = 10.0
 
 _ARRAYS = ("x", "u", "lam", "z", "y", "Sigma_x", "psi", "tightening", "alpha", "kappa")
+#: The system's arrays in a plan file, with their dimensions.
+_SYSTEM_ARRAYS = {"A": ("nx", "nx"), "B": ("nx", "nu"), "C": ("nx", "nc"), "g": ("nx",), "D": ("nc", "nx"),
+                  "E": ("nc", "nu"), "F": ("nc", "nc"), "h": ("nc",), "W": ("nx", "nx"), "V": ("nc", "nc"),
+                  "std_C": ("nx", "nc"), "std_F": ("nc", "nc"), "std_h": ("nc",)}
 
 
 def library_version() -> str:
@@ -170,30 +184,115 @@ class Plan:
 
     @classmethod
     def load(cls, path: str | Path) -> "Plan":
-        """Read a plan written by :meth:`save`.
+        """Read a plan written by :meth:`save`, and check that it is one.
+
+        The manifest (inside the ``.npz``, and the ``.json`` beside it when it is there) is
+        checked field by field, the arrays against the sizes it states, the system and the
+        task are rebuilt (and so validated), every number must be finite and at most 1e100
+        in size, and the plan must still satisfy the model it was verified against when it
+        was made: x̄_0 = x0, the dynamics (14b), the input box and λ bounds (14d), and
+        ȳ = D x̄ + E u + F λ + h, to the tolerance it was verified with.
 
         Raises
         ------
         PlanFileError
-            Missing or corrupt file, or a plan of an incompatible format version.
+            Missing or corrupt file, a plan of an incompatible format version, a manifest
+            that is incomplete or disagrees with the arrays (or with the ``.json``), or
+            arrays that are not a plan of that system.  The message names the file and
+            what is wrong, not the values found.
         """
-        arrays, man = load_npz(path, "plan", PLAN_FORMAT, f"create one with 'sdlcs solve SYSTEM --out {path}'")
-        missing = [k for k in _ARRAYS if k not in arrays]
+        from pydantic import ValidationError
+
+        from sdlcs.io.files.messages import translate
+        from sdlcs.io.manifests import PlanManifest
+
+        arrays, man = load_npz(path, "plan", PLAN_FORMAT, f"create one with 'sdlcs solve SYSTEM --out {path}'",
+                               max_bytes=MAX_PLAN_BYTES)
+        name = repr(str(path))
+        try:
+            m = PlanManifest.model_validate(man)
+        except ValidationError as exc:
+            raise PlanFileError(str(translate(exc, PlanManifest, f"{name}: the manifest: ", None))
+                                + "; the file is corrupt or was edited") from None
+        return cls._from_parts(arrays, man, m, name)
+
+    @classmethod
+    def _from_parts(cls, arrays: dict[str, np.ndarray], man: dict[str, Any], m: PlanManifest, name: str) -> "Plan":
+        bad = f"{name}: "
+        corrupt = "; the file is corrupt or mixes two plans"
+        missing = [k for k in (*_ARRAYS, *(f"system.{a}" for a in _SYSTEM_ARRAYS)) if k not in arrays]
         if missing:
-            raise PlanFileError(f"{str(path)!r} lacks arrays {missing}; the file is truncated or corrupt")
+            raise PlanFileError(f"{bad}lacks the arrays {missing}; the file is truncated or corrupt")
+        si = m.system
+        sizes = {"nx": si.nx, "nu": si.nu, "nc": si.nc}
+        for key, dims in _SYSTEM_ARRAYS.items():
+            want = tuple(sizes[d] for d in dims)
+            got = arrays[f"system.{key}"].shape
+            if got != want:
+                raise PlanFileError(f"{bad}the manifest describes system {si.name!r} with nx={si.nx}, nu={si.nu}, "
+                                    f"nc={si.nc}, but its {key} is {_shape(got)}, not {_shape(want)}{corrupt}")
+        for what, names, n in (("state", si.state_names, si.nx), ("input", si.input_names, si.nu),
+                               ("contact", si.contact_names, si.nc)):
+            if len(names) != n:
+                raise PlanFileError(f"{bad}the manifest names {len(names)} {what}s of system {si.name!r}, but the "
+                                    f"system has {n}{corrupt}")
         try:
             system = system_from_arrays(man["system"], arrays)
+        except SdlcsError as exc:
+            raise PlanFileError(f"{bad}its system is not valid: {exc}{corrupt}") from None
+        try:
             task = Task.from_dict(man["task"])
-            return cls(method=man["method"], **{k: arrays[k] for k in _ARRAYS}, zeta=man["zeta"], eta=man["eta"],
-                       theta=man["theta"], status=man["status"], objective=_unnum(man["objective"]),
-                       bound=_unnum(man["bound"]), gap=_unnum(man["gap"]), nodes=int(man["nodes"]),
-                       build_time=man["build_time"], solve_time=man["solve_time"], solver=man["solver"],
-                       solver_version=man["solver_version"], system=system, task=task,
-                       library_version=man["library_version"], options=man.get("options", {}),
-                       settings=man.get("settings", {}), verification=man.get("verification", {}),
-                       info=man.get("info", {}))
-        except (KeyError, TypeError) as exc:
-            raise PlanFileError(f"{str(path)!r}: the manifest lacks or garbles {exc}; the file is corrupt") from None
+            task.check_against(system)
+        except (SdlcsError, TypeError, ValueError) as exc:
+            raise PlanFileError(f"{bad}its task is not a valid task of system {si.name!r}: "
+                                f"{str(exc) if isinstance(exc, SdlcsError) else type(exc).__name__}{corrupt}") from None
+        N, L = task.N, len(task.inequalities())
+        want = {"x": (N + 1, si.nx), "u": (N, si.nu), "lam": (N, si.nc), "z": (N, si.nc), "y": (N, si.nc),
+                "Sigma_x": (N + 1, si.nx, si.nx), "psi": (N, si.nc), "tightening": (L,), "alpha": (L,), "kappa": (L,)}
+        for key, shape in want.items():
+            got = arrays[key].shape
+            if got != shape:
+                raise PlanFileError(f"{bad}the array {key} is {_shape(got)}, but a plan of N={N} steps of system "
+                                    f"{si.name!r} (nx={si.nx}, nu={si.nu}, nc={si.nc}, {L} state inequalities) has "
+                                    f"{_shape(shape)}{corrupt}")
+        for key in want:
+            a = np.asarray(arrays[key], dtype=float)
+            ok = np.isfinite(a) & (np.abs(a) <= MAX_PLAN_MAGNITUDE)
+            if not ok.all():
+                idx = tuple(int(i) for i in np.argwhere(~ok)[0])
+                what = "not finite" if not np.isfinite(a[idx]) else f"larger than {MAX_PLAN_MAGNITUDE:g} in size"
+                raise PlanFileError(f"{bad}{key}{list(idx)} is {what}; a plan's numbers are finite and of a sensible "
+                                    "size: this is not a plan that sdlcs made, re-create it with 'sdlcs solve'")
+        if not np.isin(arrays["z"], (0.0, 1.0)).all():
+            raise PlanFileError(f"{bad}the modes z are not all 0 or 1{corrupt}")
+        for key in ("zeta", "eta", "theta"):
+            if not np.isfinite(getattr(m, key)):
+                raise PlanFileError(f"{bad}the manifest's {key} is not finite{corrupt}")
+        cls._check_model(arrays, system, task, m, bad)
+        return cls(method=m.method, **{k: arrays[k] for k in _ARRAYS}, zeta=m.zeta, eta=m.eta, theta=m.theta,
+                   status=m.status, objective=_unnum(m.objective), bound=_unnum(m.bound), gap=_unnum(m.gap),
+                   nodes=m.nodes, build_time=m.build_time, solve_time=m.solve_time, solver=m.solver,
+                   solver_version=m.solver_version, system=system, task=task, library_version=m.library_version,
+                   options=man.get("options", {}), settings=man.get("settings", {}),
+                   verification=man.get("verification", {}), info=man.get("info", {}))
+
+    @staticmethod
+    def _check_model(arrays: dict[str, np.ndarray], system: SDLCS, task: Task, m: PlanManifest, bad: str) -> None:
+        """Hold a loaded plan to the model checks it passed when it was made (:func:`sdlcs.verify.model_checks`)."""
+        from sdlcs.verify import VERIFY_TOL, model_checks, scaled_violations
+
+        x, u, lam = arrays["x"], arrays["u"], arrays["lam"]
+        u_min, u_max, lam_u, _ = task.bounds(system)
+        checks = model_checks(system, task, x, u, lam, u_min, u_max, lam_u)
+        y = x[:-1] @ system.D.T + u @ system.E.T + lam @ system.F.T + system.h
+        checks["planned gaps y = D x + E u + F λ + h"] = (np.abs(arrays["y"] - y), y)
+        recorded = m.verification.get("tol") if isinstance(m.verification, dict) else None
+        tol = LOAD_TOL_FACTOR * max(VERIFY_TOL, float(recorded) if isinstance(recorded, (int, float)) else 0.0)
+        _, worst, worst_v = scaled_violations(checks)
+        if worst_v > tol:
+            raise PlanFileError(f"{bad}the plan does not satisfy its own model: {worst} exceeds {tol:g}; it was "
+                                "edited, or its system or task is not the one it was made for: re-create it with "
+                                "'sdlcs solve'")
 
 
 def system_from_arrays(sd: dict[str, Any], arrays: dict[str, np.ndarray], prefix: str = "system.") -> SDLCS:
@@ -202,6 +301,10 @@ def system_from_arrays(sd: dict[str, Any], arrays: dict[str, np.ndarray], prefix
     return SDLCS(**sys_arrays, shared=[[tuple(e) for e in g] for g in sd.get("shared", [])],
                  state_names=sd.get("state_names"), input_names=sd.get("input_names"),
                  contact_names=sd.get("contact_names"), name=sd.get("name", "system"))
+
+
+def _shape(shape: tuple[int, ...]) -> str:
+    return "×".join(str(d) for d in shape) if shape else "a number"
 
 
 def _num(v: float) -> float | None:

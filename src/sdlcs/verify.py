@@ -16,7 +16,7 @@ from sdlcs.formulations.common import Margins
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 
-__all__ = ["VERIFY_TOL", "Verification", "verify_point"]
+__all__ = ["VERIFY_TOL", "Verification", "verify_point", "model_checks", "scaled_violations"]
 
 #: Default tolerance of re-verification (absolute, scaled by max(1, |right-hand side|)).
 VERIFY_TOL = 1e-6
@@ -62,14 +62,8 @@ def verify_point(system: SDLCS, task: Task, margins: Margins, sol: dict[str, np.
         Check the binary-mode conditions (off for methods without modes).
     """
     x, u, lam = sol["x"], sol["u"], sol["lam"]
-    A, B, C, D, E, F = system.A, system.B, system.C, system.D, system.E, system.F
-    checks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    checks["initial state"] = (np.abs(x[0] - task.x0), task.x0)
-    pred = x[:-1] @ A.T + u @ B.T + lam @ C.T + system.g
-    checks["dynamics (14b)"] = (np.abs(x[1:] - pred), pred)
-    checks["input box (14d)"] = (np.maximum(margins.u_min - u, u - margins.u_max), np.maximum(np.abs(u), 1.0))
-    checks["lambda >= 0"] = (-lam, np.ones_like(lam))
-    checks["lambda <= lambda_u (14d)"] = (lam - margins.lambda_u, margins.lambda_u + 0 * lam)
+    D, E, F = system.D, system.E, system.F
+    checks = model_checks(system, task, x, u, lam, margins.u_min, margins.u_max, margins.lambda_u)
     ineq = margins.ineq
     if len(ineq):
         lhs = np.einsum("lj,lj->l", ineq.a, x[ineq.k])
@@ -85,6 +79,30 @@ def verify_point(system: SDLCS, task: Task, margins: Margins, sol: dict[str, np.
         checks["gap upper bound (14i)"] = (y - hi, hi)
         checks["no-contact lambda = 0 (14g)"] = (np.where(zc, 0.0, lam), np.ones_like(lam))
         checks["contact lambda <= M (14g)"] = (np.where(zc, lam - task.M, 0.0), np.full_like(lam, task.M))
+    viol, worst, worst_v = scaled_violations(checks)
+    return Verification(ok=worst_v <= tol, tol=tol, violations=viol, worst=worst)
+
+
+def model_checks(system: SDLCS, task: Task, x: np.ndarray, u: np.ndarray, lam: np.ndarray, u_min: np.ndarray,
+                 u_max: np.ndarray, lambda_u: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The checks of a point that need only the model: x0, the dynamics (14b), the input box and λ bounds (14d).
+
+    Returns, per check family, the violations and the right-hand sides they are scaled by
+    (see :func:`scaled_violations`).  :func:`verify_point` adds the margins' checks; a
+    loaded plan (:meth:`sdlcs.plan.Plan.load`) is held to these.
+    """
+    checks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    checks["initial state"] = (np.abs(x[0] - task.x0), task.x0)
+    pred = x[:-1] @ system.A.T + u @ system.B.T + lam @ system.C.T + system.g
+    checks["dynamics (14b)"] = (np.abs(x[1:] - pred), pred)
+    checks["input box (14d)"] = (np.maximum(u_min - u, u - u_max), np.maximum(np.abs(u), 1.0))
+    checks["lambda >= 0"] = (-lam, np.ones_like(lam))
+    checks["lambda <= lambda_u (14d)"] = (lam - lambda_u, lambda_u + 0 * lam)
+    return checks
+
+
+def scaled_violations(checks: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[dict[str, float], str, float]:
+    """The largest scaled violation ``max(v, 0) / max(1, |rhs|)`` of each family, and the worst with its index."""
     viol: dict[str, float] = {}
     worst, worst_v = "", 0.0
     for name, (v, rhs) in checks.items():
@@ -96,4 +114,4 @@ def verify_point(system: SDLCS, task: Task, margins: Margins, sol: dict[str, np.
         if m > worst_v:
             idx = np.unravel_index(int(np.argmax(s)), s.shape) if s.size else ()
             worst, worst_v = f"{name} at index {tuple(int(i) for i in idx)}: {m:.3g}", m
-    return Verification(ok=worst_v <= tol, tol=tol, violations=viol, worst=worst)
+    return viol, worst, worst_v

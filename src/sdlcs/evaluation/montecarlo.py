@@ -68,7 +68,7 @@ import numpy as np
 from scipy.stats import binomtest
 
 from sdlcs.io.npz import load_npz, save_npz
-from sdlcs.errors import TaskError
+from sdlcs.errors import PlanFileError, TaskError
 from sdlcs.evaluation.lcp import AUTO_ENUM_N
 from sdlcs.evaluation.parallel import run_units
 from sdlcs.evaluation.step import lcs_step, matvec_lr
@@ -599,18 +599,66 @@ class Evaluation:
 
     @classmethod
     def load(cls, path: str | Path) -> "Evaluation":
-        """Read an evaluation written by :meth:`save`."""
+        """Read an evaluation written by :meth:`save`, and check that it is one.
+
+        The manifest (and the ``.json`` beside the ``.npz``) is checked field by field, and
+        the arrays against each other: the horizon and the states from ``mean``, the
+        inequalities from ``inequality_names``, the samples from the manifest.
+
+        Raises
+        ------
+        PlanFileError
+            Missing or corrupt file, another format version, a manifest that is incomplete
+            or disagrees with the arrays.
+        """
+        from pydantic import ValidationError
+
+        from sdlcs.io.files.messages import translate
+        from sdlcs.io.manifests import EvaluationManifest
+
         arrays, m = load_npz(path, "evaluation", EVAL_FORMAT, "create one with 'sdlcs evaluate PLAN.npz --out FILE'")
-        return cls(samples=m["samples"], seed=m["seed"], replay=m["replay"], per_step_params=m["per_step_params"],
-                   confidence=m["confidence"], violations=m["violations"], rate=m["violation_rate"],
-                   ci_low=m["ci_low"], ci_high=m["ci_high"], delta=m["delta"],
-                   inequality_names=tuple(m["inequality_names"]), terminal_only=m["terminal_only"], lcp_unsolved=m["lcp_unsolved"],
-                   lcp_choices=m["lcp_choices"], lcp_choice_samples=m["lcp_choice_samples"],
-                   lcp_ambiguous=m["lcp_ambiguous"], lcp_ambiguous_samples=m["lcp_ambiguous_samples"],
-                   certificate=m["certificate"], elapsed=m["elapsed"], samples_per_second=m["samples_per_second"],
-                   plan_summary=m.get("plan", {}), **{k: arrays[k] for k in cls._ARRAYS},
-                   trajectories=arrays.get("trajectories"), first_k=arrays.get("first_k"),
-                   first_l=arrays.get("first_l"))
+        name = repr(str(path))
+        try:
+            em = EvaluationManifest.model_validate(m)
+        except ValidationError as exc:
+            raise PlanFileError(str(translate(exc, EvaluationManifest, f"{name}: the manifest: ", None))
+                                + "; the file is corrupt or was edited") from None
+        corrupt = "; the file is corrupt or was edited"
+        missing = [k for k in cls._ARRAYS if k not in arrays]
+        if missing:
+            raise PlanFileError(f"{name}: lacks the arrays {missing}; the file is truncated or corrupt")
+        if arrays["mean"].ndim != 2 or arrays["mean"].shape[0] < 2:
+            raise PlanFileError(f"{name}: the array mean is {arrays['mean'].shape}, not (N+1)×nx{corrupt}")
+        n1, nx = arrays["mean"].shape
+        S, L = em.samples, len(em.inequality_names)
+        want = {"per_inequality": (L,), "first_failure": (L,), "per_step": (n1,), "mean": (n1, nx),
+                "cov": (n1, nx, nx), "plan_mean": (n1, nx), "plan_cov": (n1, nx, nx), "trajectories": (S, n1, nx),
+                "first_k": (S,), "first_l": (S,)}
+        for key, shape in want.items():
+            if key in arrays and arrays[key].shape != shape:
+                raise PlanFileError(f"{name}: the array {key} is {arrays[key].shape}, but an evaluation of {S} "
+                                    f"samples of a plan with N={n1 - 1} steps, nx={nx} and {L} inequalities has "
+                                    f"{shape}{corrupt}")
+        for key in ("per_inequality", "first_failure", "per_step"):
+            a = arrays[key]
+            if not (np.isfinite(a).all() and (a >= 0).all() and (a <= 1).all()):
+                raise PlanFileError(f"{name}: the fractions {key} are not all in [0, 1]{corrupt}")
+        if em.violations > S or em.violation_rate != em.violations / S:
+            raise PlanFileError(f"{name}: the manifest's violations ({em.violations}) and violation_rate do not "
+                                f"agree with its {S} samples{corrupt}")
+        for key in ("plan_mean", "plan_cov"):
+            if not np.isfinite(arrays[key]).all():
+                raise PlanFileError(f"{name}: the array {key} is not finite{corrupt}")
+        return cls(samples=S, seed=em.seed, replay=em.replay, per_step_params=em.per_step_params,
+                   confidence=em.confidence, violations=em.violations, rate=em.violation_rate, ci_low=em.ci_low,
+                   ci_high=em.ci_high, delta=em.delta, inequality_names=tuple(em.inequality_names),
+                   terminal_only=em.terminal_only, lcp_unsolved=em.lcp_unsolved, lcp_choices=em.lcp_choices,
+                   lcp_choice_samples=em.lcp_choice_samples, lcp_ambiguous=em.lcp_ambiguous,
+                   lcp_ambiguous_samples=em.lcp_ambiguous_samples,
+                   certificate=dict(em.certificate),
+                   elapsed=em.elapsed, samples_per_second=em.samples_per_second or 0.0, plan_summary=em.plan,
+                   **{k: arrays[k] for k in cls._ARRAYS}, trajectories=arrays.get("trajectories"),
+                   first_k=arrays.get("first_k"), first_l=arrays.get("first_l"))
 
 
 def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSequence = 0, replay: str = "exact",

@@ -13,10 +13,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from sdlcs.errors import TaskError
+from sdlcs.errors import ModelTypeError, TaskError
 from sdlcs.report.figures import BAND_Z, draw_bounds, pyplot
 
-__all__ = ["plot", "default_states"]
+__all__ = ["plot", "default_states", "check_pair"]
 
 
 def _state_index(plan: Any, s: int | str) -> int:
@@ -34,6 +34,36 @@ def _state_index(plan: Any, s: int | str) -> int:
     close = difflib.get_close_matches(str(s), names, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else f"; the states are {', '.join(names)}"
     raise TaskError(f"plot: no state {s!r}{hint}")
+
+
+def check_pair(plan: Any, ev: Any = None) -> None:
+    """Raise unless ``plan`` is a Plan and ``ev`` (if given) an Evaluation of that plan.
+
+    An evaluation records the plan's x̄ it rolled out (``plan_mean``); it must be that of
+    ``plan``, to the last digits, or the figure would mix two plans (or two systems).
+    """
+    from sdlcs.evaluation.montecarlo import Evaluation
+    from sdlcs.plan import Plan
+
+    if not isinstance(plan, Plan):
+        raise ModelTypeError(f"plot: plan must be an sdlcs.Plan (from sdlcs.solve or Plan.load), got "
+                             f"{type(plan).__name__}")
+    if ev is None:
+        return
+    if not isinstance(ev, Evaluation):
+        raise ModelTypeError(f"plot: ev must be an sdlcs Evaluation (from sdlcs.evaluate or Evaluation.load) or "
+                             f"None, got {type(ev).__name__}")
+    pm = np.asarray(ev.plan_mean, dtype=float)
+    same = pm.shape == plan.x.shape and bool(np.allclose(pm, plan.x, rtol=1e-9, atol=1e-12))
+    if not same:
+        ps = ev.plan_summary or {}
+        parts = [f"system {ps['system']!r}" if isinstance(ps.get("system"), str) else "",
+                 str(ps["method"]) if isinstance(ps.get("method"), str) else "",
+                 f"Δ = {ps['delta']:g}" if isinstance(ps.get("delta"), (int, float)) else ""]
+        other = ", ".join(p for p in parts if p)
+        raise TaskError(f"plot: the evaluation is of another plan ({other or f'x̄ of shape {pm.shape}'}), not of "
+                        f"this one (system {plan.system.name!r}, {plan.method}, Δ = {plan.task.delta:g}); give the "
+                        "evaluation of this plan (sdlcs evaluate PLAN.npz --out EVAL.npz)")
 
 
 def default_states(plan: Any) -> list[int]:
@@ -67,6 +97,7 @@ def plot(plan: Any, ev: Any = None, ax: Any = None, *, states: Sequence[int | st
     matplotlib.figure.Figure
         The figure drawn into (``ax.figure`` when ``ax`` is given).
     """
+    check_pair(plan, ev)
     plt = pyplot()
     idx = [_state_index(plan, s) for s in states] if states is not None else default_states(plan)
     if not idx:
