@@ -633,3 +633,118 @@ def test_plot_refuses_an_evaluation_of_another_plan(plans, tmp_path, capsys):
     with pytest.raises(ModelTypeError, match="plan must be an sdlcs.Plan"):
         plot(None)
 
+
+# --------------------------------------------------------------------------- evaluate: arguments and limits
+
+
+@pytest.mark.parametrize("kw,err,frag", [
+    ({"plan": None}, ModelTypeError, "plan must be an sdlcs.Plan"),
+    ({"plan": "plan.npz"}, ModelTypeError, "got str"),
+    ({"system": "cartpole"}, ModelTypeError, "system must be an sdlcs.SDLCS or None"),
+    ({"other_preset": True}, TaskError, "system 'cartpole' has nx=4, nu=1, nc=2, but the plan was made for "
+                                        "'sliding_box' with nx=2, nu=1, nc=3"),
+    ({"seed": -1}, TaskError, "seed must be an integer >= 0"),
+    ({"seed": 1.5}, TaskError, "seed must be an integer >= 0"),
+    ({"samples": 10 ** 12}, TaskError, "more than the limit of 1e+10"),
+    ({"samples": 2.0}, TaskError, "samples must be a positive integer"),
+    ({"confidence": "0.9"}, TaskError, "confidence must be a number in (0, 1)"),
+    ({"jobs": 0}, TaskError, "jobs must be an integer >= 1"),
+    ({"chunk_blocks": 1.5}, TaskError, "chunk_blocks must be an integer >= 1"),
+    ({"samples": 10 ** 9, "keep_trajectories": True}, TaskError, "GiB, more than the limit of 4 GiB"),
+])
+def test_evaluate_refuses_bad_arguments_before_any_work(plans, kw, err, frag):
+    kw = dict(kw)
+    plan = kw.pop("plan", plans["sliding_box"])
+    if kw.pop("other_preset", False):
+        kw["system"] = sdlcs.get_preset("cartpole").system
+    kw.setdefault("samples", 100)
+    with pytest.raises(err) as ei:
+        sdlcs.evaluate(plan, **kw)
+    assert frag in str(ei.value) and "\n" not in str(ei.value), str(ei.value)
+
+
+def test_cli_evaluate_refuses_an_absurd_sample_count_at_once(plans, tmp_path, capsys):
+    code, out, err = cli(capsys, tmp_path, "evaluate", plans["dir"] / "sliding_box.npz", "--samples",
+                         "1000000000000")
+    assert code == 2 and "more than the limit" in err and not out
+    assert_one_line(err)
+
+
+def test_evaluation_chunks_are_made_lazily_and_folded_in_order():
+    from sdlcs.evaluation.montecarlo import BLOCK, _Blocks, _Fold
+
+    big = _Blocks(model=None, seed=0, samples=10 ** 10, chunk_blocks=4, keep=False)
+    assert len(big) == -(-(-(-10 ** 10 // BLOCK)) // 4)  # no list of 2.4 million blocks is built
+    last = big[-1][2]
+    assert last[-1] == (-(-10 ** 10 // BLOCK) - 1, 10 ** 10 - (-(-10 ** 10 // BLOCK) - 1) * BLOCK)
+    fold = _Fold(keep=False)
+    rng = np.random.default_rng(0)
+
+    def res(i):
+        x = rng.standard_normal((7, 3, 2))
+        return [{"n": 7, "violations": i, "per_ineq": np.array([i]), "first_counts": np.array([0]),
+                 "step_counts": np.zeros(3, np.int64), "unsolved": 0, "choices": 0, "choice_samples": 0,
+                 "ambiguous": 0, "ambiguous_samples": 0, "sum_x": x.sum(axis=0), "lam_min": 1.0, "w_min": 1.0,
+                 "comp_max": 0.0, "mean_b": x.mean(axis=0),
+                 "m2": np.einsum("ski,skj->kij", x - x.mean(0), x - x.mean(0))}]
+    chunks = [res(i) for i in range(4)]
+    for i in (2, 0, 3, 1):  # arrival out of order
+        fold.arrive(i, chunks[i])
+    assert fold.next == 4 and all(c == [] for c in chunks)  # folded, and the stored results freed
+    assert fold.tot["violations"] == 0 + 1 + 2 + 3 and fold.moments[0] == 28
+
+
+# --------------------------------------------------------------------------- covariance
+
+
+def _exact_cov(x: np.ndarray) -> np.ndarray:
+    """The sample covariance in exact rational arithmetic (the oracle)."""
+    from fractions import Fraction
+
+    rows = [[Fraction(float(v)) for v in r] for r in x]
+    n, d = len(rows), len(rows[0])
+    mean = [sum(r[j] for r in rows) / n for j in range(d)]
+    return np.array([[float(sum((r[i] - mean[i]) * (r[j] - mean[j]) for r in rows) / (n - 1)) for j in range(d)]
+                     for i in range(d)])
+
+
+@pytest.mark.parametrize("offset,spread", [(1e8, 1e-3), (1e6, 0.0), (-3e4, 1e-7), (0.0, 1.0)])
+def test_merged_covariance_is_exact_for_large_means_and_small_spread(offset, spread):
+    from sdlcs.evaluation.montecarlo import block_moments, merge_moments
+
+    rng = np.random.default_rng(5)
+    x = offset + spread * rng.standard_normal((300, 1, 3))
+    x[:, 0, 2] = offset  # a state without any spread, as the dual manipulators' arms
+    oracle = _exact_cov(x[:, 0, :])
+    acc = None
+    for lo, hi in ((0, 128), (128, 129), (129, 300)):  # uneven blocks, one of a single sample
+        mb = block_moments(x[lo:hi], x[0])  # any fixed reference near the mean, the same for all blocks
+        acc = (hi - lo, mb["mean_b"], mb["m2"]) if acc is None else merge_moments(*acc, hi - lo, mb["mean_b"],
+                                                                                    mb["m2"])
+    cov = acc[2][0] / (acc[0] - 1)
+    assert acc[0] == 300
+    scale = max(spread ** 2, 1e-300)
+    np.testing.assert_allclose(cov, oracle, rtol=1e-12, atol=1e-14 * scale)
+    assert np.all(np.diag(cov) >= 0) and cov[2, 2] == 0.0
+    # the raw formula E[x x'] - E[x] E[x]' fails where the oracle is exact (so this test can fail)
+    raw = (np.einsum("si,sj->ij", x[:, 0], x[:, 0]) - 300 * np.outer(x[:, 0].mean(0), x[:, 0].mean(0))) / 299
+    if offset >= 1e6 and spread > 0:
+        assert np.abs(raw - oracle).max() > 1e3 * max(np.abs(oracle).max(), 1e-300)
+
+
+def test_evaluation_covariance_of_the_dual_manipulators_has_no_negative_variance():
+    """Evaluation.cov had negative variances for the arm states (large means, no spread): cancellation."""
+    from sdlcs.api import plan_from_result
+    from conftest import reference_solve
+
+    plan = plan_from_result(*reference_solve("dual_manipulators", 0.3))
+    ev = sdlcs.evaluate(plan, 2 * 4096 + 321, seed=3, keep_trajectories=True)
+    var = np.diagonal(ev.cov, axis1=1, axis2=2)
+    assert (var >= 0).all() and np.isfinite(np.sqrt(var)).all()
+    for s in (2, 4):  # the arm positions are driven by u alone: no spread at all
+        assert np.abs(var[:, s]).max() <= 1e-24 * max(1.0, np.abs(ev.mean[:, s]).max()) ** 2
+    # against an independent two-pass covariance of the same trajectories
+    for k in (0, 5, 20):
+        np.testing.assert_allclose(ev.cov[k], np.cov(ev.trajectories[:, k, :], rowvar=False), rtol=1e-8, atol=1e-22)
+    # the mean is still the sum in block order, bit for bit
+    np.testing.assert_array_equal(ev.mean, sdlcs.evaluate(plan, 2 * 4096 + 321, seed=3, chunk_blocks=1).mean)

@@ -69,8 +69,10 @@ def test_block_statistics_match_reference(preset_plans, name):
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     # partial sums: the same numbers added in another (fixed) order
     np.testing.assert_allclose(b["sum_x"], a["sum_x"], rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(b["sum_xx"], a["sum_xx"], rtol=1e-12, atol=1e-12)
-    np.testing.assert_array_equal(b["sum_xx"], np.swapaxes(b["sum_xx"], 1, 2))
+    # centred second moments: computed from the same states by the same code on both engines
+    np.testing.assert_array_equal(b["mean_b"], a["mean_b"])
+    np.testing.assert_array_equal(b["m2"], a["m2"])
+    np.testing.assert_allclose(b["m2"], np.swapaxes(b["m2"], 1, 2), rtol=1e-12, atol=0)
 
 
 def test_evaluate_is_chunking_invariant_with_the_kernel(preset_plans):

@@ -54,6 +54,7 @@ same for any chunk size and any number of workers.
 
 from __future__ import annotations
 
+import collections.abc
 import html
 
 import functools
@@ -75,7 +76,8 @@ from sdlcs.evaluation.step import lcs_step, matvec_lr
 from sdlcs.plan import Plan, system_from_arrays
 from sdlcs.model.system import SDLCS
 
-__all__ = ["BLOCK", "REPLAYS", "Evaluation", "evaluate", "clopper_pearson", "RolloutModel"]
+__all__ = ["BLOCK", "REPLAYS", "MAX_SAMPLES", "MAX_TRAJECTORY_BYTES", "Evaluation", "evaluate", "check_arguments",
+           "clopper_pearson", "RolloutModel", "block_moments", "merge_moments"]
 
 log = logging.getLogger(__name__)
 
@@ -125,6 +127,9 @@ class RolloutModel:
         standard-normal draw drives it.
     n_draws : int
     per_step_params : bool
+    center : ndarray (N + 1, nx) or None
+        The plan's x̄: the states are taken relative to it for the covariance
+        (:func:`block_moments`), so that a large mean costs no digits of a small spread.
     """
 
     system: SDLCS
@@ -144,6 +149,7 @@ class RolloutModel:
     draw_id: np.ndarray
     n_draws: int
     per_step_params: bool
+    center: np.ndarray | None = None
 
     @classmethod
     def from_plan(cls, plan: Plan, replay: str = "exact", per_step_params: bool = False,
@@ -178,7 +184,8 @@ class RolloutModel:
                    a=ineq.a[sel], b=ineq.b[sel], k=ineq.k[sel], names=tuple(np.array(ineq.names)[sel]),
                    Lw=_factor(s.W), Lv=_factor(s.V),
                    draw_target=np.array(tgt, int), draw_index=np.array(idx, int), draw_std=stds,
-                   draw_id=np.array(did, int), n_draws=len(draws), per_step_params=per_step_params)
+                   draw_id=np.array(did, int), n_draws=len(draws), per_step_params=per_step_params,
+                   center=None if getattr(plan, "x", None) is None else np.array(plan.x, dtype=float))
 
     @property
     def N(self) -> int:
@@ -442,8 +449,9 @@ def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bo
     rnd = model.draw(seed, block, size)
     L = model.a.shape[0]
     if _use_kernel(model, engine):
-        # the kernel checks the inequalities and adds the partial sums itself
-        o = _rollout_fused(model, rnd, store_x=keep, store_lam=False)
+        # the kernel checks the inequalities and adds the partial sums itself; the states are kept for the
+        # block's centred second moments (block_moments), the kernel's raw sum_xx is not used
+        o = _rollout_fused(model, rnd, store_x=True, store_lam=False)
         fk, fl = o["first_k"], o["first_l"]
         res = {
             "n": size, "violations": int(o["bad"].sum()), "per_ineq": o["per_ineq"],
@@ -453,7 +461,8 @@ def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bo
             "choice_samples": int((o["choices"] > 0).sum()), "ambiguous": int(o["ambiguous"].sum()),
             "ambiguous_samples": int((o["ambiguous"] > 0).sum()),
             "lam_min": float(o["lam_min"].min(initial=np.inf)), "w_min": float(o["w_min"].min(initial=np.inf)),
-            "comp_max": float(o["comp_max"].max(initial=0.0)), "sum_x": o["sum_x"], "sum_xx": o["sum_xx"],
+            "comp_max": float(o["comp_max"].max(initial=0.0)), "sum_x": o["sum_x"],
+            **block_moments(o["x"], model.center),
         }
         if keep:
             res["x"] = o["x"]
@@ -479,7 +488,7 @@ def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bo
         "ambiguous_samples": int((out["ambiguous"] > 0).sum()),
         "lam_min": float(out["lam_min"].min(initial=np.inf)), "w_min": float(out["w_min"].min(initial=np.inf)),
         "comp_max": float(out["comp_max"].max(initial=0.0)),
-        "sum_x": x.sum(axis=0), "sum_xx": np.einsum("ski,skj->kij", x, x),
+        "sum_x": x.sum(axis=0), **block_moments(x, model.center),
     }
     if keep:
         res["x"] = x
@@ -491,6 +500,125 @@ def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bo
 def _run_blocks(args: tuple) -> list[dict[str, Any]]:
     model, seed, blocks, keep = args
     return [_block_stats(model, seed, b, n, keep) for b, n in blocks]
+
+
+def block_moments(x: np.ndarray, center: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The mean and the centred second moments of one block of trajectories, by two passes.
+
+    Parameters
+    ----------
+    x : ndarray (S, N + 1, nx)
+    center : ndarray (N + 1, nx), optional
+        A fixed reference near the mean (the plan's x̄), the same for every block: the
+        states are taken relative to it first, so that a state with a large mean keeps the
+        digits of its spread.  Default 0.
+
+    Returns
+    -------
+    dict
+        ``mean_b`` (N + 1, nx), the block's mean of ``x − center`` (refined by a second
+        pass), and ``m2`` (N + 1, nx, nx), the sums ``Σ_s (x_s − c − mean_b)(x_s − c −
+        mean_b)'`` at every step.  Centred before squaring, so that no variance is lost to
+        cancellation (a raw ``E[x²] − E[x]²`` loses it, and can even turn negative).
+    """
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging sample: its inf/NaN shows in mean and cov
+        y = x if center is None else x - center
+        mean = y.mean(axis=0)
+        d = y - mean
+        mean = mean + d.mean(axis=0)  # the second pass takes out the rounding of the first
+        d = y - mean
+        return {"mean_b": mean, "m2": np.einsum("ski,skj->kij", d, d, optimize=True)}
+
+
+def merge_moments(n_a: int, mean_a: np.ndarray, m2_a: np.ndarray, n_b: int, mean_b: np.ndarray,
+                  m2_b: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """Merge the (count, mean, centred second moments) of two sets of samples (Chan, Golub and LeVeque).
+
+    ``M2 = M2_a + M2_b + δ δ' n_a n_b / n`` with ``δ = mean_b − mean_a``, the pairwise update
+    of T. F. Chan, G. H. Golub, R. J. LeVeque, "Updating formulae and a pairwise algorithm
+    for computing sample variances" (1979); with one sample in ``b`` it is Welford's update.
+    Every term of a diagonal is a sum of squares, so a merged variance is never negative.
+    The arrays have any shape with the last two axes the covariance's (means: last axis).
+    """
+    n = n_a + n_b
+    if n_a == 0:
+        return n_b, mean_b.copy(), m2_b.copy()
+    if n_b == 0:
+        return n_a, mean_a.copy(), m2_a.copy()
+    with np.errstate(over="ignore", invalid="ignore"):
+        delta = mean_b - mean_a
+        mean = mean_a + delta * (n_b / n)
+        m2 = m2_a + m2_b + (delta[..., :, None] * delta[..., None, :]) * (n_a * n_b / n)
+    return n, mean, m2
+
+
+class _Blocks(collections.abc.Sequence):
+    """The chunks of an evaluation, made when they are asked for (a list of them all can take gigabytes)."""
+
+    def __init__(self, model: RolloutModel, seed: Any, samples: int, chunk_blocks: int, keep: bool) -> None:
+        self.model, self.seed, self.samples, self.chunk, self.keep = model, seed, samples, chunk_blocks, keep
+        self.nblocks = -(-samples // BLOCK)
+
+    def __len__(self) -> int:
+        return -(-self.nblocks // self.chunk)
+
+    def __getitem__(self, i: Any) -> Any:
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        if not -len(self) <= i < len(self):
+            raise IndexError(i)
+        i %= len(self)
+        blocks = [(b, min(BLOCK, self.samples - b * BLOCK))
+                  for b in range(i * self.chunk, min((i + 1) * self.chunk, self.nblocks))]
+        return (self.model, self.seed, blocks, self.keep)
+
+
+class _Fold:
+    """The partial results of the blocks, added in block order as the chunks arrive (any order).
+
+    A chunk's results are folded as soon as every chunk before it is in, and then emptied,
+    so memory holds only the chunks that came early (and the trajectories, when kept).
+    Counts and ``sum_x`` are added in block order exactly as before, so they (and the mean)
+    are bit-for-bit those of any chunking and any number of workers; the covariance is
+    merged by :func:`merge_moments`, in block order too.
+    """
+
+    _SUMS = ("violations", "per_ineq", "first_counts", "step_counts", "unsolved", "choices", "choice_samples",
+             "ambiguous", "ambiguous_samples", "sum_x")
+
+    def __init__(self, keep: bool) -> None:
+        self.keep = keep
+        self.tot: dict[str, Any] = {}
+        self.moments: tuple[int, Any, Any] = (0, None, None)
+        self.cert = {"lam_min": np.inf, "w_min": np.inf, "comp_max": 0.0}
+        self.kept: dict[str, list[np.ndarray]] = {"x": [], "first_k": [], "first_l": []}
+        self.next = 0
+        self.early: dict[int, list[dict[str, Any]]] = {}
+        self.seen: set[int] = set()
+
+    def arrive(self, i: int, res: list[dict[str, Any]]) -> None:
+        if i in self.seen:
+            return
+        self.seen.add(i)
+        self.early[i] = res
+        while self.next in self.early:
+            chunk = self.early.pop(self.next)
+            for r in chunk:
+                self._add(r)
+            chunk.clear()  # the stored results of run_units are these lists: free them now
+            self.next += 1
+
+    def _add(self, r: dict[str, Any]) -> None:
+        for key in self._SUMS:
+            self.tot[key] = r[key] if key not in self.tot else self.tot[key] + r[key]
+        n, mean, m2 = self.moments
+        self.moments = (r["n"], r["mean_b"], r["m2"]) if n == 0 else merge_moments(n, mean, m2, r["n"], r["mean_b"],
+                                                                                      r["m2"])
+        self.cert = {"lam_min": min(self.cert["lam_min"], r["lam_min"]), "w_min": min(self.cert["w_min"], r["w_min"]),
+                     "comp_max": max(self.cert["comp_max"], r["comp_max"])}
+        if self.keep:
+            for key in self.kept:
+                self.kept[key].append(r[key])
 
 
 @dataclass(frozen=True, eq=False)
@@ -661,6 +789,62 @@ class Evaluation:
                    first_k=arrays.get("first_k"), first_l=arrays.get("first_l"))
 
 
+#: Most samples one evaluation draws (about a day at 1e5 samples/s); more is surely a typo.
+MAX_SAMPLES = 10 ** 10
+#: Most memory the kept trajectories of one evaluation may take (bytes).
+MAX_TRAJECTORY_BYTES = 4 * 2 ** 30
+
+
+def check_arguments(plan: Any, samples: Any, *, seed: Any = 0, confidence: Any = 0.95, jobs: Any = 1,
+                    chunk_blocks: Any = 1, system: Any = None, keep_trajectories: bool = False,
+                    where: str = "evaluate") -> None:
+    """Raise an :class:`~sdlcs.errors.SdlcsError` for an argument of :func:`evaluate` that cannot be right.
+
+    Checked before any work: the plan is a :class:`~sdlcs.plan.Plan`, ``samples`` an
+    integer in 1..:data:`MAX_SAMPLES`, ``seed`` an integer >= 0 or a ``SeedSequence``,
+    ``confidence`` in (0, 1), ``jobs`` and ``chunk_blocks`` integers >= 1, ``system``
+    None or an :class:`~sdlcs.model.system.SDLCS` of the plan's sizes, and the kept
+    trajectories within :data:`MAX_TRAJECTORY_BYTES`.
+    """
+    from sdlcs.errors import ModelTypeError
+
+    def integer(v: Any) -> bool:
+        return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+    if not isinstance(plan, Plan):
+        raise ModelTypeError(f"{where}: plan must be an sdlcs.Plan (from sdlcs.solve or Plan.load), got "
+                             f"{type(plan).__name__}")
+    if not integer(samples) or samples < 1:
+        raise TaskError(f"{where}: samples must be a positive integer, got {samples!r}")
+    if samples > MAX_SAMPLES:
+        raise TaskError(f"{where}: samples = {int(samples)} is more than the limit of {MAX_SAMPLES:.0e} for one "
+                        "evaluation (at 1e5 samples/s that is more than a day); run several seeds and add the "
+                        "counts instead")
+    if not (isinstance(seed, np.random.SeedSequence) or (integer(seed) and seed >= 0)):
+        raise TaskError(f"{where}: seed must be an integer >= 0 or a numpy SeedSequence, got {seed!r}")
+    if isinstance(confidence, bool) or not isinstance(confidence, (int, float, np.floating)) or \
+            not 0 < confidence < 1:
+        raise TaskError(f"{where}: confidence must be a number in (0, 1), got {confidence!r}")
+    for nm, v in (("jobs", jobs), ("chunk_blocks", chunk_blocks)):
+        if not integer(v) or v < 1:
+            raise TaskError(f"{where}: {nm} must be an integer >= 1, got {v!r}")
+    if system is not None:
+        if not isinstance(system, SDLCS):
+            raise ModelTypeError(f"{where}: system must be an sdlcs.SDLCS or None, got {type(system).__name__}")
+        mine, other = plan.system, system
+        if (other.nx, other.nu, other.nc) != (mine.nx, mine.nu, mine.nc):
+            raise TaskError(f"{where}: system {other.name!r} has nx={other.nx}, nu={other.nu}, nc={other.nc}, but the "
+                            f"plan was made for {mine.name!r} with nx={mine.nx}, nu={mine.nu}, nc={mine.nc}; roll a "
+                            "plan out against a system of the same sizes (a model-mismatch study changes its "
+                            "parameters, not its states, inputs or contacts)")
+    if keep_trajectories:
+        need = int(samples) * (plan.N + 1) * plan.system.nx * 8
+        if need > MAX_TRAJECTORY_BYTES:
+            raise TaskError(f"{where}: keeping {int(samples)} trajectories takes {need / 2 ** 30:.3g} GiB, more than "
+                            f"the limit of {MAX_TRAJECTORY_BYTES / 2 ** 30:g} GiB; keep fewer samples, or do not keep "
+                            "the trajectories (the statistics do not need them)")
+
+
 def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSequence = 0, replay: str = "exact",
              per_step_params: bool = False, confidence: float = 0.95, keep_trajectories: bool = False,
              chunk_blocks: int = 4, jobs: int = 1, scheduler: Any = None, system: SDLCS | None = None,
@@ -671,16 +855,17 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
     ----------
     plan : Plan
     samples : int
-        Number of rollouts.
+        Number of rollouts, at most :data:`MAX_SAMPLES`.
     seed : int or SeedSequence
-        The only source of randomness.
+        The only source of randomness (an integer >= 0).
     replay : {"exact", "eps-consistent"}
     per_step_params : bool
         Draw C, F, h at every step instead of once per trajectory.
     confidence : float
         Level of the Clopper-Pearson interval.
     keep_trajectories : bool
-        Keep every sampled trajectory (memory: samples × (N+1) × nx × 8 bytes).
+        Keep every sampled trajectory (memory: samples × (N+1) × nx × 8 bytes, at most
+        :data:`MAX_TRAJECTORY_BYTES`).
     chunk_blocks : int
         Blocks of :data:`BLOCK` samples handed to a worker at once (does not change results).
     jobs : int
@@ -688,51 +873,58 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
     scheduler : str or dask.distributed.Client, optional
         Run the chunks on a Dask cluster instead (does not change results).
     system : SDLCS, optional
-        Roll out against another system than the one planned for (model mismatch studies).
+        Roll out against another system than the one planned for (model mismatch studies);
+        it must have the plan's numbers of states, inputs and contacts.
     terminal_only : bool
         Count only the terminal inequalities (k = N), the paper's rule for the baselines.
     progress : callable(done, total), optional
         Called after every chunk.
+
+    Notes
+    -----
+    The chunks are made as they are handed out and their partial results are added up as
+    they arrive, so memory does not grow with ``samples`` (except for kept trajectories).
+    ``mean`` and all counts are sums in block order; ``cov`` merges each block's centred
+    second moments in block order (:func:`merge_moments`), so it is as reproducible and
+    never has a negative variance.
+
+    Raises
+    ------
+    TaskError, ModelTypeError
+        For an argument that cannot be right (:func:`check_arguments`), before any work.
     """
-    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
-        raise TaskError(f"samples must be a positive integer, got {samples!r}")
-    if not 0 < confidence < 1:
-        raise TaskError(f"confidence must be in (0, 1), got {confidence!r}")
-    if int(jobs) < 1 or int(chunk_blocks) < 1:
-        raise TaskError("jobs and chunk_blocks must be at least 1")
+    check_arguments(plan, samples, seed=seed, confidence=confidence, jobs=jobs, chunk_blocks=chunk_blocks,
+                    system=system, keep_trajectories=keep_trajectories)
+    samples, jobs, chunk_blocks = int(samples), int(jobs), int(chunk_blocks)
     model = RolloutModel.from_plan(plan, replay, per_step_params, system, terminal_only)
-    nblocks = -(-int(samples) // BLOCK)
-    blocks = [(b, min(BLOCK, samples - b * BLOCK)) for b in range(nblocks)]
-    chunks = [blocks[i:i + chunk_blocks] for i in range(0, nblocks, chunk_blocks)]
     seed_v: Any = seed if isinstance(seed, np.random.SeedSequence) else int(seed)
+    units = _Blocks(model, seed_v, samples, chunk_blocks, keep_trajectories)
+    fold = _Fold(keep_trajectories)
     t0 = time.perf_counter()
     done = [0]
 
     def arrived(i: int, res: list[dict[str, Any]]) -> None:
         done[0] += sum(r["n"] for r in res)
+        fold.arrive(i, res)
         if progress:
             progress(done[0], samples)
 
-    units = [(model, seed_v, ch, keep_trajectories) for ch in chunks]
-    per_chunk = run_units(_run_blocks, units, jobs=int(jobs), scheduler=scheduler, on_result=arrived)
-    results = [r for res in per_chunk for r in res]
+    per_chunk = run_units(_run_blocks, units, jobs=jobs, scheduler=scheduler, on_result=arrived)
+    for i, res in enumerate(per_chunk):  # whatever did not come through on_result
+        fold.arrive(i, res)
     elapsed = time.perf_counter() - t0
-    return _combine(plan, model, results, samples, seed_v, replay, per_step_params, confidence, elapsed,
+    return _combine(plan, model, fold, samples, seed_v, replay, per_step_params, confidence, elapsed,
                     keep_trajectories, terminal_only)
 
 
-def _combine(plan: Plan, model: RolloutModel, results: Sequence[dict[str, Any]], samples: int, seed: Any,
-             replay: str, per_step_params: bool, confidence: float, elapsed: float, keep: bool,
+def _combine(plan: Plan, model: RolloutModel, fold: _Fold, samples: int, seed: Any, replay: str,
+             per_step_params: bool, confidence: float, elapsed: float, keep: bool,
              terminal_only: bool = False) -> Evaluation:
-    """Add the per-block partials in block order (so the sums do not depend on chunking)."""
-    tot: dict[str, Any] = {}
-    for r in results:
-        for key in ("violations", "per_ineq", "first_counts", "step_counts", "unsolved", "choices", "choice_samples",
-                    "ambiguous", "ambiguous_samples", "sum_x", "sum_xx"):
-            tot[key] = r[key] if key not in tot else tot[key] + r[key]
+    """The evaluation from the partial results, added in block order (so they do not depend on chunking)."""
+    tot = fold.tot
     n = samples
     mean = tot["sum_x"] / n
-    cov = (tot["sum_xx"] - n * np.einsum("ki,kj->kij", mean, mean)) / max(n - 1, 1)
+    cov = fold.moments[2] / max(n - 1, 1)
     lo, hi = clopper_pearson(tot["violations"], n, confidence)
     seed_int = seed.entropy if isinstance(seed, np.random.SeedSequence) else int(seed)
     return Evaluation(
@@ -742,11 +934,9 @@ def _combine(plan: Plan, model: RolloutModel, results: Sequence[dict[str, Any]],
         inequality_names=model.names, terminal_only=terminal_only, lcp_unsolved=int(tot["unsolved"]),
         lcp_choices=int(tot["choices"]), lcp_choice_samples=int(tot["choice_samples"]),
         lcp_ambiguous=int(tot["ambiguous"]), lcp_ambiguous_samples=int(tot["ambiguous_samples"]),
-        certificate={"lam_min": min(r["lam_min"] for r in results), "w_min": min(r["w_min"] for r in results),
-                     "comp_max": max(r["comp_max"] for r in results)},
-        mean=mean, cov=cov, plan_mean=plan.x, plan_cov=plan.Sigma_x, elapsed=elapsed,
+        certificate=dict(fold.cert), mean=mean, cov=cov, plan_mean=plan.x, plan_cov=plan.Sigma_x, elapsed=elapsed,
         samples_per_second=n / max(elapsed, 1e-12),
-        trajectories=np.concatenate([r["x"] for r in results]) if keep else None,
-        first_k=np.concatenate([r["first_k"] for r in results]) if keep else None,
-        first_l=np.concatenate([r["first_l"] for r in results]) if keep else None,
+        trajectories=np.concatenate(fold.kept["x"]) if keep else None,
+        first_k=np.concatenate(fold.kept["first_k"]) if keep else None,
+        first_l=np.concatenate(fold.kept["first_l"]) if keep else None,
         plan_summary=plan.summary())
