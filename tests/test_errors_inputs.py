@@ -748,3 +748,46 @@ def test_evaluation_covariance_of_the_dual_manipulators_has_no_negative_variance
         np.testing.assert_allclose(ev.cov[k], np.cov(ev.trajectories[:, k, :], rowvar=False), rtol=1e-8, atol=1e-22)
     # the mean is still the sum in block order, bit for bit
     np.testing.assert_array_equal(ev.mean, sdlcs.evaluate(plan, 2 * 4096 + 321, seed=3, chunk_blocks=1).mean)
+
+
+# --------------------------------------------------------------------------- options and API types
+
+
+@pytest.mark.parametrize("args,frags", [
+    (["--log-level", "BOGUS", "systems"], ["--log-level", "'BOGUS' is not a logging level", "DEBUG, INFO"]),
+    (["--log-level", "debg", "systems"], ["did you mean DEBUG?"]),
+    (["sweep", "cartpole", "--deltas", ""], ["--deltas: is empty"]),
+    (["sweep", "cartpole", "--deltas", " , "], ["--deltas: is empty"]),
+    (["sweep", "cartpole", "--deltas", "0.1,,0.2"], ["--deltas: '0.1,,0.2' has an empty item"]),
+    (["sweep", "cartpole", "--deltas", "0.1,"], ["has an empty item"]),
+    (["sweep", "cartpole", "--deltas", "0.1,x"], ["--deltas: give comma-separated numbers"]),
+    (["sweep", "cartpole", "--methods", ""], ["--methods: is empty"]),
+])
+def test_options_that_would_be_ignored_are_refused(tmp_path, capsys, monkeypatch, args, frags):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = cli(capsys, tmp_path, *args, *(["--out", "s.csv"] if args[0] == "sweep" else []))
+    assert code == 2 and not out and not (tmp_path / "s.csv").exists()
+    assert_one_line(err)
+    for f in frags:
+        assert f in err, (f, err)
+    assert cli(capsys, tmp_path, "--log-level", "info", "systems", "--json")[0] == 0
+
+
+def test_none_or_the_wrong_type_is_named_by_the_api():
+    p = sdlcs.get_preset("sliding_box")
+    cases = [(lambda: sdlcs.solve(None, p.task), "solve: system must be an sdlcs.SDLCS, got NoneType"),
+             (lambda: sdlcs.solve(p.system, None), "solve: task must be an sdlcs.Task, got NoneType"),
+             (lambda: sdlcs.compile(p.task, p.system), "compile: system must be an sdlcs.SDLCS, got Task"),
+             (lambda: sdlcs.dumps(None), "dumps: system must be an sdlcs.SDLCS"),
+             (lambda: sdlcs.load_task(EXAMPLES / "block_wall.toml", system="x"), "system must be an sdlcs.SDLCS"),
+             (lambda: sdlcs.load(None), "expected the path of a system file")]
+    for call, frag in cases:
+        with pytest.raises(ModelTypeError) as ei:
+            call()
+        assert frag in str(ei.value), str(ei.value)
+
+
+def test_a_plan_named_without_its_suffix_is_suggested(plans, tmp_path, capsys):
+    code, _, err = cli(capsys, tmp_path, "evaluate", plans["dir"] / "sliding_box")
+    assert code == 2 and "did you mean" in err and "sliding_box.npz" in err
+    assert_one_line(err)

@@ -22,6 +22,7 @@ from sdlcs.plan import Plan
 from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, get_backend
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
+from sdlcs.model.validate import check_type
 from sdlcs.verify import VERIFY_TOL, verify_point
 
 __all__ = ["compile", "solve", "solve_compiled", "plan_from_result", "default_solver", "DEFAULT_SOLVER"]
@@ -50,6 +51,8 @@ def compile(system: SDLCS, task: Task, method: str = "miqpcc", **options: Any) -
     the process, so a β sweep solves it once).  If it fails, the compiler's nominal rollout
     is used instead, and the plan's ``info["init_note"]`` says why.
     """
+    check_type("system", system, SDLCS, where="compile: ", what="an sdlcs.SDLCS")
+    check_type("task", task, Task, where="compile: ", what="an sdlcs.Task")
     spec = get_method(method)
     if spec.initial_plan and isinstance(options.get("init", "deterministic"), str) \
             and options.get("init", "deterministic") == "deterministic":
@@ -217,6 +220,8 @@ def solve(system: SDLCS, task: Task, *, delta: float | None = None, method: str 
     ------
     InfeasibleTaskError, NoPlanError, VerificationError, SolverNotAvailableError, SolverLicenseError
     """
+    check_type("system", system, SDLCS, where="solve: ", what="an sdlcs.SDLCS")
+    check_type("task", task, Task, where="solve: ", what="an sdlcs.Task")
     if delta is not None:
         task = task.with_delta(delta)
     settings = settings or SolverSettings()

@@ -411,9 +411,22 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _items(text: str, what: str, example: str) -> list[str]:
+    """The comma-separated items of an option; an empty list or an empty item is an error, not the default."""
+    items = [v.strip() for v in text.split(",")]
+    if not any(items):
+        raise TaskError(f"{what}: is empty; give a comma-separated list, e.g. {what} {example} (or leave the option "
+                        "out for the default)")
+    if not all(items):
+        raise TaskError(f"{what}: {text!r} has an empty item; give a comma-separated list, e.g. {what} {example}")
+    return items
+
+
 def _floats(text: str, what: str) -> list[float]:
+    """The comma-separated numbers of an option (see :func:`_items`)."""
+    items = _items(text, what, "0.1,0.2")
     try:
-        return [float(v) for v in text.split(",") if v.strip()]
+        return [float(v) for v in items]
     except ValueError:
         raise TaskError(f"{what}: give comma-separated numbers, got {text!r}") from None
 
@@ -423,8 +436,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from sdlcs.presets import get_preset
 
     preset = get_preset(args.system)
-    deltas = _floats(args.deltas, "--deltas") if args.deltas else list(preset.table_deltas)
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    deltas = _floats(args.deltas, "--deltas") if args.deltas is not None else list(preset.table_deltas)
+    methods = _items(args.methods, "--methods", "miqpcc,deterministic")
     seeds = [int(v) for v in _floats(args.seeds, "--seeds")] if args.seeds else [args.seed]
     for d in deltas:
         preset.task.with_delta(d)  # validates Δ before any work
@@ -618,12 +631,26 @@ def _allowing(run: Any, args: argparse.Namespace) -> int:
         return run(args)
 
 
+_LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+
+def _log_level(text: str) -> str:
+    """``--log-level``: one of :data:`_LOG_LEVELS`, in any case."""
+    level = text.strip().upper()
+    if level not in _LOG_LEVELS:
+        close = difflib.get_close_matches(level, _LOG_LEVELS, n=1)
+        hint = f"; did you mean {close[0]}?" if close else ""
+        raise argparse.ArgumentTypeError(f"{text!r} is not a logging level; give one of {', '.join(_LOG_LEVELS)}{hint}")
+    return level
+
+
 def make_parser() -> argparse.ArgumentParser:
     from sdlcs._version import __version__
 
     p = _Parser(prog="sdlcs", description="Chance-constrained trajectory optimization for SDLCS (Shirai et al., ACC 2023)")
     p.add_argument("--version", action="version", version=f"sdlcs {__version__}")
-    p.add_argument("--log-level", default="WARNING", help="logging level (DEBUG, INFO, WARNING)")
+    p.add_argument("--log-level", default="WARNING", type=_log_level, metavar="LEVEL",
+                   help=f"logging level: {', '.join(_LOG_LEVELS)} (default WARNING)")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
     s = sub.add_parser("solve", help="plan a trajectory for a preset or a system file")
     s.add_argument("system", help="a preset name (see 'sdlcs systems') or a system file FILE.toml (docs/files.md)")

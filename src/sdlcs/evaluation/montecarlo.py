@@ -806,14 +806,13 @@ def check_arguments(plan: Any, samples: Any, *, seed: Any = 0, confidence: Any =
     None or an :class:`~sdlcs.model.system.SDLCS` of the plan's sizes, and the kept
     trajectories within :data:`MAX_TRAJECTORY_BYTES`.
     """
-    from sdlcs.errors import ModelTypeError
+    from sdlcs.model.validate import check_type
 
     def integer(v: Any) -> bool:
         return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
-    if not isinstance(plan, Plan):
-        raise ModelTypeError(f"{where}: plan must be an sdlcs.Plan (from sdlcs.solve or Plan.load), got "
-                             f"{type(plan).__name__}")
+    check_type("plan", plan, Plan, where=f"{where}: ", what="an sdlcs.Plan (from sdlcs.solve or Plan.load)")
+    check_type("system", system, SDLCS, where=f"{where}: ", what="an sdlcs.SDLCS", optional=True)
     if not integer(samples) or samples < 1:
         raise TaskError(f"{where}: samples must be a positive integer, got {samples!r}")
     if samples > MAX_SAMPLES:
@@ -829,8 +828,6 @@ def check_arguments(plan: Any, samples: Any, *, seed: Any = 0, confidence: Any =
         if not integer(v) or v < 1:
             raise TaskError(f"{where}: {nm} must be an integer >= 1, got {v!r}")
     if system is not None:
-        if not isinstance(system, SDLCS):
-            raise ModelTypeError(f"{where}: system must be an sdlcs.SDLCS or None, got {type(system).__name__}")
         mine, other = plan.system, system
         if (other.nx, other.nu, other.nc) != (mine.nx, mine.nu, mine.nc):
             raise TaskError(f"{where}: system {other.name!r} has nx={other.nx}, nu={other.nu}, nc={other.nc}, but the "

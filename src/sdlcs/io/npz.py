@@ -126,7 +126,9 @@ def load_npz(path: str | Path, kind: str, fmt: str, create_hint: str, *,
     path = Path(path)
     name = repr(str(path))
     if not path.exists():
-        raise PlanFileError(f"{kind} file {name} does not exist; {create_hint}")
+        sibling = path.with_name(path.name + ".npz")
+        hint = f"did you mean {str(sibling)!r}?" if path.suffix != ".npz" and sibling.is_file() else create_hint
+        raise PlanFileError(f"{kind} file {name} does not exist; {hint}")
     if not path.is_file():
         raise PlanFileError(f"{name} is a folder, not an sdlcs {kind} file; {create_hint}")
     try:

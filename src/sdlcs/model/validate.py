@@ -47,7 +47,7 @@ import numpy as np
 from sdlcs.errors import ModelError, ModelTypeError, ShapeError
 
 __all__ = ["Axis", "SYMMETRY_TOL", "PSD_TOL", "as_array", "as_vector", "as_matrix", "check_finite",
-           "check_symmetric", "check_psd", "check_pd", "check_nonneg", "describe_shape"]
+           "check_symmetric", "check_psd", "check_pd", "check_nonneg", "check_type", "describe_shape"]
 
 #: Largest asymmetry ``max |M - M'|`` of a symmetric matrix, relative to ``max |M|``.
 SYMMETRY_TOL = 1e-9
@@ -347,3 +347,18 @@ def check_nonneg(name: str, arr: np.ndarray, *, where: str = "", error: type[Exc
         idx = tuple(int(i) for i in np.argwhere(arr < 0)[0])
         raise error(f"{where}{_label(name, idx, axes)}: is {float(arr[idx])!r}, negative; a standard deviation "
                     "is >= 0")
+
+
+def check_type(name: str, value: Any, cls: type | tuple[type, ...], *, where: str = "", what: str = "",
+               optional: bool = False) -> None:
+    """Raise :class:`ModelTypeError` unless ``value`` is a ``cls`` (or None, if ``optional``).
+
+    For the values the pipeline takes as they are (a system, a task, a plan): ``solve(None,
+    task)`` says ``"solve: system must be an sdlcs.SDLCS, got NoneType"`` instead of an
+    ``AttributeError`` from deep inside.  ``what`` names the class for the message
+    (default ``cls.__name__``).
+    """
+    if (optional and value is None) or isinstance(value, cls):
+        return
+    names = what or (cls.__name__ if isinstance(cls, type) else " or ".join(c.__name__ for c in cls))
+    raise ModelTypeError(f"{where}{name} must be {names}{' or None' if optional else ''}, got {type(value).__name__}")

@@ -13,7 +13,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from sdlcs.errors import ModelTypeError, TaskError
+from sdlcs.errors import TaskError
+from sdlcs.model.validate import check_type
 from sdlcs.report.figures import BAND_Z, draw_bounds, pyplot
 
 __all__ = ["plot", "default_states", "check_pair"]
@@ -45,14 +46,11 @@ def check_pair(plan: Any, ev: Any = None) -> None:
     from sdlcs.evaluation.montecarlo import Evaluation
     from sdlcs.plan import Plan
 
-    if not isinstance(plan, Plan):
-        raise ModelTypeError(f"plot: plan must be an sdlcs.Plan (from sdlcs.solve or Plan.load), got "
-                             f"{type(plan).__name__}")
+    check_type("plan", plan, Plan, where="plot: ", what="an sdlcs.Plan (from sdlcs.solve or Plan.load)")
+    check_type("ev", ev, Evaluation, where="plot: ", what="an sdlcs Evaluation (from sdlcs.evaluate or "
+               "Evaluation.load)", optional=True)
     if ev is None:
         return
-    if not isinstance(ev, Evaluation):
-        raise ModelTypeError(f"plot: ev must be an sdlcs Evaluation (from sdlcs.evaluate or Evaluation.load) or "
-                             f"None, got {type(ev).__name__}")
     pm = np.asarray(ev.plan_mean, dtype=float)
     same = pm.shape == plan.x.shape and bool(np.allclose(pm, plan.x, rtol=1e-9, atol=1e-12))
     if not same:

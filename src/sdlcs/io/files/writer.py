@@ -15,6 +15,7 @@ import numpy as np
 from sdlcs.io.files.schema import FILE_FORMAT
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
+from sdlcs.model.validate import check_type
 
 __all__ = ["dumps"]
 
@@ -53,6 +54,8 @@ def dumps(system: SDLCS, task: Task | None = None, *, dt: float | None = None, n
     ``loads(dumps(system, task))`` builds the same matrices bit for bit (floats are written
     with ``repr``).
     """
+    check_type("system", system, SDLCS, where="dumps: ", what="an sdlcs.SDLCS")
+    check_type("task", task, Task, where="dumps: ", what="an sdlcs.Task", optional=True)
     X, L = list(system.state_names), list(system.contact_names)
     out = ["# written by sdlcs", f"format = {FILE_FORMAT}", ""]
     if name:
