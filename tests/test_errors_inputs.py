@@ -685,8 +685,7 @@ def test_evaluation_chunks_are_made_lazily_and_folded_in_order():
         return [{"n": 7, "violations": i, "per_ineq": np.array([i]), "first_counts": np.array([0]),
                  "step_counts": np.zeros(3, np.int64), "unsolved": 0, "choices": 0, "choice_samples": 0,
                  "ambiguous": 0, "ambiguous_samples": 0, "sum_x": x.sum(axis=0), "lam_min": 1.0, "w_min": 1.0,
-                 "comp_max": 0.0, "mean_b": x.mean(axis=0),
-                 "m2": np.einsum("ski,skj->kij", x - x.mean(0), x - x.mean(0))}]
+                 "comp_max": 0.0, "sum_d": x.sum(axis=0), "sum_dd": np.einsum("ski,skj->kij", x, x)}]
     chunks = [res(i) for i in range(4)]
     for i in (2, 0, 3, 1):  # arrival out of order
         fold.arrive(i, chunks[i])
@@ -710,7 +709,7 @@ def _exact_cov(x: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("offset,spread", [(1e8, 1e-3), (1e6, 0.0), (-3e4, 1e-7), (0.0, 1.0)])
 def test_merged_covariance_is_exact_for_large_means_and_small_spread(offset, spread):
-    from sdlcs.evaluation.montecarlo import block_moments, merge_moments
+    from sdlcs.evaluation.montecarlo import block_moments, deviation_sums, merge_moments
 
     rng = np.random.default_rng(5)
     x = offset + spread * rng.standard_normal((300, 1, 3))
@@ -718,7 +717,9 @@ def test_merged_covariance_is_exact_for_large_means_and_small_spread(offset, spr
     oracle = _exact_cov(x[:, 0, :])
     acc = None
     for lo, hi in ((0, 128), (128, 129), (129, 300)):  # uneven blocks, one of a single sample
-        mb = block_moments(x[lo:hi], x[0])  # any fixed reference near the mean, the same for all blocks
+        c = x[0]  # any fixed centre near the mean, the same for all blocks (evaluate takes the plan's x̄)
+        ds = deviation_sums(x[lo:hi], c)
+        mb = block_moments(hi - lo, ds["sum_d"], ds["sum_dd"])
         acc = (hi - lo, mb["mean_b"], mb["m2"]) if acc is None else merge_moments(*acc, hi - lo, mb["mean_b"],
                                                                                     mb["m2"])
     cov = acc[2][0] / (acc[0] - 1)

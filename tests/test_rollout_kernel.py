@@ -69,10 +69,10 @@ def test_block_statistics_match_reference(preset_plans, name):
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     # partial sums: the same numbers added in another (fixed) order
     np.testing.assert_allclose(b["sum_x"], a["sum_x"], rtol=1e-12, atol=1e-12)
-    # centred second moments: computed from the same states by the same code on both engines
-    np.testing.assert_array_equal(b["mean_b"], a["mean_b"])
-    np.testing.assert_array_equal(b["m2"], a["m2"])
-    np.testing.assert_allclose(b["m2"], np.swapaxes(b["m2"], 1, 2), rtol=1e-12, atol=0)
+    # the products of the deviations from the plan's x̄, likewise
+    np.testing.assert_allclose(b["sum_d"], a["sum_d"], rtol=1e-12, atol=1e-24)
+    np.testing.assert_allclose(b["sum_dd"], a["sum_dd"], rtol=1e-12, atol=1e-30)
+    np.testing.assert_array_equal(b["sum_dd"], np.swapaxes(b["sum_dd"], 1, 2))
 
 
 def test_evaluate_is_chunking_invariant_with_the_kernel(preset_plans):

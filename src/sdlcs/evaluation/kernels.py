@@ -1491,10 +1491,13 @@ def _set_params(F0, h0, C0, Fs, hs, Cs, tgt, idx, std, did, xi, s, p):  # pragma
 
 
 @njit(cache=True, inline="always")
-def sample_stats(xs, ia, ithr, istart, ilist, ip, ij, per_ineq, sum_x, sum_xx):  # pragma: no cover - numba
+def sample_stats(xs, ia, ithr, istart, ilist, ip, ij, per_ineq, cen, sum_x, sum_d, sum_dd):  # pragma: no cover
     """Check one trajectory xs (N+1, nx) and add it to the partial sums.
 
-    ``sum_xx`` gets only its lower triangle (``j <= i``); :func:`finish_sums` mirrors it.
+    ``sum_x`` adds the states; ``sum_d`` their deviations from ``cen`` (N+1, nx; the plan's
+    x̄) and ``sum_dd`` the products of the deviations, ``(x − cen)(x − cen)'``, so that a
+    large mean costs no digits of a small spread.  ``sum_dd`` gets only its lower triangle
+    (``j <= i``); :func:`finish_sums` mirrors it.
     ``ip``, ``ij``: CSR pattern of the inequality rows ``ia``.  Returns the first failure
     (step, inequality), (-1, -1) if none: the earliest step, then the first inequality in
     task order at that step.
@@ -1517,19 +1520,21 @@ def sample_stats(xs, ia, ithr, istart, ilist, ip, ij, per_ineq, sum_x, sum_xx): 
         for i in range(nx):
             xv = xs[k, i]
             sum_x[k, i] += xv
+            dv = xv - cen[k, i]
+            sum_d[k, i] += dv
             for j in range(i + 1):
-                sum_xx[k, i, j] += xv * xs[k, j]
+                sum_dd[k, i, j] += dv * (xs[k, j] - cen[k, j])
     return fk, fl
 
 
 @njit(cache=True)
-def finish_sums(sum_xx):  # pragma: no cover - numba
-    """Mirror the lower triangle of every sum_xx[k] into the upper one."""
-    nx = sum_xx.shape[1]
-    for k in range(sum_xx.shape[0]):
+def finish_sums(sum_dd):  # pragma: no cover - numba
+    """Mirror the lower triangle of every sum_dd[k] into the upper one."""
+    nx = sum_dd.shape[1]
+    for k in range(sum_dd.shape[0]):
         for i in range(nx):
             for j in range(i):
-                sum_xx[k, j, i] = sum_xx[k, i, j]
+                sum_dd[k, j, i] = sum_dd[k, i, j]
 
 
 @njit(cache=True)
@@ -1742,7 +1747,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                    ia, ithr, istart, ilist, pat_p, pat_j,
                    store_x, x_out, store_lam, lam_out,
                    unsolved, choices, ambiguous, lam_min, w_min, comp_max, fallback,
-                   per_ineq, first_k, first_l, bad, sum_x, sum_xx):  # pragma: no cover - numba
+                   per_ineq, first_k, first_l, bad, cen, sum_x, sum_d, sum_dd):  # pragma: no cover - numba
     """Roll out ``S = wn.shape[1]`` samples, :data:`LANES` at a time; see the module docstring.
 
     ``xi`` is (S, P, n_draws) with P = N (per-step parameters) or 1; ``wn`` (N, S, rw),
@@ -1754,7 +1759,9 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
     but the sign of a zero sum for finite data (and a diverged sample is not rolled on).
     ``ilist[istart[k]:istart[k+1]]`` are the inequalities at step k in task order, ``ia``
     their rows and ``ithr`` their thresholds.  Per-sample outputs are written for every
-    sample; the partial sums (``per_ineq``, ``sum_x``, ``sum_xx`` lower triangle) and
+    sample; the partial sums (``per_ineq``, ``sum_x``, and ``sum_d``, ``sum_dd``: the
+    deviations from ``cen`` and the lower triangle of their products, as in
+    :func:`sample_stats`) and
     ``first_k``/``first_l``/``bad`` only for samples that are not ``fallback``.
 
     Every sample is computed with exactly the scalar operations of the LCP kernels above; the
@@ -1860,7 +1867,10 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
     chi = np.empty(max(crows.shape[0], 1))
     # ---- lane-wise partial sums
     psx = np.zeros((N + 1, nx, _PW))
-    psxx = np.zeros((N + 1, nx, nx, _PW))
+    psd = np.zeros((N + 1, nx, _PW))
+    psdd = np.zeros((N + 1, nx, nx, _PW))
+    live = np.zeros(V)  # 1 for a lane that adds to the partial sums, 0 for an unused or fallback lane
+    dev = np.empty((nx, V))
     for c0 in range(0, S, V):
         nv = min(V, S - c0)
         # ---- per-sample state
@@ -2190,7 +2200,9 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                         x_out[c0 + v, k, i] = traj[k, i, v]
         # fallback samples and the unused lanes add nothing here
         for v in range(V):
+            live[v] = 1.0
             if v >= nv or fbv[v]:
+                live[v] = 0.0
                 for k in range(N + 1):
                     for i in range(nx):
                         traj[k, i, v] = 0.0
@@ -2231,18 +2243,22 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
         nvp = ((nv + _PW - 1) // _PW) * _PW
         for k in range(N + 1):
             for i in range(nx):
+                for v in range(nvp):
+                    dev[i, v] = traj[k, i, v] - cen[k, i] * live[v]  # 0 for a lane that adds nothing
                 for v0 in range(0, nvp, _PW):
                     for l in range(_PW):
                         psx[k, i, l] += traj[k, i, v0 + l]
+                        psd[k, i, l] += dev[i, v0 + l]
                 for j in range(i + 1):
                     for v0 in range(0, nvp, _PW):
                         for l in range(_PW):
-                            psxx[k, i, j, l] += traj[k, i, v0 + l] * traj[k, j, v0 + l]
+                            psdd[k, i, j, l] += dev[i, v0 + l] * dev[j, v0 + l]
     for k in range(N + 1):
         for i in range(nx):
             sum_x[k, i] += ((psx[k, i, 0] + psx[k, i, 1]) + psx[k, i, 2]) + psx[k, i, 3]
+            sum_d[k, i] += ((psd[k, i, 0] + psd[k, i, 1]) + psd[k, i, 2]) + psd[k, i, 3]
             for j in range(i + 1):
-                sum_xx[k, i, j] += ((psxx[k, i, j, 0] + psxx[k, i, j, 1]) + psxx[k, i, j, 2]) + psxx[k, i, j, 3]
+                sum_dd[k, i, j] += ((psdd[k, i, j, 0] + psdd[k, i, j, 1]) + psdd[k, i, j, 2]) + psdd[k, i, j, 3]
     return 0
 
 

@@ -128,7 +128,7 @@ class RolloutModel:
     n_draws : int
     per_step_params : bool
     center : ndarray (N + 1, nx) or None
-        The plan's x̄: the states are taken relative to it for the covariance
+        The plan's x̄: the second moments are summed over the deviations from it
         (:func:`block_moments`), so that a large mean costs no digits of a small spread.
     """
 
@@ -191,6 +191,12 @@ class RolloutModel:
     def N(self) -> int:
         """Horizon."""
         return int(self.u.shape[0])
+
+    @functools.cached_property
+    def center_or_zero(self) -> np.ndarray:
+        """:attr:`center` as a contiguous (N + 1, nx) array (zeros without one)."""
+        c = np.zeros((self.N + 1, self.system.nx)) if self.center is None else self.center
+        return np.ascontiguousarray(c, dtype=np.float64)
 
     def draw(self, seed: int | np.random.SeedSequence, block: int, size: int) -> dict[str, np.ndarray]:
         """The random numbers of one block, in the documented order (params, w, v)."""
@@ -405,14 +411,16 @@ def _rollout_fused(model: RolloutModel, rnd: dict[str, np.ndarray], store_x: boo
     o = {"unsolved": np.empty(S, np.bool_), "choices": np.empty(S, np.int32), "ambiguous": np.empty(S, np.int32),
          "lam_min": np.empty(S), "w_min": np.empty(S), "comp_max": np.empty(S), "fallback": np.empty(S, np.bool_),
          "per_ineq": np.zeros(L, np.int64), "first_k": np.empty(S, np.int64), "first_l": np.empty(S, np.int64),
-         "bad": np.empty(S, np.bool_), "sum_x": np.zeros((N + 1, nx)), "sum_xx": np.zeros((N + 1, nx, nx))}
+         "bad": np.empty(S, np.bool_), "sum_x": np.zeros((N + 1, nx)), "sum_d": np.zeros((N + 1, nx)),
+         "sum_dd": np.zeros((N + 1, nx, nx))}
     kernels.rollout_kernel(
         K["A"], K["Bu"], K["C"], K["g"], K["D"], K["Eu"], K["F"], K["h"], K["x0"], K["shift"], K["prefer"],
         K["Lw"], K["Lv"], K["tgt"], K["idx"], K["std"], K["did"], model.per_step_params, K["f_rand"], K["c_rand"],
         K["dep"], K["crows"], xi, wn, vn, K["kk"], K["members"], K["off"], 1e-9, kernels.RANK_TOL,
         K["ia"], K["ithr"], K["istart"], K["ilist"], K["pat_p"], K["pat_j"], store_x, x, store_lam, lam,
         o["unsolved"], o["choices"], o["ambiguous"], o["lam_min"], o["w_min"], o["comp_max"], o["fallback"],
-        o["per_ineq"], o["first_k"], o["first_l"], o["bad"], o["sum_x"], o["sum_xx"])
+        o["per_ineq"], o["first_k"], o["first_l"], o["bad"], model.center_or_zero, o["sum_x"], o["sum_d"],
+        o["sum_dd"])
     fb = np.flatnonzero(o["fallback"])
     if fb.size:
         log.debug("rollout: %d sample(s) of the block left to the general path", fb.size)
@@ -426,11 +434,11 @@ def _rollout_fused(model: RolloutModel, rnd: dict[str, np.ndarray], store_x: boo
             lam[fb] = ref["lam"]
         for j, smp in enumerate(fb):
             fk, fl = kernels.sample_stats(np.ascontiguousarray(ref["x"][j]), K["ia"], K["ithr"], K["istart"],
-                                           K["ilist"], K["pat_p"][5], K["pat_j"], o["per_ineq"], o["sum_x"],
-                                           o["sum_xx"])
+                                           K["ilist"], K["pat_p"][5], K["pat_j"], o["per_ineq"],
+                                           model.center_or_zero, o["sum_x"], o["sum_d"], o["sum_dd"])
             o["first_k"][smp], o["first_l"][smp] = fk, fl
             o["bad"][smp] = bool(ref["unsolved"][j]) or fk >= 0
-    kernels.finish_sums(o["sum_xx"])
+    kernels.finish_sums(o["sum_dd"])
     if store_x:
         o["x"] = x
     if store_lam:
@@ -449,9 +457,8 @@ def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bo
     rnd = model.draw(seed, block, size)
     L = model.a.shape[0]
     if _use_kernel(model, engine):
-        # the kernel checks the inequalities and adds the partial sums itself; the states are kept for the
-        # block's centred second moments (block_moments), the kernel's raw sum_xx is not used
-        o = _rollout_fused(model, rnd, store_x=True, store_lam=False)
+        # the kernel checks the inequalities and adds the partial sums itself
+        o = _rollout_fused(model, rnd, store_x=keep, store_lam=False)
         fk, fl = o["first_k"], o["first_l"]
         res = {
             "n": size, "violations": int(o["bad"].sum()), "per_ineq": o["per_ineq"],
@@ -461,8 +468,8 @@ def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bo
             "choice_samples": int((o["choices"] > 0).sum()), "ambiguous": int(o["ambiguous"].sum()),
             "ambiguous_samples": int((o["ambiguous"] > 0).sum()),
             "lam_min": float(o["lam_min"].min(initial=np.inf)), "w_min": float(o["w_min"].min(initial=np.inf)),
-            "comp_max": float(o["comp_max"].max(initial=0.0)), "sum_x": o["sum_x"],
-            **block_moments(o["x"], model.center),
+            "comp_max": float(o["comp_max"].max(initial=0.0)), "sum_x": o["sum_x"], "sum_d": o["sum_d"],
+            "sum_dd": o["sum_dd"],
         }
         if keep:
             res["x"] = o["x"]
@@ -488,7 +495,7 @@ def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bo
         "ambiguous_samples": int((out["ambiguous"] > 0).sum()),
         "lam_min": float(out["lam_min"].min(initial=np.inf)), "w_min": float(out["w_min"].min(initial=np.inf)),
         "comp_max": float(out["comp_max"].max(initial=0.0)),
-        "sum_x": x.sum(axis=0), **block_moments(x, model.center),
+        "sum_x": x.sum(axis=0), **deviation_sums(x, model.center_or_zero),
     }
     if keep:
         res["x"] = x
@@ -502,32 +509,40 @@ def _run_blocks(args: tuple) -> list[dict[str, Any]]:
     return [_block_stats(model, seed, b, n, keep) for b, n in blocks]
 
 
-def block_moments(x: np.ndarray, center: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """The mean and the centred second moments of one block of trajectories, by two passes.
+def deviation_sums(x: np.ndarray, center: np.ndarray) -> dict[str, np.ndarray]:
+    """``sum_d = Σ_s (x_s − c)`` and ``sum_dd = Σ_s (x_s − c)(x_s − c)'`` at every step.
+
+    ``x`` is (S, N + 1, nx), ``c`` (N + 1, nx); these are what the rollout kernel adds up
+    (:func:`sdlcs.evaluation.kernels.sample_stats`), here for the general path.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging sample: its inf/NaN shows in cov
+        d = x - center
+        return {"sum_d": d.sum(axis=0), "sum_dd": np.einsum("ski,skj->kij", d, d)}
+
+
+def block_moments(n: int, sum_d: np.ndarray, sum_dd: np.ndarray) -> dict[str, np.ndarray]:
+    """The mean deviation and the centred second moments of a block, from its sums about a fixed centre c.
 
     Parameters
     ----------
-    x : ndarray (S, N + 1, nx)
-    center : ndarray (N + 1, nx), optional
-        A fixed reference near the mean (the plan's x̄), the same for every block: the
-        states are taken relative to it first, so that a state with a large mean keeps the
-        digits of its spread.  Default 0.
+    n : int
+        Samples in the block.
+    sum_d, sum_dd : ndarray (N + 1, nx), (N + 1, nx, nx)
+        ``Σ_s (x_s − c)`` and ``Σ_s (x_s − c)(x_s − c)'`` (:func:`deviation_sums`), with
+        the same c for every block: the plan's x̄, near the mean, so the deviations are
+        small and no digits of a small spread are lost to a large mean (the shifted-data
+        method; summing raw ``x x'`` and subtracting ``n x̄ x̄'`` loses them, and can turn
+        a variance negative).
 
     Returns
     -------
     dict
-        ``mean_b`` (N + 1, nx), the block's mean of ``x − center`` (refined by a second
-        pass), and ``m2`` (N + 1, nx, nx), the sums ``Σ_s (x_s − c − mean_b)(x_s − c −
-        mean_b)'`` at every step.  Centred before squaring, so that no variance is lost to
-        cancellation (a raw ``E[x²] − E[x]²`` loses it, and can even turn negative).
+        ``mean_b``, the block's mean deviation from c, and ``m2``, ``Σ_s (x_s − mean)(x_s −
+        mean)'``, for :func:`merge_moments`.
     """
-    with np.errstate(over="ignore", invalid="ignore"):  # a diverging sample: its inf/NaN shows in mean and cov
-        y = x if center is None else x - center
-        mean = y.mean(axis=0)
-        d = y - mean
-        mean = mean + d.mean(axis=0)  # the second pass takes out the rounding of the first
-        d = y - mean
-        return {"mean_b": mean, "m2": np.einsum("ski,skj->kij", d, d, optimize=True)}
+    with np.errstate(over="ignore", invalid="ignore"):
+        mean = sum_d / n
+        return {"mean_b": mean, "m2": sum_dd - n * (mean[..., :, None] * mean[..., None, :])}
 
 
 def merge_moments(n_a: int, mean_a: np.ndarray, m2_a: np.ndarray, n_b: int, mean_b: np.ndarray,
@@ -584,7 +599,7 @@ class _Fold:
     """
 
     _SUMS = ("violations", "per_ineq", "first_counts", "step_counts", "unsolved", "choices", "choice_samples",
-             "ambiguous", "ambiguous_samples", "sum_x")
+             "ambiguous", "ambiguous_samples", "sum_x", "sum_d", "sum_dd")
 
     def __init__(self, keep: bool) -> None:
         self.keep = keep
@@ -611,9 +626,10 @@ class _Fold:
     def _add(self, r: dict[str, Any]) -> None:
         for key in self._SUMS:
             self.tot[key] = r[key] if key not in self.tot else self.tot[key] + r[key]
+        b = block_moments(r["n"], r["sum_d"], r["sum_dd"])
         n, mean, m2 = self.moments
-        self.moments = (r["n"], r["mean_b"], r["m2"]) if n == 0 else merge_moments(n, mean, m2, r["n"], r["mean_b"],
-                                                                                      r["m2"])
+        self.moments = (r["n"], b["mean_b"], b["m2"]) if n == 0 else merge_moments(n, mean, m2, r["n"], b["mean_b"],
+                                                                                      b["m2"])
         self.cert = {"lam_min": min(self.cert["lam_min"], r["lam_min"]), "w_min": min(self.cert["w_min"], r["w_min"]),
                      "comp_max": max(self.cert["comp_max"], r["comp_max"])}
         if self.keep:
@@ -914,6 +930,26 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
                     keep_trajectories, terminal_only)
 
 
+#: A negative variance within this fraction of the summed squared deviations is rounding, and set to 0.
+ROUNDING_VARIANCE = 1e-10
+
+
+def _no_negative_variance(cov: np.ndarray, dd: np.ndarray) -> None:
+    """Set to 0, in place, the variances that rounding alone made negative.
+
+    A state without spread deviates from the plan's x̄ by the same b in every sample (the
+    solver's tolerance, or 0), so its ``m2`` is ``Σ b² − n b²``: zero up to a few ulps of
+    ``n b²``, of either sign.  A variance is set to 0 only if it is negative by less than
+    :data:`ROUNDING_VARIANCE` times ``dd``, the summed squared deviations ``Σ (x − x̄)²``
+    divided like it by ``n − 1`` (the scale of those ulps); anything more negative would
+    be a bug and is left to show.
+    """
+    d = np.einsum("kii->ki", cov)  # a view of the diagonals
+    with np.errstate(invalid="ignore"):
+        tiny = (d < 0) & (-d <= ROUNDING_VARIANCE * dd)
+    d[tiny] = 0.0
+
+
 def _combine(plan: Plan, model: RolloutModel, fold: _Fold, samples: int, seed: Any, replay: str,
              per_step_params: bool, confidence: float, elapsed: float, keep: bool,
              terminal_only: bool = False) -> Evaluation:
@@ -922,6 +958,7 @@ def _combine(plan: Plan, model: RolloutModel, fold: _Fold, samples: int, seed: A
     n = samples
     mean = tot["sum_x"] / n
     cov = fold.moments[2] / max(n - 1, 1)
+    _no_negative_variance(cov, np.einsum("kii->ki", tot["sum_dd"]) / max(n - 1, 1))
     lo, hi = clopper_pearson(tot["violations"], n, confidence)
     seed_int = seed.entropy if isinstance(seed, np.random.SeedSequence) else int(seed)
     return Evaluation(
