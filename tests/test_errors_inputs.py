@@ -792,3 +792,42 @@ def test_a_plan_named_without_its_suffix_is_suggested(plans, tmp_path, capsys):
     code, _, err = cli(capsys, tmp_path, "evaluate", plans["dir"] / "sliding_box")
     assert code == 2 and "did you mean" in err and "sliding_box.npz" in err
     assert_one_line(err)
+
+
+@pytest.mark.parametrize("table,frag", [
+    ("deltas = [0.7]", "reproduce.deltas#1: Δ = 0.7 is outside (0, 0.5]"),
+    ("deltas = []", "reproduce.deltas: is empty"),
+    ("erm_betas = [1e3, -1]", "reproduce.erm_betas#2: β = -1.0 must be a positive"),
+    ("ccc_delta_z = 1.5", "reproduce.ccc_delta_z: Δ_z = 1.5 must be in (0, 1)"),
+    ("deltas = [0.1]\n[reproduce.paper_rates]\nmiqpcc = [1.5]", "reproduce.paper_rates.miqpcc#1: a violation rate"),
+])
+def test_a_reproduce_table_is_checked_when_it_is_read(tmp_path, capsys, table, frag):
+    f = tmp_path / "robot.toml"
+    f.write_text(BLOCK + f"\n[reproduce]\n{table}\n")
+    with pytest.raises(SdlcsError) as ei:
+        sdlcs.load_preset(f)
+    assert frag in str(ei.value), str(ei.value)
+    code, _, err = cli(capsys, tmp_path, "reproduce", "--systems", f, "--out", tmp_path / "rep", "--samples", "10")
+    assert code == 2 and frag in err and not (tmp_path / "rep").exists()
+    assert_one_line(err)
+
+
+def test_set_lists_hold_numbers_only(capsys, tmp_path):
+    for value in ("x0=[true,0,0,0]", "x0=[null,0,0,0]", 'x0=["0",0,0,0]', "W=[[1e-8, false]]"):
+        code, _, err = cli(capsys, tmp_path, "check", "cartpole", "--set", value)
+        assert code == 2 and "expected a number or a JSON list of numbers" in err, err
+        assert_one_line(err)
+
+
+def test_an_npz_matrix_file_that_unpacks_too_large_is_refused(tmp_path, monkeypatch):
+    import sdlcs.io.files.arrays as arrays
+
+    np.savez_compressed(tmp_path / "D.npz", D=np.zeros((1, 2)))
+    f = tmp_path / "robot.toml"
+    f.write_text(BLOCK.replace("D = [[-1, 0]]", 'D = "D.npz"'))
+    assert load(f).system.D.shape == (1, 2)
+    np.savez_compressed(tmp_path / "D.npz", D=np.zeros((1000, 1000)))  # 8 MB of zeros, 8 kB packed
+    monkeypatch.setattr(arrays, "MAX_FILE_BYTES", 100_000)  # a zip bomb needs no gigabytes to be shown
+    assert (tmp_path / "D.npz").stat().st_size < 100_000
+    with pytest.raises(FileFormatError, match="unpacks to more than"):
+        load(f)

@@ -118,6 +118,13 @@ _SET_NAMES = {"state_names": "state", "input_names": "input", "contact_names": "
 _SET_NULLABLE = {"W", "V", "std_C", "std_F", "std_h", "Sigma0", "lambda_wc", "comp_share"}
 
 
+def _numbers_only(value: Any) -> bool:
+    """Whether a JSON value is a number or (nested) lists of numbers only (no true/false, strings, null)."""
+    if isinstance(value, list):
+        return all(_numbers_only(v) for v in value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _set_axes(system: Any) -> dict[str, Any]:
     """The rows and columns of every array field of a system and a task, by the system's names."""
     from sdlcs.model.validate import Axis
@@ -167,7 +174,7 @@ def _set_value(key: str, value: Any, system: Any) -> Any:
             raise TaskError(f"{where}N: the horizon N must be at least 1, got {value}; an empty horizon has nothing "
                             "to plan")
         return value
-    if isinstance(value, (bool, str, dict)):
+    if isinstance(value, (bool, str, dict)) or not _numbers_only(value):
         raise TaskError(f"{where}{key}: expected a number or a JSON list of numbers, got {shown}")
     if key in _SET_NUMBERS:
         if not isinstance(value, (int, float)):

@@ -190,6 +190,9 @@ def load_matrix_file(name: str, key: str | None, loc: str, ctx: Context) -> np.n
         elif suffix == ".npy":
             arr = np.load(p, allow_pickle=False)
         else:
+            with zipfile.ZipFile(p) as zf:  # the arrays unpacked, not the archive, must fit the limit
+                if sum(m.file_size for m in zf.infolist()) > MAX_FILE_BYTES:
+                    raise ctx.fail(loc, f"matrix file {name!r} unpacks to more than {MAX_FILE_BYTES >> 20} MB")
             with np.load(p, allow_pickle=False) as z:
                 keys = list(z.files)
                 if key is None:

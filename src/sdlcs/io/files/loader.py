@@ -642,10 +642,11 @@ def load_preset(path: str | Path, delta: float | None = None, *, N: int | None =
         raise FileFormatError(f"{path}: the file has no [task] table; a preset needs one", path=str(path), field="task")
     task = prob.task if delta is None else _with_delta(prob.task, delta, str(path))
     rep = prob.reproduce
+    ctx = Context(str(p), p.parent, prob.parameters, 0, allowed_roots(allow_paths))
+    _check_reproduce(rep, task, ctx)
     deltas = tuple(rep.get("deltas") or (task.delta,))
     betas = tuple(rep.get("erm_betas") or (1e3, 1e4, 1e5))
     rates = rep.get("paper_rates") or {}
-    ctx = Context(str(p), p.parent, prob.parameters, 0, allowed_roots(allow_paths))
     for key, n in (("miqpcc", len(deltas)), ("erm", len(betas))):
         if rates.get(key) is not None and len(rates[key]) != n:
             raise ctx.fail(f"reproduce.paper_rates.{key}", f"has {len(rates[key])} rates for {n} table entries")
@@ -661,6 +662,28 @@ def load_preset(path: str | Path, delta: float | None = None, *, N: int | None =
                   erm_betas=betas, ccc_delta_z=float(rep.get("ccc_delta_z", 0.5)),
                   choices={**prob.parameters, **({"dt": prob.dt} if prob.dt is not None else {})},
                   constrained_state=cs, table=rep.get("table") or prob.system.name)
+
+
+def _check_reproduce(rep: Mapping[str, Any], task: Task, ctx: Context) -> None:
+    """Refuse a ``[reproduce]`` table that a run would only trip over later (or would ignore)."""
+    loc = "reproduce"
+    for key in ("deltas", "erm_betas"):
+        if key in rep and not rep[key]:
+            raise ctx.fail(f"{loc}.{key}", "is empty; list at least one value, or leave the key out for the default")
+    for i, d in enumerate(rep.get("deltas") or ()):
+        if not (math.isfinite(d) and 0 < d <= 0.5):
+            raise ctx.fail(f"{loc}.deltas#{i + 1}", f"Δ = {d!r} is outside (0, 0.5] (eq. (5c))", TaskError)
+    for i, b in enumerate(rep.get("erm_betas") or ()):
+        if not (math.isfinite(b) and b > 0):
+            raise ctx.fail(f"{loc}.erm_betas#{i + 1}", f"β = {b!r} must be a positive finite weight", TaskError)
+    dz = rep.get("ccc_delta_z")
+    if dz is not None and not (math.isfinite(dz) and 0 < dz < 1):
+        raise ctx.fail(f"{loc}.ccc_delta_z", f"Δ_z = {dz!r} must be in (0, 1)", TaskError)
+    for key, vals in (rep.get("paper_rates") or {}).items():
+        for i, r in enumerate(vals if isinstance(vals, list) else [vals]):
+            if r is not None and not (math.isfinite(r) and 0 <= r <= 1):
+                where = f"{loc}.paper_rates.{key}" + (f"#{i + 1}" if isinstance(vals, list) else "")
+                raise ctx.fail(where, f"a violation rate is in [0, 1], got {r!r}")
 
 
 def _with_delta(task: Task, delta: Any, where: str) -> Task:
