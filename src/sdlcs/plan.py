@@ -201,20 +201,12 @@ class Plan:
             arrays that are not a plan of that system.  The message names the file and
             what is wrong, not the values found.
         """
-        from pydantic import ValidationError
-
-        from sdlcs.io.files.messages import translate
-        from sdlcs.io.manifests import PlanManifest
+        from sdlcs.io.manifests import PlanManifest, validate_manifest
 
         arrays, man = load_npz(path, "plan", PLAN_FORMAT, f"create one with 'sdlcs solve SYSTEM --out {path}'",
                                max_bytes=MAX_PLAN_BYTES)
         name = repr(str(path))
-        try:
-            m = PlanManifest.model_validate(man)
-        except ValidationError as exc:
-            raise PlanFileError(str(translate(exc, PlanManifest, f"{name}: the manifest: ", None))
-                                + "; the file is corrupt or was edited") from None
-        return cls._from_parts(arrays, man, m, name)
+        return cls._from_parts(arrays, man, validate_manifest(man, PlanManifest, name), name)
 
     @classmethod
     def _from_parts(cls, arrays: dict[str, np.ndarray], man: dict[str, Any], m: PlanManifest, name: str) -> "Plan":

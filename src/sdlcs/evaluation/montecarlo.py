@@ -755,18 +755,11 @@ class Evaluation:
             Missing or corrupt file, another format version, a manifest that is incomplete
             or disagrees with the arrays.
         """
-        from pydantic import ValidationError
-
-        from sdlcs.io.files.messages import translate
-        from sdlcs.io.manifests import EvaluationManifest
+        from sdlcs.io.manifests import EvaluationManifest, validate_manifest
 
         arrays, m = load_npz(path, "evaluation", EVAL_FORMAT, "create one with 'sdlcs evaluate PLAN.npz --out FILE'")
         name = repr(str(path))
-        try:
-            em = EvaluationManifest.model_validate(m)
-        except ValidationError as exc:
-            raise PlanFileError(str(translate(exc, EvaluationManifest, f"{name}: the manifest: ", None))
-                                + "; the file is corrupt or was edited") from None
+        em = validate_manifest(m, EvaluationManifest, name)
         corrupt = "; the file is corrupt or was edited"
         missing = [k for k in cls._ARRAYS if k not in arrays]
         if missing:

@@ -10,11 +10,28 @@ name are ignored, so a later minor version of a format may add some.  Kept apart
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-__all__ = ["SystemManifest", "PlanManifest", "EvaluationManifest"]
+from sdlcs.errors import PlanFileError
+from sdlcs.io.files.messages import translate
+
+__all__ = ["SystemManifest", "PlanManifest", "EvaluationManifest", "validate_manifest"]
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def validate_manifest(man: dict[str, Any], model: type[M], name: str) -> M:
+    """``man`` checked against ``model``; a :class:`~sdlcs.errors.PlanFileError` in the style of system files if not.
+
+    ``name`` is the file, as the messages show it (``"'plan.npz'"``).
+    """
+    try:
+        return model.model_validate(man)
+    except ValidationError as exc:
+        raise PlanFileError(str(translate(exc, model, f"{name}: the manifest: ", None))
+                            + "; the file is corrupt or was edited") from None
 
 
 class _Manifest(BaseModel):

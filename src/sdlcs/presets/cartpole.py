@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from sdlcs.model.system import SDLCS
-from sdlcs.model.task import PSI_MODELS, ChanceConstraint, Task
+from sdlcs.model.task import ChanceConstraint, Task
 from sdlcs.model.preset import Preset
 from sdlcs.presets import params as chk
 
@@ -36,15 +36,11 @@ def cartpole(delta: float = 0.1, *, u_max: float = 3.0, lambda_wc: float = 1.0, 
         For an argument of the wrong type or outside its range (named, before anything is built).
     """
     name = "cartpole"
-    N = chk.horizon(name, N)
-    u_max = chk.bound(name, "u_max", u_max)
-    lambda_wc = chk.positive(name, "lambda_wc", lambda_wc)
-    psi_model = chk.option(name, "psi_model", psi_model, PSI_MODELS)
-    dt, m_p, m_c, l, k1, k2, M, R, eps = (chk.positive(name, n, v) for n, v in (
-        ("dt", dt), ("m_p", m_p), ("m_c", m_c), ("l", l), ("k1", k1), ("k2", k2), ("M", M), ("R", R), ("eps", eps)))
-    g, d = chk.number(name, "g", g), chk.number(name, "d", d)
-    noise_std = chk.nonnegative(name, "noise_std", noise_std)
-    stiffness_std = chk.nonnegative(name, "stiffness_std", stiffness_std)
+    N, u_max, lambda_wc, psi_model = chk.common(name, N, u_max, lambda_wc, psi_model)
+    dt, m_p, m_c, l, k1, k2, M, R, eps = chk.each(chk.positive, name, dt=dt, m_p=m_p, m_c=m_c, l=l, k1=k1, k2=k2,
+                                                  M=M, R=R, eps=eps)
+    g, d = chk.each(chk.number, name, g=g, d=d)
+    noise_std, stiffness_std = chk.each(chk.nonnegative, name, noise_std=noise_std, stiffness_std=stiffness_std)
     Ac = np.zeros((4, 4))
     Ac[0, 2] = Ac[1, 3] = 1.0
     Ac[2, 1] = g * m_p / m_c

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from sdlcs.model.system import SDLCS
-from sdlcs.model.task import PSI_MODELS, ChanceConstraint, Task
+from sdlcs.model.task import ChanceConstraint, Task
 from sdlcs.model.preset import Preset
 from sdlcs.presets import params as chk
 
@@ -42,16 +42,12 @@ def dual_manipulators(delta: float = 0.3, *, alpha: float = 4.0, u_max: float = 
         For an argument of the wrong type or outside its range (named, before anything is built).
     """
     name = "dual_manipulators"
-    N = chk.horizon(name, N)
-    u_max = chk.bound(name, "u_max", u_max)
-    lambda_wc = chk.positive(name, "lambda_wc", lambda_wc)
-    psi_model = chk.option(name, "psi_model", psi_model, PSI_MODELS)
+    N, u_max, lambda_wc, psi_model = chk.common(name, N, u_max, lambda_wc, psi_model)
     share_stiffness_draw = chk.flag(name, "share_stiffness_draw", share_stiffness_draw)
-    alpha, dt, m, k, M, R, eps = (chk.positive(name, n, v) for n, v in (
-        ("alpha", alpha), ("dt", dt), ("m", m), ("k", k), ("M", M), ("R", R), ("eps", eps)))
+    alpha, dt, m, k, M, R, eps = chk.each(chk.positive, name, alpha=alpha, dt=dt, m=m, k=k, M=M, R=R, eps=eps)
     g = chk.number(name, "g", g)
-    mu, noise_std, mu_std, inv_k_std = (chk.nonnegative(name, n, v) for n, v in (
-        ("mu", mu), ("noise_std", noise_std), ("mu_std", mu_std), ("inv_k_std", inv_k_std)))
+    mu, noise_std, mu_std, inv_k_std = chk.each(chk.nonnegative, name, mu=mu, noise_std=noise_std, mu_std=mu_std,
+                                                inv_k_std=inv_k_std)
     Ac = np.zeros((6, 6))
     Ac[0, 1] = Ac[2, 3] = Ac[4, 5] = 1.0
     Bc = np.zeros((6, 2))

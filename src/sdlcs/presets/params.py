@@ -11,13 +11,13 @@ preset checks every argument with these functions first, so a bad one is an
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from sdlcs.errors import ModelTypeError, TaskError
 
-__all__ = ["horizon", "number", "positive", "nonnegative", "bound", "option", "flag"]
+__all__ = ["horizon", "number", "positive", "nonnegative", "bound", "option", "flag", "each", "common"]
 
 
 def _shown(v: Any) -> str:
@@ -92,3 +92,16 @@ def flag(preset: str, name: str, v: Any) -> bool:
     if not isinstance(v, (bool, np.bool_)):
         raise ModelTypeError(f"preset {preset!r}: {name} must be true or false, got {_shown(v)}")
     return bool(v)
+
+
+def each(check: Callable[[str, str, Any], Any], preset: str, **values: Any) -> tuple[Any, ...]:
+    """``check(preset, name, value)`` for every keyword, the results in the order given."""
+    return tuple(check(preset, name, v) for name, v in values.items())
+
+
+def common(preset: str, N: Any, u_max: Any, lambda_wc: Any, psi_model: Any) -> tuple[int, float, float, str]:
+    """The choices every preset has: the horizon, the input bound, the worst-case λ and the ψ model."""
+    from sdlcs.model.task import PSI_MODELS
+
+    return (horizon(preset, N), bound(preset, "u_max", u_max), positive(preset, "lambda_wc", lambda_wc),
+            option(preset, "psi_model", psi_model, PSI_MODELS))

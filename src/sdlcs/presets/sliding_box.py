@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from sdlcs.model.system import SDLCS
-from sdlcs.model.task import PSI_MODELS, ChanceConstraint, Task
+from sdlcs.model.task import ChanceConstraint, Task
 from sdlcs.model.preset import Preset
 from sdlcs.presets import params as chk
 
@@ -35,15 +35,10 @@ def sliding_box(delta: float = 0.1, *, u_max: float = np.inf, lambda_wc: float =
         For an argument of the wrong type or outside its range (named, before anything is built).
     """
     name = "sliding_box"
-    N = chk.horizon(name, N)
-    u_max = chk.bound(name, "u_max", u_max)
-    lambda_wc = chk.positive(name, "lambda_wc", lambda_wc)
-    psi_model = chk.option(name, "psi_model", psi_model, PSI_MODELS)
-    dt, alpha, m, M, R, eps = (chk.positive(name, n, v) for n, v in (
-        ("dt", dt), ("alpha", alpha), ("m", m), ("M", M), ("R", R), ("eps", eps)))
+    N, u_max, lambda_wc, psi_model = chk.common(name, N, u_max, lambda_wc, psi_model)
+    dt, alpha, m, M, R, eps = chk.each(chk.positive, name, dt=dt, alpha=alpha, m=m, M=M, R=R, eps=eps)
     g = chk.number(name, "g", g)
-    mu, noise_std, mu_std = (chk.nonnegative(name, n, v) for n, v in (("mu", mu), ("noise_std", noise_std),
-                                                                      ("mu_std", mu_std)))
+    mu, noise_std, mu_std = chk.each(chk.nonnegative, name, mu=mu, noise_std=noise_std, mu_std=mu_std)
     Ac = np.array([[0.0, 1.0], [0.0, 0.0]])
     Bc = np.array([[0.0], [1.0 / alpha]])
     Cc = np.array([[0.0, 0.0, 0.0], [0.0, 1.0 / alpha, -1.0 / alpha]])
