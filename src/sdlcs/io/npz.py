@@ -142,9 +142,12 @@ def load_npz(path: str | Path, kind: str, fmt: str, create_hint: str, *,
     except PlanFileError:
         raise
     except Exception as exc:  # zipfile / format errors raised by numpy; their text may quote the file
-        why = "it holds Python objects (pickled data), which sdlcs never loads" if "pickle" in str(exc) else (
-            "it is not a complete .npz archive (truncated or corrupt?)" if isinstance(exc, (zipfile.BadZipFile, EOFError))
-            else "an array in it cannot be read (truncated or corrupt?)")
+        if "pickle" in str(exc):
+            why = "it holds Python objects (pickled data), which sdlcs never loads"
+        elif isinstance(exc, (zipfile.BadZipFile, EOFError)):
+            why = "it is not a complete .npz archive (truncated or corrupt?)"
+        else:
+            why = "an array in it cannot be read (truncated or corrupt?)"
         raise PlanFileError(f"{name} is not a readable sdlcs {kind} (.npz): {why}") from None
     if "__manifest__" not in arrays:
         raise PlanFileError(f"{name} has no sdlcs manifest; it was not written by sdlcs")
@@ -194,7 +197,8 @@ def _check_twin(path: Path, man: dict[str, Any], kind: str) -> None:
         raise PlanFileError(f"{str(twin)!r} (beside {path.name}) is not valid JSON ({_json_error(exc)}); is it "
                             f"truncated? {fix[0].upper()}{fix[1:]}") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise PlanFileError(f"{str(twin)!r} (beside {path.name}) cannot be read ({type(exc).__name__}); {fix}") from None
+        raise PlanFileError(f"{str(twin)!r} (beside {path.name}) cannot be read ({type(exc).__name__}); "
+                            f"{fix}") from None
     diff = first_difference(man, other)
     if diff is not None:
         raise PlanFileError(f"{str(twin)!r} disagrees with the manifest inside {path.name} (first at {diff}): one of "

@@ -82,7 +82,7 @@ def allowing(dirs: Sequence[str | os.PathLike[str]]) -> Iterator[tuple[Path, ...
 def contained_path(name: str, folder: str | os.PathLike[str], *, what: str, where: str = "",
                    allow: Iterable[str | os.PathLike[str]] | None = None, path: str | None = None,
                    field: str | None = None) -> Path:
-    """The path ``name`` (relative to ``folder``) resolved after symlinks, if it lies inside ``folder`` or an allowed root.
+    """The path ``name`` (relative to ``folder``) resolved after symlinks, if inside ``folder`` or an allowed root.
 
     Parameters
     ----------
