@@ -144,6 +144,8 @@ def _set_value(key: str, value: Any, system: Any) -> Any:
     finite (±inf only in ``u_min``, ``u_max``) and at most 1e100 in size, covariances and
     ``Q`` PSD, ``R`` positive definite, stds non-negative.
     """
+    import numpy as np
+
     from sdlcs.errors import ModelError, ShapeError
     from sdlcs.io.files.arrays import MAX_MAGNITUDE
     from sdlcs.model.validate import as_array, as_matrix, as_vector, check_finite, check_nonneg, check_pd, check_psd
