@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import functools
 import inspect
 import json
 import logging
@@ -32,10 +33,16 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+_FLOAT_WORDS = {"inf", "+inf", "-inf", "infinity", "+infinity", "-infinity", "nan"}
+
+
 def _parse_value(text: str) -> Any:
+    """The value of ``--set KEY=VALUE``: JSON, or ``inf``/``-inf``/``nan`` as numbers, else the text itself."""
     try:
         return json.loads(text)
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
+        if text.strip().lower() in _FLOAT_WORDS:
+            return float(text)
         return text
 
 
@@ -44,8 +51,12 @@ def build_problem(system_name: str, sets: Sequence[str], delta: float | None, ep
 
     ``system_name`` is a preset name or the path of a system file (``*.toml``, see
     docs/files.md).  Keys may be preset choices (e.g. ``u_max``) or, for a file, its
-    ``[parameters]``; fields of the system (``W``, ``std_F``...) or fields of the task
-    (``x0``, ``N``...).  Values are JSON.
+    ``[parameters]`` and the horizon ``N`` (the file is read again with it, so that its
+    ``steps`` follow); fields of the system (``W``, ``std_F``...) or fields of the task
+    (``x0``, ``delta``, ``eps``...).  Values are JSON (``inf`` and ``nan`` are numbers too).
+    A system or task field is checked against the system before it is used, with the
+    conversions of system files (a number is c·I for ``Q, R, W, V, Sigma0``, every entry
+    otherwise), so a message names the ``--set`` key and the entry by the system's names.
     """
     from sdlcs.model.system import SDLCS
     from sdlcs.presets import BUILDERS, get_preset
@@ -56,32 +67,42 @@ def build_problem(system_name: str, sets: Sequence[str], delta: float | None, ep
         if "=" not in item:
             raise TaskError(f"--set {item!r}: write KEY=VALUE, e.g. --set u_max=4")
         k, v = item.split("=", 1)
-        overrides[k.strip()] = _parse_value(v.strip())
+        k, val = k.strip(), _parse_value(v.strip())
+        if k in overrides and json.dumps(overrides[k]) != json.dumps(val):
+            raise TaskError(f"--set {k}: given twice, as {v.strip()[:40]} and before as "
+                            f"{json.dumps(overrides[k])[:40]}; give it once")
+        overrides[k] = val
+    for k, flag_value in (("delta", delta), ("eps", eps)):
+        if flag_value is not None and k in overrides:
+            raise TaskError(f"--set {k} and --{k} both set {k}; give it once")
     reg = BUILDERS
     key = system_name.replace("-", "_")
     fn = reg.get(key)
     choice_names = set(inspect.signature(fn).parameters) - {"delta"} if fn else set()
-    if _is_file(system_name):
+    is_file = _is_file(system_name)
+    if is_file:
         from sdlcs.io.files import parameter_names
 
-        choice_names = set(parameter_names(system_name))
+        choice_names = set(parameter_names(system_name)) | {"N"}  # N: the file is read again with that horizon
     sys_fields = {f.name for f in fields(SDLCS)}
-    task_fields = {f.name for f in fields(Task)} - {"delta", "eps"}
+    task_fields = {f.name for f in fields(Task)}
     pre_kw = {k: v for k, v in overrides.items() if k in choice_names}
-    preset = get_preset(system_name, **pre_kw)
-    system, task = preset.system, preset.task
-    sys_kw = {k: v for k, v in overrides.items() if k not in pre_kw and k in sys_fields}
-    task_kw = {k: v for k, v in overrides.items() if k not in pre_kw and k not in sys_kw and k in task_fields}
-    unknown = set(overrides) - set(pre_kw) - set(sys_kw) - set(task_kw)
+    unknown = sorted(set(overrides) - set(pre_kw) - sys_fields - task_fields)
     if unknown:
-        k = sorted(unknown)[0]
+        k = unknown[0]
         known = sorted(choice_names | sys_fields | task_fields)
         close = difflib.get_close_matches(k, known, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(known)}"
         raise TaskError(f"--set {k}: unknown key{hint}")
+    if is_file and "N" in pre_kw:
+        pre_kw["N"] = _set_value("N", pre_kw["N"], None)
+    preset = get_preset(system_name, **pre_kw)
+    system, task = preset.system, preset.task
+    sys_kw = {k: v for k, v in overrides.items() if k not in pre_kw and k in sys_fields}
+    task_kw = {k: v for k, v in overrides.items() if k not in pre_kw and k not in sys_kw and k in task_fields}
     if sys_kw:
-        system = system.replace(**{k: _set_value(k, v) for k, v in sys_kw.items()})
-    task_kw = {k: _set_value(k, v) for k, v in task_kw.items()}
+        system = system.replace(**{k: _set_value(k, v, system) for k, v in sys_kw.items()})
+    task_kw = {k: _set_value(k, v, system) for k, v in task_kw.items()}
     if delta is not None:
         task_kw["delta"] = delta
     if eps is not None:
@@ -93,42 +114,98 @@ def build_problem(system_name: str, sets: Sequence[str], delta: float | None, ep
 
 _SET_NUMBERS = {"delta", "eps", "M", "comp_share"}
 _SET_TEXT = {"psi_model", "name"}
-_SET_NAMES = {"state_names", "input_names", "contact_names"}
-_SET_NULLABLE = {"W", "V", "std_C", "std_F", "std_h", "Sigma0", "lambda_wc", "comp_share"} | _SET_NAMES
+_SET_NAMES = {"state_names": "state", "input_names": "input", "contact_names": "contact"}
+_SET_NULLABLE = {"W", "V", "std_C", "std_F", "std_h", "Sigma0", "lambda_wc", "comp_share"}
 
 
-def _set_value(key: str, value: Any) -> Any:
-    """Check the JSON value of ``--set key=value`` for a system or task field and convert lists to arrays."""
-    from sdlcs.model.validate import as_array
+def _numbers_only(value: Any) -> bool:
+    """Whether a JSON value is a number or (nested) lists of numbers only (no true/false, strings, null)."""
+    if isinstance(value, list):
+        return all(_numbers_only(v) for v in value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
-    where = f"--set {key}: "
+
+def _set_axes(system: Any) -> dict[str, Any]:
+    """The rows and columns of every array field of a system and a task, by the system's names."""
+    from sdlcs.model.validate import Axis
+
+    X, U, L = (Axis("state", system.state_names), Axis("input", system.input_names),
+               Axis("contact", system.contact_names))
+    return {"A": (X, X), "B": (X, U), "C": (X, L), "D": (L, X), "E": (L, U), "F": (L, L), "W": (X, X), "V": (L, L),
+            "std_C": (X, L), "std_F": (L, L), "Q": (X, X), "R": (U, U), "Sigma0": (X, X), "g": (X,), "h": (L,),
+            "std_h": (L,), "x0": (X,), "lambda_u": (L,), "lambda_wc": (L,), "u_min": (U,), "u_max": (U,)}
+
+
+def _set_value(key: str, value: Any, system: Any) -> Any:
+    """Check the JSON value of ``--set key=value`` for a field of ``system`` or of its task; return it converted.
+
+    Arrays get the shape of the field in ``system`` (named rows and columns in messages), a
+    number is c·I for covariances and weights and every entry otherwise, entries must be
+    finite (±inf only in ``u_min``, ``u_max``) and at most 1e100 in size, covariances and
+    ``Q`` PSD, ``R`` positive definite, stds non-negative.
+    """
+    import numpy as np
+
+    from sdlcs.errors import ModelError, ShapeError
+    from sdlcs.io.files.arrays import MAX_MAGNITUDE
+    from sdlcs.model.validate import as_array, as_matrix, as_vector, check_finite, check_nonneg, check_pd, check_psd
+
+    where = "--set "
     shown = json.dumps(value)[:40]
     if key in ("constraints", "shared", "shared_signs"):
-        raise TaskError(f"{where}cannot be set on the command line; write it in a system file (docs/files.md)")
+        raise TaskError(f"{where}{key}: cannot be set on the command line; write it in a system file (docs/files.md)")
     if value is None:
         if key in _SET_NULLABLE:
             return None
-        raise TaskError(f"{where}expected a value, got null")
+        raise TaskError(f"{where}{key}: expected a value, got null")
     if key in _SET_TEXT:
         if not isinstance(value, str):
-            raise TaskError(f"{where}expected a string, e.g. --set {key}='\"full\"', got {shown}")
+            raise TaskError(f"{where}{key}: expected a string, e.g. --set {key}='\"full\"', got {shown}")
         return value
     if key in _SET_NAMES:
+        n = len(getattr(system, key))
         if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
-            raise TaskError(f"{where}expected a JSON list of names, got {shown}")
+            raise TaskError(f"{where}{key}: expected a JSON list of {n} names, got {shown}")
+        if len(value) != n:
+            raise TaskError(f"{where}{key}: expected {n} names (one per {_SET_NAMES[key]}), got {len(value)}")
         return value
-    if isinstance(value, (bool, str, dict)):
-        raise TaskError(f"{where}expected a number or a JSON list of numbers, got {shown}")
     if key == "N":
-        if not isinstance(value, int):
-            raise TaskError(f"{where}expected an integer horizon, got {shown}")
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TaskError(f"{where}N: expected an integer horizon, got {shown}")
+        if value < 1:
+            raise TaskError(f"{where}N: the horizon N must be at least 1, got {value}; an empty horizon has nothing "
+                            "to plan")
         return value
-    if key in _SET_NUMBERS and not isinstance(value, (int, float)):
-        raise TaskError(f"{where}expected a number, got {shown}")
-    arr = as_array(f"--set {key}", value) if isinstance(value, list) else np.asarray(float(value))
-    if np.any(np.abs(np.nan_to_num(arr, nan=0.0, posinf=0.0, neginf=0.0)) > 1e100):
-        raise TaskError(f"{where}entries larger than 1e100 in size are refused (check the units)")
-    return arr if isinstance(value, list) else value
+    if isinstance(value, (bool, str, dict)) or not _numbers_only(value):
+        raise TaskError(f"{where}{key}: expected a number or a JSON list of numbers, got {shown}")
+    if key in _SET_NUMBERS:
+        if not isinstance(value, (int, float)):
+            raise TaskError(f"{where}{key}: expected a number, got {shown}")
+        check_finite(key, np.asarray(float(value)), where=where, error=TaskError, max_abs=MAX_MAGNITUDE)
+        return float(value)
+    arr = as_array(key, value, where=where)
+    axes = _set_axes(system)[key]
+    task_field = key in ("Q", "R", "Sigma0", "x0", "lambda_u", "lambda_wc", "u_min", "u_max")
+    error = TaskError if task_field else ShapeError
+    if len(axes) == 1:
+        bounds = key in ("u_min", "u_max")
+        if key in ("lambda_u", "lambda_wc", "u_min", "u_max") and arr.ndim == 0:
+            check_finite(key, arr, where=where, error=error, allow_inf=bounds, max_abs=MAX_MAGNITUDE)
+            return float(arr)
+        out = as_vector(key, arr, len(axes[0]), where=where, error=error, axes=axes, allow_inf=bounds,
+                        max_abs=MAX_MAGNITUDE)
+    else:
+        ident = key in ("Q", "R", "W", "V", "Sigma0")
+        out = as_matrix(key, arr, (len(axes[0]), len(axes[1])), where=where, error=error, axes=axes,
+                        scalar="identity" if ident else "fill", max_abs=MAX_MAGNITUDE)
+        entry_error = TaskError if task_field else ModelError
+        if key == "R":
+            out = check_pd(key, out, where=where, error=entry_error, axes=axes)
+        elif ident:
+            out = check_psd(key, out, where=where, error=entry_error, axes=axes)
+    if key.startswith("std_"):
+        check_nonneg(key, out, where=where, error=ModelError, axes=axes)
+    return out
 
 
 def _is_file(name: str) -> bool:
@@ -458,9 +535,22 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _items(text: str, what: str, example: str) -> list[str]:
+    """The comma-separated items of an option; an empty list or an empty item is an error, not the default."""
+    items = [v.strip() for v in text.split(",")]
+    if not any(items):
+        raise TaskError(f"{what}: is empty; give a comma-separated list, e.g. {what} {example} (or leave the option "
+                        "out for the default)")
+    if not all(items):
+        raise TaskError(f"{what}: {text!r} has an empty item; give a comma-separated list, e.g. {what} {example}")
+    return items
+
+
 def _floats(text: str, what: str) -> list[float]:
+    """The comma-separated numbers of an option (see :func:`_items`)."""
+    items = _items(text, what, "0.1,0.2")
     try:
-        return [float(v) for v in text.split(",") if v.strip()]
+        return [float(v) for v in items]
     except ValueError:
         raise TaskError(f"{what}: give comma-separated numbers, got {text!r}") from None
 
@@ -470,8 +560,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from sdlcs.presets import get_preset
 
     preset = get_preset(args.system)
-    deltas = _floats(args.deltas, "--deltas") if args.deltas else list(preset.table_deltas)
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    deltas = _floats(args.deltas, "--deltas") if args.deltas is not None else list(preset.table_deltas)
+    methods = _items(args.methods, "--methods", "miqpcc,deterministic")
     seeds = [int(v) for v in _floats(args.seeds, "--seeds")] if args.seeds else [args.seed]
     for d in deltas:
         preset.task.with_delta(d)  # validates Δ before any work
@@ -650,12 +740,48 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_allow_path(sub: argparse.ArgumentParser) -> None:
+    """Give a command that reads system files the option ``--allow-path DIR`` (docs/files.md, *Paths*)."""
+    sub.add_argument("--allow-path", dest="allow_path", action="append", metavar="DIR",
+                     help="a folder where files named by a system file may also be (by default they must be inside "
+                          "the folder of the file that names them); repeatable")
+    sub.set_defaults(func=functools.partial(_allowing, sub.get_default("func")))
+
+
+def _allowing(run: Any, args: argparse.Namespace) -> int:
+    """Run the command ``run`` with the folders of ``--allow-path`` allowed (also in its worker processes)."""
+    from pathlib import Path
+
+    from sdlcs.io.files.paths import allowing
+
+    dirs = list(getattr(args, "allow_path", None) or [])
+    for d in dirs:
+        if not Path(d).expanduser().is_dir():
+            raise TaskError(f"--allow-path {d!r}: no such folder; give an existing folder")
+    with allowing(dirs):
+        return run(args)
+
+
+_LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+
+def _log_level(text: str) -> str:
+    """``--log-level``: one of :data:`_LOG_LEVELS`, in any case."""
+    level = text.strip().upper()
+    if level not in _LOG_LEVELS:
+        close = difflib.get_close_matches(level, _LOG_LEVELS, n=1)
+        hint = f"; did you mean {close[0]}?" if close else ""
+        raise argparse.ArgumentTypeError(f"{text!r} is not a logging level; give one of {', '.join(_LOG_LEVELS)}{hint}")
+    return level
+
+
 def make_parser() -> argparse.ArgumentParser:
     from sdlcs._version import __version__
 
     p = _Parser(prog="sdlcs", description="Chance-constrained trajectory optimization for SDLCS (Shirai et al., ACC 2023)")
     p.add_argument("--version", action="version", version=f"sdlcs {__version__}")
-    p.add_argument("--log-level", default="WARNING", help="logging level (DEBUG, INFO, WARNING)")
+    p.add_argument("--log-level", default="WARNING", type=_log_level, metavar="LEVEL",
+                   help=f"logging level: {', '.join(_LOG_LEVELS)} (default WARNING)")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
     s = sub.add_parser("solve", help="plan a trajectory for a preset or a system file")
     s.add_argument("system", help="a preset name (see 'sdlcs systems') or a system file FILE.toml (docs/files.md)")
@@ -692,6 +818,7 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--rule", choices=("rows", "margin", "delta"), default="rows",
                    help="the --certify tightening: scale the failing rows' margins (default), every margin, or Δ")
     s.set_defaults(func=cmd_solve)
+    _add_allow_path(s)
     e = sub.add_parser("evaluate", help="Monte Carlo evaluation of a plan by exact LCP rollouts (or in Drake)")
     e.add_argument("plan", help="a plan file written by 'sdlcs solve --out'")
     e.add_argument("--simulator", choices=("lcp", "drake"), default="lcp",
@@ -728,6 +855,7 @@ def make_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-baselines", action="store_true", help="skip ERM and [14]")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_reproduce)
+    _add_allow_path(r)
     w = sub.add_parser("sweep", help="solve and evaluate a grid of Δ × methods (× seeds), resumably")
     w.add_argument("system")
     w.add_argument("--deltas", help="comma-separated Δ values (default: the preset's table)")
@@ -742,6 +870,7 @@ def make_parser() -> argparse.ArgumentParser:
     w.add_argument("--plot", help="write a cost-against-violation figure (PNG/PDF)")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_sweep)
+    _add_allow_path(w)
     cl = sub.add_parser("closed-loop", help="simulate shrinking-horizon re-planning against the exact LCP with noise")
     cl.add_argument("system", help="a preset name")
     cl.add_argument("--delta", type=float, help="joint violation budget Δ (default: the preset's)")
@@ -754,6 +883,7 @@ def make_parser() -> argparse.ArgumentParser:
     cl.add_argument("--jobs", type=int, default=1, help="worker processes (results do not depend on it)")
     cl.add_argument("--json", action="store_true")
     cl.set_defaults(func=cmd_closed_loop)
+    _add_allow_path(cl)
     sy = sub.add_parser("systems", help="list the benchmark presets")
     sy.add_argument("--json", action="store_true")
     sy.set_defaults(func=cmd_systems)
@@ -768,6 +898,7 @@ def make_parser() -> argparse.ArgumentParser:
     c.add_argument("--set", action="append", metavar="KEY=VALUE", help="as for 'sdlcs solve'; repeatable")
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.set_defaults(func=cmd_check)
+    _add_allow_path(c)
     sc = sub.add_parser("schema", help="print the JSON Schema of system files (for editors)")
     sc.add_argument("--out", help="write it to this file instead")
     sc.set_defaults(func=cmd_schema)

@@ -54,6 +54,7 @@ same for any chunk size and any number of workers.
 
 from __future__ import annotations
 
+import collections.abc
 import html
 
 import functools
@@ -68,15 +69,15 @@ import numpy as np
 from scipy.stats import binomtest
 
 from sdlcs.io.npz import load_npz, save_npz
-from sdlcs.errors import TaskError
+from sdlcs.errors import PlanFileError, TaskError
 from sdlcs.evaluation.lcp import AUTO_ENUM_N
 from sdlcs.evaluation.parallel import run_units
 from sdlcs.evaluation.step import lcs_step, matvec_lr
 from sdlcs.plan import Plan, system_from_arrays
 from sdlcs.model.system import SDLCS
 
-__all__ = ["BLOCK", "REPLAYS", "Evaluation", "evaluate", "clopper_pearson", "RolloutModel", "trajectory_stats",
-           "combine"]
+__all__ = ["BLOCK", "REPLAYS", "MAX_SAMPLES", "MAX_TRAJECTORY_BYTES", "Evaluation", "evaluate", "check_arguments",
+           "clopper_pearson", "RolloutModel", "block_moments", "merge_moments", "trajectory_stats", "combine"]
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +127,9 @@ class RolloutModel:
         standard-normal draw drives it.
     n_draws : int
     per_step_params : bool
+    center : ndarray (N + 1, nx) or None
+        The plan's x̄: the second moments are summed over the deviations from it
+        (:func:`block_moments`), so that a large mean costs no digits of a small spread.
     """
 
     system: SDLCS
@@ -145,6 +149,7 @@ class RolloutModel:
     draw_id: np.ndarray
     n_draws: int
     per_step_params: bool
+    center: np.ndarray | None = None
 
     @classmethod
     def from_plan(cls, plan: Plan, replay: str = "exact", per_step_params: bool = False,
@@ -179,12 +184,19 @@ class RolloutModel:
                    a=ineq.a[sel], b=ineq.b[sel], k=ineq.k[sel], names=tuple(np.array(ineq.names)[sel]),
                    Lw=_factor(s.W), Lv=_factor(s.V),
                    draw_target=np.array(tgt, int), draw_index=np.array(idx, int), draw_std=stds,
-                   draw_id=np.array(did, int), n_draws=len(draws), per_step_params=per_step_params)
+                   draw_id=np.array(did, int), n_draws=len(draws), per_step_params=per_step_params,
+                   center=None if getattr(plan, "x", None) is None else np.array(plan.x, dtype=float))
 
     @property
     def N(self) -> int:
         """Horizon."""
         return int(self.u.shape[0])
+
+    @functools.cached_property
+    def center_or_zero(self) -> np.ndarray:
+        """:attr:`center` as a contiguous (N + 1, nx) array (zeros without one)."""
+        c = np.zeros((self.N + 1, self.system.nx)) if self.center is None else self.center
+        return np.ascontiguousarray(c, dtype=np.float64)
 
     def draw(self, seed: int | np.random.SeedSequence, block: int, size: int) -> dict[str, np.ndarray]:
         """The random numbers of one block, in the documented order (params, w, v)."""
@@ -399,14 +411,16 @@ def _rollout_fused(model: RolloutModel, rnd: dict[str, np.ndarray], store_x: boo
     o = {"unsolved": np.empty(S, np.bool_), "choices": np.empty(S, np.int32), "ambiguous": np.empty(S, np.int32),
          "lam_min": np.empty(S), "w_min": np.empty(S), "comp_max": np.empty(S), "fallback": np.empty(S, np.bool_),
          "per_ineq": np.zeros(L, np.int64), "first_k": np.empty(S, np.int64), "first_l": np.empty(S, np.int64),
-         "bad": np.empty(S, np.bool_), "sum_x": np.zeros((N + 1, nx)), "sum_xx": np.zeros((N + 1, nx, nx))}
+         "bad": np.empty(S, np.bool_), "sum_x": np.zeros((N + 1, nx)), "sum_d": np.zeros((N + 1, nx)),
+         "sum_dd": np.zeros((N + 1, nx, nx))}
     kernels.rollout_kernel(
         K["A"], K["Bu"], K["C"], K["g"], K["D"], K["Eu"], K["F"], K["h"], K["x0"], K["shift"], K["prefer"],
         K["Lw"], K["Lv"], K["tgt"], K["idx"], K["std"], K["did"], model.per_step_params, K["f_rand"], K["c_rand"],
         K["dep"], K["crows"], xi, wn, vn, K["kk"], K["members"], K["off"], 1e-9, kernels.RANK_TOL,
         K["ia"], K["ithr"], K["istart"], K["ilist"], K["pat_p"], K["pat_j"], store_x, x, store_lam, lam,
         o["unsolved"], o["choices"], o["ambiguous"], o["lam_min"], o["w_min"], o["comp_max"], o["fallback"],
-        o["per_ineq"], o["first_k"], o["first_l"], o["bad"], o["sum_x"], o["sum_xx"])
+        o["per_ineq"], o["first_k"], o["first_l"], o["bad"], model.center_or_zero, o["sum_x"], o["sum_d"],
+        o["sum_dd"])
     fb = np.flatnonzero(o["fallback"])
     if fb.size:
         log.debug("rollout: %d sample(s) of the block left to the general path", fb.size)
@@ -420,11 +434,11 @@ def _rollout_fused(model: RolloutModel, rnd: dict[str, np.ndarray], store_x: boo
             lam[fb] = ref["lam"]
         for j, smp in enumerate(fb):
             fk, fl = kernels.sample_stats(np.ascontiguousarray(ref["x"][j]), K["ia"], K["ithr"], K["istart"],
-                                           K["ilist"], K["pat_p"][5], K["pat_j"], o["per_ineq"], o["sum_x"],
-                                           o["sum_xx"])
+                                           K["ilist"], K["pat_p"][5], K["pat_j"], o["per_ineq"],
+                                           model.center_or_zero, o["sum_x"], o["sum_d"], o["sum_dd"])
             o["first_k"][smp], o["first_l"][smp] = fk, fl
             o["bad"][smp] = bool(ref["unsolved"][j]) or fk >= 0
-    kernels.finish_sums(o["sum_xx"])
+    kernels.finish_sums(o["sum_dd"])
     if store_x:
         o["x"] = x
     if store_lam:
@@ -454,7 +468,8 @@ def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bo
             "choice_samples": int((o["choices"] > 0).sum()), "ambiguous": int(o["ambiguous"].sum()),
             "ambiguous_samples": int((o["ambiguous"] > 0).sum()),
             "lam_min": float(o["lam_min"].min(initial=np.inf)), "w_min": float(o["w_min"].min(initial=np.inf)),
-            "comp_max": float(o["comp_max"].max(initial=0.0)), "sum_x": o["sum_x"], "sum_xx": o["sum_xx"],
+            "comp_max": float(o["comp_max"].max(initial=0.0)), "sum_x": o["sum_x"], "sum_d": o["sum_d"],
+            "sum_dd": o["sum_dd"],
         }
         if keep:
             res["x"] = o["x"]
@@ -495,7 +510,7 @@ def trajectory_stats(model: RolloutModel, x: np.ndarray, unsolved: np.ndarray, k
         "ambiguous_samples": int((out["ambiguous"] > 0).sum()),
         "lam_min": float(out["lam_min"].min(initial=np.inf)), "w_min": float(out["w_min"].min(initial=np.inf)),
         "comp_max": float(out["comp_max"].max(initial=0.0)),
-        "sum_x": x.sum(axis=0), "sum_xx": np.einsum("ski,skj->kij", x, x),
+        "sum_x": x.sum(axis=0), **deviation_sums(x, model.center_or_zero),
     }
     if keep:
         res["x"] = x
@@ -507,6 +522,134 @@ def trajectory_stats(model: RolloutModel, x: np.ndarray, unsolved: np.ndarray, k
 def _run_blocks(args: tuple) -> list[dict[str, Any]]:
     model, seed, blocks, keep = args
     return [_block_stats(model, seed, b, n, keep) for b, n in blocks]
+
+
+def deviation_sums(x: np.ndarray, center: np.ndarray) -> dict[str, np.ndarray]:
+    """``sum_d = Σ_s (x_s − c)`` and ``sum_dd = Σ_s (x_s − c)(x_s − c)'`` at every step.
+
+    ``x`` is (S, N + 1, nx), ``c`` (N + 1, nx); these are what the rollout kernel adds up
+    (:func:`sdlcs.evaluation.kernels.sample_stats`), here for the general path.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging sample: its inf/NaN shows in cov
+        d = x - center
+        return {"sum_d": d.sum(axis=0), "sum_dd": np.einsum("ski,skj->kij", d, d)}
+
+
+def block_moments(n: int, sum_d: np.ndarray, sum_dd: np.ndarray) -> dict[str, np.ndarray]:
+    """The mean deviation and the centred second moments of a block, from its sums about a fixed centre c.
+
+    Parameters
+    ----------
+    n : int
+        Samples in the block.
+    sum_d, sum_dd : ndarray (N + 1, nx), (N + 1, nx, nx)
+        ``Σ_s (x_s − c)`` and ``Σ_s (x_s − c)(x_s − c)'`` (:func:`deviation_sums`), with
+        the same c for every block: the plan's x̄, near the mean, so the deviations are
+        small and no digits of a small spread are lost to a large mean (the shifted-data
+        method; summing raw ``x x'`` and subtracting ``n x̄ x̄'`` loses them, and can turn
+        a variance negative).
+
+    Returns
+    -------
+    dict
+        ``mean_b``, the block's mean deviation from c, and ``m2``, ``Σ_s (x_s − mean)(x_s −
+        mean)'``, for :func:`merge_moments`.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        mean = sum_d / n
+        return {"mean_b": mean, "m2": sum_dd - n * (mean[..., :, None] * mean[..., None, :])}
+
+
+def merge_moments(n_a: int, mean_a: np.ndarray, m2_a: np.ndarray, n_b: int, mean_b: np.ndarray,
+                  m2_b: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """Merge the (count, mean, centred second moments) of two sets of samples (Chan, Golub and LeVeque).
+
+    ``M2 = M2_a + M2_b + δ δ' n_a n_b / n`` with ``δ = mean_b − mean_a``, the pairwise update
+    of T. F. Chan, G. H. Golub, R. J. LeVeque, "Updating formulae and a pairwise algorithm
+    for computing sample variances" (1979); with one sample in ``b`` it is Welford's update.
+    Every term of a diagonal is a sum of squares, so a merged variance is never negative.
+    The arrays have any shape with the last two axes the covariance's (means: last axis).
+    """
+    n = n_a + n_b
+    if n_a == 0:
+        return n_b, mean_b.copy(), m2_b.copy()
+    if n_b == 0:
+        return n_a, mean_a.copy(), m2_a.copy()
+    with np.errstate(over="ignore", invalid="ignore"):
+        delta = mean_b - mean_a
+        mean = mean_a + delta * (n_b / n)
+        m2 = m2_a + m2_b + (delta[..., :, None] * delta[..., None, :]) * (n_a * n_b / n)
+    return n, mean, m2
+
+
+class _Blocks(collections.abc.Sequence):
+    """The chunks of an evaluation, made when they are asked for (a list of them all can take gigabytes)."""
+
+    def __init__(self, model: RolloutModel, seed: Any, samples: int, chunk_blocks: int, keep: bool) -> None:
+        self.model, self.seed, self.samples, self.chunk, self.keep = model, seed, samples, chunk_blocks, keep
+        self.nblocks = -(-samples // BLOCK)
+
+    def __len__(self) -> int:
+        return -(-self.nblocks // self.chunk)
+
+    def __getitem__(self, i: Any) -> Any:
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        if not -len(self) <= i < len(self):
+            raise IndexError(i)
+        i %= len(self)
+        blocks = [(b, min(BLOCK, self.samples - b * BLOCK))
+                  for b in range(i * self.chunk, min((i + 1) * self.chunk, self.nblocks))]
+        return (self.model, self.seed, blocks, self.keep)
+
+
+class _Fold:
+    """The partial results of the blocks, added in block order as the chunks arrive (any order).
+
+    A chunk's results are folded as soon as every chunk before it is in, and then emptied,
+    so memory holds only the chunks that came early (and the trajectories, when kept).
+    Counts and ``sum_x`` are added in block order exactly as before, so they (and the mean)
+    are bit-for-bit those of any chunking and any number of workers; the covariance is
+    merged by :func:`merge_moments`, in block order too.
+    """
+
+    _SUMS = ("violations", "per_ineq", "first_counts", "step_counts", "unsolved", "choices", "choice_samples",
+             "ambiguous", "ambiguous_samples", "sum_x", "sum_d", "sum_dd")
+
+    def __init__(self, keep: bool) -> None:
+        self.keep = keep
+        self.tot: dict[str, Any] = {}
+        self.moments: tuple[int, Any, Any] = (0, None, None)
+        self.cert = {"lam_min": np.inf, "w_min": np.inf, "comp_max": 0.0}
+        self.kept: dict[str, list[np.ndarray]] = {"x": [], "first_k": [], "first_l": []}
+        self.next = 0
+        self.early: dict[int, list[dict[str, Any]]] = {}
+        self.seen: set[int] = set()
+
+    def arrive(self, i: int, res: list[dict[str, Any]]) -> None:
+        if i in self.seen:
+            return
+        self.seen.add(i)
+        self.early[i] = res
+        while self.next in self.early:
+            chunk = self.early.pop(self.next)
+            for r in chunk:
+                self._add(r)
+            chunk.clear()  # the stored results of run_units are these lists: free them now
+            self.next += 1
+
+    def _add(self, r: dict[str, Any]) -> None:
+        for key in self._SUMS:
+            self.tot[key] = r[key] if key not in self.tot else self.tot[key] + r[key]
+        b = block_moments(r["n"], r["sum_d"], r["sum_dd"])
+        n, mean, m2 = self.moments
+        self.moments = (r["n"], b["mean_b"], b["m2"]) if n == 0 else merge_moments(n, mean, m2, r["n"], b["mean_b"],
+                                                                                      b["m2"])
+        self.cert = {"lam_min": min(self.cert["lam_min"], r["lam_min"]), "w_min": min(self.cert["w_min"], r["w_min"]),
+                     "comp_max": max(self.cert["comp_max"], r["comp_max"])}
+        if self.keep:
+            for key in self.kept:
+                self.kept[key].append(r[key])
 
 
 @dataclass(frozen=True, eq=False)
@@ -615,18 +758,112 @@ class Evaluation:
 
     @classmethod
     def load(cls, path: str | Path) -> "Evaluation":
-        """Read an evaluation written by :meth:`save`."""
+        """Read an evaluation written by :meth:`save`, and check that it is one.
+
+        The manifest (and the ``.json`` beside the ``.npz``) is checked field by field, and
+        the arrays against each other: the horizon and the states from ``mean``, the
+        inequalities from ``inequality_names``, the samples from the manifest.
+
+        Raises
+        ------
+        PlanFileError
+            Missing or corrupt file, another format version, a manifest that is incomplete
+            or disagrees with the arrays.
+        """
+        from sdlcs.io.manifests import EvaluationManifest, validate_manifest
+
         arrays, m = load_npz(path, "evaluation", EVAL_FORMAT, "create one with 'sdlcs evaluate PLAN.npz --out FILE'")
-        return cls(samples=m["samples"], seed=m["seed"], replay=m["replay"], per_step_params=m["per_step_params"],
-                   confidence=m["confidence"], violations=m["violations"], rate=m["violation_rate"],
-                   ci_low=m["ci_low"], ci_high=m["ci_high"], delta=m["delta"],
-                   inequality_names=tuple(m["inequality_names"]), terminal_only=m["terminal_only"], lcp_unsolved=m["lcp_unsolved"],
-                   lcp_choices=m["lcp_choices"], lcp_choice_samples=m["lcp_choice_samples"],
-                   lcp_ambiguous=m["lcp_ambiguous"], lcp_ambiguous_samples=m["lcp_ambiguous_samples"],
-                   certificate=m["certificate"], elapsed=m["elapsed"], samples_per_second=m["samples_per_second"],
-                   plan_summary=m.get("plan", {}), **{k: arrays[k] for k in cls._ARRAYS},
-                   trajectories=arrays.get("trajectories"), first_k=arrays.get("first_k"),
-                   first_l=arrays.get("first_l"))
+        name = repr(str(path))
+        em = validate_manifest(m, EvaluationManifest, name)
+        corrupt = "; the file is corrupt or was edited"
+        missing = [k for k in cls._ARRAYS if k not in arrays]
+        if missing:
+            raise PlanFileError(f"{name}: lacks the arrays {missing}; the file is truncated or corrupt")
+        if arrays["mean"].ndim != 2 or arrays["mean"].shape[0] < 2:
+            raise PlanFileError(f"{name}: the array mean is {arrays['mean'].shape}, not (N+1)×nx{corrupt}")
+        n1, nx = arrays["mean"].shape
+        S, L = em.samples, len(em.inequality_names)
+        want = {"per_inequality": (L,), "first_failure": (L,), "per_step": (n1,), "mean": (n1, nx),
+                "cov": (n1, nx, nx), "plan_mean": (n1, nx), "plan_cov": (n1, nx, nx), "trajectories": (S, n1, nx),
+                "first_k": (S,), "first_l": (S,)}
+        for key, shape in want.items():
+            if key in arrays and arrays[key].shape != shape:
+                raise PlanFileError(f"{name}: the array {key} is {arrays[key].shape}, but an evaluation of {S} "
+                                    f"samples of a plan with N={n1 - 1} steps, nx={nx} and {L} inequalities has "
+                                    f"{shape}{corrupt}")
+        for key in ("per_inequality", "first_failure", "per_step"):
+            a = arrays[key]
+            if not (np.isfinite(a).all() and (a >= 0).all() and (a <= 1).all()):
+                raise PlanFileError(f"{name}: the fractions {key} are not all in [0, 1]{corrupt}")
+        if em.violations > S or em.violation_rate != em.violations / S:
+            raise PlanFileError(f"{name}: the manifest's violations ({em.violations}) and violation_rate do not "
+                                f"agree with its {S} samples{corrupt}")
+        for key in ("plan_mean", "plan_cov"):
+            if not np.isfinite(arrays[key]).all():
+                raise PlanFileError(f"{name}: the array {key} is not finite{corrupt}")
+        return cls(samples=S, seed=em.seed, replay=em.replay, per_step_params=em.per_step_params,
+                   confidence=em.confidence, violations=em.violations, rate=em.violation_rate, ci_low=em.ci_low,
+                   ci_high=em.ci_high, delta=em.delta, inequality_names=tuple(em.inequality_names),
+                   terminal_only=em.terminal_only, lcp_unsolved=em.lcp_unsolved, lcp_choices=em.lcp_choices,
+                   lcp_choice_samples=em.lcp_choice_samples, lcp_ambiguous=em.lcp_ambiguous,
+                   lcp_ambiguous_samples=em.lcp_ambiguous_samples,
+                   certificate=dict(em.certificate),
+                   elapsed=em.elapsed, samples_per_second=em.samples_per_second or 0.0, plan_summary=em.plan,
+                   **{k: arrays[k] for k in cls._ARRAYS}, trajectories=arrays.get("trajectories"),
+                   first_k=arrays.get("first_k"), first_l=arrays.get("first_l"))
+
+
+#: Most samples one evaluation draws (about a day at 1e5 samples/s); more is surely a typo.
+MAX_SAMPLES = 10 ** 10
+#: Most memory the kept trajectories of one evaluation may take (bytes).
+MAX_TRAJECTORY_BYTES = 4 * 2 ** 30
+
+
+def check_arguments(plan: Any, samples: Any, *, seed: Any = 0, confidence: Any = 0.95, jobs: Any = 1,
+                    chunk_blocks: Any = 1, system: Any = None, keep_trajectories: bool = False,
+                    where: str = "evaluate") -> None:
+    """Raise an :class:`~sdlcs.errors.SdlcsError` for an argument of :func:`evaluate` that cannot be right.
+
+    Checked before any work: the plan is a :class:`~sdlcs.plan.Plan`, ``samples`` an
+    integer in 1..:data:`MAX_SAMPLES`, ``seed`` an integer >= 0 or a ``SeedSequence``,
+    ``confidence`` in (0, 1), ``jobs`` and ``chunk_blocks`` integers >= 1, ``system``
+    None or an :class:`~sdlcs.model.system.SDLCS` of the plan's sizes, and the kept
+    trajectories within :data:`MAX_TRAJECTORY_BYTES`.
+    """
+    from sdlcs.model.validate import check_type
+
+    def integer(v: Any) -> bool:
+        return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+    check_type("plan", plan, Plan, where=f"{where}: ", what="an sdlcs.Plan (from sdlcs.solve or Plan.load)")
+    check_type("system", system, SDLCS, where=f"{where}: ", what="an sdlcs.SDLCS", optional=True)
+    if not integer(samples) or samples < 1:
+        raise TaskError(f"{where}: samples must be a positive integer, got {samples!r}")
+    if samples > MAX_SAMPLES:
+        raise TaskError(f"{where}: samples = {int(samples)} is more than the limit of {MAX_SAMPLES:.0e} for one "
+                        "evaluation (at 1e5 samples/s that is more than a day); run several seeds and add the "
+                        "counts instead")
+    if not (isinstance(seed, np.random.SeedSequence) or (integer(seed) and seed >= 0)):
+        raise TaskError(f"{where}: seed must be an integer >= 0 or a numpy SeedSequence, got {seed!r}")
+    if isinstance(confidence, bool) or not isinstance(confidence, (int, float, np.floating)) or \
+            not 0 < confidence < 1:
+        raise TaskError(f"{where}: confidence must be a number in (0, 1), got {confidence!r}")
+    for nm, v in (("jobs", jobs), ("chunk_blocks", chunk_blocks)):
+        if not integer(v) or v < 1:
+            raise TaskError(f"{where}: {nm} must be an integer >= 1, got {v!r}")
+    if system is not None:
+        mine, other = plan.system, system
+        if (other.nx, other.nu, other.nc) != (mine.nx, mine.nu, mine.nc):
+            raise TaskError(f"{where}: system {other.name!r} has nx={other.nx}, nu={other.nu}, nc={other.nc}, but the "
+                            f"plan was made for {mine.name!r} with nx={mine.nx}, nu={mine.nu}, nc={mine.nc}; roll a "
+                            "plan out against a system of the same sizes (a model-mismatch study changes its "
+                            "parameters, not its states, inputs or contacts)")
+    if keep_trajectories:
+        need = int(samples) * (plan.N + 1) * plan.system.nx * 8
+        if need > MAX_TRAJECTORY_BYTES:
+            raise TaskError(f"{where}: keeping {int(samples)} trajectories takes {need / 2 ** 30:.3g} GiB, more than "
+                            f"the limit of {MAX_TRAJECTORY_BYTES / 2 ** 30:g} GiB; keep fewer samples, or do not keep "
+                            "the trajectories (the statistics do not need them)")
 
 
 def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSequence = 0, replay: str = "exact",
@@ -639,16 +876,17 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
     ----------
     plan : Plan
     samples : int
-        Number of rollouts.
+        Number of rollouts, at most :data:`MAX_SAMPLES`.
     seed : int or SeedSequence
-        The only source of randomness.
+        The only source of randomness (an integer >= 0).
     replay : {"exact", "eps-consistent"}
     per_step_params : bool
         Draw C, F, h at every step instead of once per trajectory.
     confidence : float
         Level of the Clopper-Pearson interval.
     keep_trajectories : bool
-        Keep every sampled trajectory (memory: samples × (N+1) × nx × 8 bytes).
+        Keep every sampled trajectory (memory: samples × (N+1) × nx × 8 bytes, at most
+        :data:`MAX_TRAJECTORY_BYTES`).
     chunk_blocks : int
         Blocks of :data:`BLOCK` samples handed to a worker at once (does not change results).
     jobs : int
@@ -656,51 +894,94 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
     scheduler : str or dask.distributed.Client, optional
         Run the chunks on a Dask cluster instead (does not change results).
     system : SDLCS, optional
-        Roll out against another system than the one planned for (model mismatch studies).
+        Roll out against another system than the one planned for (model mismatch studies);
+        it must have the plan's numbers of states, inputs and contacts.
     terminal_only : bool
         Count only the terminal inequalities (k = N), the paper's rule for the baselines.
     progress : callable(done, total), optional
         Called after every chunk.
+
+    Notes
+    -----
+    The chunks are made as they are handed out and their partial results are added up as
+    they arrive, so memory does not grow with ``samples`` (except for kept trajectories).
+    ``mean`` and all counts are sums in block order; ``cov`` merges each block's centred
+    second moments in block order (:func:`merge_moments`), so it is as reproducible and
+    never has a negative variance.
+
+    Raises
+    ------
+    TaskError, ModelTypeError
+        For an argument that cannot be right (:func:`check_arguments`), before any work.
     """
-    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
-        raise TaskError(f"samples must be a positive integer, got {samples!r}")
-    if not 0 < confidence < 1:
-        raise TaskError(f"confidence must be in (0, 1), got {confidence!r}")
-    if int(jobs) < 1 or int(chunk_blocks) < 1:
-        raise TaskError("jobs and chunk_blocks must be at least 1")
+    check_arguments(plan, samples, seed=seed, confidence=confidence, jobs=jobs, chunk_blocks=chunk_blocks,
+                    system=system, keep_trajectories=keep_trajectories)
+    samples, jobs, chunk_blocks = int(samples), int(jobs), int(chunk_blocks)
     model = RolloutModel.from_plan(plan, replay, per_step_params, system, terminal_only)
-    nblocks = -(-int(samples) // BLOCK)
-    blocks = [(b, min(BLOCK, samples - b * BLOCK)) for b in range(nblocks)]
-    chunks = [blocks[i:i + chunk_blocks] for i in range(0, nblocks, chunk_blocks)]
     seed_v: Any = seed if isinstance(seed, np.random.SeedSequence) else int(seed)
+    units = _Blocks(model, seed_v, samples, chunk_blocks, keep_trajectories)
+    fold = _Fold(keep_trajectories)
     t0 = time.perf_counter()
     done = [0]
 
     def arrived(i: int, res: list[dict[str, Any]]) -> None:
         done[0] += sum(r["n"] for r in res)
+        fold.arrive(i, res)
         if progress:
             progress(done[0], samples)
 
-    units = [(model, seed_v, ch, keep_trajectories) for ch in chunks]
-    per_chunk = run_units(_run_blocks, units, jobs=int(jobs), scheduler=scheduler, on_result=arrived)
-    results = [r for res in per_chunk for r in res]
+    per_chunk = run_units(_run_blocks, units, jobs=jobs, scheduler=scheduler, on_result=arrived)
+    for i, res in enumerate(per_chunk):  # whatever did not come through on_result
+        fold.arrive(i, res)
     elapsed = time.perf_counter() - t0
-    return combine(plan, model, results, samples, seed_v, replay, per_step_params, confidence, elapsed,
-                   keep_trajectories, terminal_only)
+    return _evaluation(plan, model, fold, samples, seed_v, replay, per_step_params, confidence, elapsed,
+                       keep_trajectories, terminal_only)
 
 
 def combine(plan: Plan, model: RolloutModel, results: Sequence[dict[str, Any]], samples: int, seed: Any,
             replay: str, per_step_params: bool, confidence: float, elapsed: float, keep: bool,
             terminal_only: bool = False) -> Evaluation:
-    """The :class:`Evaluation` of the per-block partials, added in block order (so the sums do not depend on chunking)."""
-    tot: dict[str, Any] = {}
-    for r in results:
-        for key in ("violations", "per_ineq", "first_counts", "step_counts", "unsolved", "choices", "choice_samples",
-                    "ambiguous", "ambiguous_samples", "sum_x", "sum_xx"):
-            tot[key] = r[key] if key not in tot else tot[key] + r[key]
+    """The :class:`Evaluation` of per-block partial results (:func:`trajectory_stats`), in the order given.
+
+    For a simulator other than the LCP rollouts (e.g. :mod:`sdlcs.drake`), which produces
+    trajectories and hands their statistics here, so that its evaluation is computed
+    exactly like :func:`evaluate`'s (same counts, same stable covariance merge).
+    """
+    fold = _Fold(keep)
+    fold.arrive(0, list(results))
+    return _evaluation(plan, model, fold, samples, seed, replay, per_step_params, confidence, elapsed, keep,
+                       terminal_only)
+
+
+#: A negative variance within this fraction of the summed squared deviations is rounding, and set to 0.
+ROUNDING_VARIANCE = 1e-10
+
+
+def _no_negative_variance(cov: np.ndarray, dd: np.ndarray) -> None:
+    """Set to 0, in place, the variances that rounding alone made negative.
+
+    A state without spread deviates from the plan's x̄ by the same b in every sample (the
+    solver's tolerance, or 0), so its ``m2`` is ``Σ b² − n b²``: zero up to a few ulps of
+    ``n b²``, of either sign.  A variance is set to 0 only if it is negative by less than
+    :data:`ROUNDING_VARIANCE` times ``dd``, the summed squared deviations ``Σ (x − x̄)²``
+    divided like it by ``n − 1`` (the scale of those ulps); anything more negative would
+    be a bug and is left to show.
+    """
+    d = np.einsum("kii->ki", cov)  # a view of the diagonals
+    with np.errstate(invalid="ignore"):
+        tiny = (d < 0) & (-d <= ROUNDING_VARIANCE * dd)
+    d[tiny] = 0.0
+
+
+def _evaluation(plan: Plan, model: RolloutModel, fold: _Fold, samples: int, seed: Any, replay: str,
+                per_step_params: bool, confidence: float, elapsed: float, keep: bool,
+                terminal_only: bool = False) -> Evaluation:
+    """The evaluation from the partial results, added in block order (so they do not depend on chunking)."""
+    tot = fold.tot
     n = samples
     mean = tot["sum_x"] / n
-    cov = (tot["sum_xx"] - n * np.einsum("ki,kj->kij", mean, mean)) / max(n - 1, 1)
+    cov = fold.moments[2] / max(n - 1, 1)
+    _no_negative_variance(cov, np.einsum("kii->ki", tot["sum_dd"]) / max(n - 1, 1))
     lo, hi = clopper_pearson(tot["violations"], n, confidence)
     seed_int = seed.entropy if isinstance(seed, np.random.SeedSequence) else int(seed)
     return Evaluation(
@@ -710,11 +991,9 @@ def combine(plan: Plan, model: RolloutModel, results: Sequence[dict[str, Any]], 
         inequality_names=model.names, terminal_only=terminal_only, lcp_unsolved=int(tot["unsolved"]),
         lcp_choices=int(tot["choices"]), lcp_choice_samples=int(tot["choice_samples"]),
         lcp_ambiguous=int(tot["ambiguous"]), lcp_ambiguous_samples=int(tot["ambiguous_samples"]),
-        certificate={"lam_min": min(r["lam_min"] for r in results), "w_min": min(r["w_min"] for r in results),
-                     "comp_max": max(r["comp_max"] for r in results)},
-        mean=mean, cov=cov, plan_mean=plan.x, plan_cov=plan.Sigma_x, elapsed=elapsed,
+        certificate=dict(fold.cert), mean=mean, cov=cov, plan_mean=plan.x, plan_cov=plan.Sigma_x, elapsed=elapsed,
         samples_per_second=n / max(elapsed, 1e-12),
-        trajectories=np.concatenate([r["x"] for r in results]) if keep else None,
-        first_k=np.concatenate([r["first_k"] for r in results]) if keep else None,
-        first_l=np.concatenate([r["first_l"] for r in results]) if keep else None,
+        trajectories=np.concatenate(fold.kept["x"]) if keep else None,
+        first_k=np.concatenate(fold.kept["first_k"]) if keep else None,
+        first_l=np.concatenate(fold.kept["first_l"]) if keep else None,
         plan_summary=plan.summary())

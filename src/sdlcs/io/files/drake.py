@@ -7,8 +7,9 @@ SDLCS comes from :func:`sdlcs.drake.build_system` (docs/drake.md).  ``[system.un
 may still give the additive noise ``W`` and ``V``; the parameter stds (``std_C``, ``std_F``,
 ``std_h``, ``shared``) come from the ``uncertain`` parameters instead.
 
-The model file must resolve, after symlinks, inside the folder of the system file
-(:func:`contained_path`), the rule for every path a file names.  pydrake is imported only
+The model file must resolve, after symlinks, inside the folder of the system file (or a
+folder allowed with ``--allow-path``): :func:`sdlcs.io.files.paths.contained_path`, the rule
+for every path a file names.  pydrake is imported only
 when such a table is read; without it the error says which ``pip install`` fixes it.
 """
 
@@ -24,6 +25,7 @@ import numpy as np
 
 from sdlcs.errors import ModelError
 from sdlcs.io.files.arrays import Context, located, noise_covariances, raw_array, scalar
+from sdlcs.io.files.paths import contained_path
 from sdlcs.io.files.schema import DrakeModelTable, SystemModel
 from sdlcs.model.validate import Axis
 
@@ -31,30 +33,10 @@ if TYPE_CHECKING:  # pragma: no cover
     from sdlcs.drake.spec import DrakeModel
     from sdlcs.model.system import SDLCS
 
-__all__ = ["contained_path", "drake_model", "drake_system", "drake_build"]
+__all__ = ["drake_model", "drake_system", "drake_build"]
 
 #: Keys of [system] that a drake table replaces (the matrices and their time step).
 _MATRIX_KEYS = ("A", "B", "C", "g", "Ac", "Bc", "Cc", "gc", "D", "E", "F", "h", "dt", "inputs", "contacts", "file")
-
-
-def contained_path(name: str, loc: str, ctx: Context) -> Path:
-    """The path that ``name`` (relative to the file's folder) means, refused unless it lies inside that folder.
-
-    The path is resolved after symlinks and must be the folder or below it, so a system
-    file can only point at models it ships with.
-
-    Raises
-    ------
-    FileFormatError
-        For a path outside the folder.
-    """
-    base = Path(ctx.base).resolve()
-    p = Path(name)
-    full = (p if p.is_absolute() else base / p).resolve()
-    if full != base and base not in full.parents:
-        raise ctx.fail(loc, f"{name!r} resolves to {full}, outside the folder of the file ({base}); a file may only "
-                            "name files in its own folder or below: copy the model there")
-    return full
 
 
 def _vector(spec: Any, loc: str, ctx: Context) -> tuple[float, ...] | None:
@@ -85,7 +67,8 @@ def drake_model(sm: SystemModel, ctx: Context, default_name: str) -> "DrakeModel
             raise ctx.fail("system.uncertainty", f"with a [system.drake] table the parameter stds become std_C, std_F, "
                                                  f"std_h through the sensitivities; remove {', '.join(extra)} and give "
                                                  "[[system.drake.uncertain]] parameters (W and V stay here)")
-    path = contained_path(d.model, f"{loc}.model", ctx)
+    path = contained_path(d.model, ctx.base, what="robot model", where=f"{ctx.where(f'{loc}.model')}: ",
+                          allow=ctx.allow, path=ctx.path, field=f"{loc}.model")
     if not path.is_file():
         raise ctx.fail(f"{loc}.model", f"the model file {d.model!r} does not exist (looked for {path}; paths are "
                                        "relative to the folder of the file)")
