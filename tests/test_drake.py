@@ -347,7 +347,8 @@ stiffness = 10
     ("unknown body of a mass", _CONTACTS + '[[system.drake.uncertain]]\nparameter = "mass"\nbody = "poll"\nstd = 0.01\n',
      "cartpole.urdf", r"parameter 'mass\(poll\)': no body named 'poll' in cartpole\.urdf; its bodies are"),
     ("model outside the folder", _CONTACTS, "../outside/cartpole.urdf",
-     r"system\.drake\.model: '\.\./outside/cartpole\.urdf' resolves to .*outside the folder of the file"),
+     r"system\.drake\.model: the robot model '\.\./outside/cartpole\.urdf' is outside the folder of the file .*"
+     r"--allow-path"),
     ("unknown actuator", _CONTACTS + 'inputs = ["shove"]\n', "cartpole.urdf",
      r"no actuator named 'shove' in cartpole\.urdf; its actuators are push"),
     ("rigid contact in the euler scheme", _CONTACTS.replace("stiffness = 10", ""), "cartpole.urdf",
