@@ -1,26 +1,37 @@
-"""Build and solve times of every preset x Δ (Tables I-III + deterministic) on every installed
-backend and formulation variant.
+"""The whole wait of a plan, over solver seeds: every preset x Δ of Tables I-III, the
+deterministic twins and longer horizons, on every installed MIQP backend.
 
 Usage::
 
-    python benchmarks/solve_times.py [--repeats 3] [--systems cartpole,sliding_box]
-        [--variants core|all|paper,default,...] [--solvers scip,gurobi] [--time-limit 60]
-        [--out benchmarks/results/solve_times.json]
+    python benchmarks/solve_times.py [--seeds 0-4] [--groups table,horizon]
+        [--systems cartpole,sliding_box,dual_manipulators] [--variants default]
+        [--solvers scip,gurobi] [--time-limit 60] [--out benchmarks/results/solve_times.json]
+    python benchmarks/solve_times.py --docs-only [--out ...]     # tables from an existing JSON
 
-One thread per solve, relative gap 1e-6.  Every case runs all its (variant, solver) pairs
-in turn, ``--repeats`` times over (interleaved, so that load on a shared machine hits every
-variant alike); the median of the runs is reported.  The JSON has every run (build time =
-compile + the backend's model build, solve time, nodes, objective, bound, gap, solver
-version) and the machine; the Markdown file has the per-case table, the ratio of each
-solve time to the paper's formulation on Gurobi *measured in the same run*, and per-preset
-medians of those ratios.  Gurobi's size-limited pip licence refuses the dual manipulators;
-such cells are recorded as "licence".
+Branch and bound is sensitive to the solver's seed and to the last bits of its input: the
+same model can take 10x more nodes under another seed, so a single-seed figure says little.
+Every case therefore runs under each of ``--seeds`` (SCIP: random seed shift, permutation
+and LP seeds, :func:`sdlcs.solvers.scip.seed_params`; Gurobi: ``Seed``), one thread, gap
+1e-6, and the report gives the median and the worst over seeds.
 
-Baselines (issue 4): ``--baselines on`` (default) also solves ERM [13] at β ∈ {1e3, 1e4, 1e5}
-and the chance complementarity of [14] at Δ_z = 0.5 on IPOPT, per preset, from the
-deterministic MIQP plan (solved once per preset by the default path; its time is reported
-apart as ``init_time`` and is not part of the NLP's solve time).  ``--baselines only``
-re-runs just these and replaces them in an existing ``--out`` JSON.
+What is timed is the *whole wait* of ``sdlcs.solve``: compile (margins, bound LPs, cuts,
+assembly), the backend's model build, the solve, and the verification of the point
+(``plan_from_result``).  The reference is Gurobi's ``optimize()`` on the paper's formulation
+(``formulation="paper"``), the median over the same seeds, measured in the same run (its
+model build is not counted, which favours Gurobi).  Nodes and LP iterations are recorded
+beside the times, so that a tree that grew can be told apart from a slower machine.
+
+Runs are interleaved (for each seed, every case, every variant and backend in turn), so that
+load on a shared machine hits them alike; the machine and the load average before and after
+are in the JSON.  ``--docs-only`` rewrites the Markdown next to the JSON and the generated
+blocks of ``docs/solve_speed.md`` and ``README.md`` from the JSON alone.
+
+Cases
+-----
+``table``    every preset at the Δ of its table and its deterministic twin (N = 20);
+``horizon``  the sliding box at N = 40 (Δ = 0.1), the dual manipulators at N = 30 and 40
+             (Δ = 0.3), and the cartpole at N = 40 with dt = 0.033 / 2 (the paper's 0.66 s
+             horizon at twice the rate; at dt = 0.033 the N = 40 task is infeasible).
 
 Variants
 --------
@@ -28,30 +39,43 @@ Variants
 ``default``    the compiler's defaults (see ``docs/solve_speed.md``);
 ``sweep``      the defaults, solving the Δ of a table from the smallest Δ up with each plan
                as the MIP start of the next (feasible, since the feasible set grows with Δ),
-               and the deterministic twin last; the compiler polishes each start's modes and
-               uses its cost as an objective cutoff of the LP bounds (``polish``, ``cutoff``);
+               and the deterministic twin last (polished starts and cutoffs);
 ``sweep-plain`` the same sweep with the start passed as it is (``polish=False, cutoff=False``);
 ``paper+X``    the paper's formulation with one option X switched on;
 ``default-X``  the defaults with one option X switched off.
+
+Baselines (issue 4): ``--baselines on`` also solves ERM [13] at β ∈ {1e3, 1e4, 1e5} and the
+chance complementarity of [14] at Δ_z = 0.5 on IPOPT, per preset, from the deterministic MIQP
+plan; ``--baselines only`` re-runs just these and replaces them in an existing ``--out``.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import json
+import os
+import re
 import statistics
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import sdlcs
-from sdlcs.io.machine import write_json
 from sdlcs.api import compile as compile_
-from sdlcs.errors import SolverLicenseError
+from sdlcs.api import plan_from_result
+from sdlcs.errors import NoPlanError, SolverLicenseError, VerificationError
 from sdlcs.formulations.miqpcc import DEFAULT_OPTIONS
+from sdlcs.io.machine import write_json
 from sdlcs.solvers.base import SolverSettings, available_backends, get_backend
+
+ROOT = Path(__file__).resolve().parent.parent
+#: the harness's result; only a run that writes it updates the docs' tables
+DEFAULT_OUT = ROOT / "benchmarks" / "results" / "solve_times.json"
 
 #: option sets; "formulation" selects the preset, the rest override it
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -74,6 +98,102 @@ VARIANTS: dict[str, dict[str, Any]] = {
 CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)
 CORE_ONLY_SOLVERS = ("highs",)
+#: the reference of every ratio: the paper's formulation on Gurobi
+REFERENCE_PAIR = ("paper", "gurobi")
+#: the pairs run unless --variants says otherwise: ours, and the reference
+DEFAULT_PAIRS = (("default", "scip"), REFERENCE_PAIR)
+
+#: The goals of issue 18 (whole wait of default / scip).
+GOAL_MEDIAN_RATIO = 0.5
+GOAL_WORST_RATIO = 1.0
+GOAL_DUAL_SECONDS = 2.0
+GOAL_HORIZON_SECONDS = {("sliding_box", 40): 1.0, ("dual_manipulators", 40): 5.0}
+#: relative agreement with the stored reference optima
+OBJECTIVE_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class Case:
+    """One planning problem: a preset at Δ (None: the deterministic twin), with overrides."""
+
+    system: str
+    delta: float | None
+    group: str = "table"
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def N(self) -> int:
+        return int(self.overrides.get("N", sdlcs.get_preset(self.system).task.N))
+
+    @property
+    def label(self) -> str:
+        d = "det" if self.delta is None else f"Δ={self.delta:g}"
+        extra = " ".join(f"{k}={v:g}" for k, v in self.overrides.items())
+        return f"{self.system} {d}" + (f" {extra}" if extra else "")
+
+    @property
+    def key(self) -> str:
+        """A JSON-safe identifier."""
+        return self.label.replace(" ", "/")
+
+    def problem(self) -> tuple[Any, Any, str]:
+        p = sdlcs.get_preset(self.system, **self.overrides)
+        task = p.task if self.delta is None else p.task.with_delta(self.delta)
+        return p, task, ("deterministic" if self.delta is None else "miqpcc")
+
+
+#: The horizon cases (module docstring).
+HORIZON_CASES: tuple[Case, ...] = (
+    Case("sliding_box", 0.1, "horizon", {"N": 40}),
+    Case("dual_manipulators", 0.3, "horizon", {"N": 30}),
+    Case("dual_manipulators", 0.3, "horizon", {"N": 40}),
+    Case("cartpole", 0.1, "horizon", {"N": 40, "dt": 0.0165}),
+)
+
+
+def cases(systems: list[str], groups: list[str]) -> list[Case]:
+    """The cases of ``groups`` on ``systems``, each system's table in sweep order (smallest Δ
+    first, the deterministic twin last)."""
+    out: list[Case] = []
+    for name in systems:
+        if "table" in groups:
+            p = sdlcs.get_preset(name)
+            out += [Case(name, d) for d in sorted(p.table_deltas)] + [Case(name, None)]
+        if "horizon" in groups:
+            out += [c for c in HORIZON_CASES if c.system == name]
+    return out
+
+
+def _load_module(path: Path, name: str) -> Any:
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        return None
+    mod = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(mod)
+    except Exception:  # noqa: BLE001 - references are optional for the harness
+        return None
+    return mod
+
+
+def reference_optima() -> dict[str, float]:
+    """The stored reference optima of the tests, by :attr:`Case.key`."""
+    out: dict[str, float] = {}
+    sys.path.insert(0, str(ROOT / "tests"))
+    try:
+        mod = _load_module(ROOT / "tests" / "test_formulation_options.py", "_ref_options")
+        if mod is not None:
+            for (name, d), v in mod.REFERENCE.items():
+                out[Case(name, d).key] = float(v)
+        mod = _load_module(ROOT / "tests" / "test_solve_speed.py", "_ref_speed")
+        if mod is not None:
+            for (name, d, N), v in getattr(mod, "HORIZON_REFERENCE", {}).items():
+                c = next((h for h in HORIZON_CASES if h.system == name and h.delta == d and h.N == N), None)
+                if c is not None:
+                    out[c.key] = float(v)
+    finally:
+        sys.path.pop(0)
+    return out
 
 
 def _backend(name: str) -> Any:
@@ -87,100 +207,74 @@ def _backend(name: str) -> Any:
     return get_backend(name, kind="miqp")
 
 
-def _cases(systems: list[str]) -> list[tuple[str, float | None]]:
-    out = []
-    for name in systems:
-        p = sdlcs.get_preset(name)
-        out += [(name, d) for d in (*p.table_deltas, None)]
-    return out
-
-
-def _run_one(name: str, delta: float | None, opts: dict[str, Any], solver: str, time_limit: float,
-             start: Any = None) -> dict[str, Any]:
-    p = sdlcs.get_preset(name)
-    method = "deterministic" if delta is None else "miqpcc"
-    task = p.task if delta is None else p.task.with_delta(delta)
-    kw = dict(opts)
+def run_one(case: Case, variant: str, solver: str, seed: int, time_limit: float, start: Any = None) -> dict[str, Any]:
+    """One whole wait: compile, backend build, solve, verification."""
+    p, task, method = case.problem()
+    kw = dict(VARIANTS[variant])
     if start is not None:
         kw["start"] = start
     t0 = time.perf_counter()
     c = compile_(p.system, task, method, **kw)
     compile_time = time.perf_counter() - t0
-    b = _backend(solver)
+    settings = SolverSettings(mip_gap=1e-6, threads=1, time_limit=time_limit, seed=seed)
     try:
-        res = b.solve(c.problem, SolverSettings(mip_gap=1e-6, threads=1, time_limit=time_limit))
+        res = _backend(solver).solve(c.problem, settings)
     except SolverLicenseError:
         return {"status": "licence"}
-    return {"status": "ok", "termination": res.termination.value, "objective": res.objective, "bound": res.bound,
-            "gap": res.gap, "nodes": res.nodes, "solver_version": res.solver_version, "compile_time": compile_time,
-            "backend_build_time": res.build_time, "build_time": compile_time + res.build_time,
-            "solve_time": res.solve_time, "bounds_time": c.info.get("build_breakdown", {}).get("bounds", 0.0),
-            "start_time": c.info.get("build_breakdown", {}).get("start", 0.0),
-            "x": res.x, "compiled": c}
+    t1 = time.perf_counter()
+    try:
+        plan = plan_from_result(c, res, settings)
+        status, x = "ok", plan.point
+    except (NoPlanError, VerificationError) as exc:
+        status, x = f"no plan: {exc}"[:200], None
+    verify_time = time.perf_counter() - t1
+    bd = c.info.get("build_breakdown", {})
+    return {"status": status, "termination": res.termination.value, "objective": res.objective,
+            "bound": res.bound, "gap": res.gap, "nodes": int(res.nodes),
+            "lp_iterations": int(res.info.get("lp_iterations", 0)), "restart": "restart" in res.info,
+            "solver_version": res.solver_version, "compile_time": compile_time,
+            "bounds_time": bd.get("bounds", 0.0), "start_time": bd.get("start", 0.0),
+            "backend_build_time": res.build_time, "solve_time": res.solve_time, "verify_time": verify_time,
+            "wait": compile_time + res.build_time + res.solve_time + verify_time, "x": x}
 
 
-def run(systems: list[str], repeats: int, solvers: list[str], variants: list[str], time_limit: float,
+def _pairs(variants: list[str], solvers: list[str]) -> list[tuple[str, str]]:
+    pairs = [(v, s) for v in variants for s in solvers if v in CORE or s not in CORE_ONLY_SOLVERS]
+    if "gurobi" in solvers and REFERENCE_PAIR not in pairs:
+        pairs.append(REFERENCE_PAIR)
+    return pairs
+
+
+def run(case_list: list[Case], seeds: list[int], pairs: list[tuple[str, str]], time_limit: float,
         log=sys.stderr) -> list[dict[str, Any]]:
-    rows: dict[tuple, dict[str, Any]] = {}
-    runs: dict[tuple, list[dict[str, Any]]] = {}
-    pairs = [(v, s) for v in variants for s in solvers
-             if v in CORE or s not in CORE_ONLY_SOLVERS]
-    refused: set[tuple] = set()
-    by_system: dict[str, list] = {}
-    for case in _cases(systems):
-        by_system.setdefault(case[0], []).append(case)
-    for name, cases in by_system.items():
-        # the sweep: smallest Δ first (its plan is feasible for every larger Δ), the deterministic twin last
-        order = sorted([c for c in cases if c[1] is not None], key=lambda c: c[1]) + [c for c in cases if c[1] is None]
-        for rep in range(repeats):
-            prev: dict[str, Any] = {}
-            for case in order:
-                for v, s in pairs:
-                    key = (case[0], case[1], v, s)
-                    if (case[0], s) in refused:
-                        rows[key] = {"status": "licence"}
-                        continue
-                    start = prev.get((v, s)) if v.startswith("sweep") else None
-                    r = _run_one(case[0], case[1], VARIANTS[v], s, time_limit, start=start)
-                    if r["status"] == "licence":
-                        refused.add((case[0], s))
-                        rows[key] = {"status": "licence"}
-                        print(f"{case[0]:<18} {'det' if case[1] is None else case[1]!s:<6} {v:<15} {s:<7} licence",
-                              file=log)
-                        continue
-                    if v.startswith("sweep") and r.get("x") is not None:
-                        prev[(v, s)] = r["x"]                 # the next Δ's MIP start
-                    r.pop("x", None)
-                    r.pop("compiled", None)
-                    runs.setdefault(key, []).append(r)
-                    print(f"{case[0]:<18} {'det' if case[1] is None else case[1]!s:<6} {v:<15} {s:<7} "
-                          f"{r['termination']:<10} obj={r['objective']:.10g} build={r['build_time']:.3f}s "
-                          f"solve={r['solve_time']:.3f}s nodes={r['nodes']}", file=log, flush=True)
-    out = []
-    for name, cases in by_system.items():
-        for case in cases:
+    """Every (case, variant, solver, seed): one record each (module docstring)."""
+    out: list[dict[str, Any]] = []
+    refused: set[tuple[str, int, str]] = set()
+    for seed in seeds:
+        prev: dict[tuple[str, str, str], Any] = {}
+        for case in case_list:
             for v, s in pairs:
-                key = (case[0], case[1], v, s)
-                base = {"system": case[0], "delta": case[1], "method": "deterministic" if case[1] is None else "miqpcc",
-                        "variant": v, "solver": s}
-                if key in rows and key not in runs:
-                    out.append({**base, **rows[key]})
+                base = {"case": case.key, "label": case.label, "system": case.system, "delta": case.delta,
+                        "N": case.N, "group": case.group, "overrides": case.overrides, "variant": v, "solver": s,
+                        "seed": seed}
+                if (case.system, case.N, s) in refused:
+                    out.append({**base, "status": "licence"})
                     continue
-                rs = runs.get(key, [])
-                if not rs:
+                sweep_key = (case.system, v, s)
+                start = prev.get(sweep_key) if v.startswith("sweep") and case.group == "table" else None
+                r = run_one(case, v, s, seed, time_limit, start=start)
+                if r["status"] == "licence":
+                    refused.add((case.system, case.N, s))
+                    out.append({**base, "status": "licence"})
+                    print(f"{case.label:<38} {v:<12} {s:<7} seed {seed}  licence", file=log, flush=True)
                     continue
-                med = lambda k: statistics.median(r[k] for r in rs)  # noqa: E731
-                last = rs[-1]
-                out.append({**base, "status": "ok", "termination": last["termination"],
-                            "terminations": [r["termination"] for r in rs],
-                            "objective": last["objective"], "bound": last["bound"], "gap": last["gap"],
-                            "nodes": int(med("nodes")), "solver_version": last["solver_version"],
-                            "compile_time": med("compile_time"), "backend_build_time": med("backend_build_time"),
-                            "bounds_time": med("bounds_time"), "start_time": med("start_time"),
-                            "build_time": med("build_time"),
-                            "solve_time": med("solve_time"),
-                            "build_fraction": med("build_time") / max(med("solve_time"), 1e-12),
-                            "solve_times": [r["solve_time"] for r in rs], "runs": len(rs)})
+                x = r.pop("x")
+                if v.startswith("sweep") and x is not None:
+                    prev[sweep_key] = x
+                out.append({**base, **r})
+                print(f"{case.label:<38} {v:<12} {s:<7} seed {seed}  {r['termination']:<9} obj={r['objective']:.10g} "
+                      f"wait={r['wait']:.3f}s (compile {r['compile_time']:.3f}, solve {r['solve_time']:.3f}) "
+                      f"nodes={r['nodes']} lp_it={r['lp_iterations']}", file=log, flush=True)
     return out
 
 
@@ -243,7 +337,8 @@ def baselines_markdown(rows: list[dict[str, Any]], miqp_rows: list[dict[str, Any
              "| init s | MIQPCC s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         mi = [q["solve_time"] for q in miqp_rows if q["system"] == r["system"] and q.get("status") == "ok"
-              and q["variant"] == "default" and q["solver"] == "scip" and q["delta"] is not None]
+              and q["variant"] == "default" and q["solver"] == "scip" and q["delta"] is not None
+              and q.get("group", "table") == "table"]
         ms = f"{statistics.median(mi):.3f}" if mi else "n/a"
         lines.append(f"| {r['system']} | {r['method']} | {r['variant']} | {r['termination']} | {r['objective']:.8g} "
                      f"| {r['iterations']} | {'yes' if r['converged'] else 'NO'} | {r['build_time']:.3f} "
@@ -251,125 +346,290 @@ def baselines_markdown(rows: list[dict[str, Any]], miqp_rows: list[dict[str, Any
     return "\n".join(lines) + "\n"
 
 
-def _ratio_table(rows: list[dict[str, Any]]) -> tuple[dict, dict]:
-    ref = {(r["system"], r["delta"]): r for r in rows
-           if r["solver"] == "gurobi" and r["variant"] == "paper" and r.get("status") == "ok"}
-    ratios: dict[tuple, list[float]] = {}
-    totals: dict[tuple, list[float]] = {}
-    for r in rows:
-        g = ref.get((r["system"], r["delta"]))
-        if r.get("status") != "ok" or g is None:
-            continue
-        ratios.setdefault((r["system"], r["variant"], r["solver"]), []).append(r["solve_time"] / g["solve_time"])
-        totals.setdefault((r["system"], r["variant"], r["solver"]), []).append(
-            (r["solve_time"] + r["build_time"]) / (g["solve_time"] + g["build_time"]))
-    return ratios, totals
 
 
-def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
-    ratios, totals = _ratio_table(rows)
-    ref = {(r["system"], r["delta"]): r for r in rows
-           if r["solver"] == "gurobi" and r["variant"] == "paper" and r.get("status") == "ok"}
-    lines = [f"# Solve times ({meta['date']}, {meta['cpu']}, {meta['cores']} cores, 1 thread per solve, "
-             f"gap 1e-6, median of {meta['repeats']} runs)", ""]
-    lines += ["The default open-source path is **default / scip**. \"vs Gurobi\" is the solve time over that of "
-              "the paper's formulation on Gurobi in the same run; \"total\" adds the build time on both sides.", ""]
-    # summary per preset
-    lines += ["## Median ratio to Gurobi on the paper's formulation, per preset", "",
-              "| system | variant | solver | median solve ratio | median total ratio | max solve s | max total s "
-              "| max build fraction |",
-              "|---|---|---|---|---|---|---|---|"]
-    systems = list(dict.fromkeys(r["system"] for r in rows))
-    for sysname in systems:
-        combos = list(dict.fromkeys((r["variant"], r["solver"]) for r in rows if r["system"] == sysname))
-        for v, s in combos:
-            rs = [r for r in rows if r["system"] == sysname and r["variant"] == v and r["solver"] == s
-                  and r.get("status") == "ok"]
-            if not rs:
-                lines.append(f"| {sysname} | {v} | {s} | licence | | | | |")
-                continue
-            rat = ratios.get((sysname, v, s))
-            tot = totals.get((sysname, v, s))
-            mr = f"{statistics.median(rat):.2f}" if rat else "n/a"
-            mt = f"{statistics.median(tot):.2f}" if tot else "n/a"
-            mark = " **" if (v, s) == ("default", "scip") else ""
-            lines.append(f"| {sysname} | {v}{mark} | {s} | {mr} | {mt} | {max(r['solve_time'] for r in rs):.3f} | "
-                         f"{max(r['solve_time'] + r['build_time'] for r in rs):.3f} | "
-                         f"{max(r['build_fraction'] for r in rs):.1%} |")
-    lines += ["", "## Per case", "",
-              "| system | Δ | variant | solver | status | objective | nodes | build s | solve s | build/solve | vs Gurobi (paper) |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+def _ok(r: dict[str, Any]) -> bool:
+    return r.get("status") == "ok"
+
+
+def gurobi_reference(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Per case: the median over seeds of Gurobi's solve time on the paper's formulation."""
+    by: dict[str, list[float]] = {}
     for r in rows:
-        d = "det" if r["delta"] is None else f"{r['delta']:g}"
-        if r.get("status") != "ok":
-            lines.append(f"| {r['system']} | {d} | {r['variant']} | {r['solver']} | {r.get('status')} | | | | | | |")
+        if (r["variant"], r["solver"]) == REFERENCE_PAIR and _ok(r) and r["termination"] == "optimal":
+            by.setdefault(r["case"], []).append(r["solve_time"])
+    return {k: statistics.median(v) for k, v in by.items()}
+
+
+def _cell(rows: list[dict[str, Any]], ref: float | None, refobj: float | None) -> dict[str, Any]:
+    ok = [r for r in rows if _ok(r)]
+    if not ok:
+        return {"runs": len(rows), "status": rows[0].get("status", "none") if rows else "none"}
+    waits = [r["wait"] for r in ok]
+    nodes = [r["nodes"] for r in ok]
+    med = lambda k: statistics.median(r[k] for r in ok)  # noqa: E731
+    cell: dict[str, Any] = {
+        "runs": len(rows), "ok": len(ok), "all_optimal": all(r["termination"] == "optimal" for r in ok),
+        "wait_median": statistics.median(waits), "wait_worst": max(waits), "wait_min": min(waits),
+        "solve_median": med("solve_time"), "compile_median": med("compile_time"), "bounds_median": med("bounds_time"),
+        "backend_build_median": med("backend_build_time"), "verify_median": med("verify_time"),
+        "nodes_median": statistics.median(nodes), "nodes_min": min(nodes), "nodes_max": max(nodes),
+        "lp_iterations_median": med("lp_iterations"), "restarts": sum(bool(r.get("restart")) for r in ok)}
+    if ref:
+        ratios = [w / ref for w in waits]
+        cell.update(ratio_median=statistics.median(ratios), ratio_worst=max(ratios),
+                    solve_ratio_median=statistics.median(r["solve_time"] for r in ok) / ref)
+    objs = [r["objective"] for r in ok]
+    cell["objective_spread"] = (max(objs) - min(objs)) / max(abs(statistics.median(objs)), 1e-12)
+    if refobj is not None:
+        cell["reference"] = refobj
+        cell["objective_error"] = max(abs(o - refobj) for o in objs) / abs(refobj)
+    return cell
+
+
+def summarize(rows: list[dict[str, Any]], refs: dict[str, float]) -> dict[str, Any]:
+    """Per (case, variant, solver) distributions over seeds, and the goals of issue 18."""
+    gref = gurobi_reference(rows)
+    keys = list(dict.fromkeys((r["case"], r["variant"], r["solver"]) for r in rows))
+    cells = []
+    for case, v, s in keys:
+        rs = [r for r in rows if (r["case"], r["variant"], r["solver"]) == (case, v, s)]
+        c = _cell(rs, gref.get(case), refs.get(case))
+        first = rs[0]
+        cells.append({"case": case, "label": first["label"], "system": first["system"], "delta": first["delta"],
+                      "N": first["N"], "group": first["group"], "variant": v, "solver": s,
+                      "gurobi_reference": gref.get(case), **c})
+    ours = [r for r in rows if (r["variant"], r["solver"]) == DEFAULT_PAIRS[0] and _ok(r)]
+    goals = []
+    small = [r for r in ours if r["group"] == "table" and r["system"] in ("cartpole", "sliding_box")
+             and r["case"] in gref]
+    if small:
+        ratios = [r["wait"] / gref[r["case"]] for r in small]
+        worst = max(small, key=lambda r: r["wait"] / gref[r["case"]])
+        goals.append({"goal": "cartpole and sliding box (table cases and twins): median whole-wait ratio",
+                      "target": f"<= {GOAL_MEDIAN_RATIO:g}", "measured": f"{statistics.median(ratios):.2f}",
+                      "met": statistics.median(ratios) <= GOAL_MEDIAN_RATIO})
+        goals.append({"goal": "cartpole and sliding box: worst case and seed",
+                      "target": f"<= {GOAL_WORST_RATIO:g}",
+                      "measured": f"{max(ratios):.2f} ({worst['label']}, seed {worst['seed']})",
+                      "met": max(ratios) <= GOAL_WORST_RATIO})
+        for name in ("cartpole", "sliding_box"):
+            rr = [r["wait"] / gref[r["case"]] for r in small if r["system"] == name]
+            if rr:
+                goals.append({"goal": f"{name}: median (worst) ratio", "target": "(per preset)",
+                              "measured": f"{statistics.median(rr):.2f} ({max(rr):.2f})", "met": None})
+    dual = [r for r in ours if r["group"] == "table" and r["system"] == "dual_manipulators"]
+    if dual:
+        w = max(dual, key=lambda r: r["wait"])
+        goals.append({"goal": "dual manipulators: every case and seed", "target": f"<= {GOAL_DUAL_SECONDS:g} s",
+                      "measured": f"{w['wait']:.2f} s ({w['label']}, seed {w['seed']}); median "
+                                  f"{statistics.median(r['wait'] for r in dual):.2f} s",
+                      "met": w["wait"] <= GOAL_DUAL_SECONDS})
+    for (name, N), target in GOAL_HORIZON_SECONDS.items():
+        hr = [r for r in ours if r["group"] == "horizon" and r["system"] == name and r["N"] == N]
+        if hr:
+            w = max(hr, key=lambda r: r["wait"])
+            goals.append({"goal": f"{name} at N = {N}: every seed", "target": f"<= {target:g} s",
+                          "measured": f"{w['wait']:.2f} s (seed {w['seed']}); median "
+                                      f"{statistics.median(r['wait'] for r in hr):.2f} s",
+                          "met": w["wait"] <= target})
+    checked = [r for r in rows if _ok(r) and r["case"] in refs]
+    if checked:
+        err = max(abs(r["objective"] - refs[r["case"]]) / abs(refs[r["case"]]) for r in checked)
+        nonopt = sum(r["termination"] != "optimal" for r in checked)
+        goals.append({"goal": "objective against the stored references, every run", "target": f"<= {OBJECTIVE_TOL:g}",
+                      "measured": f"{err:.1e} over {len(checked)} runs" + (f", {nonopt} not optimal" if nonopt else ""),
+                      "met": err <= OBJECTIVE_TOL and nonopt == 0})
+    return {"gurobi_reference": gref, "cells": cells, "goals": goals}
+
+
+def _fmt(v: Any, spec: str = ".3f") -> str:
+    return "" if v is None else format(v, spec)
+
+
+def _met(m: bool | None) -> str:
+    return "" if m is None else ("met" if m else "**NOT met**")
+
+
+def goals_table(summary: dict[str, Any]) -> str:
+    lines = ["| goal | target | measured | |", "|---|---|---|---|"]
+    lines += [f"| {g['goal']} | {g['target']} | {g['measured']} | {_met(g['met'])} |" for g in summary["goals"]]
+    return "\n".join(lines)
+
+
+def cases_table(summary: dict[str, Any], pair: tuple[str, str] = DEFAULT_PAIRS[0]) -> str:
+    """Per case: ours over seeds against Gurobi on the paper's formulation."""
+    lines = ["| case | Gurobi (paper) s | Gurobi nodes | wait s, median | worst | ratio, median | worst "
+             "| nodes, median (min-max) | compile s | solve s | verify s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    gnodes = {c["case"]: c for c in summary["cells"] if (c["variant"], c["solver"]) == REFERENCE_PAIR}
+    for c in summary["cells"]:
+        if (c["variant"], c["solver"]) != pair:
             continue
-        g = ref.get((r["system"], r["delta"]))
-        ratio = f"{r['solve_time'] / g['solve_time']:.2f}" if g else "n/a"
-        term = r["termination"] if len(set(r["terminations"])) == 1 else "/".join(r["terminations"])
-        lines.append(f"| {r['system']} | {d} | {r['variant']} | {r['solver']} | {term} | {r['objective']:.10g} | "
-                     f"{r['nodes']} | {r['build_time']:.4f} | {r['solve_time']:.3f} | {r['build_fraction']:.1%} | {ratio} |")
-    # objective check: every variant against the paper's formulation on the same solver
-    lines += ["", "## Objective check (relative difference to the paper's formulation, same solver)", ""]
-    worst: dict[tuple, float] = {}
-    for r in rows:
-        if r.get("status") != "ok" or r["variant"] == "paper":
+        g = gnodes.get(c["case"], {})
+        gs = _fmt(c.get("gurobi_reference")) or g.get("status", "n/a")
+        gn = f"{g['nodes_median']:.0f}" if "nodes_median" in g else ""
+        if "wait_median" not in c:
+            lines.append(f"| {c['label']} | {gs} | {gn} | {c.get('status')} | | | | | | | |")
             continue
-        p = next((q for q in rows if q["system"] == r["system"] and q["delta"] == r["delta"] and q["variant"] == "paper"
-                  and q["solver"] == r["solver"] and q.get("status") == "ok"), None)
-        if p is None:
+        flag = "" if c["all_optimal"] else " (not all optimal)"
+        lines.append(f"| {c['label']}{flag} | {gs} | {gn} | {c['wait_median']:.3f} | {c['wait_worst']:.3f} "
+                     f"| {_fmt(c.get('ratio_median'), '.2f')} | {_fmt(c.get('ratio_worst'), '.2f')} "
+                     f"| {c['nodes_median']:.0f} ({c['nodes_min']}-{c['nodes_max']}) | {c['compile_median']:.3f} "
+                     f"| {c['solve_median']:.3f} | {c['verify_median']:.4f} |")
+    return "\n".join(lines)
+
+
+def readme_table(summary: dict[str, Any]) -> str:
+    """Per preset and group: the distribution of the whole wait of default / scip."""
+    pair = DEFAULT_PAIRS[0]
+    lines = ["| system | cases | Gurobi (paper) s, median | **default / SCIP** wait s, median (worst) "
+             "| ratio to Gurobi, median (worst) | nodes, median (max) |", "|---|---|---|---|---|---|"]
+    groups = list(dict.fromkeys((c["system"], c["group"], c["N"]) for c in summary["cells"]))
+    for name, group, N in groups:
+        cs = [c for c in summary["cells"] if (c["system"], c["group"], c["N"]) == (name, group, N)
+              and (c["variant"], c["solver"]) == pair and "wait_median" in c]
+        if not cs:
             continue
-        rel = abs(r["objective"] - p["objective"]) / max(abs(p["objective"]), 1e-12)
-        k = (r["variant"], r["solver"])
-        worst[k] = max(worst.get(k, 0.0), rel)
-    lines += ["| variant | solver | max relative difference |", "|---|---|---|"]
-    lines += [f"| {v} | {s} | {w:.1e} |" for (v, s), w in worst.items()]
+        what = "table Δ + twin" if group == "table" else f"N = {N}, " + ", ".join(c["label"].split(" ", 1)[1] for c in cs)
+        gr = [c["gurobi_reference"] for c in cs if c.get("gurobi_reference")]
+        ratio = ""
+        if all(c.get("ratio_median") is not None for c in cs):
+            ratio = (f"{statistics.median(c['ratio_median'] for c in cs):.2f} "
+                     f"({max(c['ratio_worst'] for c in cs):.2f})")
+        lines.append(f"| {name} | {what} | {_fmt(statistics.median(gr)) if gr else 'licence'} "
+                     f"| {statistics.median(c['wait_median'] for c in cs):.3f} ({max(c['wait_worst'] for c in cs):.3f}) "
+                     f"| {ratio or 'n/a'} | {statistics.median(c['nodes_median'] for c in cs):.0f} "
+                     f"({max(c['nodes_max'] for c in cs)}) |")
+    return "\n".join(lines)
+
+
+def markdown(payload: dict[str, Any]) -> str:
+    meta, summary = payload["machine"], payload["summary"]
+    load = payload.get("load", {})
+    lines = [f"# Solve times over seeds ({meta['date']}, {meta['cpu']}, {meta['cores']} cores, load "
+             f"{load.get('before', '?')} before, {load.get('after', '?')} after; seeds {payload['seeds']}, "
+             "1 thread, gap 1e-6)", "",
+             "*Wait* is the whole wait of a plan: compile (bound LPs, cuts), backend build, solve and verification. "
+             "*Ratio* is a wait over the median over seeds of Gurobi's solve time on the paper's formulation in the "
+             "same run. Medians and worst cases are over seeds.", "", "## Goals", "", goals_table(summary), "",
+             "## Per preset", "", readme_table(summary), "", "## Per case: default / scip", "", cases_table(summary)]
+    others = list(dict.fromkeys((c["variant"], c["solver"]) for c in summary["cells"]
+                                if (c["variant"], c["solver"]) not in (DEFAULT_PAIRS[0], REFERENCE_PAIR)))
+    for pair in others:
+        lines += ["", f"## Per case: {pair[0]} / {pair[1]}", "", cases_table(summary, pair)]
+    lines += ["", "## Objective per case (relative spread over seeds; error against the stored reference)", "",
+              "| case | variant | solver | spread | error |", "|---|---|---|---|---|"]
+    for c in summary["cells"]:
+        if "objective_spread" in c:
+            lines.append(f"| {c['label']} | {c['variant']} | {c['solver']} | {c['objective_spread']:.1e} "
+                         f"| {_fmt(c.get('objective_error'), '.1e') or 'no reference'} |")
     return "\n".join(lines) + "\n"
+
+
+def replace_block(text: str, name: str, body: str) -> str:
+    """Replace the generated block ``name`` (between its markers) in ``text``."""
+    begin, end = f"<!-- solve_times:{name} -->", f"<!-- /solve_times:{name} -->"
+    pat = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
+    if not pat.search(text):
+        raise SystemExit(f"the marker {begin} ... {end} is missing")
+    return pat.sub(lambda _m: f"{begin}\n{body}\n{end}", text)
+
+
+def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_speed.md",
+               readme: Path = ROOT / "README.md") -> None:
+    """Rewrite the generated tables of docs/solve_speed.md and README.md from ``payload``."""
+    summary = payload["summary"]
+    load = payload.get("load", {})
+    stamp = (f"*Measured {payload['machine']['date']} on {payload['machine']['cpu']} ({payload['machine']['cores']} "
+             f"cores, load {load.get('before', '?')} / {load.get('after', '?')}), seeds {payload['seeds']}.*")
+    d = docs.read_text(encoding="utf-8")
+    d = replace_block(d, "goals", stamp + "\n\n" + goals_table(summary))
+    d = replace_block(d, "presets", readme_table(summary))
+    d = replace_block(d, "cases", cases_table(summary))
+    docs.write_text(d, encoding="utf-8")
+    r = readme.read_text(encoding="utf-8")
+    r = replace_block(r, "readme", stamp + "\n\n" + readme_table(summary) + "\n\n" + goals_table(summary))
+    readme.write_text(r, encoding="utf-8")
+
+
+def _seeds(text: str) -> list[int]:
+    out: list[int] = []
+    for part in text.split(","):
+        if "-" in part:
+            a, b = part.split("-")
+            out += list(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    return out
+
+
+def _load() -> str:
+    try:
+        return " ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:
+        return "n/a"
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--systems", default="cartpole,sliding_box,dual_manipulators")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--groups", default="table,horizon", help="table, horizon, or both (comma-separated)")
+    ap.add_argument("--seeds", default="0-4", help="solver seeds, e.g. 0-4 or 0,3,7")
     ap.add_argument("--solvers", default=",".join(available_backends("miqp")))
-    ap.add_argument("--variants", default="all", help="core, all, or a comma-separated list of " + ", ".join(VARIANTS))
+    ap.add_argument("--variants", default="default",
+                    help="default (ours and the Gurobi reference), core, all, or a comma-separated list of "
+                         + ", ".join(VARIANTS))
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per solve")
-    ap.add_argument("--baselines", choices=("on", "off", "only"), default="on",
+    ap.add_argument("--baselines", choices=("on", "off", "only"), default="off",
                     help="also time ERM and [14] on IPOPT; 'only' replaces them in an existing --out")
-    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "solve_times.json"))
+    ap.add_argument("--docs-only", action="store_true",
+                    help="regenerate the Markdown and the docs/README tables from --out, without solving")
+    ap.add_argument("--no-docs", action="store_true",
+                    help="do not touch docs/solve_speed.md and README.md (only a run with the default --out does)")
+    ap.add_argument("--out", default=str(DEFAULT_OUT))
     args = ap.parse_args(argv)
-    import json
-
+    out = Path(args.out)
     systems = args.systems.split(",")
-    if args.variants == "all":
-        variants = list(VARIANTS)
-    elif args.variants == "core":
-        variants = list(CORE)
+    if args.docs_only or args.baselines == "only":
+        if not out.is_file():
+            ap.error(f"{out} does not exist; run the harness first")
+        payload = json.loads(out.read_text())
+        if args.baselines == "only":
+            payload["baselines"] = run_baselines(systems, 1)
+            payload["baselines_date"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+            machine = payload.pop("machine")
+            write_json(out, payload)
+            payload["machine"] = machine
     else:
-        variants = args.variants.split(",")
-        bad = [v for v in variants if v not in VARIANTS]
-        if bad:
-            ap.error(f"unknown variants {bad}; choose from {', '.join(VARIANTS)}")
-    solvers = [s for s in args.solvers.split(",") if s]
-    if args.baselines == "only":
-        if not Path(args.out).is_file():
-            ap.error(f"--baselines only adds the baselines to an existing result, but {args.out} does not exist; "
-                     "run without --baselines only first, or point --out at an earlier result")
-        payload = json.loads(Path(args.out).read_text())
-        payload["baselines"] = run_baselines(systems, args.repeats)   # the MIQP rows keep their machine entry
-        payload["baselines_date"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-        payload["baselines_repeats"] = args.repeats
-    else:
-        rows = run(systems, args.repeats, solvers, variants, args.time_limit)
-        payload = {"benchmark": "solve_times", "repeats": args.repeats, "threads": 1, "mip_gap": 1e-6,
-                   "time_limit": args.time_limit, "solvers": solvers, "variants": {v: VARIANTS[v] for v in variants},
-                   "default_options": {k: v for k, v in DEFAULT_OPTIONS.items()}, "rows": rows,
-                   "baselines": run_baselines(systems, args.repeats) if args.baselines == "on" else []}
-    out = write_json(args.out, payload)
-    meta = json.loads(Path(out).read_text())["machine"]
-    meta["repeats"] = payload["repeats"]
-    md = markdown(payload["rows"], meta) + baselines_markdown(payload.get("baselines", []), payload["rows"])
-    Path(out).with_suffix(".md").write_text(md, encoding="utf-8")
+        solvers = [s for s in args.solvers.split(",") if s]
+        if args.variants == "default":
+            pairs = [p for p in DEFAULT_PAIRS if p[1] in solvers]
+        else:
+            variants = (list(VARIANTS) if args.variants == "all" else list(CORE) if args.variants == "core"
+                        else args.variants.split(","))
+            bad = [v for v in variants if v not in VARIANTS]
+            if bad:
+                ap.error(f"unknown variants {bad}; choose from {', '.join(VARIANTS)}")
+            pairs = _pairs(variants, solvers)
+        seeds = _seeds(args.seeds)
+        if len(seeds) < 1:
+            ap.error("give at least one seed")
+        case_list = cases(systems, [g for g in args.groups.split(",") if g])
+        load_before = _load()
+        rows = run(case_list, seeds, pairs, args.time_limit)
+        payload = {"benchmark": "solve_times", "seeds": seeds, "threads": 1, "mip_gap": 1e-6,
+                   "time_limit": args.time_limit, "pairs": pairs, "variants": {v: VARIANTS[v] for v, _ in pairs},
+                   "default_options": {k: v for k, v in DEFAULT_OPTIONS.items()},
+                   "load": {"before": load_before, "after": _load()}, "rows": rows,
+                   "baselines": run_baselines(systems, 1) if args.baselines == "on" else []}
+        write_json(out, payload)
+        payload = json.loads(out.read_text())
+    payload["summary"] = summarize(payload["rows"], reference_optima())
+    md = markdown(payload) + baselines_markdown(payload.get("baselines", []), payload["rows"])
+    out.with_suffix(".md").write_text(md, encoding="utf-8")
+    if not args.no_docs and out.resolve() == DEFAULT_OUT.resolve():
+        write_docs(payload)
     print(md)
     return 0
 

@@ -47,7 +47,9 @@ class SolverSettings:
     threads : int
         Threads the solver may use (SCIP is single-threaded and records it only).
     seed : int
-        The solver's random seed.
+        The solver's random seed (Gurobi's ``Seed``; on SCIP also the permutation of rows and
+        columns and the LP seed, :func:`sdlcs.solvers.scip.seed_params`).  Branch and bound
+        is sensitive to it: benchmarks report distributions over seeds.
     verbose : bool
         Show the solver's log.
     options : dict

@@ -156,7 +156,7 @@ class GurobiBackend:
             else:
                 term = Termination.ERROR
             return SolverResult(term, xs, obj, bound, gap, nodes, build, solve, self.name, version,
-                                message=f"Gurobi status {status}")
+                                message=f"Gurobi status {status}", info={"lp_iterations": int(m.IterCount)})
         finally:
             try:
                 m.dispose()  # type: ignore[possibly-undefined]

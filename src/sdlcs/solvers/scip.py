@@ -22,6 +22,13 @@ has the cuts that SCIP would search for; on the paper's formulation the same set
 the dual manipulators at Δ = 0.2 time out (2.7 s -> > 60 s), so it is not applied there
 (``benchmarks/scip_params.py``).  ``settings.options`` overrides any of them.
 
+Seeds
+-----
+``settings.seed`` selects one of SCIP's runs (:func:`seed_params`): seed 0 is SCIP's own
+default; another seed also permutes the rows and columns and seeds the LP solver.  The tree
+(and so the time) can differ several-fold between seeds; ``benchmarks/solve_times.py``
+reports the distribution.
+
 Restart
 -------
 When the problem offers :attr:`~sdlcs.solvers.miqp.MIQP.refine` (the default MIQPCC and
@@ -53,7 +60,7 @@ from sdlcs.errors import SolverError
 from sdlcs.solvers.miqp import MIQP, is_diagonal
 from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap
 
-__all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "RESTART_GAP"]
+__all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "RESTART_GAP", "seed_params"]
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +79,18 @@ DEFAULT_PARAMS: dict[str, Any] = {
 STRENGTHENED_PARAMS: dict[str, Any] = {
     "separating/maxstallroundsroot": 3,
 }
+
+
+def seed_params(seed: int) -> dict[str, Any]:
+    """The SCIP parameters of ``SolverSettings.seed``: seed 0 is SCIP's own default run; any
+    other seed shifts SCIP's random seeds, permutes the order of the constraints and the
+    variables (``randomization/permutationseed``) and seeds SoPlex (``randomization/lpseed``),
+    which is how SCIP's own performance-variability experiments draw a run."""
+    s = int(seed) % 2**31
+    if s == 0:
+        return {"randomization/randomseedshift": 0}
+    return {"randomization/randomseedshift": s, "randomization/permutationseed": s, "randomization/lpseed": s,
+            "randomization/permuteconss": True, "randomization/permutevars": True}
 
 
 #: Restart when the root node's relative gap exceeds this (module docstring).
@@ -251,7 +270,8 @@ class ScipBackend:
         model.setParam("limits/absgap", 0.0)
         if settings.time_limit is not None:
             model.setParam("limits/time", float(settings.time_limit))
-        model.setParam("randomization/randomseedshift", int(settings.seed) % 2**31)
+        for k, val in seed_params(settings.seed).items():
+            model.setParam(k, val)
         model.setParam("parallel/maxnthreads", int(settings.threads))
         extra = STRENGTHENED_PARAMS if prob.meta.get("strengthened") else {}
         for k, val in {**DEFAULT_PARAMS, **extra, **options}.items():
@@ -337,7 +357,8 @@ class ScipBackend:
         else:
             term = Termination.ERROR
         return SolverResult(term, x, obj, bound, gap, nodes, build, solve, self.name, version,
-                            message=f"SCIP status {status}", info={"n_solutions": int(nsols)})
+                            message=f"SCIP status {status}",
+                            info={"n_solutions": int(nsols), "lp_iterations": int(model.getNLPIterations())})
 
     # ------------------------------------------------------------------ restart
     @staticmethod
@@ -365,7 +386,8 @@ class ScipBackend:
         if new is None or new.n != prob.n or new.meta.get("method") != prob.meta.get("method"):
             return None
         info = {"root_gap": gap, "root_bound": dual, "root_incumbent": primal, "root_time": t2 - t1,
-                "root_nodes": int(model.getNNodes()), "refine_time": time.perf_counter() - t2,
+                "root_nodes": int(model.getNNodes()), "root_lp_iterations": int(model.getNLPIterations()),
+                "refine_time": time.perf_counter() - t2,
                 **new.meta.get("refined", {})}
         log.info("SCIP: root gap %.3g > %.3g; restarting from the polished incumbent (%.6g -> %.6g)", gap,
                  threshold, primal, info.get("polished_cost", float("nan")))
@@ -397,7 +419,8 @@ class ScipBackend:
             term = Termination.OPTIMAL
         return SolverResult(term, r.x, r.objective, bound, gap, r.nodes + info["root_nodes"], build,
                             time.perf_counter() - t1, self.name, version, message=f"{r.message} (after a restart)",
-                            info={**r.info, "restart": info})
+                            info={**r.info, "restart": info,
+                                  "lp_iterations": r.info.get("lp_iterations", 0) + info["root_lp_iterations"]})
 
     @staticmethod
     def _continue(model: Any, settings: SolverSettings, t1: float) -> None:
