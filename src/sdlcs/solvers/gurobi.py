@@ -86,6 +86,7 @@ class GurobiBackend:
             options = dict(settings.options)
             use_ind = bool(options.pop("sdlcs/indicators", True)) and prob.indicators is not None
             options.pop("sdlcs/restart_gap", None)             # SCIP's restart rule (no restart here)
+            options.pop("sdlcs/race_roots", None)
             A_in, b_in = sp.csr_matrix(prob.A_in), prob.b_in
             if use_ind:
                 ind = prob.indicators.padded(prob.n)

@@ -32,15 +32,19 @@ reports the distribution.
 Restart
 -------
 When the problem offers :attr:`~sdlcs.solvers.miqp.MIQP.refine` (the default MIQPCC and
-deterministic formulations without a MIP start do), the solve first stops after the root node.  If the root leaves a
-relative gap above :data:`RESTART_GAP` (its bound proves less than a tenth of the
-incumbent's cost: the relaxation is weak), the incumbent is polished by mode moves and the
+deterministic formulations without a MIP start do), the solve first stops after the root node.
+If the root found no feasible point, the roots of :data:`RACE_ROOTS` other seeds are tried
+for one (racing ramp-up: their heuristics start from other LP solutions), and last the search
+is run on until its first incumbent.  If the relative gap between that point's cost and the
+root's bound is above :data:`RESTART_GAP` (the bound proves less than a tenth of the cost:
+the relaxation is weak), the point is polished by mode moves and the
 problem re-compiled with it as the start and its cost as an objective cutoff of the bound
 LPs (:mod:`sdlcs.formulations.miqpcc`), and that problem is solved.  Otherwise the same
 SCIP run simply continues, so a problem that the root nearly closes pays nothing.  The
 restart keeps the optimum: the cutoff removes only plans worse than a known one, so the
 refined problem's bound is valid for the original.  ``settings.options["sdlcs/restart_gap"]``
-sets the threshold (None: never restart).  If the refined solve returns no point, or no
+sets the threshold (None: never restart), ``settings.options["sdlcs/race_roots"]`` the number
+of racing roots (0: none).  If the refined solve returns no point, or no
 time is left, the original search continues; the reported bound is the better of the root's
 and the refined one.  Measured in ``docs/solve_speed.md``.
 """
@@ -93,6 +97,9 @@ def seed_params(seed: int) -> dict[str, Any]:
             "randomization/permuteconss": True, "randomization/permutevars": True}
 
 
+#: Roots of other seeds tried when the root finds no feasible point (module docstring).
+RACE_ROOTS = 2
+
 #: Restart when the root node's relative gap exceeds this (module docstring).
 RESTART_GAP = 0.9
 
@@ -110,6 +117,14 @@ def _restart_threshold(settings: SolverSettings) -> float | None:
         raise SolverError(f"option sdlcs/restart_gap must be None (never restart) or a finite relative gap >= 0, "
                           f"got {raw!r}")
     return value
+
+
+def _race_roots(settings: SolverSettings) -> int:
+    """``settings.options["sdlcs/race_roots"]`` (default :data:`RACE_ROOTS`), checked."""
+    raw = settings.options.get("sdlcs/race_roots", RACE_ROOTS)
+    if isinstance(raw, bool) or not isinstance(raw, (int, np.integer)) or raw < 0:
+        raise SolverError(f"option sdlcs/race_roots must be an integer >= 0 (0: no racing roots), got {raw!r}")
+    return int(raw)
 
 
 def _num(v: float) -> str:
@@ -240,6 +255,7 @@ class ScipBackend:
         options = dict(settings.options)
         use_ind = bool(options.pop("sdlcs/indicators", True))
         options.pop("sdlcs/restart_gap", None)
+        options.pop("sdlcs/race_roots", None)
         model = scip.Model("sdlcs")
         if not settings.verbose:
             model.hideOutput()
@@ -313,13 +329,16 @@ class ScipBackend:
         build = time.perf_counter() - t0
         t1 = time.perf_counter()
         probe = (prob.refine is not None and prob.start is None and threshold is not None
-                 and "limits/nodes" not in settings.options)
+                 and "limits/nodes" not in settings.options and "limits/solutions" not in settings.options)
+        probe_info: dict[str, Any] = {}
         try:
             if probe:
                 model.setParam("limits/nodes", 1)
                 model.optimize()
                 if model.getStatus() == "nodelimit":
-                    refined = self._refined(model, v, prob, threshold, settings, t1)
+                    x, how = self._root_incumbent(model, v, prob, settings, t1)
+                    probe_info = {"incumbent_from": how}
+                    refined = None if x is None else self._refined(model, x, how, prob, threshold, settings, t1)
                     if refined is not None:
                         restarted = self._restarted(refined, settings, build, t1, version)
                         if restarted is not None:
@@ -358,24 +377,47 @@ class ScipBackend:
             term = Termination.ERROR
         return SolverResult(term, x, obj, bound, gap, nodes, build, solve, self.name, version,
                             message=f"SCIP status {status}",
-                            info={"n_solutions": int(nsols), "lp_iterations": int(model.getNLPIterations())})
+                            info={"n_solutions": int(nsols), "lp_iterations": int(model.getNLPIterations()),
+                                  **({"probe": probe_info} if probe_info else {})})
 
     # ------------------------------------------------------------------ restart
+    def _root_incumbent(self, model: Any, v: list[Any], prob: MIQP, settings: SolverSettings,
+                        t1: float) -> tuple[np.ndarray | None, str]:
+        """A feasible point after the root for the restart rule, and where it came from.
+
+        The root's incumbent if it has one.  Otherwise the roots of :data:`RACE_ROOTS` other
+        seeds (their heuristics start from other LP solutions; a root costs a fraction of a
+        tree that finds nothing), and last the original search run on until its first
+        incumbent.  Deterministic for a given ``settings.seed``."""
+        if model.getNSols() > 0:
+            return _best_point(model, v, prob), "root"
+        for j in range(1, _race_roots(settings) + 1):
+            if settings.time_limit is not None and time.perf_counter() - t1 >= settings.time_limit:
+                return None, "none"
+            other, w = self.build(prob, settings.replace(seed=_race_seed(settings.seed, j)))
+            other.setParam("limits/nodes", 1)
+            other.optimize()
+            if other.getNSols() > 0:
+                x = _best_point(other, w, prob)
+                other.freeProb()
+                return x, f"root of race seed {j}"
+            other.freeProb()
+        self._until_first_incumbent(model, settings, t1)
+        if model.getNSols() > 0 and model.getStatus() == "sollimit":
+            return _best_point(model, v, prob), "first incumbent of the search"
+        return None, "none"
+
     @staticmethod
-    def _refined(model: Any, v: list[Any], prob: MIQP, threshold: float, settings: SolverSettings,
+    def _refined(model: Any, x: np.ndarray, how: str, prob: MIQP, threshold: float, settings: SolverSettings,
                  t1: float) -> tuple[MIQP, dict[str, Any]] | None:
-        """The refined problem after the root, if the root gap is above ``threshold``."""
-        if model.getNSols() == 0:
-            return None
-        primal, dual = float(model.getPrimalbound()), float(model.getDualbound())
+        """The refined problem from the feasible point ``x``, if the gap between its cost and
+        the root's bound is above ``threshold``."""
+        primal, dual = prob.objective(x), float(model.getDualbound())
         gap = relative_gap(primal, dual)
         if gap <= threshold:
             return None
         if settings.time_limit is not None and time.perf_counter() - t1 >= settings.time_limit:
             return None
-        sol = model.getBestSol()
-        x = np.array([model.getSolVal(sol, vj) for vj in v])
-        x[prob.integer] = np.round(x[prob.integer])
         t2 = time.perf_counter()
         try:
             new = prob.refine(x) if prob.refine is not None else None
@@ -385,9 +427,9 @@ class ScipBackend:
             return None
         if new is None or new.n != prob.n or new.meta.get("method") != prob.meta.get("method"):
             return None
-        info = {"root_gap": gap, "root_bound": dual, "root_incumbent": primal, "root_time": t2 - t1,
-                "root_nodes": int(model.getNNodes()), "root_lp_iterations": int(model.getNLPIterations()),
-                "refine_time": time.perf_counter() - t2,
+        info = {"root_gap": gap, "root_bound": dual, "root_incumbent": primal, "incumbent_from": how,
+                "root_time": t2 - t1, "root_nodes": int(model.getNNodes()),
+                "root_lp_iterations": int(model.getNLPIterations()), "refine_time": time.perf_counter() - t2,
                 **new.meta.get("refined", {})}
         log.info("SCIP: root gap %.3g > %.3g; restarting from the polished incumbent (%.6g -> %.6g)", gap,
                  threshold, primal, info.get("polished_cost", float("nan")))
@@ -423,15 +465,41 @@ class ScipBackend:
                                   "lp_iterations": r.info.get("lp_iterations", 0) + info["root_lp_iterations"]})
 
     @staticmethod
+    def _until_first_incumbent(model: Any, settings: SolverSettings, t1: float) -> None:
+        """The root found no incumbent: search on until the first one (``limits/solutions``),
+        so that the restart rule can judge the gap.  The search is the one that would run
+        anyway; it stops early only to let the rule act."""
+        model.setParam("limits/nodes", -1)
+        model.setParam("limits/solutions", 1)
+        if settings.time_limit is not None:
+            left = max(settings.time_limit - (time.perf_counter() - t1), 1e-3)
+            model.setParam("limits/time", float(model.getSolvingTime()) + left)
+        model.optimize()
+
+    @staticmethod
     def _continue(model: Any, settings: SolverSettings, t1: float) -> None:
         """Continue the stopped search: no node limit, and a time limit on SCIP's own clock
         (which the Python work of a skipped restart did not advance) that ends the whole
         solve at ``settings.time_limit``."""
         model.setParam("limits/nodes", -1)
+        model.setParam("limits/solutions", -1)
         if settings.time_limit is not None:
             left = max(settings.time_limit - (time.perf_counter() - t1), 1e-3)
             model.setParam("limits/time", float(model.getSolvingTime()) + left)
         model.optimize()
+
+
+def _best_point(model: Any, v: list[Any], prob: MIQP) -> np.ndarray:
+    """SCIP's best solution as a flat vector, binaries rounded."""
+    sol = model.getBestSol()
+    x = np.array([model.getSolVal(sol, vj) for vj in v])
+    x[prob.integer] = np.round(x[prob.integer])
+    return x
+
+
+def _race_seed(seed: int, j: int) -> int:
+    """The seed of the ``j``-th racing root after ``seed`` (far from the seeds a user tries)."""
+    return (int(seed) + 7919 * j) % 2**31
 
 
 def _finite_bound(b: float) -> float:
