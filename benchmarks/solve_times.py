@@ -4,7 +4,7 @@ deterministic twins and longer horizons, on every installed MIQP backend.
 Usage::
 
     python benchmarks/solve_times.py [--seeds 0-4] [--groups table,horizon]
-        [--systems cartpole,sliding_box,dual_manipulators] [--variants default]
+        [--systems cartpole,sliding_box,dual_manipulators] [--variants ours|core|all|default,paper,...]
         [--solvers scip,gurobi] [--time-limit 60] [--out benchmarks/results/solve_times.json]
     python benchmarks/solve_times.py --docs-only [--out ...]     # tables from an existing JSON
 
@@ -31,7 +31,10 @@ Cases
 ``table``    every preset at the Δ of its table and its deterministic twin (N = 20);
 ``horizon``  the sliding box at N = 40 (Δ = 0.1), the dual manipulators at N = 30 and 40
              (Δ = 0.3), and the cartpole at N = 40 with dt = 0.033 / 2 (the paper's 0.66 s
-             horizon at twice the rate; at dt = 0.033 the N = 40 task is infeasible).
+             horizon at twice the rate; at dt = 0.033 the N = 40 task is infeasible);
+``own``      systems unlike the presets (``benchmarks/systems/two_boxes.toml``: two boxes
+             with friction and a bumper, seven contacts, N = 30; ``examples/block_wall.toml``:
+             one compliant wall and an input box), with no Gurobi reference needed.
 
 Variants
 --------
@@ -123,13 +126,18 @@ class Case:
 
     @property
     def N(self) -> int:
-        return int(self.overrides.get("N", sdlcs.get_preset(self.system).task.N))
+        return int(self.overrides.get("N", self.problem()[1].N))
+
+    @property
+    def name(self) -> str:
+        """The preset name, or the stem of a system file."""
+        return Path(self.system).stem if self.system.endswith(".toml") else self.system
 
     @property
     def label(self) -> str:
         d = "det" if self.delta is None else f"Δ={self.delta:g}"
         extra = " ".join(f"{k}={v:g}" for k, v in self.overrides.items())
-        return f"{self.system} {d}" + (f" {extra}" if extra else "")
+        return f"{self.name} {d}" + (f" {extra}" if extra else "")
 
     @property
     def key(self) -> str:
@@ -137,7 +145,8 @@ class Case:
         return self.label.replace(" ", "/")
 
     def problem(self) -> tuple[Any, Any, str]:
-        p = sdlcs.get_preset(self.system, **self.overrides)
+        system = str(ROOT / self.system) if self.system.endswith(".toml") else self.system
+        p = sdlcs.get_preset(system, **self.overrides)
         task = p.task if self.delta is None else p.task.with_delta(self.delta)
         return p, task, ("deterministic" if self.delta is None else "miqpcc")
 
@@ -151,6 +160,16 @@ HORIZON_CASES: tuple[Case, ...] = (
 )
 
 
+#: Systems of our own, unlike the presets, on which the defaults are also judged
+#: (docs/solve_speed.md): seven contacts in two friction blocks over 30 steps, and one
+#: compliant wall with an input box.
+OWN_CASES: tuple[Case, ...] = (
+    Case("benchmarks/systems/two_boxes.toml", 0.5, "own"),
+    Case("benchmarks/systems/two_boxes.toml", 0.1, "own"),
+    Case("examples/block_wall.toml", 0.1, "own"),
+)
+
+
 def cases(systems: list[str], groups: list[str]) -> list[Case]:
     """The cases of ``groups`` on ``systems``, each system's table in sweep order (smallest Δ
     first, the deterministic twin last)."""
@@ -161,6 +180,8 @@ def cases(systems: list[str], groups: list[str]) -> list[Case]:
             out += [Case(name, d) for d in sorted(p.table_deltas)] + [Case(name, None)]
         if "horizon" in groups:
             out += [c for c in HORIZON_CASES if c.system == name]
+    if "own" in groups:
+        out += list(OWN_CASES)
     return out
 
 
@@ -254,17 +275,17 @@ def run(case_list: list[Case], seeds: list[int], pairs: list[tuple[str, str]], t
         prev: dict[tuple[str, str, str], Any] = {}
         for case in case_list:
             for v, s in pairs:
-                base = {"case": case.key, "label": case.label, "system": case.system, "delta": case.delta,
+                base = {"case": case.key, "label": case.label, "system": case.name, "delta": case.delta,
                         "N": case.N, "group": case.group, "overrides": case.overrides, "variant": v, "solver": s,
                         "seed": seed}
-                if (case.system, case.N, s) in refused:
+                if (case.name, case.N, s) in refused:
                     out.append({**base, "status": "licence"})
                     continue
-                sweep_key = (case.system, v, s)
+                sweep_key = (case.name, v, s)
                 start = prev.get(sweep_key) if v.startswith("sweep") and case.group == "table" else None
                 r = run_one(case, v, s, seed, time_limit, start=start)
                 if r["status"] == "licence":
-                    refused.add((case.system, case.N, s))
+                    refused.add((case.name, case.N, s))
                     out.append({**base, "status": "licence"})
                     print(f"{case.label:<38} {v:<12} {s:<7} seed {seed}  licence", file=log, flush=True)
                     continue
@@ -433,13 +454,26 @@ def summarize(rows: list[dict[str, Any]], refs: dict[str, float]) -> dict[str, A
                           "measured": f"{w['wait']:.2f} s (seed {w['seed']}); median "
                                       f"{statistics.median(r['wait'] for r in hr):.2f} s",
                           "met": w["wait"] <= target})
-    checked = [r for r in rows if _ok(r) and r["case"] in refs]
+    checked = [r for r in rows if r["case"] in refs and r.get("status") != "licence"]
     if checked:
-        err = max(abs(r["objective"] - refs[r["case"]]) / abs(refs[r["case"]]) for r in checked)
-        nonopt = sum(r["termination"] != "optimal" for r in checked)
+        good = [r for r in checked if _ok(r)]
+        err = max((abs(r["objective"] - refs[r["case"]]) / abs(refs[r["case"]]) for r in good), default=float("nan"))
+        bad = [r for r in checked if not _ok(r) or r["termination"] != "optimal"]
+        what = f"{err:.1e} over {len(good)} runs"
+        if bad:
+            what += f"; {len(bad)} runs without a proved optimum (" + ", ".join(
+                f"{r['label']} {r['variant']}/{r['solver']} seed {r['seed']}: {r.get('termination', r['status'])}"
+                for r in bad[:4]) + ("..." if len(bad) > 4 else "") + ")"
         goals.append({"goal": "objective against the stored references, every run", "target": f"<= {OBJECTIVE_TOL:g}",
-                      "measured": f"{err:.1e} over {len(checked)} runs" + (f", {nonopt} not optimal" if nonopt else ""),
-                      "met": err <= OBJECTIVE_TOL and nonopt == 0})
+                      "measured": what, "met": err <= OBJECTIVE_TOL and not bad})
+    own = [r for r in rows if (r["variant"], r["solver"]) == DEFAULT_PAIRS[0] and r["group"] == "own"]
+    if own:
+        bad = [r for r in own if not _ok(r) or r["termination"] != "optimal"]
+        w = max((r for r in own if _ok(r)), key=lambda r: r["wait"], default=None)
+        goals.append({"goal": "own systems: every case and seed proved optimal (no time goal)", "target": "optimal",
+                      "measured": (f"{len(own) - len(bad)} of {len(own)}" + (f"; worst wait {w['wait']:.2f} s "
+                                   f"({w['label']}, seed {w['seed']})" if w else "")),
+                      "met": not bad})
     return {"gurobi_reference": gref, "cells": cells, "goals": goals}
 
 
@@ -574,12 +608,12 @@ def _load() -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--systems", default="cartpole,sliding_box,dual_manipulators")
-    ap.add_argument("--groups", default="table,horizon", help="table, horizon, or both (comma-separated)")
+    ap.add_argument("--groups", default="table,horizon,own", help="comma-separated: table, horizon, own")
     ap.add_argument("--seeds", default="0-4", help="solver seeds, e.g. 0-4 or 0,3,7")
     ap.add_argument("--solvers", default=",".join(available_backends("miqp")))
-    ap.add_argument("--variants", default="default",
-                    help="default (ours and the Gurobi reference), core, all, or a comma-separated list of "
-                         + ", ".join(VARIANTS))
+    ap.add_argument("--variants", default="ours",
+                    help="ours (default / scip and the reference paper / gurobi), core, all, or a comma-separated "
+                         "list of " + ", ".join(VARIANTS) + " (each on every --solvers, plus the reference)")
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per solve")
     ap.add_argument("--baselines", choices=("on", "off", "only"), default="off",
                     help="also time ERM and [14] on IPOPT; 'only' replaces them in an existing --out")
@@ -603,7 +637,7 @@ def main(argv: list[str] | None = None) -> int:
             payload["machine"] = machine
     else:
         solvers = [s for s in args.solvers.split(",") if s]
-        if args.variants == "default":
+        if args.variants == "ours":
             pairs = [p for p in DEFAULT_PAIRS if p[1] in solvers]
         else:
             variants = (list(VARIANTS) if args.variants == "all" else list(CORE) if args.variants == "core"
