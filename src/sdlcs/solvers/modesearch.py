@@ -144,14 +144,17 @@ def mode_neighbors(z: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 30,
+def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100,
                  qp: FixedModeQP | None = None) -> tuple[np.ndarray | None, float, int]:
-    """Best-improvement local search over the modes of a feasible point.
+    """First-improvement local search over the modes of a feasible point.
 
-    From the modes ``z`` (N, nc), solve the fixed-mode QP of every sequence in
-    :func:`mode_neighbors` and move to the cheapest one while it lowers the cost, for at
-    most ``max_steps`` moves.  Every point visited is feasible for ``prob``, so the result
-    is a MIP start whose cost bounds the optimum of eq. (14) from above.
+    From the modes ``z`` (N, nc), solve the fixed-mode QPs of the sequences in
+    :func:`mode_neighbors` in turn and move to the first one that lowers the cost, then scan
+    the new neighbourhood, until no neighbour improves or after ``max_steps`` moves.  Every
+    point visited is feasible for ``prob``, so the result is a MIP start whose cost bounds
+    the optimum of eq. (14) from above.  On the dual manipulators' root incumbents it ends at
+    the same cost as a best-improvement search (which solves the whole neighbourhood before
+    each move) with about 40 % fewer QPs (121-128 against 193-223; docs/solve_speed.md).
 
     Parameters
     ----------
@@ -160,7 +163,7 @@ def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 30,
     z : ndarray, shape (N, nc)
         Starting modes.
     max_steps : int
-        Most descent moves (each costs one QP per neighbour).
+        Most descent moves.
     qp : FixedModeQP, optional
         A QP of ``prob`` to reuse.
 
@@ -182,7 +185,7 @@ def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 30,
         return None, float("inf"), n_qp
     best = prob.objective(v)
     for _ in range(max(int(max_steps), 0)):
-        move = None
+        moved = False
         for zz in mode_neighbors(z):
             vv, _ = qp.solve(x0, zz)
             n_qp += 1
@@ -190,8 +193,8 @@ def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 30,
                 continue
             cost = prob.objective(vv)
             if cost < best - 1e-9 * max(1.0, abs(best)):
-                best, move, v = cost, zz, vv
-        if move is None:
+                best, z, v, moved = cost, zz, vv, True
+                break
+        if not moved:
             break
-        z = move
     return v, float(best), n_qp
