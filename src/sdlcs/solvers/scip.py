@@ -321,6 +321,7 @@ class ScipBackend:
         """Solve ``prob`` with SCIP; never raises for infeasibility or limits."""
         version = self.version()
         threshold = _restart_threshold(settings)
+        _race_roots(settings)                         # checked before any work
         t0 = time.perf_counter()
         try:
             model, v = self.build(prob, settings)

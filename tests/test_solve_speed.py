@@ -1,0 +1,234 @@
+"""Solve speed over seeds (issue 18): SCIP's seeds draw real runs, the restart finds its
+incumbent by racing roots when the root has none, every seed keeps the reference optimum,
+and the benchmark harness computes its goals and docs tables from its JSON alone.
+
+``HORIZON_REFERENCE`` stores the optima of the longer-horizon cases of
+``benchmarks/solve_times.py`` (SCIP on the default formulation over seeds 0-4 at a 1e-6 gap,
+the best proved point: cartpole and box agree across seeds to 1e-8, the dual at N = 30 to
+1e-15, the dual at N = 40 is proved to 7e-11 by seed 4).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+import sdlcs
+from sdlcs.api import compile as compile_
+from sdlcs.api import plan_from_result
+from sdlcs.errors import SolverError
+from sdlcs.solvers.base import SolverSettings, Termination, get_backend
+from sdlcs.solvers.scip import ScipBackend, seed_params
+
+from test_formulation_options import REFERENCE
+
+#: Optima of the horizon cases, by (preset, Δ, N) (module docstring); the cartpole at N = 40
+#: runs with dt = 0.0165.
+HORIZON_REFERENCE: dict[tuple[str, float, int], float] = {
+    ("cartpole", 0.1, 40): 1.5419368501813384,
+    ("sliding_box", 0.1, 40): 25.263249097361626,
+    ("dual_manipulators", 0.3, 30): 6164.569134174164,
+    ("dual_manipulators", 0.3, 40): 11015.991240932954,
+}
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _compiled(name, delta, **overrides):
+    p = sdlcs.get_preset(name, **overrides)
+    task = p.task if delta is None else p.task.with_delta(delta)
+    return compile_(p.system, task, "deterministic" if delta is None else "miqpcc")
+
+
+def _harness():
+    spec = importlib.util.spec_from_file_location("solve_times_harness", ROOT / "benchmarks" / "solve_times.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod                      # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+# ------------------------------------------------------------------ seeds
+
+
+def test_seed_zero_is_scips_default_run_and_other_seeds_permute():
+    assert seed_params(0) == {"randomization/randomseedshift": 0}
+    p = seed_params(3)
+    assert p["randomization/permutationseed"] == 3 and p["randomization/lpseed"] == 3
+    assert p["randomization/permutevars"] is True and p["randomization/permuteconss"] is True
+    model, _ = ScipBackend().build(_compiled("cartpole", 0.1).problem, SolverSettings(seed=3))
+    for k, v in p.items():
+        assert model.getParam(k) == v, k
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_other_seeds_keep_the_reference_optimum(seed):
+    c = _compiled("sliding_box", 0.1)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=seed))
+    assert r.termination is Termination.OPTIMAL, r.message
+    plan_from_result(c, r)
+    ref = REFERENCE[("sliding_box", 0.1)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+
+
+# ------------------------------------------------------------------ the restart's incumbent
+
+
+def _heuristics_off_for(monkeypatch, seeds):
+    """Make the roots of ``seeds`` find no feasible point (all primal heuristics off)."""
+    from pyscipopt import SCIP_PARAMSETTING
+
+    build = ScipBackend.build
+
+    def patched(self, prob, settings):
+        model, v = build(self, prob, settings)
+        if seeds is None or settings.seed in seeds:
+            model.setHeuristics(SCIP_PARAMSETTING.OFF)
+        return model, v
+
+    monkeypatch.setattr(ScipBackend, "build", patched)
+
+
+def test_racing_roots_give_the_restart_its_incumbent(monkeypatch):
+    """The seed's own root finds nothing; a racing root's incumbent starts the restart, and
+    the optimum is the reference one (real SCIP end to end)."""
+    _heuristics_off_for(monkeypatch, {0})
+    c = _compiled("dual_manipulators", 0.5)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=0))
+    assert r.termination is Termination.OPTIMAL, r.message
+    info = r.info["restart"]
+    assert info["incumbent_from"].startswith("root of race seed")
+    assert info["root_gap"] > 0.9
+    plan_from_result(c, r)
+    ref = REFERENCE[("dual_manipulators", 0.5)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+
+
+def test_without_racing_roots_the_search_runs_on_to_its_first_incumbent(monkeypatch):
+    _heuristics_off_for(monkeypatch, None)
+    c = _compiled("sliding_box", 0.5)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options={"sdlcs/race_roots": 0}))
+    assert r.termination is Termination.OPTIMAL, r.message
+    assert r.info["probe"]["incumbent_from"] == "first incumbent of the search"
+    assert "restart" not in r.info                        # the box's root gap is far below 0.9
+    ref = REFERENCE[("sliding_box", 0.5)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+
+
+@pytest.mark.parametrize("bad", [-1, "two", True, 1.5])
+def test_bad_race_roots_is_a_clear_error(bad):
+    c = _compiled("cartpole", 0.1)
+    with pytest.raises(SolverError, match="sdlcs/race_roots"):
+        get_backend("scip").solve(c.problem, SolverSettings(options={"sdlcs/race_roots": bad}))
+
+
+def test_gurobi_ignores_the_scip_only_options():
+    pytest.importorskip("gurobipy")
+    c = _compiled("cartpole", 0.1)
+    r = get_backend("gurobi").solve(c.problem, SolverSettings(options={"sdlcs/race_roots": 0,
+                                                                       "sdlcs/restart_gap": None}))
+    assert r.termination is Termination.OPTIMAL
+    assert r.info["lp_iterations"] >= 0
+
+
+# ------------------------------------------------------------------ the harness
+
+
+def _row(case, variant, solver, seed, wait, solve, group="table", system=None, N=20, status="ok",
+         termination="optimal", objective=1.0):
+    return {"case": case, "label": case.replace("/", " "), "system": system or case.split("/")[0], "delta": 0.1,
+            "N": N, "group": group, "overrides": {}, "variant": variant, "solver": solver, "seed": seed,
+            "status": status, "termination": termination, "objective": objective, "bound": objective, "gap": 0.0,
+            "nodes": 10 * (seed + 1), "lp_iterations": 100, "restart": False, "solver_version": "x",
+            "compile_time": 0.01, "bounds_time": 0.005, "start_time": 0.0, "backend_build_time": 0.001,
+            "solve_time": solve, "verify_time": 0.001, "wait": wait}
+
+
+def test_harness_goals_from_rows():
+    """Ratios are whole waits over the median of Gurobi's solves; the goals follow by hand."""
+    st = _harness()
+    rows = []
+    for seed, g in enumerate((0.10, 0.20, 0.30)):                 # Gurobi median 0.20
+        rows.append(_row("cartpole/Δ=0.1", "paper", "gurobi", seed, g + 0.01, g))
+    for seed, w in enumerate((0.05, 0.10, 0.30)):                 # ratios 0.25, 0.5, 1.5
+        rows.append(_row("cartpole/Δ=0.1", "default", "scip", seed, w, w / 2))
+    for seed, w in enumerate((1.0, 2.5)):
+        rows.append(_row("dual_manipulators/Δ=0.3", "default", "scip", seed, w, w, system="dual_manipulators"))
+    rows.append(_row("sliding_box/Δ=0.1/N=40", "default", "scip", 0, 0.9, 0.8, group="horizon",
+                     system="sliding_box", N=40))
+    rows.append(_row("sliding_box/Δ=0.1/N=40", "default", "scip", 1, 60.0, 60.0, group="horizon",
+                     system="sliding_box", N=40, termination="time_limit_no_incumbent", status="no plan: x"))
+    s = st.summarize(rows, {"cartpole/Δ=0.1": 1.0})
+    goals = {g["goal"]: g for g in s["goals"]}
+    med = goals["cartpole and sliding box (table cases and twins): median whole-wait ratio"]
+    assert med["measured"] == "0.50" and med["met"] is True
+    worst = goals["cartpole and sliding box: worst case and seed"]
+    assert worst["measured"].startswith("1.50") and worst["met"] is False
+    dual = goals["dual manipulators: every case and seed"]
+    assert dual["measured"].startswith("2.50 s") and dual["met"] is False
+    box = goals["sliding_box at N = 40: every seed"]
+    assert box["measured"].startswith("0.90 s") and box["met"] is True       # the failed run has no wait
+    obj = goals["objective against the stored references, every run"]
+    assert obj["met"] is True and "over 6 runs" in obj["measured"]
+    cell = next(c for c in s["cells"] if c["case"] == "cartpole/Δ=0.1" and c["variant"] == "default")
+    assert cell["ratio_median"] == pytest.approx(0.5) and cell["ratio_worst"] == pytest.approx(1.5)
+    assert (cell["nodes_min"], cell["nodes_max"]) == (10, 30)
+    # a wrong objective or a run without a proof fails the objective goal
+    rows[3]["objective"] = 1.0 + 2e-6
+    assert {g["goal"]: g for g in st.summarize(rows, {"cartpole/Δ=0.1": 1.0})["goals"]}[
+        "objective against the stored references, every run"]["met"] is False
+
+
+def test_harness_docs_blocks_are_regenerated(tmp_path):
+    st = _harness()
+    rows = [_row("cartpole/Δ=0.1", "paper", "gurobi", 0, 0.11, 0.1), _row("cartpole/Δ=0.1", "default", "scip", 0,
+                                                                         0.04, 0.02)]
+    payload = {"machine": {"date": "today", "cpu": "cpu", "cores": 2}, "seeds": [0], "load": {"before": "0.1",
+                                                                                            "after": "0.2"},
+               "rows": rows}
+    payload["summary"] = st.summarize(rows, {})
+    docs, readme = tmp_path / "d.md", tmp_path / "r.md"
+    docs.write_text("a\n<!-- solve_times:goals -->\nold\n<!-- /solve_times:goals -->\n<!-- solve_times:presets -->"
+                    "<!-- /solve_times:presets -->\n<!-- solve_times:cases -->x<!-- /solve_times:cases -->\nz\n")
+    readme.write_text("<!-- solve_times:readme -->\n<!-- /solve_times:readme -->\n")
+    st.write_docs(payload, docs=docs, readme=readme)
+    d = docs.read_text()
+    assert "old" not in d and d.startswith("a\n") and d.endswith("z\n")
+    assert "| cartpole Δ=0.1 | 0.100 |" in d                             # the per-case table
+    assert "0.40 (0.40)" in readme.read_text()                           # ratio 0.04 / 0.1
+    json.dumps(payload["summary"])                                       # JSON-ready
+    with pytest.raises(SystemExit, match="marker"):
+        st.replace_block("no markers", "goals", "x")
+
+
+def test_harness_cases_cover_the_issue():
+    st = _harness()
+    cs = st.cases(["cartpole", "sliding_box", "dual_manipulators"], ["table", "horizon", "own"])
+    labels = {c.label for c in cs}
+    assert {"sliding_box Δ=0.1 N=40", "dual_manipulators Δ=0.3 N=30", "dual_manipulators Δ=0.3 N=40",
+            "cartpole Δ=0.1 N=40 dt=0.0165", "cartpole det", "two_boxes Δ=0.5"} <= labels
+    assert len([c for c in cs if c.group == "table"]) == 15
+    refs = st.reference_optima()
+    for c in cs:
+        if c.group != "own":
+            assert c.key in refs, c.label                                 # every objective is checked
+
+
+# ------------------------------------------------------------------ horizon cases (slow)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", list(HORIZON_REFERENCE), ids=[f"{n}-N{N}" for n, _, N in HORIZON_REFERENCE])
+def test_horizon_cases_reach_their_reference(key):
+    name, delta, N = key
+    overrides = {"N": N, **({"dt": 0.0165} if name == "cartpole" else {})}
+    c = _compiled(name, delta, **overrides)
+    for seed in (0, 1):
+        r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=seed, time_limit=300))
+        assert r.termination is Termination.OPTIMAL, (seed, r.message)
+        plan_from_result(c, r)
+        assert abs(r.objective - HORIZON_REFERENCE[key]) <= 1e-6 * HORIZON_REFERENCE[key], (seed, r.objective)
