@@ -632,9 +632,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.baselines == "only":
             payload["baselines"] = run_baselines(systems, 1)
             payload["baselines_date"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-            machine = payload.pop("machine")
-            write_json(out, payload)
-            payload["machine"] = machine
+            write_json(out, payload)                  # the MIQP rows keep their machine entry
     else:
         solvers = [s for s in args.solvers.split(",") if s]
         if args.variants == "ours":
