@@ -389,7 +389,9 @@ class ScipBackend:
         The root's incumbent if it has one.  Otherwise the roots of :data:`RACE_ROOTS` other
         seeds (their heuristics start from other LP solutions; a root costs a fraction of a
         tree that finds nothing), and last the original search run on until its first
-        incumbent.  Deterministic for a given ``settings.seed``."""
+        incumbent.  Deterministic for a given ``settings.seed``.  A racing root's point serves
+        the restart only; if the rule does not restart, the original search continues
+        without it."""
         if model.getNSols() > 0:
             return _best_point(model, v, prob), "root"
         for j in range(1, _race_roots(settings) + 1):
@@ -397,6 +399,8 @@ class ScipBackend:
                 return None, "none"
             other, w = self.build(prob, settings.replace(seed=_race_seed(settings.seed, j)))
             other.setParam("limits/nodes", 1)
+            if settings.time_limit is not None:
+                other.setParam("limits/time", max(settings.time_limit - (time.perf_counter() - t1), 1e-3))
             other.optimize()
             if other.getNSols() > 0:
                 x = _best_point(other, w, prob)
