@@ -538,6 +538,38 @@ def readme_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+#: The harness at the commit before issue 18's changes, for the nodes table of the docs.
+BEFORE = ROOT / "benchmarks" / "results" / "solve_times_before.json"
+
+
+def compare_table(before: list[dict[str, Any]], rows: list[dict[str, Any]]) -> str:
+    """Nodes and LP iterations of default / scip per case, before against now (machine-independent)."""
+    pair = DEFAULT_PAIRS[0]
+
+    def by_case(rs: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+        out: dict[str, list[dict[str, Any]]] = {}
+        for r in rs:
+            if (r["variant"], r["solver"]) == pair and r.get("status") != "licence":
+                out.setdefault(r["label"], []).append(r)
+        return out
+
+    def dist(rs: list[dict[str, Any]], key: str) -> str:
+        v = [r[key] for r in rs if key in r]
+        return f"{statistics.median(v):.0f} ({max(v)})" if v else "-"
+
+    def proved(rs: list[dict[str, Any]]) -> str:
+        return f"{sum(_ok(r) and r['termination'] == 'optimal' for r in rs)}/{len(rs)}"
+
+    b, a = by_case(before), by_case(rows)
+    lines = ["| case | nodes before, median (max) | now | LP iterations before | now | proved optimal before | now |",
+             "|---|---|---|---|---|---|---|"]
+    for label, rs in a.items():
+        bs = b.get(label, [])
+        lines.append(f"| {label} | {dist(bs, 'nodes')} | {dist(rs, 'nodes')} | {dist(bs, 'lp_iterations')} "
+                     f"| {dist(rs, 'lp_iterations')} | {proved(bs) if bs else '-'} | {proved(rs)} |")
+    return "\n".join(lines)
+
+
 def markdown(payload: dict[str, Any]) -> str:
     meta, summary = payload["machine"], payload["summary"]
     load = payload.get("load", {})
@@ -581,6 +613,8 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
     d = replace_block(d, "goals", stamp + "\n\n" + goals_table(summary))
     d = replace_block(d, "presets", readme_table(summary))
     d = replace_block(d, "cases", cases_table(summary))
+    if BEFORE.is_file():
+        d = replace_block(d, "before", compare_table(json.loads(BEFORE.read_text())["rows"], payload["rows"]))
     docs.write_text(d, encoding="utf-8")
     r = readme.read_text(encoding="utf-8")
     r = replace_block(r, "readme", stamp + "\n\n" + readme_table(summary) + "\n\n" + goals_table(summary))
