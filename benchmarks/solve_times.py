@@ -525,7 +525,9 @@ def readme_table(summary: dict[str, Any]) -> str:
               and (c["variant"], c["solver"]) == pair and "wait_median" in c]
         if not cs:
             continue
-        what = "table Δ + twin" if group == "table" else f"N = {N}, " + ", ".join(c["label"].split(" ", 1)[1] for c in cs)
+        rest = [c["label"].split(" ", 1)[1] for c in cs]
+        what = ("table Δ + twin" if group == "table" else
+                ", ".join(rest) if all("N=" in r for r in rest) else f"N={N}: " + ", ".join(rest))
         gr = [c["gurobi_reference"] for c in cs if c.get("gurobi_reference")]
         ratio = ""
         if all(c.get("ratio_median") is not None for c in cs):
