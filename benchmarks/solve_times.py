@@ -615,7 +615,7 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
     d = replace_block(d, "goals", stamp + "\n\n" + goals_table(summary))
     d = replace_block(d, "presets", readme_table(summary))
     d = replace_block(d, "cases", cases_table(summary))
-    if BEFORE.is_file():
+    if BEFORE.is_file() and "<!-- solve_times:before -->" in d:
         d = replace_block(d, "before", compare_table(json.loads(BEFORE.read_text())["rows"], payload["rows"]))
     docs.write_text(d, encoding="utf-8")
     r = readme.read_text(encoding="utf-8")
