@@ -3,10 +3,11 @@ deterministic twins and longer horizons, on every installed MIQP backend.
 
 Usage::
 
-    python benchmarks/solve_times.py [--seeds 0-4] [--groups table,horizon]
+    python benchmarks/solve_times.py [--seeds 0-4] [--groups table,horizon,own]
         [--systems cartpole,sliding_box,dual_manipulators] [--variants ours|core|all|default,paper,...]
         [--solvers scip,gurobi] [--time-limit 60] [--out benchmarks/results/solve_times.json]
     python benchmarks/solve_times.py --docs-only [--out ...]     # tables from an existing JSON
+    python benchmarks/solve_times.py --baselines only            # add the IPOPT baselines to it
 
 Branch and bound is sensitive to the solver's seed and to the last bits of its input: the
 same model can take 10x more nodes under another seed, so a single-seed figure says little.
