@@ -23,6 +23,7 @@ __all__ = [
     "NoPlanError",
     "VerificationError",
     "PlanFileError",
+    "OutputError",
 ]
 
 
@@ -110,3 +111,8 @@ class VerificationError(SdlcsError, RuntimeError):
 
 class PlanFileError(SdlcsError, ValueError):
     """A plan or evaluation file is missing, corrupt, or from an incompatible version."""
+
+
+class OutputError(SdlcsError, OSError):
+    """An output cannot or may not be written: it exists (without ``--force``), it is one of
+    the command's inputs, or its folder does not accept files.  Raised before any work."""

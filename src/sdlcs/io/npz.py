@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 
 from sdlcs.errors import PlanFileError
+from sdlcs.io.outputs import atomic_open, atomic_write_text
 
-__all__ = ["save_npz", "load_npz", "jsonable"]
+__all__ = ["save_npz", "load_npz", "jsonable", "npz_paths"]
 
 
 def jsonable(obj: Any) -> Any:
@@ -36,19 +37,29 @@ def jsonable(obj: Any) -> Any:
     return str(obj)
 
 
-def save_npz(path: str | Path, arrays: dict[str, np.ndarray], manifest: dict[str, Any]) -> Path:
-    """Write ``path`` (.npz with ``__manifest__``) atomically and ``path`` with suffix .json."""
+def npz_paths(path: str | Path) -> tuple[Path, Path]:
+    """The two files :func:`save_npz` writes for ``path``: the ``.npz`` (``.npz`` appended
+    when ``path`` has another suffix) and the ``.json`` beside it."""
     path = Path(path)
     if path.suffix != ".npz":
         path = path.with_name(path.name + ".npz")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    return path, path.with_suffix(".json")
+
+
+def save_npz(path: str | Path, arrays: dict[str, np.ndarray], manifest: dict[str, Any]) -> Path:
+    """Write ``path`` (.npz with ``__manifest__``) and ``path`` with suffix .json, each atomically.
+
+    Each file is written to a temporary named ``NAME.sdlcs-tmp-PID`` and renamed over its
+    target (:func:`sdlcs.io.outputs.atomic_open`), so a killed run leaves either the old or
+    the new file, never a torn one; its temporary is removed by the next write into the folder.
+    """
+    path, json_path = npz_paths(path)
     text = json.dumps(jsonable(manifest), indent=1, sort_keys=True)
     data = dict(arrays)
     data["__manifest__"] = np.frombuffer(text.encode("utf-8"), dtype=np.uint8)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **data)
-    tmp.replace(path)
-    path.with_suffix(".json").write_text(text + "\n", encoding="utf-8")
+    with atomic_open(path, "wb") as f:
+        np.savez_compressed(f, **data)
+    atomic_write_text(json_path, text + "\n")
     return path
 
 
