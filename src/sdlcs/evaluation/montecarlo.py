@@ -74,6 +74,7 @@ from sdlcs.evaluation.parallel import run_units
 from sdlcs.evaluation.step import lcs_step, matvec_lr
 from sdlcs.plan import Plan, system_from_arrays
 from sdlcs.model.system import SDLCS
+from sdlcs.model.validate import check_seed
 
 __all__ = ["BLOCK", "REPLAYS", "Evaluation", "evaluate", "clopper_pearson", "RolloutModel"]
 
@@ -625,7 +626,8 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
     samples : int
         Number of rollouts.
     seed : int or SeedSequence
-        The only source of randomness.
+        The only source of randomness: an integer in [0, 2e9]
+        (:data:`sdlcs.model.validate.SEED_MAX`; a negative one is refused) or a SeedSequence.
     replay : {"exact", "eps-consistent"}
     per_step_params : bool
         Draw C, F, h at every step instead of once per trajectory.
@@ -656,7 +658,7 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
     nblocks = -(-int(samples) // BLOCK)
     blocks = [(b, min(BLOCK, samples - b * BLOCK)) for b in range(nblocks)]
     chunks = [blocks[i:i + chunk_blocks] for i in range(0, nblocks, chunk_blocks)]
-    seed_v: Any = seed if isinstance(seed, np.random.SeedSequence) else int(seed)
+    seed_v: Any = seed if isinstance(seed, np.random.SeedSequence) else check_seed(seed)
     t0 = time.perf_counter()
     done = [0]
 

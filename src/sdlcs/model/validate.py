@@ -44,10 +44,10 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 
-from sdlcs.errors import ModelError, ModelTypeError, ShapeError
+from sdlcs.errors import ModelError, ModelTypeError, ShapeError, TaskError
 
 __all__ = ["Axis", "SYMMETRY_TOL", "PSD_TOL", "as_array", "as_vector", "as_matrix", "check_finite",
-           "check_symmetric", "check_psd", "check_pd", "check_nonneg", "describe_shape"]
+           "check_symmetric", "check_psd", "check_pd", "check_nonneg", "describe_shape", "SEED_MAX", "check_seed"]
 
 #: Largest asymmetry ``max |M - M'|`` of a symmetric matrix, relative to ``max |M|``.
 SYMMETRY_TOL = 1e-9
@@ -347,3 +347,30 @@ def check_nonneg(name: str, arr: np.ndarray, *, where: str = "", error: type[Exc
         idx = tuple(int(i) for i in np.argwhere(arr < 0)[0])
         raise error(f"{where}{_label(name, idx, axes)}: is {float(arr[idx])!r}, negative; a standard deviation "
                     "is >= 0")
+
+
+#: The largest seed: every random seed of sdlcs (Monte Carlo, solvers, sweeps) is an
+#: integer in [0, SEED_MAX], a range that every backend takes as it is (Gurobi's
+#: ``Seed`` stops at 2e9, SCIP's and HiGHS's at 2^31 - 1).
+SEED_MAX = 2_000_000_000
+
+
+def check_seed(seed: Any, name: str = "seed") -> int:
+    """``seed`` as an int, checked to be an integer in [0, :data:`SEED_MAX`].
+
+    A negative or too large seed is refused rather than wrapped (taken modulo 2^31), so
+    that two different seeds never give the same numbers.
+
+    Raises
+    ------
+    ModelTypeError
+        Not an integer (a bool, a float, a string).
+    TaskError
+        An integer out of range.
+    """
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ModelTypeError(f"{name}: must be an integer in [0, {SEED_MAX}], got {seed!r}")
+    if not 0 <= int(seed) <= SEED_MAX:
+        raise TaskError(f"{name}: must be an integer in [0, {SEED_MAX}], got {int(seed)}; a seed out of range "
+                        "is refused, not wrapped")
+    return int(seed)

@@ -6,17 +6,31 @@ statuses into :class:`Termination` and its exceptions into :mod:`sdlcs.errors` c
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import logging
+import os
+import sys
+import tempfile
 from dataclasses import dataclass, field, replace
 from enum import Enum
-from typing import Any, Protocol
+from typing import Any, Iterator, Protocol
 
 import numpy as np
 
-from sdlcs.errors import SolverNotAvailableError, TaskError
+from sdlcs.errors import ModelTypeError, SolverNotAvailableError, TaskError
+from sdlcs.model.validate import check_seed
 
-__all__ = ["Termination", "SolverSettings", "SolverResult", "Backend", "BACKENDS", "get_backend",
+__all__ = ["solver_output", "MAX_THREADS", "MAX_TIME_LIMIT", "Termination", "SolverSettings", "SolverResult", "Backend", "BACKENDS", "get_backend",
            "available_backends", "load_backend", "relative_gap"]
+
+
+log = logging.getLogger(__name__)
+
+#: The most threads a solver may be given (SCIP's own limit); more is refused, not clamped.
+MAX_THREADS = 64
+#: The longest time limit, in seconds (about 30 years; SCIP refuses more than 1e20).
+MAX_TIME_LIMIT = 1e9
 
 
 class Termination(str, Enum):
@@ -41,13 +55,16 @@ class SolverSettings:
     Attributes
     ----------
     time_limit : float or None
-        Wall-clock seconds; None for no limit.
+        Wall-clock seconds in (0, :data:`MAX_TIME_LIMIT`]; None for no limit (``inf`` and
+        NaN are refused: leave it out instead).
     mip_gap : float
-        Relative gap |obj − bound| / |obj| at which to stop.
+        Relative gap |obj − bound| / |obj| at which to stop, in [0, 1).
     threads : int
-        Threads the solver may use (SCIP is single-threaded and records it only).
+        Threads the solver may use, 1 to :data:`MAX_THREADS` (SCIP is single-threaded and
+        records it only).
     seed : int
-        The solver's random seed.
+        The solver's random seed, in [0, 2e9] (:func:`sdlcs.model.validate.check_seed`;
+        refused, not wrapped, outside it).
     verbose : bool
         Show the solver's log.
     options : dict
@@ -62,12 +79,21 @@ class SolverSettings:
     options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.time_limit is not None and not (self.time_limit > 0):
-            raise TaskError(f"time limit must be positive seconds, got {self.time_limit!r}")
-        if not (0 <= self.mip_gap < 1):
-            raise TaskError(f"mip gap must be in [0, 1), got {self.mip_gap!r}")
-        if int(self.threads) < 1:
-            raise TaskError(f"threads must be at least 1, got {self.threads!r}")
+        t = self.time_limit
+        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating))):
+            raise ModelTypeError(f"time limit: must be a number of seconds, got {t!r}")
+        if t is not None and not (0 < t <= MAX_TIME_LIMIT):
+            raise TaskError(f"time limit: must be positive seconds, at most {MAX_TIME_LIMIT:g}, got {t!r}; "
+                            "leave it out for no limit")
+        g = self.mip_gap
+        if isinstance(g, bool) or not isinstance(g, (int, float, np.integer, np.floating)) or not (0 <= g < 1):
+            raise TaskError(f"mip gap: must be a number in [0, 1), got {g!r}")
+        n = self.threads
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+            raise ModelTypeError(f"threads: must be an integer in [1, {MAX_THREADS}], got {n!r}")
+        if not 1 <= n <= MAX_THREADS:
+            raise TaskError(f"threads: must be an integer in [1, {MAX_THREADS}], got {n!r}")
+        check_seed(self.seed, "solver seed")
 
     def replace(self, **kw: Any) -> "SolverSettings":
         """A copy with some fields changed."""
@@ -188,3 +214,53 @@ def available_backends(kind: str | None = None) -> list[str]:
         if (kind is None or kind in b.kinds) and b.available():
             out.append(n)
     return out
+
+
+@contextlib.contextmanager
+def solver_output(verbose: bool, name: str = "solver") -> Iterator[None]:
+    """Keep what native solver code prints out of the command's output.
+
+    Solver libraries write to the process's file descriptors 1 and 2 directly, past
+    Python's ``sys.stdout``; SoPlex, for one, prints "Cannot set feasibility tolerance to
+    small value 1e-11 without GMP" on stderr even when SCIP's own output is hidden.
+
+    - ``verbose=False``: descriptors 1 and 2 go to a temporary file for the block; what was
+      written there is logged at DEBUG level (``--log-level DEBUG`` shows it).
+    - ``verbose=True``: descriptor 1 goes to descriptor 2 for the block, so the solver's log
+      is shown on stderr and stdout keeps only the command's own output (one JSON object
+      with ``--json``).
+
+    Where the descriptors cannot be redirected (no real descriptors, as under some
+    embedding hosts) the block runs as it is.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    try:
+        saved = (os.dup(1), os.dup(2))
+    except OSError:
+        yield
+        return
+    sink = None
+    try:
+        if verbose:
+            os.dup2(2, 1)
+        else:
+            sink = tempfile.TemporaryFile()
+            os.dup2(sink.fileno(), 1)
+            os.dup2(sink.fileno(), 2)
+        yield
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
+        if sink is not None:
+            sink.seek(0)
+            text = sink.read(1 << 16).decode("utf-8", "replace").strip()
+            sink.close()
+            if text:
+                log.debug("%s output: %s", name, text.replace("\n", " | "))

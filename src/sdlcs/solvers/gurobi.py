@@ -106,7 +106,7 @@ class GurobiBackend:
             m.Params.MIPGap = float(settings.mip_gap)
             m.Params.MIPGapAbs = 0.0
             m.Params.Threads = int(settings.threads)
-            m.Params.Seed = int(settings.seed) % 2_000_000_000
+            m.Params.Seed = int(settings.seed)
             if settings.time_limit is not None:
                 m.Params.TimeLimit = float(settings.time_limit)
             for k, val in options.items():

@@ -94,7 +94,7 @@ class HighsBackend:
         h = new_highs()
         h.setOptionValue("output_flag", bool(settings.verbose))
         h.setOptionValue("threads", int(settings.threads))
-        h.setOptionValue("random_seed", int(settings.seed) % 2**31)
+        h.setOptionValue("random_seed", int(settings.seed))
         return h
 
     def solve(self, prob: MIQP, settings: SolverSettings) -> SolverResult:

@@ -51,7 +51,7 @@ import scipy.sparse as sp
 
 from sdlcs.errors import SolverError
 from sdlcs.solvers.miqp import MIQP, is_diagonal
-from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap
+from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap, solver_output
 
 __all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "RESTART_GAP"]
 
@@ -229,7 +229,8 @@ class ScipBackend:
         try:
             with os.fdopen(fd, "w") as f:
                 f.write(text)
-            model.readProblem(path)
+            with solver_output(settings.verbose, "SCIP"):
+                model.readProblem(path)
         finally:
             try:
                 os.unlink(path)
@@ -251,7 +252,7 @@ class ScipBackend:
         model.setParam("limits/absgap", 0.0)
         if settings.time_limit is not None:
             model.setParam("limits/time", float(settings.time_limit))
-        model.setParam("randomization/randomseedshift", int(settings.seed) % 2**31)
+        model.setParam("randomization/randomseedshift", int(settings.seed))
         model.setParam("parallel/maxnthreads", int(settings.threads))
         extra = STRENGTHENED_PARAMS if prob.meta.get("strengthened") else {}
         for k, val in {**DEFAULT_PARAMS, **extra, **options}.items():
@@ -297,7 +298,7 @@ class ScipBackend:
         try:
             if probe:
                 model.setParam("limits/nodes", 1)
-                model.optimize()
+                _optimize(model, settings)
                 if model.getStatus() == "nodelimit":
                     refined = self._refined(model, v, prob, threshold, settings, t1)
                     if refined is not None:
@@ -306,7 +307,7 @@ class ScipBackend:
                             return restarted
                     self._continue(model, settings, t1)
             else:
-                model.optimize()
+                _optimize(model, settings)
         except Exception as exc:  # PySCIPOpt raises plain Exceptions
             return SolverResult(Termination.ERROR, None, float("nan"), float("nan"), float("inf"), 0, build,
                                 time.perf_counter() - t1, self.name, version, message=f"SCIP failed: {exc}")
@@ -408,6 +409,14 @@ class ScipBackend:
         if settings.time_limit is not None:
             left = max(settings.time_limit - (time.perf_counter() - t1), 1e-3)
             model.setParam("limits/time", float(model.getSolvingTime()) + left)
+        _optimize(model, settings)
+
+
+def _optimize(model: Any, settings: SolverSettings) -> None:
+    """``model.optimize()`` with SCIP's and SoPlex's direct prints kept off the command's
+    output (:func:`~sdlcs.solvers.base.solver_output`): logged at DEBUG level, or with
+    ``verbose`` shown on stderr."""
+    with solver_output(settings.verbose, "SCIP"):
         model.optimize()
 
 
