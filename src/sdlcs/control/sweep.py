@@ -6,6 +6,11 @@ point computes the same numbers wherever and whenever it runs, and adding points
 sweep does not change the others.  Results go into one table with the full provenance of
 each row: Parquet (pyarrow) when the ``dask`` extra is installed, else CSV.  The table is
 rewritten (atomically) after every point, so an interrupted sweep resumes from it.
+
+An existing table is continued only if it is a sweep table (every row has the ``key``
+column that names its point): :func:`check_table` refuses any other file, so a sweep never
+writes over a file it did not write unless asked (``fresh=True``, the command's
+``--force``, which starts a new table).
 """
 
 from __future__ import annotations
@@ -24,9 +29,10 @@ import numpy as np
 from sdlcs._version import __version__
 from sdlcs.io.machine import machine_info
 from sdlcs.io.npz import jsonable
-from sdlcs.errors import SdlcsError, TaskError
+from sdlcs.io.outputs import atomic_open, check_outputs
+from sdlcs.errors import OutputError, SdlcsError, TaskError
 
-__all__ = ["SweepPoint", "run_point", "sweep", "read_table", "VARIANTS"]
+__all__ = ["SweepPoint", "run_point", "sweep", "read_table", "table_path", "check_table", "VARIANTS"]
 
 log = logging.getLogger(__name__)
 
@@ -180,6 +186,42 @@ def _has_pyarrow() -> bool:
     return True
 
 
+def table_path(out: str | Path) -> Path:
+    """The file a sweep writes for ``out``: ``out`` itself, or a ``.csv`` beside a ``.parquet``
+    when pyarrow is not installed."""
+    out = Path(out)
+    if str(out).strip() in ("", "."):
+        raise OutputError("--out: give a file name for the sweep table, e.g. --out sweep.parquet")
+    if out.suffix == ".parquet" and not _has_pyarrow():
+        return out.with_suffix(".csv")
+    return out
+
+
+def check_table(path: str | Path, *, fresh: bool = False, inputs: Sequence[str | Path] = ()) -> None:
+    """Check, before any work, that the sweep table ``path`` may be continued or written.
+
+    An existing sweep table is continued (``fresh=False``) or replaced (``fresh=True``);
+    an existing file that is not a sweep table is refused unless ``fresh``; an input is
+    never written over; the folder must accept files.
+
+    Raises
+    ------
+    OutputError
+    TaskError
+        An existing sweep table that cannot be read.
+    """
+    path = Path(path)
+    if path.suffix not in (".parquet", ".csv"):
+        raise OutputError(f"--out {str(path)!r}: the sweep table is a .parquet or a .csv file")
+    resume = path.is_file() and not fresh
+    if resume:
+        rows = read_table(path)
+        if not all(isinstance(r.get("key"), str) and r.get("key") for r in rows):
+            raise OutputError(f"--out {str(path)!r} exists and is not a sweep table (it has no 'key' column); "
+                              "pass --force to replace it, or choose another name")
+    check_outputs([path], force=resume or fresh, inputs=inputs)
+
+
 def read_table(path: str | Path) -> list[dict[str, Any]]:
     """Rows of a sweep table (Parquet or CSV by suffix); [] if it does not exist."""
     path = Path(path)
@@ -201,7 +243,6 @@ def _write_table(path: Path, rows: Sequence[dict[str, Any]]) -> None:
     for r in rows:
         keys.extend(k for k in r if k not in keys)
     norm = [{k: r.get(k) for k in keys} for r in rows]
-    tmp = path.with_name(path.name + ".tmp")
     if path.suffix == ".parquet":
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -212,27 +253,30 @@ def _write_table(path: Path, rows: Sequence[dict[str, Any]]) -> None:
             kinds = {type(v) for v in vals if v is not None}
             if len(kinds) > 1 and not kinds <= {int, float}:
                 cols[k] = [None if v is None else str(v) for v in vals]
-        pq.write_table(pa.table(cols), tmp)
+        with atomic_open(path, "wb") as f:
+            pq.write_table(pa.table(cols), f)
     else:
-        with tmp.open("w", newline="", encoding="utf-8") as f:
+        with atomic_open(path, "w", encoding="utf-8", newline="") as f:
             w = csv.DictWriter(f, fieldnames=keys)
             w.writeheader()
             w.writerows(norm)
-    tmp.replace(path)
 
 
 def sweep(points: Sequence[SweepPoint], out: str | Path, *, jobs: int = 1, scheduler: Any = None,
-          progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+          progress: Callable[[str], None] | None = None, fresh: bool = False) -> list[dict[str, Any]]:
     """Run the points not yet in the table ``out`` and return all rows.
 
-    ``out`` ending in ``.parquet`` needs pyarrow; without it a ``.csv`` beside it is used.
+    ``out`` ending in ``.parquet`` needs pyarrow; without it a ``.csv`` beside it is used
+    (:func:`table_path`).  An existing ``out`` must be a sweep table, which is continued;
+    ``fresh=True`` replaces any existing file with a new table (:func:`check_table`, run
+    before any point).
     """
-    out = Path(out)
-    if out.suffix == ".parquet" and not _has_pyarrow():
-        out = out.with_suffix(".csv")
+    given = Path(out)
+    out = table_path(given)
+    if out != given:
         log.warning("pyarrow is not installed; writing %s instead (pip install 'sdlcs[dask]' for Parquet)", out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    rows = read_table(out)
+    check_table(out, fresh=fresh)
+    rows = [] if fresh else read_table(out)
     have = {r["key"] for r in rows}
     todo = [p for p in points if p.key() not in have]
     if progress:

@@ -15,6 +15,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from sdlcs.io.npz import jsonable
+from sdlcs.io.outputs import atomic_open, atomic_write_text
 from sdlcs.errors import SdlcsError, TaskError
 
 __all__ = ["table_markdown", "write_tables", "plot_plans", "plot_samples", "plot_pareto", "claims_paragraph",
@@ -57,13 +58,12 @@ def write_tables(rows: Sequence[dict[str, Any]], out: Path, stem: str = "tables"
     for r in rows:
         keys.extend(k for k in r if k not in keys)
     csv_path = out / f"{stem}.csv"
-    with csv_path.open("w", newline="", encoding="utf-8") as f:
+    with atomic_open(csv_path, "w", encoding="utf-8", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         for r in rows:
             w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in keys})
-    json_path = out / f"{stem}.json"
-    json_path.write_text(json.dumps(jsonable(list(rows)), indent=1) + "\n", encoding="utf-8")
+    json_path = atomic_write_text(out / f"{stem}.json", json.dumps(jsonable(list(rows)), indent=1) + "\n")
     return {"csv": csv_path, "json": json_path}
 
 
@@ -97,7 +97,8 @@ def save_figure(fig: Any, stem: str | Path, suffixes: Sequence[str] = (".png", "
     out = [stem.with_suffix(s) for s in suffixes]
     try:
         for f in out:
-            fig.savefig(f, dpi=dpi)
+            with atomic_open(f, "wb") as fh:  # a killed run never leaves a torn figure
+                fig.savefig(fh, dpi=dpi, format=f.suffix[1:])
     finally:
         pyplot().close(fig)
     return out

@@ -6,6 +6,22 @@ evaluate (both replays, ``samples`` rollouts, exact Clopper-Pearson intervals), 
 tables, figures and ``report.md``.  Plans and evaluations are cached under ``DIR/cache``,
 keyed by a hash of everything they depend on, so a rerun recomputes only what changed;
 ``force=True`` recomputes everything.
+
+The output folder
+-----------------
+``DIR/manifest.json`` (``"kind": "sdlcs.reproduce"``) marks the folder as an sdlcs output
+folder and lists, in ``files``, every file that sdlcs wrote or reused there (relative
+paths).  It is written before any work and updated as files are written, so it is right
+even after an interrupted run.  :func:`output_folder` checks the folder before any work:
+
+- a new or empty folder, or an sdlcs output folder: used (a rerun continues it);
+- a non-empty folder without that manifest (a user's folder): refused, unless
+  ``force=True``; then sdlcs writes its files there and leaves every other file alone;
+- a file, or a folder that does not accept files: refused.
+
+``force=True`` recomputes everything: it deletes the files that the manifest lists (and
+only those; never a folder, a file outside DIR, or a file sdlcs did not write) before it
+starts.
 """
 
 from __future__ import annotations
@@ -23,16 +39,131 @@ import numpy as np
 
 from sdlcs._version import __version__
 from sdlcs.io.machine import machine_info
-from sdlcs.io.npz import jsonable
-from sdlcs.errors import SdlcsError
+from sdlcs.io.npz import jsonable, npz_paths
+from sdlcs.io.outputs import atomic_write_text, check_writable
+from sdlcs.errors import OutputError, SdlcsError, TaskError
 from sdlcs.evaluation.montecarlo import Evaluation, evaluate
 from sdlcs.plan import Plan
 from sdlcs.model.preset import Preset
 from sdlcs.presets import PRESETS, get_preset
 
-__all__ = ["reproduce", "plan_specs", "PlanSpec"]
+__all__ = ["reproduce", "plan_specs", "PlanSpec", "OutputFolder", "output_folder", "MANIFEST_KIND"]
 
 log = logging.getLogger(__name__)
+
+
+#: The ``kind`` of ``DIR/manifest.json`` that marks an sdlcs reproduce folder.
+MANIFEST_KIND = "sdlcs.reproduce"
+
+
+@dataclass
+class OutputFolder:
+    """The output folder of :func:`reproduce` and the files sdlcs wrote there.
+
+    Attributes
+    ----------
+    root : Path
+    files : set of str
+        Paths relative to ``root`` of the files sdlcs wrote (or reused) there, as recorded
+        in ``manifest.json``.
+    info : dict
+        The rest of the manifest (the run's arguments, the machine), rewritten by
+        :meth:`save`.
+    """
+
+    root: Path
+    files: set[str] = field(default_factory=set)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def manifest(self) -> Path:
+        return self.root / "manifest.json"
+
+    def record(self, *paths: str | Path) -> None:
+        """Add files (inside :attr:`root`) to the record; others are ignored."""
+        root = self.root.resolve()
+        for p in paths:
+            try:
+                rel = Path(p).resolve().relative_to(root)
+            except ValueError:
+                continue
+            self.files.add(rel.as_posix())
+
+    def save(self, complete: bool) -> None:
+        """Write ``manifest.json`` (atomically) with the record."""
+        self.record(self.manifest)
+        atomic_write_text(self.manifest, json.dumps(jsonable({"kind": MANIFEST_KIND, "sdlcs": __version__,
+                                                              "complete": complete, **self.info,
+                                                              "files": sorted(self.files)}), indent=1) + "\n")
+
+    def remove_recorded(self) -> list[Path]:
+        """Delete the recorded files (regular files inside :attr:`root` only); returns them."""
+        root = self.root.resolve()
+        removed = []
+        for rel in sorted(self.files):
+            p = self.root / rel
+            try:
+                if p.is_symlink() or not p.is_file() or rel == "manifest.json":
+                    continue
+                p.resolve().relative_to(root)
+            except (OSError, ValueError):
+                continue
+            try:
+                p.unlink()
+                removed.append(p)
+            except OSError as exc:
+                raise OutputError(f"--force: cannot remove {str(p)!r}: {exc.strerror or exc}") from None
+        self.files = {"manifest.json"} & self.files
+        return removed
+
+
+def _read_manifest(path: Path) -> dict[str, Any] | None:
+    """The manifest of an sdlcs reproduce folder, or None if ``path`` is not one."""
+    try:
+        man = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(man, dict) or man.get("kind") != MANIFEST_KIND or not isinstance(man.get("files"), list):
+        return None
+    return man
+
+
+def output_folder(out: str | Path, force: bool = False, what: str = "--out") -> OutputFolder:
+    """Check the output folder of :func:`reproduce` before any work (see the module docstring).
+
+    Creates the folder if needed and proves that files can be written in it and in its
+    ``cache`` and ``figures`` subfolders.
+
+    Raises
+    ------
+    OutputError
+        ``out`` is a file; a non-empty folder that is not an sdlcs output folder (without
+        ``force``); a folder that does not accept files.
+    """
+    root = Path(out)
+    if str(out).strip() == "":
+        raise OutputError(f"{what}: give a folder name")
+    if (root.exists() or root.is_symlink()) and not root.is_dir():
+        raise OutputError(f"{what} {str(root)!r} is a file, not a folder; give a folder (new, empty, or written "
+                          "by 'sdlcs reproduce')")
+    folder = OutputFolder(root)
+    if root.is_dir():
+        try:
+            # empty folders (left by a check like this one) do not make the folder a user's
+            entries = [e.name for e in root.iterdir() if not (e.is_dir() and not e.is_symlink() and
+                                                              not any(e.iterdir()))]
+        except OSError as exc:
+            raise OutputError(f"{what} {str(root)!r}: cannot list the folder: {exc.strerror or exc}") from None
+        man = _read_manifest(root / "manifest.json")
+        if man is not None:
+            folder.files = {str(f) for f in man["files"] if isinstance(f, str)}
+        elif entries and not force:
+            raise OutputError(f"{what} {str(root)!r} is not empty and is not an sdlcs output folder (it has no "
+                              "manifest.json written by 'sdlcs reproduce'); choose a new or empty folder, or pass "
+                              "--force to write into it (files that sdlcs did not write are kept)")
+    for sub in (root, root / "cache", root / "figures"):
+        check_writable(sub, f"{what} {str(root)!r}")
+    return folder
 
 
 @dataclass(frozen=True)
@@ -85,9 +216,12 @@ def _solve_spec(args: tuple[PlanSpec, str] | tuple[PlanSpec, str, str | None]) -
     path = Path(cache) / f"plan-{key}.npz"
     fail = Path(cache) / f"plan-{key}.failed.json"
     if path.exists():
-        return {"path": str(path), "cached": True}
+        return {"path": str(path), "cached": True, "files": [str(p) for p in npz_paths(path)]}
     if fail.exists():
-        return {**json.loads(fail.read_text()), "cached": True}
+        try:
+            return {**json.loads(fail.read_text(encoding="utf-8")), "cached": True, "files": [str(fail)]}
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            fail.unlink()  # a damaged record of a failure: solve again
     options = dict(spec.options)
     if start_path is not None:
         options["start"] = Plan.load(start_path)
@@ -98,10 +232,10 @@ def _solve_spec(args: tuple[PlanSpec, str] | tuple[PlanSpec, str, str | None]) -
         info = {"error": f"{type(exc).__name__}: {exc}",
                 "status": result.termination.value if result is not None else "error",
                 "solve_time": getattr(result, "solve_time", None)}
-        fail.write_text(json.dumps(jsonable(info)))
-        return {**info, "cached": False}
+        atomic_write_text(fail, json.dumps(jsonable(info)))
+        return {**info, "cached": False, "files": [str(fail)]}
     plan.save(path)
-    return {"path": str(path), "cached": False}
+    return {"path": str(path), "cached": False, "files": [str(p) for p in npz_paths(path)]}
 
 
 def _solve_spec_list(args: tuple[PlanSpec, str]) -> list[dict[str, Any]]:
@@ -156,15 +290,15 @@ class _Progress:
 
 
 def _eval_cached(plan: Plan, plan_key: str, cache: Path, samples: int, seed: int, replay: str, terminal_only: bool,
-                 keep: bool, jobs: int, force: bool) -> tuple[Evaluation, bool]:
+                 keep: bool, jobs: int, force: bool) -> tuple[Evaluation, bool, tuple[Path, Path]]:
     h = hashlib.sha256(json.dumps([plan_key, samples, seed, replay, terminal_only, keep, __version__]).encode())
     path = cache / f"eval-{h.hexdigest()[:20]}.npz"
     if path.exists() and not force:
-        return Evaluation.load(path), True
+        return Evaluation.load(path), True, npz_paths(path)
     ev = evaluate(plan, samples, seed=seed, replay=replay, terminal_only=terminal_only, keep_trajectories=keep,
                   jobs=jobs)
     ev.save(path)
-    return ev, False
+    return ev, False, npz_paths(path)
 
 
 def reproduce(systems: Sequence[str] = PRESETS, samples: int = 1000, seed: int = 0, out: str | Path = "reproduce-out",
@@ -172,22 +306,39 @@ def reproduce(systems: Sequence[str] = PRESETS, samples: int = 1000, seed: int =
               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Rebuild Tables I-III and Figs. 3-8 into ``out`` (see the module docstring).
 
+    Raises
+    ------
+    TaskError
+        ``samples`` or ``jobs`` below 1, a bad seed (before any work).
+    OutputError
+        ``out`` cannot or may not be written (:func:`output_folder`; before any work).
+
     Returns
     -------
     dict
         ``rows`` (every table row), ``report`` (path of report.md), ``elapsed`` (s).
     """
+    from sdlcs.model.validate import check_seed
     from sdlcs.report.figures import (claims_paragraph, plot_plans, plot_samples, save_figure, table_markdown,
                                       write_tables)
 
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+        raise TaskError(f"samples must be a positive integer, got {samples!r}")
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        raise TaskError(f"jobs must be a positive integer, got {jobs!r}")
+    check_seed(seed)
     if quick:
         systems, samples = ("cartpole",), min(samples, 200)
-    out = Path(out)
+    systems = tuple(systems)
+    for name in systems:
+        get_preset(name)  # an unknown system fails here, before any work
+    folder = output_folder(out, force)
+    out = folder.root
     cache = out / "cache"
-    cache.mkdir(parents=True, exist_ok=True)
     if force:
-        for f in cache.glob("*"):
-            f.unlink()
+        folder.remove_recorded()
+    folder.info = {"systems": list(systems), "samples": samples, "seed": seed, "quick": quick}
+    folder.save(complete=False)
     say = _Progress(progress)
     all_rows: list[dict[str, Any]] = []
     sections: list[str] = []
@@ -197,6 +348,8 @@ def reproduce(systems: Sequence[str] = PRESETS, samples: int = 1000, seed: int =
         specs = plan_specs(preset, baselines)
         say(f"{name}: planning {len(specs)} plans")
         outcomes = _solve_specs(specs, str(cache), jobs)
+        folder.record(*(f for oc in outcomes for f in oc.get("files", ())))
+        folder.save(complete=False)
         rows, miq_plans, miq_evals = [], [], []
         for spec, oc in zip(specs, outcomes):
             row: dict[str, Any] = {"system": name, "method": spec.method, "parameter": spec.parameter,
@@ -216,7 +369,8 @@ def reproduce(systems: Sequence[str] = PRESETS, samples: int = 1000, seed: int =
             key = spec.key(preset)
             keep = spec.method == "miqpcc"
             for replay, tag in (("exact", "exact"), ("eps-consistent", "eps")):
-                ev, hit = _eval_cached(plan, key, cache, samples, seed, replay, term, keep, jobs, force)
+                ev, hit, written = _eval_cached(plan, key, cache, samples, seed, replay, term, keep, jobs, force)
+                folder.record(*written)
                 row.update({tag: ev.rate, f"{tag}_ci_low": ev.ci_low, f"{tag}_ci_high": ev.ci_high,
                             f"{tag}_violations": ev.violations, f"{tag}_lcp_unsolved": ev.lcp_unsolved,
                             f"{tag}_lcp_choices": ev.lcp_choices, f"{tag}_lcp_ambiguous": ev.lcp_ambiguous})
@@ -247,11 +401,14 @@ def reproduce(systems: Sequence[str] = PRESETS, samples: int = 1000, seed: int =
                                           f"Fig. {fig_no[1]}: {name}, {samples} sampled trajectories (rows: exact, "
                                           "ε-consistent replay)"), fig_dir / f"fig{fig_no[1]}_{tag}_samples")
             figures += [str(p) for p in p1 + p2]
+            folder.record(*p1, *p2)
         sections.append(table_markdown(rows, f"{preset.table}: {name} ({samples} samples, seed {seed})"))
         if miq_plans:
             sections.append(f"![Fig. {fig_no[0]}](figures/{p1[0].name})\n\n![Fig. {fig_no[1]}](figures/{p2[0].name})\n")
             sections.append(claims_paragraph(name, rows, miq_plans, preset.constrained_state) + "\n")
+        folder.save(complete=False)
     paths = write_tables(all_rows, out)
+    folder.record(*paths.values())
     elapsed = time.perf_counter() - say.t0
     head = [f"# sdlcs reproduction of Shirai et al., ACC 2023", "",
             f"Generated by `sdlcs reproduce --systems {','.join(systems)} --samples {samples} --seed {seed}"
@@ -261,11 +418,10 @@ def reproduce(systems: Sequence[str] = PRESETS, samples: int = 1000, seed: int =
             "ε = 0; the ε-consistent replay shifts it by the plan's slack (BENCHMARKS.md). Intervals are exact "
             "Clopper-Pearson at 95 %. The 'paper' column is the paper's own number (1000 samples).", "",
             f"Machine: {machine_info()['cpu']}, {machine_info()['cores']} cores.", ""]
-    report = out / "report.md"
-    report.write_text("\n".join(head + sections) + "\n", encoding="utf-8")
-    (out / "manifest.json").write_text(json.dumps(jsonable({"systems": list(systems), "samples": samples, "seed": seed,
-                                                             "quick": quick, "elapsed": elapsed, "figures": figures,
-                                                             "tables": {k: str(v) for k, v in paths.items()},
-                                                             "machine": machine_info()}), indent=1))
+    report = atomic_write_text(out / "report.md", "\n".join(head + sections) + "\n")
+    folder.record(report)
+    folder.info.update(elapsed=elapsed, figures=figures, tables={k: str(v) for k, v in paths.items()},
+                       machine=machine_info())
+    folder.save(complete=True)
     say(f"done: {report}")
     return {"rows": all_rows, "report": report, "elapsed": elapsed, "figures": figures}
