@@ -1,7 +1,13 @@
 """The ``sdlcs`` command line.
 
 Exit codes: 0 a plan (optimal, or feasible with its gap stated); 1 no plan (infeasible,
-time limit without incumbent, solver or licence failure); 2 bad input.
+time limit without incumbent, solver or licence failure); 2 bad input; 130 interrupted
+(Ctrl-C).  An error is one line on stderr (and one JSON object on stdout with ``--json``).
+
+Every command checks all of its arguments, and that its outputs may and can be written,
+before any work (:mod:`sdlcs.io.outputs`: an existing file is replaced only with
+``--force``, an input never).  This module imports only the standard library at the top,
+so that the arguments are parsed, and Ctrl-C is handled, before numpy and the solvers load.
 """
 
 from __future__ import annotations
@@ -11,25 +17,91 @@ import difflib
 import inspect
 import json
 import logging
+import math
 import sys
 from dataclasses import fields
-from typing import Any, Sequence
+from pathlib import Path
+from typing import Any, Callable, Sequence
 
-import numpy as np
-
-from sdlcs.errors import NoPlanError, SdlcsError, TaskError
+from sdlcs.errors import NoPlanError, OutputError, SdlcsError, TaskError
 
 __all__ = ["main"]
 
 log = logging.getLogger("sdlcs.cli")
 
 
+class UsageError(Exception):
+    """A command line that argparse refused (exit code 2); the message is one line."""
+
+
 class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line and exit with code 2."""
+    """An ArgumentParser whose errors are one line and exit with code 2 (through :func:`main`)."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
-        raise SystemExit(2)
+        raise UsageError(f"{self.prog}: error: {message} (see '{self.prog} --help')")
+
+
+# --- argument types: every value is checked while parsing, before any work ------------------
+
+#: The most samples one command may ask for (a plan's Monte Carlo, --certify, a sweep point).
+MAX_SAMPLES = 10**10
+
+
+def _int_arg(lo: int, hi: int | None = None, what: str = "an integer") -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            v = int(text.strip().replace("_", ""))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            rng = f"at least {lo}" if hi is None else f"in [{lo}, {hi}]"
+            raise argparse.ArgumentTypeError(f"must be {rng}, got {v}")
+        return v
+    parse.__name__ = what
+    return parse
+
+
+def _seed_arg(text: str) -> int:
+    from sdlcs.model.validate import SEED_MAX
+
+    return _int_arg(0, SEED_MAX, "an integer seed")(text)
+
+
+def _float_arg(lo: float, hi: float, lo_open: bool = True, hi_open: bool = False,
+               hint: str = "") -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+        if not ok:
+            rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+            raise argparse.ArgumentTypeError(f"must be a finite number in {rng}, got {text}{hint}")
+        return v
+    parse.__name__ = "a number"
+    return parse
+
+
+_COUNT = _int_arg(1, MAX_SAMPLES, "a positive integer")
+_JOBS = _int_arg(1, 1024, "a positive integer")
+
+
+def _time_limit_arg(text: str) -> float:
+    from sdlcs.solvers.base import MAX_TIME_LIMIT
+
+    return _float_arg(0.0, MAX_TIME_LIMIT, hint="; leave --time-limit out for no limit")(text)
+
+
+def _threads_arg(text: str) -> int:
+    from sdlcs.solvers.base import MAX_THREADS
+
+    return _int_arg(1, MAX_THREADS, "an integer")(text)
+
+
+_CONFIDENCE = _float_arg(0.0, 1.0, hi_open=True)
+_GAP = _float_arg(0.0, 1.0, lo_open=False, hi_open=True)
+_POSITIVE = _float_arg(0.0, 1e100)
 
 
 def _parse_value(text: str) -> Any:
@@ -99,6 +171,8 @@ _SET_NULLABLE = {"W", "V", "std_C", "std_F", "std_h", "Sigma0", "lambda_wc", "co
 
 def _set_value(key: str, value: Any) -> Any:
     """Check the JSON value of ``--set key=value`` for a system or task field and convert lists to arrays."""
+    import numpy as np
+
     from sdlcs.model.validate import as_array
 
     where = f"--set {key}: "
@@ -137,8 +211,27 @@ def _is_file(name: str) -> bool:
     return is_problem_file(name)
 
 
+def _npz_outputs(out: str, force: bool, inputs: Sequence[str | Path] = ()) -> None:
+    """Check, before any work, that ``--out`` (a ``.npz`` and its ``.json``) may and can be written."""
+    from sdlcs.io.npz import npz_paths
+    from sdlcs.io.outputs import check_outputs
+
+    if not str(out).strip():
+        raise OutputError("--out: give a file name, e.g. --out plan.npz")
+    check_outputs(npz_paths(out), force=force, inputs=inputs)
+
+
+def _input_files(path: str | None) -> list[str | Path]:
+    """A plan or evaluation file and the ``.json`` beside it (what a command must not overwrite)."""
+    if not path:
+        return []
+    from sdlcs.io.npz import npz_paths
+
+    return [path, *npz_paths(path)]
+
+
 def _fmt(v: Any) -> str:
-    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "n/a"
     return f"{v:.6g}" if isinstance(v, float) else str(v)
 
@@ -151,6 +244,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     method = "deterministic" if args.deterministic else args.method
     if args.deterministic and args.method not in ("miqpcc", "deterministic"):
         raise TaskError("--deterministic cannot be combined with --method " + args.method)
+    if args.out is not None:
+        _npz_outputs(args.out, args.force, inputs=[args.system] if _is_file(args.system) else [])
     _, system, task = build_problem(args.system, args.set or [], args.delta, args.eps)
     settings = SolverSettings(time_limit=args.time_limit, mip_gap=args.mip_gap, threads=args.threads, seed=args.seed,
                               verbose=args.verbose)
@@ -202,7 +297,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 
 def _num(v: float) -> float | None:
-    return None if v is None or not np.isfinite(v) else float(v)
+    return None if v is None or not math.isfinite(v) else float(v)
 
 
 def _emit(args: argparse.Namespace, out: dict[str, Any], ok: bool) -> None:
@@ -286,6 +381,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from sdlcs.evaluation.montecarlo import evaluate
     from sdlcs.plan import Plan
 
+    if args.out is not None:
+        _npz_outputs(args.out, args.force, inputs=_input_files(args.plan))
     plan = Plan.load(args.plan)
     show = _progress_bar(sys.stderr.isatty() and not args.json)
     ev = evaluate(plan, args.samples, seed=args.seed, replay=args.replay, per_step_params=args.per_step_params,
@@ -301,6 +398,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     print(f"{plan.system.name}: {plan.method} plan, Δ = {ev.delta:g}, {ev.replay} replay, seed {ev.seed}")
     print(f"  violation rate  {ev.rate:.4g}  ({ev.violations}/{ev.samples}), "
           f"{ev.confidence:.0%} CI [{ev.ci_low:.4g}, {ev.ci_high:.4g}]: {verdict} Δ")
+    import numpy as np
+
     worst = np.argsort(ev.first_failure)[::-1][:3]
     for l in worst:
         if ev.first_failure[l] > 0:
@@ -326,12 +425,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from sdlcs.report.reproduce import reproduce
     from sdlcs.presets import PRESETS
 
-    systems = tuple(s.strip() for s in args.systems.split(",") if s.strip()) if args.systems else PRESETS
+    systems = tuple(s.strip() for s in args.systems.split(",") if s.strip()) if args.systems is not None else PRESETS
+    if not systems:
+        raise TaskError("--systems: give at least one preset or system file, e.g. --systems cartpole")
     from sdlcs.presets import get_preset
 
     for s in systems:
         get_preset(s)  # unknown names fail here, before any work
-    _headless_matplotlib()
+    _headless_matplotlib()  # reproduce() checks every argument and the --out folder before any work
     res = reproduce(systems, samples=args.samples, seed=args.seed, out=args.out, quick=args.quick, jobs=args.jobs,
                     force=args.force, baselines=not args.no_baselines,
                     progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)))
@@ -350,19 +451,47 @@ def _floats(text: str, what: str) -> list[float]:
         raise TaskError(f"{what}: give comma-separated numbers, got {text!r}") from None
 
 
+def _seeds(text: str) -> list[int]:
+    """``--seeds 0,1,2``: integers in [0, SEED_MAX], at least one."""
+    out = []
+    for v in text.split(","):
+        if v.strip():
+            try:
+                out.append(_seed_arg(v))
+            except argparse.ArgumentTypeError as exc:
+                raise TaskError(f"--seeds {v.strip()!r}: {exc}") from None
+    if not out:
+        raise TaskError(f"--seeds: give comma-separated integers, e.g. --seeds 0,1,2, got {text!r}")
+    return out
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from sdlcs.control.sweep import SweepPoint, sweep
     from sdlcs.presets import get_preset
 
+    from sdlcs.control.sweep import check_table, table_path
+    from sdlcs.io.outputs import check_outputs
+
     preset = get_preset(args.system)
     deltas = _floats(args.deltas, "--deltas") if args.deltas else list(preset.table_deltas)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    seeds = [int(v) for v in _floats(args.seeds, "--seeds")] if args.seeds else [args.seed]
+    if not methods:
+        raise TaskError("--methods: give at least one method, e.g. --methods miqpcc")
+    seeds = _seeds(args.seeds) if args.seeds is not None else [args.seed]
     for d in deltas:
         preset.task.with_delta(d)  # validates Δ before any work
+    out = table_path(args.out)
+    inputs = [args.system] if _is_file(args.system) else []
+    check_table(out, fresh=args.force, inputs=inputs)
+    plots: list[Path] = []
+    if args.plot:
+        if not args.plot.strip():
+            raise OutputError("--plot: give a file name, e.g. --plot pareto.png")
+        plots = [Path(args.plot).with_suffix(x) for x in (".png", ".pdf")]
+        check_outputs(plots, force=args.force, inputs=[out, *inputs], what="--plot")
     points = [SweepPoint(args.system, m, d, (), args.samples, sd, args.replay)
               for m in methods for d in deltas for sd in seeds]
-    rows = sweep(points, args.out, jobs=args.jobs, scheduler=args.scheduler,
+    rows = sweep(points, out, jobs=args.jobs, scheduler=args.scheduler, fresh=args.force,
                  progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)))
     if args.plot:
         _headless_matplotlib()
@@ -371,7 +500,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         save_figure(plot_pareto(rows, title=f"{preset.name}: cost against measured violation ({args.replay} replay)"),
                     args.plot)
     if args.json:
-        print(json.dumps({"out": str(args.out), "rows": len(rows), "plot": args.plot}))
+        print(json.dumps({"out": str(out), "rows": len(rows), "plot": [str(p) for p in plots] or None}))
     else:
         for r in rows:
             v = r.get("violation")
@@ -382,6 +511,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     """Validate a system file (or preset) and run the Lemma IV.1 precheck, without solving."""
+    import numpy as np
+
     from sdlcs.formulations.common import precheck, prepare
 
     overrides = bool(args.set) or args.delta is not None or args.eps is not None
@@ -451,14 +582,18 @@ def cmd_schema(args: argparse.Namespace) -> int:
     """Print (or write) the JSON Schema of system files."""
     from sdlcs.io.files import json_schema
 
-    text = json.dumps(json_schema(), indent=2, ensure_ascii=False)
-    if args.out:
-        from pathlib import Path
+    if args.out is not None:
+        from sdlcs.io.outputs import atomic_write_text, check_outputs
 
+        if not args.out.strip():
+            raise OutputError("--out: give a file name, e.g. --out sdlcs-schema.json")
+        check_outputs([args.out], force=args.force)
+    text = json.dumps(json_schema(), indent=2, ensure_ascii=False)
+    if args.out is not None:
         try:
-            Path(args.out).write_text(text + "\n", encoding="utf-8")
+            atomic_write_text(args.out, text + "\n")
         except OSError as exc:
-            raise TaskError(f"--out {args.out!r}: cannot write: {exc.strerror or exc}") from None
+            raise OutputError(f"--out {args.out!r}: cannot write: {exc.strerror or exc}") from None
         print(f"wrote {args.out}", file=sys.stderr)
     else:
         try:
@@ -473,14 +608,14 @@ def cmd_schema(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """Draw a plan (and its evaluation) into one figure file."""
-    from pathlib import Path
-
     from sdlcs.evaluation.montecarlo import Evaluation
+    from sdlcs.io.outputs import atomic_open, check_outputs
     from sdlcs.plan import Plan
 
     out = Path(args.out)
     if out.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise TaskError(f"--out {args.out!r}: give a .png, .pdf or .svg file")
+    check_outputs([out], force=args.force, inputs=[*_input_files(args.plan), *_input_files(args.eval)])
     plan = Plan.load(args.plan)
     ev = Evaluation.load(args.eval) if args.eval else None
     _headless_matplotlib()
@@ -490,10 +625,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     fig = plot(plan, ev, states=args.state or None, dt=args.dt)
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=150)
+        with atomic_open(out, "wb") as fh:
+            fig.savefig(fh, dpi=150, format=out.suffix[1:].lower())
     except OSError as exc:
-        raise TaskError(f"--out {args.out!r}: cannot write: {exc.strerror or exc}") from None
+        raise OutputError(f"--out {args.out!r}: cannot write: {exc.strerror or exc}") from None
     finally:
         plt.close(fig)
     if args.json:
@@ -544,48 +679,54 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--beta", type=float, help="ERM weight β (--method erm)")
     s.add_argument("--delta-z", dest="delta_z", type=float, help="risk Δ_z of [14] (--method ccc-nlp)")
     s.add_argument("--solver", help="scip (default), gurobi; ipopt for NLP methods")
-    s.add_argument("--time-limit", type=float, help="seconds")
-    s.add_argument("--mip-gap", type=float, default=1e-6, help="relative gap (default 1e-6)")
-    s.add_argument("--threads", type=int, default=1)
-    s.add_argument("--seed", type=int, default=0, help="the solver's random seed")
+    s.add_argument("--time-limit", type=_time_limit_arg, help="seconds (default: no limit)")
+    s.add_argument("--mip-gap", type=_GAP, default=1e-6, help="relative gap in [0, 1) (default 1e-6)")
+    s.add_argument("--threads", type=_threads_arg, default=1, help="solver threads, 1 to 64 (default 1)")
+    s.add_argument("--seed", type=_seed_arg, default=0, help="the solver's random seed, 0 to 2e9 (default 0)")
     s.add_argument("--eps", type=float, help="override the relaxation ε")
     s.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a preset choice or file parameter, a system matrix or a task field (JSON value); "
                         "repeatable")
     s.add_argument("--out", help="write the plan to PLAN.npz (+ PLAN.json)")
+    s.add_argument("--force", action="store_true", help="replace an existing output file (never an input)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--verbose", action="store_true", help="show the solver's log")
     s.add_argument("--certify", action="store_true",
                    help="measure the plan by the exact replay, tighten until the violation bound meets Δ, and "
                         "certify it on fresh samples (docs/beyond.md)")
-    s.add_argument("--samples", type=int, default=100_000, help="fresh samples of the certificate (default 100000)")
-    s.add_argument("--tune-samples", dest="tune_samples", type=int, default=10_000,
+    s.add_argument("--samples", type=_COUNT, default=100_000, help="fresh samples of the certificate (default 100000)")
+    s.add_argument("--tune-samples", dest="tune_samples", type=_COUNT, default=10_000,
                    help="samples per tuning evaluation of --certify (default 10000)")
-    s.add_argument("--confidence", type=float, default=0.95, help="confidence of the certificate's upper bound")
-    s.add_argument("--max-iter", dest="max_iter", type=int, default=12, help="solves --certify may make (default 12)")
-    s.add_argument("--jobs", type=int, default=1, help="worker processes for the --certify evaluations")
+    s.add_argument("--confidence", type=_CONFIDENCE, default=0.95, help="confidence of the certificate's upper bound")
+    s.add_argument("--max-iter", dest="max_iter", type=_int_arg(1, 1000, "a positive integer"), default=12,
+                   help="solves --certify may make (default 12)")
+    s.add_argument("--jobs", type=_JOBS, default=1, help="worker processes for the --certify evaluations")
     s.set_defaults(func=cmd_solve)
     e = sub.add_parser("evaluate", help="Monte Carlo evaluation of a plan by exact LCP rollouts")
     e.add_argument("plan", help="a plan file written by 'sdlcs solve --out'")
-    e.add_argument("--samples", type=int, default=1000)
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--samples", type=_COUNT, default=1000)
+    e.add_argument("--seed", type=_seed_arg, default=0, help="0 to 2e9 (default 0)")
     e.add_argument("--replay", choices=("exact", "eps-consistent"), default="exact")
     e.add_argument("--per-step-params", action="store_true", help="draw C, F, h at every step")
-    e.add_argument("--confidence", type=float, default=0.95, help="level of the Clopper-Pearson interval")
-    e.add_argument("--jobs", type=int, default=1, help="worker processes (results do not depend on it)")
+    e.add_argument("--confidence", type=_CONFIDENCE, default=0.95, help="level of the Clopper-Pearson interval")
+    e.add_argument("--jobs", type=_JOBS, default=1, help="worker processes (results do not depend on it)")
     e.add_argument("--scheduler", help="address of a Dask scheduler, e.g. tcp://host:8786 (results do not depend on it)")
     e.add_argument("--keep-trajectories", action="store_true", help="store every trajectory in --out")
     e.add_argument("--out", help="write the evaluation to EVAL.npz (+ EVAL.json)")
+    e.add_argument("--force", action="store_true", help="replace an existing output file (never an input)")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=cmd_evaluate)
     r = sub.add_parser("reproduce", help="rebuild the paper's Tables I-III and Figs. 3-8")
     r.add_argument("--systems", help="comma-separated presets or system files (default: the three presets)")
-    r.add_argument("--samples", type=int, default=1000)
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--out", default="reproduce-out", help="output directory (default reproduce-out)")
+    r.add_argument("--samples", type=_COUNT, default=1000)
+    r.add_argument("--seed", type=_seed_arg, default=0)
+    r.add_argument("--out", default="reproduce-out",
+                   help="output folder: new, empty, or written by 'sdlcs reproduce' (default reproduce-out)")
     r.add_argument("--quick", action="store_true", help="the cartpole only, 200 samples")
-    r.add_argument("--jobs", type=int, default=1, help="worker processes")
-    r.add_argument("--force", action="store_true", help="recompute everything, ignoring the cache")
+    r.add_argument("--jobs", type=_JOBS, default=1, help="worker processes")
+    r.add_argument("--force", action="store_true",
+                   help="recompute everything (deleting only the files sdlcs recorded in the folder's manifest), "
+                        "and write into a non-empty folder that sdlcs did not write")
     r.add_argument("--no-baselines", action="store_true", help="skip ERM and [14]")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=cmd_reproduce)
@@ -594,11 +735,14 @@ def make_parser() -> argparse.ArgumentParser:
     w.add_argument("--deltas", help="comma-separated Δ values (default: the preset's table)")
     w.add_argument("--methods", default="miqpcc", help="comma-separated methods or variants (default miqpcc)")
     w.add_argument("--seeds", help="comma-separated base seeds (default: --seed)")
-    w.add_argument("--seed", type=int, default=0)
-    w.add_argument("--samples", type=int, default=1000)
+    w.add_argument("--seed", type=_seed_arg, default=0)
+    w.add_argument("--samples", type=_COUNT, default=1000)
     w.add_argument("--replay", choices=("exact", "eps-consistent"), default="exact")
-    w.add_argument("--out", default="sweep.parquet", help="the results table (.parquet, or .csv)")
-    w.add_argument("--jobs", type=int, default=1)
+    w.add_argument("--out", default="sweep.parquet",
+                   help="the results table (.parquet, or .csv); an existing sweep table is continued")
+    w.add_argument("--force", action="store_true",
+                   help="start a new table, replacing an existing --out (and --plot) file")
+    w.add_argument("--jobs", type=_JOBS, default=1)
     w.add_argument("--scheduler", help="address of a Dask scheduler")
     w.add_argument("--plot", help="write a cost-against-violation figure (PNG/PDF)")
     w.add_argument("--json", action="store_true")
@@ -606,13 +750,13 @@ def make_parser() -> argparse.ArgumentParser:
     cl = sub.add_parser("closed-loop", help="simulate shrinking-horizon re-planning against the exact LCP with noise")
     cl.add_argument("system", help="a preset name")
     cl.add_argument("--delta", type=float, help="joint violation budget Δ (default: the preset's)")
-    cl.add_argument("--samples", type=int, default=200, help="closed-loop episodes (default 200)")
-    cl.add_argument("--seed", type=int, default=0)
+    cl.add_argument("--samples", type=_COUNT, default=200, help="closed-loop episodes (default 200)")
+    cl.add_argument("--seed", type=_seed_arg, default=0)
     cl.add_argument("--method", default="miqpcc", help="re-planning formulation: miqpcc (default), miqpcc-consistent")
     cl.add_argument("--budget", choices=("allocated", "full"), default="allocated",
                     help="remaining-budget rule (docs/beyond.md)")
     cl.add_argument("--set", action="append", metavar="KEY=VALUE", help="as for 'sdlcs solve'")
-    cl.add_argument("--jobs", type=int, default=1, help="worker processes (results do not depend on it)")
+    cl.add_argument("--jobs", type=_JOBS, default=1, help="worker processes (results do not depend on it)")
     cl.add_argument("--json", action="store_true")
     cl.set_defaults(func=cmd_closed_loop)
     sy = sub.add_parser("systems", help="list the benchmark presets")
@@ -631,42 +775,96 @@ def make_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_check)
     sc = sub.add_parser("schema", help="print the JSON Schema of system files (for editors)")
     sc.add_argument("--out", help="write it to this file instead")
+    sc.add_argument("--force", action="store_true", help="replace an existing output file (never an input)")
     sc.set_defaults(func=cmd_schema)
     pl = sub.add_parser("plot", help="draw a plan (and its evaluation) into a figure")
     pl.add_argument("plan", help="a plan file written by 'sdlcs solve --out'")
     pl.add_argument("--eval", help="an evaluation written by 'sdlcs evaluate --out' (with --keep-trajectories "
                                    "for sample lines)")
     pl.add_argument("--out", required=True, help="the figure: FIG.png, .pdf or .svg")
+    pl.add_argument("--force", action="store_true", help="replace an existing output file (never an input)")
     pl.add_argument("--state", action="append", help="a state to show, by name or x1, x2, ...; repeatable")
-    pl.add_argument("--dt", type=float, help="time step (s) for the time axis (default: steps k)")
+    pl.add_argument("--dt", type=_POSITIVE, help="time step (s) for the time axis (default: steps k)")
     pl.add_argument("--json", action="store_true")
     pl.set_defaults(func=cmd_plot)
     return p
 
 
+def _error_json(message: str, exit_code: int, error_type: str) -> str:
+    return json.dumps({"status": "bad_input" if exit_code == 2 else "error", "error": message,
+                       "error_type": error_type})
+
+
+def _fail(message: str, exit_code: int, error_type: str, as_json: bool) -> int:
+    """Report an error: one line on stderr, and one JSON object on stdout with ``--json``."""
+    message = " ".join(str(message).split())
+    if as_json:
+        print(_error_json(message, exit_code, error_type), flush=True)
+    print(message if message.startswith("sdlcs") else f"sdlcs: error: {message}", file=sys.stderr, flush=True)
+    return exit_code
+
+
+def _wants_json(argv: Sequence[str]) -> bool:
+    return "--json" in argv[: argv.index("--")] if "--" in argv else "--json" in argv
+
+
+def _silence_broken_stdout() -> None:
+    """After a closed stdout (``sdlcs ... | head``), send the rest of the output nowhere."""
+    import os
+
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``sdlcs`` command."""
-    parser = make_parser()
+    """Entry point of the ``sdlcs`` command.
+
+    Returns the exit code: 0 a plan, 1 no plan, 2 bad input (module docstring), 130
+    interrupted; 3 for an error that sdlcs did not expect (a bug: the message asks for a
+    report, and ``--log-level DEBUG`` shows the traceback).  Nothing else reaches the
+    user: no traceback, whatever the arguments.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    as_json = _wants_json(argv)
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # --help, --version, or a usage error (already printed)
-        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
-    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.WARNING),
-                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    if not getattr(args, "command", None):
-        parser.print_help()
-        return 2
-    try:
-        return int(args.func(args))
-    except SdlcsError as exc:
-        msg = str(exc).replace("\n", " ")
-        if getattr(args, "json", False):
-            print(json.dumps({"status": "bad_input" if exc.exit_code == 2 else "error", "error": msg,
-                              "error_type": type(exc).__name__}))
-        print(f"sdlcs: error: {msg}", file=sys.stderr)
-        return exc.exit_code
+        try:
+            parser = make_parser()
+            try:
+                args = parser.parse_args(argv)
+            except SystemExit as exc:  # --help or --version (already printed)
+                return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+            logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.WARNING),
+                                format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+            if not getattr(args, "command", None):
+                parser.print_help()
+                return 2
+            return int(args.func(args))
+        except UsageError as exc:
+            return _fail(str(exc), 2, "UsageError", as_json)
+        except SdlcsError as exc:
+            return _fail(str(exc), exc.exit_code, type(exc).__name__, as_json)
+        except BrokenPipeError:
+            _silence_broken_stdout()
+            return 0
+        except MemoryError:
+            return _fail("out of memory; ask for fewer samples (--samples) or fewer workers (--jobs)", 1,
+                         "MemoryError", as_json)
+        except Exception as exc:  # noqa: BLE001 - the last line of defence: no traceback for the user
+            log.debug("unexpected error", exc_info=True)
+            tb = exc.__traceback__
+            while tb is not None and tb.tb_next is not None:
+                tb = tb.tb_next
+            where = f" at {Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno}" if tb is not None else ""
+            return _fail(f"internal error ({type(exc).__name__}{where}: {exc}); this is a bug in sdlcs, please "
+                         "report it with the command line (--log-level DEBUG shows the traceback)", 3,
+                         "InternalError", as_json)
     except KeyboardInterrupt:
-        print("sdlcs: interrupted", file=sys.stderr)
+        try:
+            print("sdlcs: interrupted", file=sys.stderr, flush=True)
+        except (OSError, ValueError):
+            pass
         return 130
 
 
