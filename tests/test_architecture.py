@@ -168,8 +168,9 @@ def _path_in(comp: list[str], graph: dict[str, set[str]]) -> str:
 
 def test_the_graph_sees_lazy_imports():
     graph, _ = _analyse()
-    # sdlcs/__init__ imports these at the top; the CLI imports the Monte Carlo only inside a function
-    assert "sdlcs.api" in graph["sdlcs"]
+    # the CLI imports these only inside functions (sdlcs/__init__ imports its names on first
+    # use, by importlib: tests/test_errors_outputs.py checks that each one resolves)
+    assert "sdlcs.api" in graph["sdlcs.cli"]
     assert "sdlcs.evaluation.montecarlo" in graph["sdlcs.cli"]
 
 

@@ -11,7 +11,7 @@ paper::
     ev = sdlcs.evaluate(plan, samples=10_000)
     sdlcs.plot(plan, ev)
 
-:func:`evaluate`, :func:`plot` and the file functions are imported on first use.
+Every public name is imported on first use (``sdlcs.__all__`` lists them).
 """
 
 from __future__ import annotations
@@ -20,19 +20,18 @@ import importlib
 import logging
 from typing import Any
 
-from sdlcs._version import __version__  # noqa: E402
-from sdlcs.errors import *  # noqa: F401,F403,E402
-from sdlcs.model.system import SDLCS  # noqa: E402
-from sdlcs.model.task import ChanceConstraint, Task  # noqa: E402
-from sdlcs.plan import Plan  # noqa: E402
-from sdlcs.solvers.base import SolverSettings, Termination  # noqa: E402
-from sdlcs.api import compile, solve  # noqa: E402,A004
-from sdlcs.presets import get_preset  # noqa: E402
+from sdlcs._version import __version__
+from sdlcs.errors import *  # noqa: F401,F403
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 
-#: Names imported on first use: name -> module.
+#: The public names, imported on first use (name -> module), so that ``import sdlcs`` and
+#: ``import sdlcs.cli`` take milliseconds: the command line parses its arguments (and can
+#: be interrupted cleanly) before numpy, scipy and the solvers load.
 _LAZY = {
+    "SDLCS": "sdlcs.model.system", "Task": "sdlcs.model.task", "ChanceConstraint": "sdlcs.model.task",
+    "Plan": "sdlcs.plan", "SolverSettings": "sdlcs.solvers.base", "Termination": "sdlcs.solvers.base",
+    "compile": "sdlcs.api", "solve": "sdlcs.api", "get_preset": "sdlcs.presets",
     "evaluate": "sdlcs.evaluation.montecarlo", "Evaluation": "sdlcs.evaluation.montecarlo",
     "plot": "sdlcs.report.plotting",
     "load": "sdlcs.io.files", "loads": "sdlcs.io.files", "load_system": "sdlcs.io.files", "load_task": "sdlcs.io.files",
@@ -40,18 +39,28 @@ _LAZY = {
     "FileFormatError": "sdlcs.io.files", "Problem": "sdlcs.io.files",
 }
 
+#: Subpackages and modules reachable as attributes (``sdlcs.api``, ``sdlcs.model``...), as
+#: after an eager import.
+_SUBMODULES = ("api", "plan", "verify", "cli", "errors", "model", "solvers", "formulations", "evaluation", "control",
+               "io", "presets", "report")
+
 __all__ = ["SDLCS", "Task", "ChanceConstraint", "Plan", "SolverSettings", "Termination", "compile", "solve",
-           "get_preset", "__version__", *_LAZY]
+           "get_preset", "__version__", *[k for k in _LAZY if k not in (
+               "SDLCS", "Task", "ChanceConstraint", "Plan", "SolverSettings", "Termination", "compile", "solve",
+               "get_preset")]]
 
 
 def __getattr__(name: str) -> Any:
     mod = _LAZY.get(name)
-    if mod is None:
+    if mod is not None:
+        value = getattr(importlib.import_module(mod), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f"{__name__}.{name}")
+    else:
         raise AttributeError(f"module 'sdlcs' has no attribute {name!r}")
-    value = getattr(importlib.import_module(mod), name)
     globals()[name] = value
     return value
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | set(_SUBMODULES))
