@@ -1,6 +1,7 @@
 """The parallel layer: same numbers on any number of workers and on Dask; lost work is rerun."""
 
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,8 @@ from sdlcs.evaluation.parallel import ParallelError, run_units
 def _die_once(arg):
     """Kill the worker process the first time a unit runs; succeed on the rerun."""
     i, marker_dir = arg
+    if i == 0:  # run_units runs the first unit in the parent: long enough that the rest goes to workers
+        time.sleep(0.5)
     marker = Path(marker_dir) / f"unit-{i}"
     if i == 1 and not marker.exists():
         marker.write_text("died")

@@ -17,20 +17,71 @@ workers and on either engine:
 
 Every unit carries its own seed (the callers spawn one per unit from a ``SeedSequence``),
 so where a unit runs never changes what it computes.
+
+``jobs`` never makes a run slower (``benchmarks/scaling.py`` measures it):
+
+- each local worker runs one thread: BLAS (OpenBLAS, MKL, BLIS through ``threadpoolctl``)
+  and OpenMP are limited to one thread in it, and the ``*_NUM_THREADS`` variables are set
+  for whatever it loads later.  Several BLAS threads per worker on a machine whose cores
+  are already taken busy-wait against each other;
+- the first unit runs in this process before the pool starts, so that the workers, forked
+  after it, inherit what it loaded or compiled (the numba kernels: otherwise every worker
+  loads them from the cache, or compiles them all on a first run, at the same time);
+  when the time it took says that the rest is shorter than starting the workers
+  (:data:`POOL_START_SECONDS`), the rest runs here as well;
+- no more workers than the cores this process may use (``os.sched_getaffinity``);
+- Ctrl-C ends the workers at once (they ignore SIGINT themselves, so that a terminal's
+  interrupt, sent to the whole process group, reaches only this process and no worker
+  prints a traceback).
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import signal
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Sequence
 
 from sdlcs.errors import SdlcsError, SolverNotAvailableError
 
-__all__ = ["run_units", "ParallelError"]
+__all__ = ["run_units", "ParallelError", "available_cores", "worker_init", "POOL_START_SECONDS", "THREAD_VARIABLES"]
 
 log = logging.getLogger(__name__)
+
+#: Roughly what starting the local workers costs (fork, the first task's pickling): the
+#: rest of a run that the first unit says is shorter than this runs in this process.
+POOL_START_SECONDS = 0.25
+
+#: Environment variables that make the thread pools of BLAS, OpenMP and numba one thread.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+                    "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity; ``os.cpu_count()`` elsewhere)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def worker_init() -> None:
+    """Set up a local worker process: one thread for BLAS/OpenMP/numba, SIGINT ignored.
+
+    The parent handles Ctrl-C (it ends the workers); a worker that took SIGINT itself would
+    print a traceback and break the pool.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for var in THREAD_VARIABLES:
+        os.environ[var] = "1"
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - a core dependency
+        return
+    threadpool_limits(limits=1)
 
 
 class ParallelError(SdlcsError, RuntimeError):
@@ -60,34 +111,66 @@ def run_units(fn: Callable[[Any], Any], units: Sequence[Any], *, jobs: int = 1, 
     """
     if scheduler is not None:
         return _run_dask(fn, units, scheduler, retries, on_result)
-    if int(jobs) <= 1 or len(units) <= 1:
-        out = []
-        for i, u in enumerate(units):
-            r = fn(u)
-            out.append(r)
-            if on_result:
-                on_result(i, r)
-        return out
-    return _run_local(fn, units, int(jobs), retries, on_result)
+    jobs = min(int(jobs), available_cores())
+    results: dict[int, Any] = {}
+
+    def run_here(i: int) -> None:
+        results[i] = fn(units[i])
+        if on_result:
+            on_result(i, results[i])
+
+    if jobs <= 1 or len(units) <= 1:
+        for i in range(len(units)):
+            run_here(i)
+        return [results[i] for i in range(len(units))]
+    if len(units) > jobs:  # warm this process first: the workers fork from it (module docstring)
+        t0 = time.perf_counter()
+        run_here(0)
+        if (time.perf_counter() - t0) * (len(units) - 1) / jobs < POOL_START_SECONDS:
+            for i in range(1, len(units)):
+                run_here(i)
+            return [results[i] for i in range(len(units))]
+    return _run_local(fn, units, jobs, retries, on_result, results)
+
+
+def _stop(ex: ProcessPoolExecutor) -> None:
+    """End a pool at once (Ctrl-C): cancel what has not started and terminate the workers."""
+    procs = list(getattr(ex, "_processes", {}).values())  # the pool offers no public handle on them
+    ex.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        try:
+            p.terminate()
+        except (OSError, AttributeError):
+            pass
+    for p in procs:
+        try:
+            p.join(timeout=5)
+        except (OSError, AttributeError, AssertionError):
+            pass
 
 
 def _run_local(fn: Callable[[Any], Any], units: Sequence[Any], jobs: int, retries: int,
-               on_result: Callable[[int, Any], None] | None) -> list[Any]:
-    results: dict[int, Any] = {}
+               on_result: Callable[[int, Any], None] | None, results: dict[int, Any] | None = None) -> list[Any]:
+    results = {} if results is None else results
     broken = 0
     while len(results) < len(units):
         pending = [i for i in range(len(units)) if i not in results]
+        ex = ProcessPoolExecutor(max_workers=min(jobs, len(pending)), initializer=worker_init)
         try:
-            with ProcessPoolExecutor(max_workers=min(jobs, len(pending))) as ex:
-                futs = {ex.submit(fn, units[i]): i for i in pending}
-                for f in as_completed(futs):
-                    i = futs[f]
-                    r = f.result()
-                    if i not in results:
-                        results[i] = r
-                        if on_result:
-                            on_result(i, r)
+            futs = {ex.submit(fn, units[i]): i for i in pending}
+            for f in as_completed(futs):
+                i = futs[f]
+                r = f.result()
+                if i not in results:
+                    results[i] = r
+                    if on_result:
+                        on_result(i, r)
+            ex.shutdown(wait=True)
+        except KeyboardInterrupt:
+            _stop(ex)
+            raise
         except BrokenProcessPool:
+            ex.shutdown(wait=False, cancel_futures=True)
             broken += 1
             lost = len(units) - len(results)
             log.warning("a worker process died; %d unit(s) without a result are resubmitted (attempt %d of %d)",
@@ -95,6 +178,9 @@ def _run_local(fn: Callable[[Any], Any], units: Sequence[Any], jobs: int, retrie
             if broken > retries:
                 raise ParallelError(f"worker processes died {broken} times; {lost} unit(s) could not be run. "
                                     "Check memory (each worker holds one chunk) or lower --jobs") from None
+        except BaseException:  # an error inside a unit: let the running units end, start no others
+            ex.shutdown(wait=True, cancel_futures=True)
+            raise
     return [results[i] for i in range(len(units))]
 
 

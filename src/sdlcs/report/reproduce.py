@@ -30,7 +30,6 @@ import hashlib
 import json
 import logging
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -43,6 +42,7 @@ from sdlcs.io.npz import jsonable, npz_paths
 from sdlcs.io.outputs import atomic_write_text, check_writable
 from sdlcs.errors import OutputError, SdlcsError, TaskError
 from sdlcs.evaluation.montecarlo import Evaluation, evaluate
+from sdlcs.evaluation.parallel import run_units
 from sdlcs.plan import Plan
 from sdlcs.model.preset import Preset
 from sdlcs.presets import PRESETS, get_preset
@@ -257,6 +257,12 @@ def _solve_table(args: tuple[list[PlanSpec], str]) -> list[dict[str, Any]]:
     return out
 
 
+def _call(task: tuple[Callable[[Any], Any], Any]) -> Any:
+    """``fn(arg)`` of a ``(fn, arg)`` unit (a module-level function, for worker processes)."""
+    fn, arg = task
+    return fn(arg)
+
+
 def _solve_specs(specs: list[PlanSpec], cache: str, jobs: int) -> list[dict[str, Any]]:
     """All plans of one table: the MIQPCC sweep as one task, every baseline as its own."""
     table = [i for i, s in enumerate(specs) if s.method == "miqpcc"]
@@ -265,11 +271,7 @@ def _solve_specs(specs: list[PlanSpec], cache: str, jobs: int) -> list[dict[str,
                                                               for i, s in enumerate(specs) if s.method != "miqpcc"]
     if table:
         tasks.insert(0, (table, _solve_table, ([specs[i] for i in table], cache)))
-    if jobs > 1 and len(tasks) > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            results = [f.result() for f in [ex.submit(fn, a) for _, fn, a in tasks]]
-    else:
-        results = [fn(a) for _, fn, a in tasks]
+    results = run_units(_call, [(fn, a) for _, fn, a in tasks], jobs=jobs)
     outcomes: list[dict[str, Any]] = [{} for _ in specs]
     for (idx, _, _), res in zip(tasks, results):
         for i, oc in zip(idx, res):
