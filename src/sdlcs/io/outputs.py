@@ -97,7 +97,12 @@ def _reason(exc: OSError) -> str:
 
 
 def check_writable(folder: str | Path, what: str) -> None:
-    """Create ``folder`` (and its parents) if needed and prove that a file can be written in it.
+    """Prove that a file can be written in ``folder`` (or, where it does not exist yet,
+    that it can be created), without leaving anything behind.
+
+    A probe file is created and removed in ``folder``, or in its nearest existing
+    ancestor: creating a missing folder needs the same right as creating a file there.
+    Missing folders are created only when an output is written (:func:`atomic_open`).
 
     Raises
     ------
@@ -106,16 +111,15 @@ def check_writable(folder: str | Path, what: str) -> None:
         read-only file system, a folder that does not accept files (``/proc``).
     """
     folder = Path(folder)
+    base = None
     for p in (folder, *folder.parents):
         if p.exists() or p.is_symlink():
             if not p.is_dir():
                 raise OutputError(f"{what}: {str(p)!r} is a file, not a folder; choose another path")
+            base = p
             break
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{what}: cannot create the folder {str(folder)!r}: {_reason(exc)}") from None
-    probe = folder / f".write-probe{TMP_MARK}{os.getpid()}"
+    base = base if base is not None else Path(".")
+    probe = base / f".write-probe{TMP_MARK}{os.getpid()}"
     try:
         fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         try:
@@ -123,10 +127,9 @@ def check_writable(folder: str | Path, what: str) -> None:
         finally:
             os.close(fd)
     except OSError as exc:
-        if exc.errno == errno.EEXIST:  # a probe of ours from a killed run: the folder takes files
-            pass
-        else:
-            raise OutputError(f"{what}: cannot write into {str(folder) or '.'!r}: {_reason(exc)}") from None
+        if exc.errno != errno.EEXIST:  # EEXIST: a probe of this process already there, so files can be made
+            where = str(base) if base == folder else f"{str(base)} (to create {str(folder)})"
+            raise OutputError(f"{what}: cannot write into {where!r}: {_reason(exc)}") from None
     finally:
         with contextlib.suppress(OSError):
             probe.unlink()
