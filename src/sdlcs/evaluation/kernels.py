@@ -1975,7 +1975,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                 am = False
                 if ispS[v]:
                     w0 = warm[v]
-                    guess = 0
+                    guess = np.int64(0)  # not the literal 0: one specialisation of _vec_basis
                     for i in range(nc):
                         if qS[i, v] < 0.0:
                             guess |= 1 << i
