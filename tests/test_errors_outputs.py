@@ -441,3 +441,37 @@ def test_ctrl_c_while_importing_or_working_is_one_line(work):
             seen.add(code)
     assert 130 in seen  # at least one signal came while the command was still running
     assert not list(work.glob(f"*{TMP_MARK}*"))
+
+
+# --- the first run: a read-only installation ---------------------------------------------------------------
+
+def test_a_read_only_installation_imports_and_caches_its_kernels_elsewhere(tmp_path):
+    """The package folder, the home folder and the user's cache folder are all read-only
+    (a read-only bind mount): numba would refuse to define a cached kernel; sdlcs points its
+    cache at the temporary directory instead."""
+    import shutil
+
+    ro = tmp_path / "ro"
+    shutil.copytree(Path(SRC) / "sdlcs", ro / "site" / "sdlcs", ignore=shutil.ignore_patterns("__pycache__"))
+    (ro / "home").mkdir()
+    (ro / "site" / "bare_kernel.py").write_text("import numba\n\n\n@numba.njit(cache=True)\ndef f(x):\n    return x\n")
+    if subprocess.run(["mount", "--bind", str(ro), str(ro)], capture_output=True).returncode != 0:
+        pytest.skip("no bind mounts here")
+    try:
+        assert subprocess.run(["mount", "-o", "remount,bind,ro", str(ro)], capture_output=True).returncode == 0
+        tmp = tmp_path / "tmp"
+        tmp.mkdir()
+        env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+        env.update(PYTHONPATH=str(ro / "site"), HOME=str(ro / "home"), XDG_CACHE_HOME=str(ro / "home" / ".cache"),
+                   TMPDIR=str(tmp))
+        code = ("import sdlcs.evaluation.kernels as k; from sdlcs.evaluation.jitcache import cache_location; "
+                "print(cache_location())")
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.strip() == str(tmp / f"sdlcs-numba-cache-{os.getuid()}")
+        # the oracle: numba alone refuses a cached kernel in that installation
+        r2 = subprocess.run([sys.executable, "-c", "import bare_kernel"], capture_output=True, text=True, env=env,
+                            timeout=120)
+        assert r2.returncode != 0 and "cannot cache function" in r2.stderr, r2.stderr[-500:]
+    finally:
+        subprocess.run(["umount", str(ro)], capture_output=True)

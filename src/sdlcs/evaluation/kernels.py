@@ -103,6 +103,11 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
+from sdlcs.evaluation.jitcache import announce_compiles, ensure_cache_location
+
+# before any @njit(cache=True): a cache folder that takes files, and one notice of a compile
+announce_compiles(__name__, ensure_cache_location(__file__))
+
 __all__ = [
     # constants
     "SOLVED", "NO_SOLUTION", "FAILED", "SOLVER_ENUM", "SOLVER_LEMKE", "SOLVER_LP", "RANK_TOL", "LANES",
