@@ -190,13 +190,22 @@ def test_cli_solve_certify_prints_and_stores_the_certificate(tmp_path, capsys):
                  "--max-iter", "3", "--json", "--out", str(out)])
     res = json.loads(capsys.readouterr().out)
     cert = res["certificate"]
-    assert code == (0 if cert["certified"] else 1)
     for k in ("samples", "seed", "rate", "bound", "confidence", "tightening", "iterations"):
         assert k in cert
+    # the verdict and the exit code follow from the counts by the exact binomial bound (an
+    # oracle apart from certify's own code: scipy's beta quantile, recomputed here)
+    from scipy.stats import beta
+
+    assert cert["samples"] == 2000 and cert["rate"] == cert["violations"] / 2000
+    bound = 1.0 if cert["violations"] >= 2000 else beta.ppf(cert["confidence"], cert["violations"] + 1,
+                                                            2000 - cert["violations"])
+    assert cert["bound"] == pytest.approx(bound, rel=1e-12)
+    assert cert["certified"] == (bound <= 0.1) and code == (0 if bound <= 0.1 else 1)
     assert Plan.load(out).info["certificate"]["bound"] == pytest.approx(cert["bound"])
-    code = main(["solve", "cartpole", "--delta", "0.1", "--certify", "--samples", "2000", "--tune-samples", "1000",
-                 "--max-iter", "3"])
+    again = main(["solve", "cartpole", "--delta", "0.1", "--certify", "--samples", "2000", "--tune-samples", "1000",
+                  "--max-iter", "3"])
     text = capsys.readouterr().out
+    assert again == code  # the same seed: the same certificate, the same exit code
     assert "certificate" in text and "tightening" in text and "cost" in text
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import sdlcs
+from sdlcs.evaluation.montecarlo import clopper_pearson
 from sdlcs.cli import main
 from sdlcs.errors import ModelError, ShapeError, TaskError
 from sdlcs.io.files import FileFormatError, dumps, load, load_preset, load_system, load_task, loads
@@ -319,7 +320,11 @@ def test_python_api_reads_like_the_paper(tmp_path):
     plan = sdlcs.solve(system, task, delta=0.1)
     assert plan.status in ("optimal", "feasible") and plan.task.delta == 0.1
     ev = sdlcs.evaluate(plan, samples=200, keep_trajectories=True)
-    assert 0 <= ev.rate <= 1 and ev.trajectories.shape == (200, task.N + 1, 2)
+    assert ev.trajectories.shape == (200, task.N + 1, 2)
+    # the counts agree with the kept trajectories, and the plan is not shown to break Δ
+    # (exact binomial: the 99.9 % lower bound of its rate is at most Δ)
+    assert ev.violations == round(ev.rate * 200)
+    assert clopper_pearson(ev.violations, 200, 0.998)[0] <= 0.1
     for obj in (plan, ev):
         assert "sdlcs" in obj._repr_html_() and "<table>" in obj._repr_html_()
         assert len(repr(obj)) < 200 and "\n" not in repr(obj)
@@ -355,7 +360,9 @@ def test_new_system_checks_solves_evaluates_and_plots_with_the_cli(tmp_path):
     r = cli("evaluate", "plan.npz", "--samples", "500", "--keep-trajectories", "--out", "eval.npz", "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    assert out["samples"] == 500 and out["violation_rate"] <= 0.1
+    # a plan at Δ = 0.1 is not shown to break it: the two-sided 99.8 % interval (so a
+    # one-sided 99.9 % lower bound) of its rate starts at or below Δ
+    assert out["samples"] == 500 and clopper_pearson(out["violations"], 500, 0.998)[0] <= 0.1
     r = cli("plot", "plan.npz", "--eval", "eval.npz", "--out", "fig.png", "--dt", "0.05")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "fig.png").stat().st_size > 10_000

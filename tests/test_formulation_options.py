@@ -334,7 +334,8 @@ def test_warm_start_from_a_smaller_delta_is_used_and_keeps_the_optimum():
         assert abs(r1.objective - REFERENCE[(name, 0.5)]) <= 1e-6 * REFERENCE[(name, 0.5)]
     # a plan from a larger Δ is infeasible at a smaller one: only its modes are passed
     c2 = compile_(p.system, p.task.with_delta(0.02), start=plan_from_result(c1, r1))
-    assert "modes only" in c2.options["start"] or c2.options["start"] == "plan"
+    assert c2.options["start"] == "plan (modes only: infeasible here)"
+    assert np.isnan(c2.problem.start).sum() > 0 and np.isfinite(c2.problem.start).sum() > 0
 
 
 # ------------------------------------------------------------------ MIP starts: polish and cutoff
@@ -427,7 +428,8 @@ def test_infeasible_start_gets_no_cutoff():
     c = compile_(p.system, task, method, start=start)
     assert c.info["start"].get("start") == "infeasible"
     assert "cutoff" not in c.info["start"]
-    assert "modes only" in c.options["start"] or "dropped" in c.options["start"]
+    # its modes agree with the modes the bounds fix, so they are kept as a partial start
+    assert c.options["start"] == "plan (modes only: infeasible here)"
 
 
 @pytest.mark.slow

@@ -4,12 +4,13 @@ non-uniqueness reporting, determinism under batch splitting and honest failure."
 from __future__ import annotations
 
 import os
+from fractions import Fraction
 from itertools import product
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
@@ -91,26 +92,56 @@ def _brute_force_has_solution(F: np.ndarray, q: np.ndarray) -> bool:
     return found
 
 
-def _brute_force_vertices(F: np.ndarray, q: np.ndarray, tol: float = TOL) -> list[np.ndarray]:
-    """Distinct certified basic solutions over all nonsingular principal blocks."""
+def _exact_solve(A: list[list[Fraction]], b: list[Fraction]) -> list[Fraction] | None:
+    """x with A x = b in exact rational arithmetic (Gauss-Jordan); None if A is singular."""
+    k = len(b)
+    M = [row[:] + [b[i]] for i, row in enumerate(A)]
+    for c in range(k):
+        piv = next((r for r in range(c, k) if M[r][c] != 0), None)
+        if piv is None:
+            return None
+        M[c], M[piv] = M[piv], M[c]
+        inv = 1 / M[c][c]
+        M[c] = [v * inv for v in M[c]]
+        for r in range(k):
+            if r != c and M[r][c] != 0:
+                f = M[r][c]
+                M[r] = [a - f * bb for a, bb in zip(M[r], M[c])]
+    return [M[i][k] for i in range(k)]
+
+
+def _brute_force_vertices(F: np.ndarray, q: np.ndarray) -> list[np.ndarray]:
+    """Every distinct basic solution of LCP(F, q), found in exact rational arithmetic.
+
+    The oracle is independent of the library and of any tolerance: F and q are read as the
+    rationals their floats are, and for every basis B with a nonsingular F_BB (exactly:
+    a zero pivot in exact elimination) lam_B = -F_BB^-1 q_B is a solution when lam_B >= 0
+    and w_N = (F lam + q)_N >= 0 hold exactly (w_B = 0 by construction).  For a P-matrix
+    every block is nonsingular, so the unique solution is always found.  The results are
+    rounded to floats only at the end.
+    """
     n = q.size
-    sols: list[np.ndarray] = []
+    Fq = [[Fraction(float(v)) for v in row] for row in F]
+    qq = [Fraction(float(v)) for v in q]
+    sols: list[tuple[Fraction, ...]] = []
     for bits in product((0, 1), repeat=n):
         B = [i for i in range(n) if bits[i]]
-        lam = np.zeros(n)
+        lam = [Fraction(0)] * n
         if B:
-            FBB = F[np.ix_(B, B)]
-            if abs(np.linalg.det(FBB)) < 1e-10 * max(1.0, np.abs(FBB).max()) ** len(B):
+            x = _exact_solve([[Fq[i][j] for j in B] for i in B], [-qq[i] for i in B])
+            if x is None:
                 continue
-            lam[B] = np.linalg.solve(FBB, -q[B])
-        if lam.min() < -tol * max(1.0, np.abs(lam).max()):
+            for i, v in zip(B, x):
+                lam[i] = v
+        if min(lam) < 0:
             continue
-        lam = np.maximum(lam, 0.0)
-        if not certify(F, q, lam, tol).passed:
+        w = [sum((Fq[i][j] * lam[j] for j in range(n) if lam[j] != 0), Fraction(0)) + qq[i] for i in range(n)]
+        if min(w) < 0:
             continue
-        if all(np.abs(lam - s).max() > 1e-7 * max(1.0, np.abs(s).max()) for s in sols):
-            sols.append(lam)
-    return sols
+        t = tuple(lam)
+        if t not in sols:
+            sols.append(t)
+    return [np.array([float(v) for v in t]) for t in sols]
 
 
 def _fields(res: LCPBatchResult) -> dict[str, np.ndarray]:
@@ -147,6 +178,14 @@ def test_siconos_suite_is_present() -> None:
 #: Problems known to be solvable (everything in the suite except the perturbed isolated solution).
 UNSOLVABLE = {"lcp_Pang_isolated_sol_perturbed.dat"}
 
+#: Solvable problems on which Lemke's method ends on a secondary ray (FAILED: no solution
+#: and no proof of none), and why that is Lemke's documented limit, not a defect: Lemke is
+#: guaranteed only for copositive-plus matrices (and P-matrices).  lcp_CPS_3 is a
+#: nonnegative matrix with a zero diagonal: copositive, but z = e1 has z'Mz = 0 while
+#: (M + M')z != 0, so it is not copositive-plus.  Enumeration and "auto" solve it (checked
+#: below), which is why "auto" never relies on Lemke alone.
+LEMKE_RAY = {"lcp_CPS_3.dat"}
+
 
 @SKIP_DATA
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
@@ -157,7 +196,13 @@ def test_siconos_problem(path: Path, method: str) -> None:
     if method == "enum" and n > 12:
         pytest.skip(f"n={n}: too large for enumeration")
     res = solve_lcp(M, q, method=method)
-    assert res.status in (LCPStatus.SOLVED, LCPStatus.NO_SOLUTION, LCPStatus.FAILED)
+    # every method decides every problem, except Lemke on the problems declared in LEMKE_RAY
+    if method == "lemke" and path.name in LEMKE_RAY:
+        expected = LCPStatus.FAILED
+        assert (M >= 0).all() and any(M[i, i] == 0 and np.any(M[:, i] + M[i, :]) for i in range(n))
+    else:
+        expected = LCPStatus.NO_SOLUTION if path.name in UNSOLVABLE else LCPStatus.SOLVED
+    assert res.status is expected, f"{path.name} ({method}): {res.status.name}"
     if res.status is LCPStatus.SOLVED:
         _check_certificate(M, q, res.lam)
         assert res.certificate.passed
@@ -172,12 +217,6 @@ def test_siconos_problem(path: Path, method: str) -> None:
             assert (y >= 0).all() and (M.T @ y).max() <= 1e-9 * np.abs(M).max() * y.sum() and q @ y < 0
         if n <= 12:
             assert not _brute_force_has_solution(M, q), "NO_SOLUTION claimed but brute force finds a solution"
-    if method in ("auto", "enum"):
-        # the default path must decide every problem of the suite
-        expected = LCPStatus.NO_SOLUTION if path.name in UNSOLVABLE else LCPStatus.SOLVED
-        assert res.status is expected, f"{path.name}: {res.status.name}"
-    elif path.name in UNSOLVABLE:
-        assert res.status is not LCPStatus.SOLVED
 
 
 @SKIP_DATA
@@ -224,8 +263,15 @@ def p_lcp(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray]:
     return F, q
 
 
+#: A P-matrix that an earlier, tolerance-based oracle could not solve (its near-singular
+#: blocks were dropped): F = L L' + 0.1 I with L all 2.0, n = 6, q all -3; lam = 3/144.1 each.
+_NEAR_SINGULAR_P = (np.full((6, 6), 24.0) + 0.1 * np.eye(6), np.full((1, 6), -3.0))
+
+
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(p_lcp())
+@example(_NEAR_SINGULAR_P)
+@example((np.full((6, 6), 2.0) - 2.0 * np.eye(6) + 10.1 * np.eye(6), np.full((1, 6), -3.0)))
 def test_p_matrix_against_brute_force(data: tuple[np.ndarray, np.ndarray]) -> None:
     F, Q = data
     batch = solve_lcp_batch(F, Q, method="enum")
@@ -233,6 +279,8 @@ def test_p_matrix_against_brute_force(data: tuple[np.ndarray, np.ndarray]) -> No
     for s, q in enumerate(Q):
         sols = _brute_force_vertices(F, q)
         assert len(sols) == 1, "a P-matrix LCP has exactly one solution"
+        if F is _NEAR_SINGULAR_P[0]:
+            np.testing.assert_allclose(sols[0], np.full(6, 3 / 144.1), rtol=1e-12)
         assert batch.status[s] == LCPStatus.SOLVED
         _check_certificate(F, q, batch.lam[s])
         np.testing.assert_allclose(batch.lam[s], sols[0], rtol=1e-7, atol=1e-8)
@@ -403,8 +451,9 @@ def test_batch_split_bit_identical(case: str) -> None:
         kw = {"C": rng.normal(size=(2, 5))}
     whole = solve_lcp_batch(F, Q, **kw)  # type: ignore[arg-type]
     _assert_bit_identical(whole, _split(F, Q, 7, **kw))
-    if case == "nonp5":
-        return  # (slow-ish: ~200 samples are decided by LP)
+    if case == "nonp5":  # ~200 of the 1000 samples are decided by LP: the checks below on the first 150
+        S, Q = 150, Q[:150]
+        whole = solve_lcp_batch(F, Q, **kw)  # type: ignore[arg-type]
     _assert_bit_identical(whole, solve_lcp_batch(F, Q, **kw))  # type: ignore[arg-type]
     if F.ndim == 2 and case != "lemke":
         # per-sample copies of a shared F take the per-sample path: same bits

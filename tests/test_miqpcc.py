@@ -110,18 +110,20 @@ def test_verification_rejects_corrupted_solution(solved):
     assert not v.ok and v.violations["state chance constraints (14e)"] > 1e-3
 
 
-def test_time_limit_reports_gap_not_plan():
+def test_a_limit_reports_gap_not_plan():
+    # a node limit, not a clock (the same stop on any machine): one node leaves the root's incumbent
     p = sdlcs.get_preset("dual_manipulators")
     c = compile_(p.system, p.task.with_delta(0.4))
-    r = get_backend("scip").solve(c.problem, SolverSettings(time_limit=0.05))
-    assert r.termination in (Termination.FEASIBLE, Termination.TIME_LIMIT_NO_INCUMBENT)
-    if r.termination is Termination.FEASIBLE:
-        assert r.gap > 1e-6
-        plan = plan_from_result(c, r)
-        assert plan.status == "feasible" and plan.gap == r.gap
-    else:
-        with pytest.raises(sdlcs.NoPlanError):
-            plan_from_result(c, r)
+    r = get_backend("scip").solve(c.problem, SolverSettings(options={"limits/nodes": 1}))
+    assert r.termination is Termination.FEASIBLE and r.message == "SCIP status nodelimit"
+    assert r.gap > 1e-6
+    plan = plan_from_result(c, r)
+    assert plan.status == "feasible" and plan.gap == r.gap
+    # without an incumbent the same limit is no plan (the time-limit case of docs/errors.md)
+    none = SolverResult(Termination.TIME_LIMIT_NO_INCUMBENT, None, float("nan"), r.bound, float("inf"), 1,
+                        r.build_time, r.solve_time, r.solver, r.solver_version, message="SCIP status nodelimit")
+    with pytest.raises(sdlcs.NoPlanError):
+        plan_from_result(c, none)
 
 
 def test_infeasible_is_reported():

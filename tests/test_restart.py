@@ -110,13 +110,15 @@ def test_bad_restart_gap_is_a_clear_error(bad):
         get_backend("scip").solve(c.problem, SolverSettings(options={"sdlcs/restart_gap": bad}))
 
 
-def test_time_limited_restart_is_not_passed_off_as_optimal():
+def test_limited_restart_is_not_passed_off_as_optimal():
+    # a node limit, not a clock: the same stop on any machine (SCIP's "limits/totalnodes"
+    # leaves the root probe alone and stops the refined search after 5 nodes)
     c = _compiled("dual_manipulators", None)
-    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, time_limit=1.5))
-    assert r.termination is not Termination.OPTIMAL
-    if r.x is not None:
-        assert r.gap > 1e-6
-        plan_from_result(c, r)                                  # what is returned is still feasible
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options={"limits/totalnodes": 5}))
+    assert "restart" in r.info and "totalnodelimit" in r.message   # stopped in the refined search
+    assert r.termination is Termination.FEASIBLE and r.gap > 1e-6
+    plan = plan_from_result(c, r)                               # what is returned is still feasible
+    assert plan.status == "feasible" and plan.gap == r.gap
 
 
 def test_consistent_method_offers_no_refine_and_ignores_polish():
