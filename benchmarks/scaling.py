@@ -1,74 +1,153 @@
-"""Monte Carlo throughput on 1 and 2 local workers and on a 2-worker Dask LocalCluster, in one run.
+"""Does ``--jobs 2`` pay off, and is it never much slower?  Monte Carlo time with 1 and 2 local workers.
 
 Usage::
 
-    python benchmarks/scaling.py [--system sliding_box] [--samples 8000000] [--chunk-blocks 64] [--repeats 3]
+    python benchmarks/scaling.py [--system dual_manipulators] [--sizes 20000,100000,400000,1600000] [--repeats 3]
+                                 [--dask]
+    python benchmarks/scaling.py --docs-only     # rewrite the Markdown table from the JSON
 
-Reports samples/s per engine (median of ``--repeats``) and the speed-up over one worker,
-checks that every engine gave the same numbers, and writes
-``benchmarks/results/scaling.json`` with the machine.
+Two conditions, each measured in this run: ``quiet`` (nothing else started by the script)
+and ``busy`` (one other process spins on a core for the whole measurement, as a
+``pip install`` or a second user would).  For each size it times ``evaluate(plan, S,
+seed=1, jobs=J)`` for J = 1 and 2, alternating, ``--repeats`` times, and reports the
+median and the worst ratio t(1 job) / t(2 jobs) (above 1: 2 jobs are faster).  The plan
+is solved once; the kernels are loaded in this process first.  Every run is checked to
+give the same numbers for both job counts (violations, mean, covariance, bit for bit).
+
+The goals of issue #15: with 2 jobs at least 1.5x faster than 1 job from 4e5 dual samples
+up on a quiet machine, and never more than 1.2x slower (ratio at least 1/1.2 = 0.83) at any
+size with one other busy process.  A shared machine adds noise: the load average is
+recorded beside every row, and only ratios measured in the same run are compared.
+Output: ``benchmarks/results/scaling.json`` (with the machine) and ``scaling.md``.
+With ``--dask`` a 2-worker Dask LocalCluster is timed too (quiet condition only).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-import sdlcs
-from sdlcs.io.machine import write_json
-from sdlcs.evaluation.montecarlo import evaluate
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+GOAL_SPEEDUP, GOAL_SLOWDOWN, GOAL_FROM = 1.5, 1.2, 400_000
 
 
-def timed(fn, repeats):
-    times, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
+def _load() -> float:
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
 
 
-def main(argv=None) -> int:
+def _same(a, b) -> bool:
+    return (a.violations == b.violations and np.array_equal(a.mean, b.mean) and np.array_equal(a.cov, b.cov))
+
+
+def measure(system: str, sizes: list[int], repeats: int, dask: bool) -> dict:
+    import sdlcs
+    from sdlcs.evaluation.montecarlo import evaluate
+
+    p = sdlcs.get_preset(system)
+    delta = p.table_deltas[-1] if system == "dual_manipulators" else p.table_deltas[1]
+    plan = sdlcs.solve(p.system, p.task, delta=delta)
+    evaluate(plan, 5000, seed=0)  # load (or compile) the kernels here first
+    rows = []
+    for condition in ("quiet", "busy"):
+        hog = None
+        if condition == "busy":
+            hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+            time.sleep(0.5)
+        try:
+            for S in sizes:
+                t = {1: [], 2: []}
+                same, loads = True, []
+                for _ in range(repeats):
+                    out = {}
+                    for j in (1, 2):
+                        loads.append(_load())
+                        t0 = time.perf_counter()
+                        out[j] = evaluate(plan, S, seed=1, jobs=j)
+                        t[j].append(time.perf_counter() - t0)
+                    same &= _same(out[1], out[2])
+                ratios = [a / b for a, b in zip(t[1], t[2])]
+                row = {"condition": condition, "samples": S, "seconds_1_job": t[1], "seconds_2_jobs": t[2],
+                       "speedup_median": statistics.median(ratios), "speedup_worst": min(ratios),
+                       "identical": same, "load_average": [min(loads), max(loads)]}
+                rows.append(row)
+                print(f"{condition:<5} {S:>9} samples: 1 job {statistics.median(t[1]):7.2f} s, 2 jobs "
+                      f"{statistics.median(t[2]):7.2f} s, speed-up median {row['speedup_median']:.2f}x, worst "
+                      f"{row['speedup_worst']:.2f}x (load {min(loads):.1f}-{max(loads):.1f})", flush=True)
+        finally:
+            if hog is not None:
+                hog.kill()
+                hog.wait()
+    dask_row = None
+    if dask:
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            print("dask is not installed: pip install 'sdlcs[dask]'", file=sys.stderr)
+        else:
+            S = sizes[-1]
+            with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                              silence_logs=40) as cl, Client(cl) as client:
+                evaluate(plan, 2 * 4096 * 4, seed=0, scheduler=client)  # warm the workers
+                t0 = time.perf_counter()
+                e = evaluate(plan, S, seed=1, scheduler=client)
+                dask_row = {"samples": S, "seconds": time.perf_counter() - t0,
+                            "identical": _same(e, evaluate(plan, S, seed=1, jobs=1))}
+    quiet = [r for r in rows if r["condition"] == "quiet" and r["samples"] >= GOAL_FROM]
+    busy = [r for r in rows if r["condition"] == "busy"]
+    goals = {"quiet_speedup_at_least_1.5_from_4e5": bool(quiet) and all(r["speedup_median"] >= GOAL_SPEEDUP
+                                                                          for r in quiet),
+             "busy_never_more_than_1.2x_slower": all(r["speedup_worst"] >= 1 / GOAL_SLOWDOWN for r in busy)}
+    return {"benchmark": "scaling", "system": system, "delta": delta, "repeats": repeats, "rows": rows,
+            "dask": dask_row, "goals": goals, "identical": all(r["identical"] for r in rows)}
+
+
+def markdown(doc: dict) -> str:
+    m = doc.get("machine", {})
+    lines = [f"`--jobs 2` against `--jobs 1`, {doc['system']} plan (Δ = {doc['delta']:g}), {m.get('cpu', '?')}, "
+             f"{m.get('cores', '?')} cores, {doc['repeats']} runs per cell (`python benchmarks/scaling.py`). "
+             "Speed-up = time with 1 job / time with 2 jobs; *busy*: one other process spins on a core.", "",
+             "| condition | samples | 1 job s | 2 jobs s | speed-up, median | worst | load |",
+             "|---|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        lines.append(f"| {r['condition']} | {r['samples']:,} | {statistics.median(r['seconds_1_job']):.2f} | "
+                     f"{statistics.median(r['seconds_2_jobs']):.2f} | {r['speedup_median']:.2f} | "
+                     f"{r['speedup_worst']:.2f} | {r['load_average'][0]:.1f}-{r['load_average'][1]:.1f} |")
+    g = doc["goals"]
+    lines += ["", f"Goals: quiet speed-up >= 1.5 from 4e5 samples: "
+              f"{'met' if g['quiet_speedup_at_least_1.5_from_4e5'] else 'NOT met'}; busy, never more than 1.2x "
+              f"slower: {'met' if g['busy_never_more_than_1.2x_slower'] else 'NOT met'}; identical results for "
+              f"both job counts: {'yes' if doc['identical'] else 'NO'}."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--system", default="sliding_box")
-    ap.add_argument("--delta", type=float, default=None)
-    ap.add_argument("--samples", type=int, default=8_000_000)
+    ap.add_argument("--system", default="dual_manipulators")
+    ap.add_argument("--sizes", default="20000,100000,400000,1600000")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--chunk-blocks", type=int, default=64)
-    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "scaling.json"))
+    ap.add_argument("--dask", action="store_true", help="time a 2-worker Dask LocalCluster too")
+    ap.add_argument("--out", default=str(RESULTS / "scaling.json"))
+    ap.add_argument("--docs-only", action="store_true", help="only rewrite the .md from the JSON")
     args = ap.parse_args(argv)
-    p = sdlcs.get_preset(args.system)
-    plan = sdlcs.solve(p.system, p.task, delta=args.delta or p.table_deltas[1])
-    evaluate(plan, 5000, seed=0)  # compile / load the kernels in this process
-    S, cb = args.samples, args.chunk_blocks
-    rows = {}
-    t1, e1 = timed(lambda: evaluate(plan, S, seed=1, jobs=1, chunk_blocks=cb), args.repeats)
-    rows["local, 1 worker"] = t1
-    t2, e2 = timed(lambda: evaluate(plan, S, seed=1, jobs=2, chunk_blocks=cb), args.repeats)
-    rows["local, 2 workers"] = t2
-    same = [np.array_equal(e1.mean, e2.mean) and e1.violations == e2.violations]
-    try:
-        from dask.distributed import Client, LocalCluster
+    out = Path(args.out)
+    if not args.docs_only:
+        sys.path.insert(0, str(ROOT / "src"))
+        from sdlcs.io.machine import write_json
 
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                          silence_logs=40) as cl, Client(cl) as client:
-            evaluate(plan, 2 * 4096 * cb, seed=0, scheduler=client, chunk_blocks=cb)  # warm the workers
-            t3, e3 = timed(lambda: evaluate(plan, S, seed=1, scheduler=client, chunk_blocks=cb), args.repeats)
-        rows["Dask LocalCluster, 2 workers"] = t3
-        same.append(np.array_equal(e1.mean, e3.mean) and e1.violations == e3.violations)
-    except ImportError:
-        print("dask is not installed: pip install 'sdlcs[dask]'", file=sys.stderr)
-    result = [{"engine": k, "seconds": v, "samples_per_second": S / v, "speedup": t1 / v} for k, v in rows.items()]
-    for r in result:
-        print(f"{r['engine']:<30} {r['samples_per_second']:>12,.0f} samples/s  speed-up {r['speedup']:.2f}x")
-    print("identical results on every engine:", all(same))
-    write_json(args.out, {"benchmark": "scaling", "system": args.system, "delta": plan.task.delta, "samples": S,
-                          "repeats": args.repeats, "chunk_blocks": cb, "identical": all(same), "rows": result})
+        write_json(out, measure(args.system, [int(float(s)) for s in args.sizes.split(",")], args.repeats,
+                                args.dask))
+    doc = json.loads(out.read_text())
+    out.with_suffix(".md").write_text(markdown(doc), encoding="utf-8")
+    print(markdown(doc))
     return 0
 
 

@@ -25,8 +25,11 @@ def _die_once(arg):
     return i * i
 
 
-def _always_die(arg):
-    os._exit(3)
+def _always_die(parent_pid):
+    """Kill every worker process that runs it (run_units also runs units in the parent, where it returns)."""
+    if os.getpid() != parent_pid:
+        os._exit(3)
+    return 0
 
 
 def test_local_worker_death_reruns_the_lost_unit(tmp_path):
@@ -39,7 +42,7 @@ def test_local_worker_death_reruns_the_lost_unit(tmp_path):
 
 def test_local_gives_up_after_retries(tmp_path):
     with pytest.raises(ParallelError, match="died"):
-        run_units(_always_die, [1, 2], jobs=2, retries=1)
+        run_units(_always_die, [os.getpid()] * 2, jobs=2, retries=1)
 
 
 @pytest.fixture(scope="module")

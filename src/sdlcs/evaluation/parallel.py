@@ -20,6 +20,8 @@ so where a unit runs never changes what it computes.
 
 ``jobs`` never makes a run slower (``benchmarks/scaling.py`` measures it):
 
+- ``jobs`` processes compute: ``jobs - 1`` workers and this process, which takes units
+  itself between collecting results instead of waiting;
 - each local worker runs one thread: BLAS (OpenBLAS, MKL, BLIS through ``threadpoolctl``)
   and OpenMP are limited to one thread in it, and the ``*_NUM_THREADS`` variables are set
   for whatever it loads later.  Several BLAS threads per worker on a machine whose cores
@@ -41,7 +43,8 @@ import logging
 import os
 import signal
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections import deque
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Sequence
 
@@ -55,9 +58,12 @@ log = logging.getLogger(__name__)
 #: rest of a run that the first unit says is shorter than this runs in this process.
 POOL_START_SECONDS = 0.25
 
-#: Environment variables that make the thread pools of BLAS, OpenMP and numba one thread.
+#: Environment variables that make the thread pools of BLAS and OpenMP one thread.
+#: Not ``NUMBA_NUM_THREADS``: the kernels start no threads, and numba re-reads its
+#: configuration when a ``NUMBA_*`` variable changes, which made every forked worker
+#: compile the kernels again (minutes; ``benchmarks/scaling.py`` caught it).
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
-                    "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS")
+                    "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 
 
 def available_cores() -> int:
@@ -69,7 +75,7 @@ def available_cores() -> int:
 
 
 def worker_init() -> None:
-    """Set up a local worker process: one thread for BLAS/OpenMP/numba, SIGINT ignored.
+    """Set up a local worker process: one thread for BLAS/OpenMP, SIGINT ignored.
 
     The parent handles Ctrl-C (it ends the workers); a worker that took SIGINT itself would
     print a traceback and break the pool.
@@ -151,26 +157,49 @@ def _stop(ex: ProcessPoolExecutor) -> None:
 
 def _run_local(fn: Callable[[Any], Any], units: Sequence[Any], jobs: int, retries: int,
                on_result: Callable[[int, Any], None] | None, results: dict[int, Any] | None = None) -> list[Any]:
+    """``jobs - 1`` worker processes and this process share the units.
+
+    Workers take units from the front (each with one in hand, and one queued while many are
+    left), this process takes them from the back between harvests, so ``jobs`` processes compute and none
+    waits idle; a worker that dies loses only the units it held, which are run again.
+    """
     results = {} if results is None else results
+    pending = deque(i for i in range(len(units)) if i not in results)
     broken = 0
-    while len(results) < len(units):
-        pending = [i for i in range(len(units)) if i not in results]
-        ex = ProcessPoolExecutor(max_workers=min(jobs, len(pending)), initializer=worker_init)
+
+    def record(i: int, r: Any) -> None:
+        if i not in results:
+            results[i] = r
+            if on_result:
+                on_result(i, r)
+
+    while pending:
+        ex = ProcessPoolExecutor(max_workers=jobs - 1, initializer=worker_init)
+        inflight: dict[Any, int] = {}
         try:
-            futs = {ex.submit(fn, units[i]): i for i in pending}
-            for f in as_completed(futs):
-                i = futs[f]
-                r = f.result()
-                if i not in results:
-                    results[i] = r
-                    if on_result:
-                        on_result(i, r)
+            while pending or inflight:
+                # one unit in hand per worker, and one queued while enough are left for this process too
+                cap = (jobs - 1) * (2 if len(pending) >= 2 * jobs else 1)
+                while pending and len(inflight) < cap:
+                    i = pending.popleft()
+                    inflight[ex.submit(fn, units[i])] = i
+                for f in [f for f in inflight if f.done()]:
+                    r = f.result()  # raises BrokenProcessPool while f is still counted as in flight
+                    record(inflight.pop(f), r)
+                if pending:
+                    i = pending.pop()
+                    record(i, fn(units[i]))
+                elif inflight:
+                    wait(list(inflight), return_when=FIRST_COMPLETED)
             ex.shutdown(wait=True)
         except KeyboardInterrupt:
             _stop(ex)
             raise
         except BrokenProcessPool:
             ex.shutdown(wait=False, cancel_futures=True)
+            for f, i in inflight.items():
+                if i not in results:
+                    pending.appendleft(i)
             broken += 1
             lost = len(units) - len(results)
             log.warning("a worker process died; %d unit(s) without a result are resubmitted (attempt %d of %d)",
