@@ -29,6 +29,7 @@ def _always_die(parent_pid):
     """Kill every worker process that runs it (run_units also runs units in the parent, where it returns)."""
     if os.getpid() != parent_pid:
         os._exit(3)
+    time.sleep(0.5)  # long enough that run_units gives the other units to workers
     return 0
 
 
@@ -42,7 +43,7 @@ def test_local_worker_death_reruns_the_lost_unit(tmp_path):
 
 def test_local_gives_up_after_retries(tmp_path):
     with pytest.raises(ParallelError, match="died"):
-        run_units(_always_die, [os.getpid()] * 2, jobs=2, retries=1)
+        run_units(_always_die, [os.getpid()] * 3, jobs=2, retries=1)
 
 
 @pytest.fixture(scope="module")

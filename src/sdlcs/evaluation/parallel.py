@@ -29,8 +29,8 @@ so where a unit runs never changes what it computes.
 - the first unit runs in this process before the pool starts, so that the workers, forked
   after it, inherit what it loaded or compiled (the numba kernels: otherwise every worker
   loads them from the cache, or compiles them all on a first run, at the same time);
-  when the time it took says that the rest is shorter than starting the workers
-  (:data:`POOL_START_SECONDS`), the rest runs here as well;
+  when one unit is left, or the time it took says that the rest is shorter than starting
+  the workers (:data:`POOL_START_SECONDS`), the rest runs here as well;
 - no more workers than the cores this process may use (``os.sched_getaffinity``);
 - Ctrl-C ends the workers at once (they ignore SIGINT themselves, so that a terminal's
   interrupt, sent to the whole process group, reaches only this process and no worker
@@ -125,18 +125,18 @@ def run_units(fn: Callable[[Any], Any], units: Sequence[Any], *, jobs: int = 1, 
         if on_result:
             on_result(i, results[i])
 
-    if jobs <= 1 or len(units) <= 1:
-        for i in range(len(units)):
-            run_here(i)
-        return [results[i] for i in range(len(units))]
-    if len(units) > jobs:  # warm this process first: the workers fork from it (module docstring)
+    if jobs > 1 and len(units) > 1:  # warm this process first: the workers fork from it (module docstring)
         t0 = time.perf_counter()
         run_here(0)
-        if (time.perf_counter() - t0) * (len(units) - 1) / jobs < POOL_START_SECONDS:
-            for i in range(1, len(units)):
-                run_here(i)
-            return [results[i] for i in range(len(units))]
-    return _run_local(fn, units, jobs, retries, on_result, results)
+        rest = len(units) - 1
+        # one unit left gains nothing from a worker (this process would wait for it), nor does a rest
+        # that is shorter than starting the pool
+        if rest >= 2 and (time.perf_counter() - t0) * rest / jobs >= POOL_START_SECONDS:
+            return _run_local(fn, units, jobs, retries, on_result, results)
+    for i in range(len(units)):
+        if i not in results:
+            run_here(i)
+    return [results[i] for i in range(len(units))]
 
 
 def _stop(ex: ProcessPoolExecutor) -> None:
