@@ -12,8 +12,8 @@ cold (it compiles every kernel the run needs), the second warm (it loads them fr
 cache).  A third process, cold as well, records which kernels and which type
 specialisations were compiled and what each cost (numba's ``numba:compile`` events and
 its per-overload timers; nested compiles are included in the caller's time).  It also
-checks that the cold and the warm run print the same numbers (the compile never changes
-a result).
+checks that the cold and the warm run give bit-identical evaluations (violations, mean and
+covariance: the compile never changes a result).
 
 The goal of issue #15: cold within 15 s of warm on 2 cores.  Output:
 ``benchmarks/results/coldstart.json`` (with the machine and the load average) and
@@ -82,6 +82,8 @@ def _load() -> float:
 
 
 def measure(systems: list[str], samples: int, repeats: int) -> dict:
+    import numpy as np
+
     import sdlcs
 
     rows = []
@@ -90,17 +92,19 @@ def measure(systems: list[str], samples: int, repeats: int) -> dict:
             p = sdlcs.get_preset(name)
             plan_path = Path(tmp) / f"{name}.npz"
             sdlcs.solve(p.system, p.task, delta=p.table_deltas[0]).save(plan_path)
-            cmd = ["-m", "sdlcs.cli", "evaluate", str(plan_path), "--samples", str(samples), "--json"]
+            cmd = ["-m", "sdlcs.cli", "evaluate", str(plan_path), "--samples", str(samples), "--json", "--force",
+                   "--out"]
             cold, warm, same, loads = [], [], True, []
             for i in range(repeats):
                 cache = tempfile.mkdtemp(prefix="numba-cache-", dir=tmp)
                 loads.append(_load())
-                c, out_c, err_c = _run(cmd, cache)
-                w, out_w, _ = _run(cmd, cache)
+                c, out_c, err_c = _run([*cmd, f"{tmp}/cold.npz"], cache)
+                w, out_w, _ = _run([*cmd, f"{tmp}/warm.npz"], cache)
                 cold.append(c)
                 warm.append(w)
-                a, b = json.loads(out_c), json.loads(out_w)
-                same &= all(a[k] == b[k] for k in ("violations", "ci_low", "ci_high", "rate"))
+                ea, eb = sdlcs.Evaluation.load(f"{tmp}/cold.npz"), sdlcs.Evaluation.load(f"{tmp}/warm.npz")
+                same &= (ea.violations == eb.violations and np.array_equal(ea.mean, eb.mean)
+                         and np.array_equal(ea.cov, eb.cov))
                 notices = [ln for ln in err_c.splitlines() if "compiling" in ln]
                 print(f"{name}: cold {c:.1f} s, warm {w:.1f} s (load {loads[-1]:.2f}); "
                       f"{len(notices)} notice(s) on stderr", flush=True)
@@ -144,16 +148,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(RESULTS / "coldstart.json"))
     ap.add_argument("--docs-only", action="store_true", help="only rewrite the .md from the JSON")
     args = ap.parse_args(argv)
-    out = Path(args.out)
-    if not args.docs_only:
-        sys.path.insert(0, str(ROOT / "src"))
-        from sdlcs.io.machine import write_json
+    from sdlcs.io.machine import write_results
 
-        doc = measure([s.strip() for s in args.systems.split(",") if s.strip()], args.samples, args.repeats)
-        write_json(out, doc)
-    doc = json.loads(out.read_text())
-    out.with_suffix(".md").write_text(markdown(doc), encoding="utf-8")
-    print(markdown(doc))
+    doc = None if args.docs_only else measure([s.strip() for s in args.systems.split(",") if s.strip()],
+                                              args.samples, args.repeats)
+    print(write_results(args.out, doc, markdown))
     return 0
 
 

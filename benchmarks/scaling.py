@@ -25,7 +25,6 @@ With ``--dask`` a 2-worker Dask LocalCluster is timed too (quiet condition only)
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
@@ -138,16 +137,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(RESULTS / "scaling.json"))
     ap.add_argument("--docs-only", action="store_true", help="only rewrite the .md from the JSON")
     args = ap.parse_args(argv)
-    out = Path(args.out)
-    if not args.docs_only:
-        sys.path.insert(0, str(ROOT / "src"))
-        from sdlcs.io.machine import write_json
+    from sdlcs.io.machine import write_results
 
-        write_json(out, measure(args.system, [int(float(s)) for s in args.sizes.split(",")], args.repeats,
-                                args.dask))
-    doc = json.loads(out.read_text())
-    out.with_suffix(".md").write_text(markdown(doc), encoding="utf-8")
-    print(markdown(doc))
+    doc = None if args.docs_only else measure(args.system, [int(float(s)) for s in args.sizes.split(",")],
+                                              args.repeats, args.dask)
+    print(write_results(args.out, doc, markdown))
     return 0
 
 

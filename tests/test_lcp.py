@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 from sdlcs.errors import ModelError, ModelTypeError, SdlcsError, ShapeError
-from sdlcs.evaluation.lcp import (LCPBatchResult, LCPSolver, LCPStatus, certify, solve_lcp, solve_lcp_batch)
+from sdlcs.evaluation.lcp import LCPBatchResult, LCPSolver, LCPStatus, solve_lcp, solve_lcp_batch
 
 TOL = 1e-9
 BOX = np.array([[0.0, -1.0, -1.0], [1.0, 1.0, -1.0], [1.0, -1.0, 1.0]])

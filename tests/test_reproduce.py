@@ -74,3 +74,30 @@ def test_the_table_is_solved_as_a_warm_started_sweep(quick_run):
     assert miqp[0].options["start"] is None
     for p in miqp[1:]:
         assert p.options["start"].startswith("plan"), p.options["start"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("system, table", [("sliding_box", "Table II"), ("dual_manipulators", "Table III")])
+def test_tables_ii_and_iii(tmp_path, system, table):
+    """The other two tables end to end: every row, the MIQPCC optima against the stored references
+    (tests/test_formulation_options.py, which the HiGHS cross-check in tests/test_miqpcc.py covers)."""
+    from test_formulation_options import REFERENCE
+
+    out = tmp_path / "out"
+    assert main(["reproduce", "--systems", system, "--samples", "200", "--out", str(out), "--json"]) == 0
+    table_rows = rows(out / "tables.csv")
+    methods = [r["method"] for r in table_rows]
+    assert methods.count("miqpcc") == 4 and methods.count("erm") == 3 and methods.count("ccc-nlp") == 1
+    for r in table_rows:
+        if r["method"] == "miqpcc":
+            assert r["status"] == "optimal", r
+            ref = REFERENCE[(system, float(r["delta"]))]
+            assert abs(float(r["objective"]) - ref) <= 1e-6 * ref, (r["delta"], r["objective"], ref)
+            for col in ("exact", "exact_ci_low", "exact_ci_high", "eps", "eps_ci_low", "eps_ci_high"):
+                assert r[col] != "", (col, r)
+        else:
+            assert r["status"] and (r["objective"] != "" or r["error"]), r
+    report = (out / "report.md").read_text()
+    assert table in report and f"**{system}.**" in report
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["kind"] == "sdlcs.reproduce" and man["complete"] and man["systems"] == [system]

@@ -89,3 +89,19 @@ def test_ira_sliding_box():
     p = sdlcs.get_preset("sliding_box")
     res = iterative_risk_allocation(p.system, p.task, delta=0.1, max_iter=6)
     assert res.plan.objective < res.uniform_objective
+
+
+@pytest.mark.slow
+def test_ira_dual_manipulators():
+    """Risk allocation on the dual manipulators: never worse than the uniform split, within Δ,
+    and a plan that passes the model's verification."""
+    p = sdlcs.get_preset("dual_manipulators")
+    res = iterative_risk_allocation(p.system, p.task, delta=0.3, max_iter=3)
+    plan = res.plan
+    assert plan.objective <= res.uniform_objective * (1 + 1e-6)
+    costs = [h.objective for h in res.history]
+    assert all(b <= a * (1 + 1e-6) for a, b in zip(costs, costs[1:])), costs
+    assert plan.info["risk_allocation"]["allocation"]["total"] <= 0.3 * (1 + 1e-9)
+    c = compile_(plan.system, plan.task)
+    ver = verify_point(plan.system, plan.task, c.margins, {"x": plan.x, "u": plan.u, "lam": plan.lam, "z": plan.z})
+    assert ver.ok, ver.worst

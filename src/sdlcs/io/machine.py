@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["machine_info", "write_json"]
+__all__ = ["machine_info", "write_json", "write_results"]
 
 
 def machine_info() -> dict[str, Any]:
@@ -53,3 +53,16 @@ def write_json(path: str | Path, payload: dict[str, Any]) -> Path:
     payload = {"machine": machine_info(), **payload}
     path.write_text(json.dumps(payload, indent=1, default=str) + "\n", encoding="utf-8")
     return path
+
+
+def write_results(path: str | Path, payload: dict[str, Any] | None, markdown: Any) -> str:
+    """A benchmark's two outputs: ``path`` (JSON with the machine, when ``payload`` is given)
+    and ``path`` with suffix ``.md``, the Markdown table ``markdown(doc)`` made from the JSON
+    that is on disk (so ``--docs-only`` rebuilds the table without measuring); returns it."""
+    path = Path(path)
+    if payload is not None:
+        write_json(path, payload)
+    text = markdown(json.loads(path.read_text(encoding="utf-8")))
+    path.with_suffix(".md").write_text(text, encoding="utf-8")
+    return text
+
