@@ -145,3 +145,61 @@ def test_compile_is_sparse_and_sized():
     assert prob.A_eq.shape == (N * nx, prob.n)
     assert prob.A_in.shape[0] == 3 * N * nc + len(c.margins.ineq)
     assert prob.A_in.nnz < 0.1 * prob.A_in.shape[0] * prob.n
+
+
+
+# --- the reference optima against a second solver (HiGHS) ------------------------------------------
+
+@pytest.mark.parametrize("delta", [0.5, pytest.param(0.4, marks=pytest.mark.slow), 0.3,
+                                   pytest.param(0.2, marks=pytest.mark.slow), pytest.param(None, marks=pytest.mark.slow)])
+def test_dual_reference_optima_are_attained_on_highs(solved, delta):
+    """The dual-manipulator optima of tests/test_formulation_options.py come from SCIP, the solver
+    under test.  With SCIP's modes fixed, HiGHS's QP solver (another code) must reach the same
+    cost: the reference is attained, and no better point with those modes was missed.
+
+    The other side, that no other modes do better, needs a bound from a second solver: HiGHS's
+    outer approximation gives none in useful time on this system (60 s: bound 0, incumbent
+    3.7e5 against 3755 at Δ = 0.5), Gurobi's pip licence refuses its 366 variables.  It is
+    checked on the cartpole by HiGHS below; on the dual it rests on SCIP (every formulation option
+    of tests/test_formulation_options.py must reach it)."""
+    from sdlcs.solvers.modesearch import solve_fixed_modes
+    from test_formulation_options import REFERENCE
+
+    ref = REFERENCE[("dual_manipulators", delta)]
+    c, r = solved("dual_manipulators", delta)
+    assert abs(r.objective - ref) <= 1e-6 * ref
+    z = np.round(r.x[c.problem.integer])
+    v, _ = solve_fixed_modes(c.problem, z)
+    assert v is not None
+    assert abs(c.problem.objective(v) - ref) <= 1e-6 * ref, (c.problem.objective(v), ref)
+
+
+@pytest.mark.parametrize("delta", [0.5, 0.1, 0.02, None])
+def test_cartpole_reference_optima_on_highs_outer_approximation(delta):
+    """A second solver proves the cartpole references: HiGHS's outer approximation (its own
+    branch and bound for the bound, fixed-mode QPs for the incumbent) ends optimal at the
+    same cost."""
+    from sdlcs.solvers.highs import HighsBackend
+    from test_formulation_options import REFERENCE
+
+    ref = REFERENCE[("cartpole", delta)]
+    p = sdlcs.get_preset("cartpole")
+    c = compile_(p.system, p.task if delta is None else p.task.with_delta(delta),
+                 "deterministic" if delta is None else "miqpcc")
+    r = HighsBackend().solve(c.problem, SolverSettings(mip_gap=1e-6))
+    assert r.termination is Termination.OPTIMAL, r.message
+    plan_from_result(c, r)
+    assert abs(r.objective - ref) <= 2e-6 * ref and r.bound <= ref * (1 + 1e-6), (r.objective, r.bound, ref)
+
+
+@pytest.mark.slow
+def test_highs_outer_approximation_honours_its_time_limit_on_the_dual():
+    """Its fixed-mode QPs ran without a limit (minutes on the dual manipulators): the limit is
+    now passed on, so a time-limited solve comes back, reported as time-limited, with a gap."""
+    from sdlcs.solvers.highs import HighsBackend
+
+    p = sdlcs.get_preset("dual_manipulators")
+    c = compile_(p.system, p.task.with_delta(0.5))
+    r = HighsBackend().solve(c.problem, SolverSettings(mip_gap=1e-6, time_limit=10))
+    assert r.termination in (Termination.FEASIBLE, Termination.TIME_LIMIT_NO_INCUMBENT)
+    assert "time limit" in r.message and r.gap > 1e-6

@@ -220,7 +220,7 @@ class HighsBackend:
                 fm = prob.objective(xm)
                 if fm < best and _feasible(prob, xm):
                     best, best_x = fm, xm.copy()
-                xq = self._fixed_qp(prob, xm, settings)
+                xq = self._fixed_qp(prob, xm, settings, deadline)
                 if xq is not None:
                     fq = prob.objective(xq)
                     if fq < best:
@@ -258,9 +258,14 @@ class HighsBackend:
         s.value_valid = True
         return s
 
-    def _fixed_qp(self, prob: MIQP, x: np.ndarray, settings: SolverSettings) -> np.ndarray | None:
-        """The convex QP with the integers fixed at ``x``: its optimal point, or None."""
+    def _fixed_qp(self, prob: MIQP, x: np.ndarray, settings: SolverSettings,
+                  deadline: float | None = None) -> np.ndarray | None:
+        """The convex QP with the integers fixed at ``x``: its optimal point, or None (also when
+        ``deadline``, a ``time.perf_counter()`` value, passes first)."""
         import highspy
+
+        if deadline is not None and deadline - time.perf_counter() <= 0:
+            return None
 
         n = prob.n
         inf = highspy.kHighsInf
@@ -296,6 +301,8 @@ class HighsBackend:
         h.passModel(model)
         h.setOptionValue("primal_feasibility_tolerance", 1e-9)
         h.setOptionValue("dual_feasibility_tolerance", 1e-9)
+        if deadline is not None:  # HiGHS's QP solver may take minutes (the dual manipulators)
+            h.setOptionValue("time_limit", max(deadline - time.perf_counter(), 1e-3))
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
