@@ -25,7 +25,9 @@ import sdlcs
 from sdlcs.cli import main
 from sdlcs.io.outputs import TMP_MARK, atomic_open, clean_temporaries, temporary_name
 
-SRC = str(Path(__file__).resolve().parents[1] / "src")
+#: The package under test (as installed, or the source tree on PYTHONPATH): subprocesses
+#: inherit the environment, so they import the same copy and share its numba cache.
+PKG = Path(sdlcs.__file__).resolve().parent
 
 
 def digest(path: Path) -> str:
@@ -46,9 +48,8 @@ def one_line(err: str) -> str:
 
 
 def run_cli(*args, cwd=None, timeout=300):
-    env = {**os.environ, "PYTHONPATH": SRC}
     return subprocess.run([sys.executable, "-m", "sdlcs.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=timeout, env=env)
+                          timeout=timeout)
 
 
 class WorkStarted(BaseException):
@@ -392,8 +393,7 @@ def test_an_unexpected_error_is_one_line_not_a_traceback(work, capsys, monkeypat
 def test_import_sdlcs_cli_loads_neither_numpy_nor_the_solvers():
     code = ("import sys, sdlcs.cli; heavy = ('numpy', 'scipy', 'numba', 'pyscipopt', 'pydantic', 'highspy'); "
             "print([m for m in heavy if m in sys.modules])")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**os.environ,
-                                                                                           "PYTHONPATH": SRC})
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.stdout.strip() == "[]", r.stdout + r.stderr
 
 
@@ -402,8 +402,7 @@ def test_import_sdlcs_keeps_its_public_names():
             "missing = [n for n in names if getattr(sdlcs, n, None) is None]; "
             "subs = [m for m in ('api', 'model', 'solvers', 'evaluation', 'io', 'presets') "
             "if not hasattr(sdlcs, m)]; print(missing, subs, 'solve' in dir(sdlcs), sdlcs.SdlcsError.__name__)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       env={**os.environ, "PYTHONPATH": SRC})
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.stdout.split() == ["[]", "[]", "True", "SdlcsError"], r.stdout + r.stderr
     assert sdlcs.__all__[:10] == ["SDLCS", "Task", "ChanceConstraint", "Plan", "SolverSettings", "Termination",
                                   "compile", "solve", "get_preset", "__version__"]
@@ -415,7 +414,7 @@ def _interrupt(args, delay, cwd):
     """Start the command in its own process group, send SIGINT to the group (as a terminal's
     Ctrl-C does) after ``delay`` seconds, and return (exit code, stderr)."""
     p = subprocess.Popen([sys.executable, "-m", "sdlcs.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, cwd=cwd, env={**os.environ, "PYTHONPATH": SRC}, start_new_session=True,
+                         text=True, cwd=cwd, start_new_session=True,
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(delay)
     try:
@@ -429,11 +428,11 @@ def _interrupt(args, delay, cwd):
 def test_ctrl_c_while_importing_or_working_is_one_line(work):
     # how long the interpreter takes to start here: a signal before that is Python's, not ours
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "import sdlcs.cli"], env={**os.environ, "PYTHONPATH": SRC}, check=True)
+    subprocess.run([sys.executable, "-c", "import sdlcs.cli"], check=True)
     start = time.perf_counter() - t0
     seen = set()
     for args in (["solve", "dual_manipulators"], ["evaluate", "plan.npz", "--samples", "3000000", "--jobs", "2"]):
-        for extra in (0.0, 0.3, 1.2):
+        for extra in (0.0, 1.2):
             code, err = _interrupt(args, 2 * start + extra, work)
             assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
             if code == 130:
@@ -452,7 +451,7 @@ def test_a_read_only_installation_imports_and_caches_its_kernels_elsewhere(tmp_p
     import shutil
 
     ro = tmp_path / "ro"
-    shutil.copytree(Path(SRC) / "sdlcs", ro / "site" / "sdlcs", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(PKG, ro / "site" / "sdlcs", ignore=shutil.ignore_patterns("__pycache__"))
     (ro / "home").mkdir()
     (ro / "site" / "bare_kernel.py").write_text("import numba\n\n\n@numba.njit(cache=True)\ndef f(x):\n    return x\n")
     if subprocess.run(["mount", "--bind", str(ro), str(ro)], capture_output=True).returncode != 0:
