@@ -161,6 +161,25 @@ def test_the_overwrite_rule_is_the_same_for_every_command(work, capsys, no_work)
     assert tree(work) == before
 
 
+def test_a_sweep_table_is_continued_and_never_thrown_away(work, capsys, no_work):
+    from sdlcs.control.sweep import check_table
+
+    (work / "t.csv").write_text("key,system,delta\nabc123,sliding_box,0.1\n")   # a sweep table
+    (work / "user.csv").write_text("a,b\n1,2\n")                                 # not one
+    (work / "f.png").write_bytes(b"an earlier figure")
+    before = tree(work)
+    assert check_table(work / "t.csv") is True
+    with pytest.raises(sdlcs.OutputError, match="not a sweep table"):
+        check_table(work / "user.csv")
+    assert check_table(work / "user.csv", force=True) is False  # replaced when forced
+    # rerunning a sweep with its figure: the figure needs --force, the table is continued either way
+    assert main(["sweep", "sliding_box", "--out", "t.csv", "--plot", "f.png"]) == 2
+    assert "--plot 'f.png' exists" in one_line(capsys.readouterr().err)
+    with pytest.raises(WorkStarted):
+        main(["sweep", "sliding_box", "--out", "t.csv", "--plot", "f.png", "--force"])
+    assert tree(work) == before
+
+
 @pytest.mark.parametrize("out, fragment", [
     ("/proc/x.npz", "cannot write into '/proc'"),
     ("/proc/no/such/x.npz", "cannot write into"),

@@ -482,7 +482,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         preset.task.with_delta(d)  # validates Δ before any work
     out = table_path(args.out)
     inputs = [args.system] if _is_file(args.system) else []
-    check_table(out, fresh=args.force, inputs=inputs)
+    check_table(out, force=args.force, inputs=inputs)
     plots: list[Path] = []
     if args.plot:
         if not args.plot.strip():
@@ -491,7 +491,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         check_outputs(plots, force=args.force, inputs=[out, *inputs], what="--plot")
     points = [SweepPoint(args.system, m, d, (), args.samples, sd, args.replay)
               for m in methods for d in deltas for sd in seeds]
-    rows = sweep(points, out, jobs=args.jobs, scheduler=args.scheduler, fresh=args.force,
+    rows = sweep(points, out, jobs=args.jobs, scheduler=args.scheduler, force=args.force,
                  progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)))
     if args.plot:
         _headless_matplotlib()
@@ -741,7 +741,8 @@ def make_parser() -> argparse.ArgumentParser:
     w.add_argument("--out", default="sweep.parquet",
                    help="the results table (.parquet, or .csv); an existing sweep table is continued")
     w.add_argument("--force", action="store_true",
-                   help="start a new table, replacing an existing --out (and --plot) file")
+                   help="replace an existing --plot figure, or an existing --out that is not a sweep table (a sweep "
+                        "table is always continued)")
     w.add_argument("--jobs", type=_JOBS, default=1)
     w.add_argument("--scheduler", help="address of a Dask scheduler")
     w.add_argument("--plot", help="write a cost-against-violation figure (PNG/PDF)")

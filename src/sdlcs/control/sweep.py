@@ -9,8 +9,9 @@ rewritten (atomically) after every point, so an interrupted sweep resumes from i
 
 An existing table is continued only if it is a sweep table (every row has the ``key``
 column that names its point): :func:`check_table` refuses any other file, so a sweep never
-writes over a file it did not write unless asked (``fresh=True``, the command's
-``--force``, which starts a new table).
+writes over a file it did not write unless asked (``force=True``, the command's
+``--force``).  A sweep table itself is always continued, never thrown away: to start
+afresh, remove it or name another.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from sdlcs.io.npz import jsonable
 from sdlcs.io.outputs import atomic_open, check_outputs
 from sdlcs.errors import OutputError, SdlcsError, TaskError
 
-__all__ = ["SweepPoint", "run_point", "sweep", "read_table", "table_path", "check_table", "VARIANTS"]
+__all__ = ["SweepPoint", "run_point", "sweep", "read_table", "table_path", "check_table", "is_sweep_table",
+           "VARIANTS"]
 
 log = logging.getLogger(__name__)
 
@@ -197,29 +199,35 @@ def table_path(out: str | Path) -> Path:
     return out
 
 
-def check_table(path: str | Path, *, fresh: bool = False, inputs: Sequence[str | Path] = ()) -> None:
+def is_sweep_table(path: str | Path) -> bool:
+    """Whether ``path`` is a readable sweep table: every row names its point in ``key``."""
+    try:
+        rows = read_table(path)
+    except TaskError:
+        return False
+    return all(isinstance(r.get("key"), str) and r.get("key") for r in rows)
+
+
+def check_table(path: str | Path, *, force: bool = False, inputs: Sequence[str | Path] = ()) -> bool:
     """Check, before any work, that the sweep table ``path`` may be continued or written.
 
-    An existing sweep table is continued (``fresh=False``) or replaced (``fresh=True``);
-    an existing file that is not a sweep table is refused unless ``fresh``; an input is
-    never written over; the folder must accept files.
+    An existing sweep table is continued; an existing file that is not a sweep table is
+    refused unless ``force`` (then it is replaced); an input is never written over; the
+    folder must accept files.  Returns whether an existing table is continued.
 
     Raises
     ------
     OutputError
-    TaskError
-        An existing sweep table that cannot be read.
     """
     path = Path(path)
     if path.suffix not in (".parquet", ".csv"):
         raise OutputError(f"--out {str(path)!r}: the sweep table is a .parquet or a .csv file")
-    resume = path.is_file() and not fresh
-    if resume:
-        rows = read_table(path)
-        if not all(isinstance(r.get("key"), str) and r.get("key") for r in rows):
-            raise OutputError(f"--out {str(path)!r} exists and is not a sweep table (it has no 'key' column); "
-                              "pass --force to replace it, or choose another name")
-    check_outputs([path], force=resume or fresh, inputs=inputs)
+    resume = path.is_file() and is_sweep_table(path)
+    if path.is_file() and not resume and not force:
+        raise OutputError(f"--out {str(path)!r} exists and is not a sweep table (it has no 'key' column); "
+                          "pass --force to replace it, or choose another name")
+    check_outputs([path], force=resume or force, inputs=inputs)
+    return resume
 
 
 def read_table(path: str | Path) -> list[dict[str, Any]]:
@@ -263,20 +271,19 @@ def _write_table(path: Path, rows: Sequence[dict[str, Any]]) -> None:
 
 
 def sweep(points: Sequence[SweepPoint], out: str | Path, *, jobs: int = 1, scheduler: Any = None,
-          progress: Callable[[str], None] | None = None, fresh: bool = False) -> list[dict[str, Any]]:
+          progress: Callable[[str], None] | None = None, force: bool = False) -> list[dict[str, Any]]:
     """Run the points not yet in the table ``out`` and return all rows.
 
     ``out`` ending in ``.parquet`` needs pyarrow; without it a ``.csv`` beside it is used
-    (:func:`table_path`).  An existing ``out`` must be a sweep table, which is continued;
-    ``fresh=True`` replaces any existing file with a new table (:func:`check_table`, run
-    before any point).
+    (:func:`table_path`).  An existing sweep table is continued; any other existing file is
+    refused unless ``force=True``, which replaces it (:func:`check_table`, run before any
+    point).
     """
     given = Path(out)
     out = table_path(given)
     if out != given:
         log.warning("pyarrow is not installed; writing %s instead (pip install 'sdlcs[dask]' for Parquet)", out)
-    check_table(out, fresh=fresh)
-    rows = [] if fresh else read_table(out)
+    rows = read_table(out) if check_table(out, force=force) else []
     have = {r["key"] for r in rows}
     todo = [p for p in points if p.key() not in have]
     if progress:
