@@ -643,8 +643,9 @@ def test_plot_refuses_an_evaluation_of_another_plan(plans, tmp_path, capsys):
     ({"system": "cartpole"}, ModelTypeError, "system must be an sdlcs.SDLCS or None"),
     ({"other_preset": True}, TaskError, "system 'cartpole' has nx=4, nu=1, nc=2, but the plan was made for "
                                         "'sliding_box' with nx=2, nu=1, nc=3"),
-    ({"seed": -1}, TaskError, "seed must be an integer >= 0"),
-    ({"seed": 1.5}, TaskError, "seed must be an integer >= 0"),
+    ({"seed": -1}, TaskError, "seed: must be an integer in [0, 2000000000]"),
+    ({"seed": 1.5}, ModelTypeError, "seed: must be an integer in [0, 2000000000]"),
+    ({"seed": 2_000_000_001}, TaskError, "seed: must be an integer in [0, 2000000000]"),
     ({"samples": 10 ** 12}, TaskError, "more than the limit of 1e+10"),
     ({"samples": 2.0}, TaskError, "samples must be a positive integer"),
     ({"confidence": "0.9"}, TaskError, "confidence must be a number in (0, 1)"),
@@ -666,8 +667,8 @@ def test_evaluate_refuses_bad_arguments_before_any_work(plans, kw, err, frag):
 def test_cli_evaluate_refuses_an_absurd_sample_count_at_once(plans, tmp_path, capsys):
     code, out, err = cli(capsys, tmp_path, "evaluate", plans["dir"] / "sliding_box.npz", "--samples",
                          "1000000000000")
-    assert code == 2 and "more than the limit" in err and not out
-    assert_one_line(err)
+    assert code == 2 and "--samples: must be in [1, 10000000000], got 1000000000000" in err and not out
+    assert "\n" not in err and "Traceback" not in err, err
 
 
 def test_evaluation_chunks_are_made_lazily_and_folded_in_order():

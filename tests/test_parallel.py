@@ -1,6 +1,7 @@
 """The parallel layer: same numbers on any number of workers and on Dask; lost work is rerun."""
 
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,8 @@ from sdlcs.evaluation.parallel import ParallelError, run_units
 def _die_once(arg):
     """Kill the worker process the first time a unit runs; succeed on the rerun."""
     i, marker_dir = arg
+    if i == 0:  # run_units runs the first unit in the parent: long enough that the rest goes to workers
+        time.sleep(0.5)
     marker = Path(marker_dir) / f"unit-{i}"
     if i == 1 and not marker.exists():
         marker.write_text("died")
@@ -22,8 +25,12 @@ def _die_once(arg):
     return i * i
 
 
-def _always_die(arg):
-    os._exit(3)
+def _always_die(parent_pid):
+    """Kill every worker process that runs it (run_units also runs units in the parent, where it returns)."""
+    if os.getpid() != parent_pid:
+        os._exit(3)
+    time.sleep(0.5)  # long enough that run_units gives the other units to workers
+    return 0
 
 
 def test_local_worker_death_reruns_the_lost_unit(tmp_path):
@@ -36,7 +43,7 @@ def test_local_worker_death_reruns_the_lost_unit(tmp_path):
 
 def test_local_gives_up_after_retries(tmp_path):
     with pytest.raises(ParallelError, match="died"):
-        run_units(_always_die, [1, 2], jobs=2, retries=1)
+        run_units(_always_die, [os.getpid()] * 3, jobs=2, retries=1)
 
 
 @pytest.fixture(scope="module")

@@ -6,6 +6,12 @@ point computes the same numbers wherever and whenever it runs, and adding points
 sweep does not change the others.  Results go into one table with the full provenance of
 each row: Parquet (pyarrow) when the ``dask`` extra is installed, else CSV.  The table is
 rewritten (atomically) after every point, so an interrupted sweep resumes from it.
+
+An existing table is continued only if it is a sweep table (every row has the ``key``
+column that names its point): :func:`check_table` refuses any other file, so a sweep never
+writes over a file it did not write unless asked (``force=True``, the command's
+``--force``).  A sweep table itself is always continued, never thrown away: to start
+afresh, remove it or name another.
 """
 
 from __future__ import annotations
@@ -24,9 +30,11 @@ import numpy as np
 from sdlcs._version import __version__
 from sdlcs.io.machine import machine_info
 from sdlcs.io.npz import jsonable
-from sdlcs.errors import SdlcsError, TaskError
+from sdlcs.io.outputs import atomic_open, check_outputs
+from sdlcs.errors import OutputError, SdlcsError, TaskError
 
-__all__ = ["SweepPoint", "run_point", "sweep", "read_table", "VARIANTS"]
+__all__ = ["SweepPoint", "run_point", "sweep", "read_table", "table_path", "check_table", "is_sweep_table",
+           "VARIANTS"]
 
 log = logging.getLogger(__name__)
 
@@ -195,6 +203,48 @@ def _has_pyarrow() -> bool:
     return True
 
 
+def table_path(out: str | Path) -> Path:
+    """The file a sweep writes for ``out``: ``out`` itself, or a ``.csv`` beside a ``.parquet``
+    when pyarrow is not installed."""
+    out = Path(out)
+    if str(out).strip() in ("", "."):
+        raise OutputError("--out: give a file name for the sweep table, e.g. --out sweep.parquet")
+    if out.suffix == ".parquet" and not _has_pyarrow():
+        return out.with_suffix(".csv")
+    return out
+
+
+def is_sweep_table(path: str | Path) -> bool:
+    """Whether ``path`` is a readable sweep table: every row names its point in ``key``."""
+    try:
+        rows = read_table(path)
+    except TaskError:
+        return False
+    return all(isinstance(r.get("key"), str) and r.get("key") for r in rows)
+
+
+def check_table(path: str | Path, *, force: bool = False, inputs: Sequence[str | Path] = ()) -> bool:
+    """Check, before any work, that the sweep table ``path`` may be continued or written.
+
+    An existing sweep table is continued; an existing file that is not a sweep table is
+    refused unless ``force`` (then it is replaced); an input is never written over; the
+    folder must accept files.  Returns whether an existing table is continued.
+
+    Raises
+    ------
+    OutputError
+    """
+    path = Path(path)
+    if path.suffix not in (".parquet", ".csv"):
+        raise OutputError(f"--out {str(path)!r}: the sweep table is a .parquet or a .csv file")
+    resume = path.is_file() and is_sweep_table(path)
+    if path.is_file() and not resume and not force:
+        raise OutputError(f"--out {str(path)!r} exists and is not a sweep table (it has no 'key' column); "
+                          "pass --force to replace it, or choose another name")
+    check_outputs([path], force=resume or force, inputs=inputs)
+    return resume
+
+
 def read_table(path: str | Path) -> list[dict[str, Any]]:
     """Rows of a sweep table (Parquet or CSV by suffix); [] if it does not exist."""
     path = Path(path)
@@ -216,7 +266,6 @@ def _write_table(path: Path, rows: Sequence[dict[str, Any]]) -> None:
     for r in rows:
         keys.extend(k for k in r if k not in keys)
     norm = [{k: r.get(k) for k in keys} for r in rows]
-    tmp = path.with_name(path.name + ".tmp")
     if path.suffix == ".parquet":
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -227,27 +276,29 @@ def _write_table(path: Path, rows: Sequence[dict[str, Any]]) -> None:
             kinds = {type(v) for v in vals if v is not None}
             if len(kinds) > 1 and not kinds <= {int, float}:
                 cols[k] = [None if v is None else str(v) for v in vals]
-        pq.write_table(pa.table(cols), tmp)
+        with atomic_open(path, "wb") as f:
+            pq.write_table(pa.table(cols), f)
     else:
-        with tmp.open("w", newline="", encoding="utf-8") as f:
+        with atomic_open(path, "w", encoding="utf-8", newline="") as f:
             w = csv.DictWriter(f, fieldnames=keys)
             w.writeheader()
             w.writerows(norm)
-    tmp.replace(path)
 
 
 def sweep(points: Sequence[SweepPoint], out: str | Path, *, jobs: int = 1, scheduler: Any = None,
-          progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+          progress: Callable[[str], None] | None = None, force: bool = False) -> list[dict[str, Any]]:
     """Run the points not yet in the table ``out`` and return all rows.
 
-    ``out`` ending in ``.parquet`` needs pyarrow; without it a ``.csv`` beside it is used.
+    ``out`` ending in ``.parquet`` needs pyarrow; without it a ``.csv`` beside it is used
+    (:func:`table_path`).  An existing sweep table is continued; any other existing file is
+    refused unless ``force=True``, which replaces it (:func:`check_table`, run before any
+    point).
     """
-    out = Path(out)
-    if out.suffix == ".parquet" and not _has_pyarrow():
-        out = out.with_suffix(".csv")
+    given = Path(out)
+    out = table_path(given)
+    if out != given:
         log.warning("pyarrow is not installed; writing %s instead (pip install 'sdlcs[dask]' for Parquet)", out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    rows = read_table(out)
+    rows = read_table(out) if check_table(out, force=force) else []
     have = {r["key"] for r in rows}
     todo = [p for p in points if p.key() not in have]
     if progress:

@@ -103,6 +103,11 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
+from sdlcs.evaluation.jitcache import announce_compiles, ensure_cache_location
+
+# before any @njit(cache=True): a cache folder that takes files, and one notice of a compile
+announce_compiles(__name__, ensure_cache_location(__file__))
+
 __all__ = [
     # constants
     "SOLVED", "NO_SOLUTION", "FAILED", "SOLVER_ENUM", "SOLVER_LEMKE", "SOLVER_LP", "RANK_TOL", "LANES",
@@ -1985,7 +1990,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                 am = False
                 if ispS[v]:
                     w0 = warm[v]
-                    guess = 0
+                    guess = np.int64(0)  # not the literal 0: one specialisation of _vec_basis
                     for i in range(nc):
                         if qS[i, v] < 0.0:
                             guess |= 1 << i

@@ -75,6 +75,7 @@ from sdlcs.evaluation.parallel import run_units
 from sdlcs.evaluation.step import lcs_step, matvec_lr
 from sdlcs.plan import Plan, system_from_arrays
 from sdlcs.model.system import SDLCS
+from sdlcs.model.validate import check_seed
 
 __all__ = ["BLOCK", "REPLAYS", "MAX_SAMPLES", "MAX_TRAJECTORY_BYTES", "Evaluation", "evaluate", "check_arguments",
            "clopper_pearson", "RolloutModel", "block_moments", "merge_moments", "trajectory_stats", "combine"]
@@ -825,7 +826,7 @@ def check_arguments(plan: Any, samples: Any, *, seed: Any = 0, confidence: Any =
     """Raise an :class:`~sdlcs.errors.SdlcsError` for an argument of :func:`evaluate` that cannot be right.
 
     Checked before any work: the plan is a :class:`~sdlcs.plan.Plan`, ``samples`` an
-    integer in 1..:data:`MAX_SAMPLES`, ``seed`` an integer >= 0 or a ``SeedSequence``,
+    integer in 1..:data:`MAX_SAMPLES`, ``seed`` an integer in [0, SEED_MAX] or a ``SeedSequence``,
     ``confidence`` in (0, 1), ``jobs`` and ``chunk_blocks`` integers >= 1, ``system``
     None or an :class:`~sdlcs.model.system.SDLCS` of the plan's sizes, and the kept
     trajectories within :data:`MAX_TRAJECTORY_BYTES`.
@@ -843,8 +844,8 @@ def check_arguments(plan: Any, samples: Any, *, seed: Any = 0, confidence: Any =
         raise TaskError(f"{where}: samples = {int(samples)} is more than the limit of {MAX_SAMPLES:.0e} for one "
                         "evaluation (at 1e5 samples/s that is more than a day); run several seeds and add the "
                         "counts instead")
-    if not (isinstance(seed, np.random.SeedSequence) or (integer(seed) and seed >= 0)):
-        raise TaskError(f"{where}: seed must be an integer >= 0 or a numpy SeedSequence, got {seed!r}")
+    if not isinstance(seed, np.random.SeedSequence):
+        check_seed(seed, f"{where}: seed")  # or a numpy SeedSequence
     if isinstance(confidence, bool) or not isinstance(confidence, (int, float, np.floating)) or \
             not 0 < confidence < 1:
         raise TaskError(f"{where}: confidence must be a number in (0, 1), got {confidence!r}")
@@ -878,7 +879,8 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
     samples : int
         Number of rollouts, at most :data:`MAX_SAMPLES`.
     seed : int or SeedSequence
-        The only source of randomness (an integer >= 0).
+        The only source of randomness: an integer in [0, 2e9]
+        (:data:`sdlcs.model.validate.SEED_MAX`; a negative one is refused) or a SeedSequence.
     replay : {"exact", "eps-consistent"}
     per_step_params : bool
         Draw C, F, h at every step instead of once per trajectory.
@@ -918,7 +920,7 @@ def evaluate(plan: Plan, samples: int = 1000, *, seed: int | np.random.SeedSeque
                     system=system, keep_trajectories=keep_trajectories)
     samples, jobs, chunk_blocks = int(samples), int(jobs), int(chunk_blocks)
     model = RolloutModel.from_plan(plan, replay, per_step_params, system, terminal_only)
-    seed_v: Any = seed if isinstance(seed, np.random.SeedSequence) else int(seed)
+    seed_v: Any = seed if isinstance(seed, np.random.SeedSequence) else check_seed(seed)
     units = _Blocks(model, seed_v, samples, chunk_blocks, keep_trajectories)
     fold = _Fold(keep_trajectories)
     t0 = time.perf_counter()
