@@ -111,6 +111,8 @@ __all__ = [
     # the fused rollout
     "rollout_kernel", "sample_stats", "finish_sums", "factor_all", "factor_lanes", "dependent_blocks",
     "standard_normals",
+    # re-verification
+    "verify_kernel", "VERIFY_FAMILIES",
 ]
 
 #: Status of one LCP (``LCPStatus`` of :mod:`sdlcs.evaluation.lcp`): certified solution,
@@ -2350,3 +2352,96 @@ def standard_normals(seed_seq: np.random.SeedSequence, n: int, fast: bool | None
     else:
         np.random.Generator(bitgen).standard_normal(out=out)
     return out
+
+
+# ------------------------------------------------------------------------------------
+# re-verification of a plan (sdlcs.verify.verify_point)
+# ------------------------------------------------------------------------------------
+#: The check families of :func:`verify_kernel`, in the order of its outputs.
+VERIFY_FAMILIES = ("initial state", "dynamics (14b)", "input box (14d)", "lambda >= 0", "lambda <= lambda_u (14d)",
+                   "state chance constraints (14e)", "z integrality", "gap lower bound (14h)", "gap upper bound (14i)",
+                   "no-contact lambda = 0 (14g)", "contact lambda <= M (14g)")
+
+
+@njit(cache=True, inline="always")
+def _vscaled(v, rhs):  # pragma: no cover - numba
+    """max(v, 0) / max(1, |rhs|); inf for NaN or +inf, 0 for -inf."""
+    if v != v:
+        return math.inf
+    if v <= 0.0:
+        return 0.0
+    if v == math.inf:
+        return math.inf
+    r = abs(rhs)
+    return v / (r if r > 1.0 else 1.0)
+
+
+@njit(cache=True)
+def verify_kernel(x, u, lam, z, x0, A, B, C, g, D, E, F, h, umin, umax, lamu, ia, ik, ib, clo, chi, flo, M,
+                  check_modes, out_max, out_arg):  # pragma: no cover - numba
+    """The residuals of :func:`sdlcs.verify.verify_point`, one pass, no allocation.
+
+    For each family of :data:`VERIFY_FAMILIES` writes the largest scaled violation
+    ``max(v, 0) / max(1, |rhs|)`` into ``out_max`` and its flat index (in the family's own
+    array shape) into ``out_arg``.
+    """
+    N = u.shape[0]
+    nx = x.shape[1]
+    nu = u.shape[1]
+    nc = lam.shape[1]
+    for f in range(out_max.shape[0]):
+        out_max[f] = 0.0
+        out_arg[f] = 0
+
+    def put(f, s, i):
+        if s > out_max[f]:
+            out_max[f] = s
+            out_arg[f] = i
+
+    for j in range(nx):
+        put(0, _vscaled(abs(x[0, j] - x0[j]), x0[j]), j)
+    for k in range(N):
+        for i in range(nx):
+            p = 0.0
+            for j in range(nx):
+                p += x[k, j] * A[i, j]
+            for j in range(nu):
+                p += u[k, j] * B[i, j]
+            for j in range(nc):
+                p += lam[k, j] * C[i, j]
+            p += g[i]
+            put(1, _vscaled(abs(x[k + 1, i] - p), p), k * nx + i)
+        for j in range(nu):
+            uv = u[k, j]
+            viol = max(umin[j] - uv, uv - umax[j])
+            put(2, _vscaled(viol, max(abs(uv), 1.0)), k * nu + j)
+        for i in range(nc):
+            put(3, _vscaled(-lam[k, i], 1.0), k * nc + i)
+            put(4, _vscaled(lam[k, i] - lamu[i], lamu[i]), k * nc + i)
+    for l in range(ia.shape[0]):
+        s = 0.0
+        for j in range(nx):
+            s += ia[l, j] * x[ik[l], j]
+        put(5, _vscaled(s - ib[l], ib[l]), l)
+    if check_modes:
+        for k in range(N):
+            for i in range(nc):
+                zv = z[k, i]
+                put(6, _vscaled(abs(zv - np.round(zv)), 1.0), k * nc + i)
+                y = 0.0
+                for j in range(nx):
+                    y += x[k, j] * D[i, j]
+                for j in range(nu):
+                    y += u[k, j] * E[i, j]
+                for j in range(nc):
+                    y += lam[k, j] * F[i, j]
+                y += h[i]
+                contact = np.round(zv) >= 0.5
+                lo = clo[k, i] if contact else flo[k, i]
+                hi = chi[k, i] if contact else M
+                put(7, _vscaled(lo - y, lo), k * nc + i)
+                put(8, _vscaled(y - hi, hi), k * nc + i)
+                if contact:
+                    put(10, _vscaled(lam[k, i] - M, M), k * nc + i)
+                else:
+                    put(9, _vscaled(lam[k, i], 1.0), k * nc + i)
