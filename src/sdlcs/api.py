@@ -119,7 +119,11 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
     prob = compiled.problem
     sol = prob.extract(result.x) if hasattr(prob, "extract") else dict(result.info["solution"])
     has_modes = compiled.kind == "miqp"
-    ver = verify_point(compiled.system, compiled.task, compiled.margins, sol, tol=tol, check_modes=has_modes)
+    margins, relax_info = compiled.margins, {}
+    relax = compiled.info.get("verify_margins")
+    if relax is not None:  # an elastic model: verified with the right-hand sides its slack loosened
+        margins, relax_info = relax(sol)
+    ver = verify_point(compiled.system, compiled.task, margins, sol, tol=tol, check_modes=has_modes)
     if not ver.ok:
         raise VerificationError(
             f"the {result.solver} point for {compiled.system.name} ({compiled.method}) fails re-verification: "
@@ -148,7 +152,7 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
                 options=dict(compiled.options),
                 settings={} if settings is None else {k: v for k, v in vars(settings).items()},
                 verification={"tol": ver.tol, **violations},
-                info={**extra_info, **{k: v for k, v in result.info.items() if k != "solution"}},
+                info={**extra_info, **relax_info, **{k: v for k, v in result.info.items() if k != "solution"}},
                 point=None if result.x is None else np.asarray(result.x, dtype=float))
 
 

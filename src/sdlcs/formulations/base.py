@@ -92,6 +92,7 @@ METHODS: dict[str, Method] = {
     "miqpcc": Method("sdlcs.formulations.miqpcc:compile_miqpcc", "miqp"),
     "deterministic": Method("sdlcs.formulations.miqpcc:compile_deterministic", "miqp"),
     "miqpcc-consistent": Method("sdlcs.formulations.consistent:compile_consistent", "miqp"),
+    "elastic": Method("sdlcs.formulations.elastic:compile_elastic", "miqp"),
     "erm": Method("sdlcs.formulations.erm:compile_erm", "nlp", initial_plan=True),
     "ccc-nlp": Method("sdlcs.formulations.ccc_nlp:compile_ccc_nlp", "nlp", initial_plan=True),
 }
