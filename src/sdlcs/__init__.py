@@ -38,6 +38,7 @@ _LAZY = {
     "load": "sdlcs.io.files", "loads": "sdlcs.io.files", "load_system": "sdlcs.io.files", "load_task": "sdlcs.io.files",
     "load_preset": "sdlcs.io.files", "dumps": "sdlcs.io.files", "json_schema": "sdlcs.io.files",
     "FileFormatError": "sdlcs.io.files", "Problem": "sdlcs.io.files",
+    "MPC": "sdlcs.control.mpc", "closed_loop": "sdlcs.control.closedloop",
 }
 
 __all__ = ["SDLCS", "Task", "ChanceConstraint", "Plan", "SolverSettings", "Termination", "compile", "solve",

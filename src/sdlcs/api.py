@@ -24,7 +24,8 @@ from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.verify import VERIFY_TOL, verify_point
 
-__all__ = ["compile", "solve", "solve_compiled", "plan_from_result", "default_solver", "DEFAULT_SOLVER"]
+__all__ = ["compile", "solve", "solve_compiled", "plan_from_result", "default_solver", "DEFAULT_SOLVER",
+           "explain_infeasible"]
 
 log = logging.getLogger(__name__)
 
@@ -230,3 +231,32 @@ def solve(system: SDLCS, task: Task, *, delta: float | None = None, method: str 
         settings = settings.replace(mip_gap=mip_gap)
     compiled = compile(system, task, method, **options)
     return solve_compiled(compiled, solver, settings)
+
+
+def explain_infeasible(system: SDLCS, task: Task, *, method: str = "miqpcc", solver: str | None = None,
+                       settings: SolverSettings | None = None, penalty: float | None = None) -> dict[str, Any]:
+    """Why ``task`` has no plan: the elastic problem's least-violating plan and what it relaxes.
+
+    Solves the elastic form of ``method`` (:mod:`sdlcs.formulations.elastic`: L1 slacks on
+    the state chance constraints, exact penalty) through :func:`solve_compiled`.
+
+    Returns
+    -------
+    dict with ``relaxations`` (list of :class:`~sdlcs.formulations.elastic.Relaxation`,
+    largest first), ``slack_total``, ``objective`` (the cost without the penalty), ``plan``
+    (the elastic plan, verified with those bounds loosened), ``status``.
+
+    Raises
+    ------
+    NoPlanError, InfeasibleTaskError
+        When not even the elastic problem has a plan (the complementarity rows or the input
+        box cannot be met; they stay hard).
+    """
+    from sdlcs.formulations.elastic import PENALTY, explain
+
+    compiled = compile(system, task, "elastic", base=method, penalty=penalty)
+    plan = solve_compiled(compiled, solver, settings)
+    slack = np.asarray(plan.info.get("slack", np.zeros(0)), float)
+    rho = PENALTY if penalty is None else float(penalty)
+    return {"relaxations": explain(task, compiled.margins, slack), "slack_total": float(slack.sum()),
+            "objective": float(plan.objective - rho * slack.sum()), "plan": plan, "status": plan.status}

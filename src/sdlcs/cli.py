@@ -173,6 +173,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
                        gap=_num(r.gap), nodes=r.nodes, solver=r.solver, solver_version=r.solver_version,
                        build_time=compiled.build_time + r.build_time, solve_time=r.solve_time)
         out["error"] = str(exc)
+        if r is not None and r.termination.value == "infeasible" and method in ("miqpcc", "deterministic"):
+            out["elastic"] = _elastic_explanation(system, task, method, args.solver, settings)
         _emit(args, out, ok=False)
         return 1
     out.update(status=plan.status, objective=_num(plan.objective), bound=_num(plan.bound), gap=_num(plan.gap),
@@ -201,6 +203,21 @@ def cmd_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _elastic_explanation(system: Any, task: Any, method: str, solver: str | None, settings: Any) -> dict[str, Any]:
+    """The elastic problem's account of an infeasible task (what must be relaxed, where, by how much)."""
+    from sdlcs.api import explain_infeasible
+
+    try:
+        ex = explain_infeasible(system, task, method=method, solver=solver, settings=settings)
+    except SdlcsError as exc:
+        return {"status": "no plan", "error": str(exc).replace("\n", " ")}
+    return {"status": ex["status"], "slack_total": ex["slack_total"], "objective": ex["objective"],
+            "relaxations": [{"name": r.name, "constraint": r.constraint, "step": r.step, "sense": r.sense,
+                             "bound": r.bound, "tightened": r.tightened, "slack": r.slack}
+                            for r in ex["relaxations"]],
+            "lines": [r.line() for r in ex["relaxations"]]}
+
+
 def _num(v: float) -> float | None:
     return None if v is None or not np.isfinite(v) else float(v)
 
@@ -212,6 +229,20 @@ def _emit(args: argparse.Namespace, out: dict[str, Any], ok: bool) -> None:
     if not ok:
         print(f"no plan: {out['error']}", file=sys.stderr)
         print(f"  status {out['status']}, bound {_fmt(out['bound'])}, solve time {out['solve_time']:.3f} s", file=sys.stderr)
+        el = out.get("elastic")
+        if el and el.get("lines"):
+            print(f"  elastic problem (L1 slacks on the state chance constraints): the least violation needs "
+                  f"{len(el['lines'])} row(s) relaxed, total {el['slack_total']:.4g}:", file=sys.stderr)
+            for line in el["lines"][:12]:
+                print(f"    {line}", file=sys.stderr)
+            if len(el["lines"]) > 12:
+                print(f"    ... and {len(el['lines']) - 12} more (--json lists all)", file=sys.stderr)
+        elif el and el.get("lines") == []:
+            print("  elastic problem: a plan exists with every state row met (the solver's verdict was numerical; "
+                  "retry with --mip-gap or another --solver)", file=sys.stderr)
+        elif el:
+            print(f"  elastic problem: no plan either ({el.get('error', el.get('status'))}): the complementarity "
+                  "rows or the input box cannot be met", file=sys.stderr)
         return
     gap_note = "" if out["status"] == "optimal" else f"  (NOT proved optimal: gap {_fmt(out['gap'])})"
     print(f"{out['system']}: {out['method']} plan, Δ = {out['delta']:g}{gap_note}")
@@ -504,28 +535,90 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_closed_loop(args: argparse.Namespace) -> int:
-    from sdlcs.control.closedloop import closed_loop
+    from sdlcs.control.closedloop import CONTROLLERS, PLANTS, closed_loop
 
+    names = [c.strip() for c in str(args.controller).split(",") if c.strip()]
+    for c in names:
+        if c not in CONTROLLERS:
+            close = difflib.get_close_matches(c, CONTROLLERS, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise TaskError(f"--controller {c!r}: choose from {', '.join(CONTROLLERS)} (comma-separated){hint}")
+    if not names:
+        raise TaskError("--controller: name at least one controller")
+    if args.episodes < 1:
+        raise TaskError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.deadline is not None and not args.deadline > 0:
+        raise TaskError(f"--deadline must be a positive number of seconds, got {args.deadline}")
+    if args.horizon is not None and args.horizon < 1:
+        raise TaskError(f"--horizon must be at least 1, got {args.horizon}")
+    if args.simulator not in PLANTS:
+        raise TaskError(f"--simulator {args.simulator!r}: choose from {', '.join(PLANTS)}")
     _, system, task = build_problem(args.system, args.set or [], args.delta, None)
+    from sdlcs.api import solve
+
+    open_loop = solve(system, task)
     show = _progress_bar(sys.stderr.isatty() and not args.json)
-    res = closed_loop(system, task, samples=args.samples, seed=args.seed, method=args.method, budget=args.budget,
-                      jobs=args.jobs, progress=show)
-    out = {k: v for k, v in res.summary().items()}
+    background = None if args.background == "none" else args.background
+    results = []
+    for c in names:
+        res = closed_loop(system, task, controller=c, samples=args.episodes, seed=args.seed, budget=args.budget,
+                          horizon=args.horizon, deadline=args.deadline, background=background, jobs=args.jobs,
+                          open_loop=open_loop, plant=PLANTS[args.simulator], progress=show,
+                          certify_samples=args.certify_samples, tune_samples=args.tune_samples)
+        results.append(res)
+    main_res = results[0]
+    out: dict[str, Any] = {k: v for k, v in main_res.summary().items()}
+    if len(results) > 1:
+        out["baselines"] = {r.controller: r.summary() for r in results[1:]}
+    if args.out:
+        out["out"] = _write_closed_loop(args.out, results, task, out)
     if args.json:
         print(json.dumps(out, default=float))
         return 0
-    tm = res.timing()
-    print(f"{res.system}: closed-loop re-planning ({res.method}, budget rule {res.budget}), Δ = {res.delta:g}, "
-          f"{res.samples} samples, exact LCP, seed {res.seed}")
-    print(f"  violation   {res.rate:.4g} ({res.violations}/{res.samples}), {res.confidence:.0%} CI "
-          f"[{res.ci_low:.4g}, {res.ci_high:.4g}]")
-    print(f"  cost        {res.cost_mean:.6g} ± {res.cost_std:.3g} (open-loop plan {res.open_loop_objective:.6g})")
-    if tm.get("replans"):
-        print(f"  re-plan     median {1e3 * tm['median']:.1f} ms, p90 {1e3 * tm['p90']:.1f} ms, max {tm['max']:.2f} s; "
-              f"QP median {1e3 * tm['qp_median']:.1f} ms; fallback {tm['fallback_count']}/{tm['replans']} "
-              f"({100 * tm['fallback_fraction']:.1f} %), no plan {res.no_plan}")
-        print(f"  paths       {res.info['paths']}")
+    for r in results:
+        sm = r.summary()
+        dl = "no deadline" if r.deadline is None else f"deadline {1e3 * r.deadline:g} ms"
+        print(f"{r.system}: {r.controller} ({r.method}, budget {r.budget}), Δ = {r.delta:g}, {r.samples} episodes, "
+              f"exact LCP, seed {r.seed}, {dl}")
+        print(f"  violation   {r.rate:.4g} ({r.violations}/{r.samples}), {r.confidence:.0%} CI "
+              f"[{r.ci_low:.4g}, {r.ci_high:.4g}]")
+        print(f"  cost        {r.cost_mean:.6g} ± {r.cost_std:.3g} (open-loop plan {r.open_loop_objective:.6g})")
+        print(f"  latency     p50 {1e3 * sm['latency_p50']:.3f} ms, p99 {1e3 * sm['latency_p99']:.3f} ms, "
+              f"max {1e3 * sm['latency_max']:.3f} ms; {sm['deadline_misses']} deadline misses of {sm['steps']} steps")
+        print(f"  steps       {sm['slack_steps']} with slack (max {sm['slack_max']:.3g}), {sm['unverified_steps']} "
+              f"unverified; paths {dict((k, v) for k, v in r.path_counts.items() if v)}")
+    if "out" in out:
+        print(f"  wrote       {out['out']}")
     return 0
+
+
+def _write_closed_loop(out_dir: str, results: list[Any], task: Any, summary: dict[str, Any]) -> str:
+    """--out DIR: the JSON summary, a latency histogram and the sampled trajectories."""
+    from pathlib import Path
+
+    d = Path(out_dir)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "closed_loop.json").write_text(json.dumps(summary, default=float, indent=1) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise TaskError(f"--out {out_dir!r}: cannot write: {exc.strerror or exc}") from None
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        log.warning("figures need matplotlib (pip install 'sdlcs[plot]'); wrote the JSON only")
+        return str(d)
+    _headless_matplotlib()
+    import matplotlib.pyplot as plt
+
+    from sdlcs.report.closedloop import plot_latency, plot_trajectories
+
+    fig = plot_latency(results)
+    fig.savefig(d / "latency.png", dpi=130)
+    plt.close(fig)
+    fig = plot_trajectories(results[0], task)
+    fig.savefig(d / "trajectories.png", dpi=130)
+    plt.close(fig)
+    return str(d)
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -603,16 +696,31 @@ def make_parser() -> argparse.ArgumentParser:
     w.add_argument("--plot", help="write a cost-against-violation figure (PNG/PDF)")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_sweep)
-    cl = sub.add_parser("closed-loop", help="simulate shrinking-horizon re-planning against the exact LCP with noise")
-    cl.add_argument("system", help="a preset name")
-    cl.add_argument("--delta", type=float, help="joint violation budget Δ (default: the preset's)")
-    cl.add_argument("--samples", type=int, default=200, help="closed-loop episodes (default 200)")
-    cl.add_argument("--seed", type=int, default=0)
-    cl.add_argument("--method", default="miqpcc", help="re-planning formulation: miqpcc (default), miqpcc-consistent")
+    cl = sub.add_parser("closed-loop", help="run controllers (MPC and baselines) in closed loop against the exact LCP")
+    cl.add_argument("system", help="a preset name or a system file FILE.toml")
+    cl.add_argument("--controller", default="mpc",
+                    help="mpc (receding, default), shrinking, deterministic (margins 0), open-loop (the paper's "
+                         "plan), certified (the certified plan); comma-separated for several in the same run")
+    cl.add_argument("--horizon", type=int, help="receding horizon H (default: the task's N)")
+    cl.add_argument("--deadline", type=float, default=None,
+                    help="seconds per step (default none); e.g. 0.033, the presets' dt")
+    cl.add_argument("--episodes", "--samples", dest="episodes", type=int, default=200,
+                    help="closed-loop episodes (default 200)")
+    cl.add_argument("--delta", type=float, help="joint violation budget Δ (default: the task's)")
+    cl.add_argument("--seed", type=int, default=0, help="Monte Carlo seed of parameters and noise")
     cl.add_argument("--budget", choices=("allocated", "full"), default="allocated",
-                    help="remaining-budget rule (docs/beyond.md)")
+                    help="remaining-budget rule (docs/mpc.md)")
+    cl.add_argument("--background", choices=("idle", "process", "none"), default="idle",
+                    help="where the background MIQP runs: idle (between steps, deterministic; default), process "
+                         "(a worker process, wall-clock timing), none")
+    cl.add_argument("--simulator", default="lcp", help="the plant: lcp (the exact LCP, default)")
+    cl.add_argument("--certify-samples", dest="certify_samples", type=int, default=10_000,
+                    help="certificate samples of --controller certified (default 10000)")
+    cl.add_argument("--tune-samples", dest="tune_samples", type=int, default=2_000,
+                    help="tuning samples of --controller certified (default 2000)")
     cl.add_argument("--set", action="append", metavar="KEY=VALUE", help="as for 'sdlcs solve'")
     cl.add_argument("--jobs", type=int, default=1, help="worker processes (results do not depend on it)")
+    cl.add_argument("--out", help="write closed_loop.json, latency.png and trajectories.png into DIR")
     cl.add_argument("--json", action="store_true")
     cl.set_defaults(func=cmd_closed_loop)
     sy = sub.add_parser("systems", help="list the benchmark presets")

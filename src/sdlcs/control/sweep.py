@@ -125,12 +125,15 @@ def _closed_loop(system: Any, task: Any, point: SweepPoint, ss: np.random.SeedSe
     n = int(opts.pop("closed_loop_samples", min(int(point.samples), 200)))
     res = closed_loop(system, task, samples=n, seed=ss, **opts)
     tm = res.timing()
+    sm = res.summary()
     return {"status": "closed-loop", "objective": res.cost_mean, "gap": float("nan"),
-            "solve_time": tm.get("median", float("nan")), "solver": "highs-qp+scip",
-            "solver_version": res.info.get("solver_version", ""), "violation": res.rate, "ci_low": res.ci_low,
+            "solve_time": tm.get("p50", float("nan")), "solver": "condensed-qp+scip",
+            "solver_version": str(res.info.get("qp_solver", "")), "violation": res.rate, "ci_low": res.ci_low,
             "ci_high": res.ci_high, "violations": res.violations, "lcp_unsolved": res.lcp_unsolved,
             "closed_loop_samples": n, **{f"time_{k}": v for k, v in tm.items()}, "cost_std": res.cost_std,
-            "open_loop_objective": res.open_loop_objective, "no_plan": res.no_plan, "budget": res.budget}
+            "open_loop_objective": res.open_loop_objective, "slack_steps": sm["slack_steps"],
+            "unverified_steps": sm["unverified_steps"], "deadline_misses": sm["deadline_misses"],
+            "budget": res.budget, "controller": res.controller}
 
 
 #: Sweep methods that are more than one compile + solve: name -> function(system, task, point,

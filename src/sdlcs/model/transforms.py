@@ -3,6 +3,8 @@
 - :func:`split_task`: one one-sided chance constraint per (row, step), with its own
   right-hand side and risk share (risk allocation, certification);
 - :func:`subtask`: the shrinking-horizon re-plan at step t from a measured state (closed loop);
+- :func:`receding_task`: the fixed-horizon (receding) re-plan at step t, the task's terminal
+  constraints held as a terminal set beyond its horizon (MPC);
 - :func:`replace_x0`: another initial mean.
 
 Each returns an ordinary :class:`~sdlcs.model.task.Task`, validated like any other.
@@ -18,7 +20,7 @@ from sdlcs.errors import TaskError
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import ChanceConstraint, Task
 
-__all__ = ["split_task", "subtask", "replace_x0", "BUDGET_RULES"]
+__all__ = ["split_task", "subtask", "receding_task", "replace_x0", "BUDGET_RULES", "TERMINAL_SET"]
 
 #: Remaining-budget rules of a shrinking-horizon re-plan (:func:`subtask`).
 BUDGET_RULES = ("allocated", "full")
@@ -105,6 +107,79 @@ def subtask(system: SDLCS, task: Task, t: int, x0: np.ndarray, budget: str = "al
                                   name=task.constraints[int(ineq.constraint[l])].name)
                  for l in np.nonzero(keep)[0])
     return task.replace(N=N - t, x0=np.asarray(x0, float), Sigma0=np.zeros((system.nx, system.nx)), constraints=cons,
+                        comp_share=min(theta * f / task.delta, 1.0))
+
+
+#: Marks the name of a terminal-set row of :func:`receding_task` (a row past the task's horizon).
+TERMINAL_SET = "[terminal set]"
+
+
+def receding_task(system: SDLCS, task: Task, t: int, x0: np.ndarray, horizon: int,
+                  budget: str = "allocated", terminal_set: bool = True) -> Task:
+    """The task of a receding-horizon re-plan at step ``t``: H = ``horizon`` steps from ``x0``.
+
+    The window covers the original steps t..t+H, with Σ_0 = 0 at the measured state.  The
+    rule for the task's constraints (an episode lasts the task's N steps; ``t`` may go on
+    past N, e.g. a robot that keeps holding its goal):
+
+    - a state inequality of the task at step k with t < k <= min(t + H, N) is kept at window
+      step k − t with its own risk share (as in :func:`subtask`);
+    - the task's **terminal constraints** (the inequalities at k = N) become a **terminal
+      set**: they are repeated at every window step k − t with N < k <= t + H, with the
+      terminal rows' shares, and named with :data:`TERMINAL_SET` appended.  The MPC treats
+      these rows as a **terminal cost** (an exact L1 penalty on leaving the set, never a
+      reason for "no plan"): the plan must meet the task's rows up to N and stays in the
+      goal afterwards if it can; once t >= N every window step holds the terminal set;
+    - the stage cost is the task's Q and R at every window step.
+
+    Budget rules as in :func:`subtask`: ``"allocated"`` keeps every row's and every
+    complementarity pair's own risk; ``"full"`` scales the risks of the rows at steps
+    k <= N and of the pairs so that they add up to the task's whole budget again.
+
+    Parameters
+    ----------
+    system, task
+        The original problem.
+    t : int
+        The current step, t >= 0.
+    x0 : ndarray (nx,)
+        The measured state.
+    horizon : int
+        H >= 1.
+    budget : {"allocated", "full"}
+    terminal_set : bool
+        False leaves out the rows past N (the hard part of the window alone).
+    """
+    if budget not in BUDGET_RULES:
+        raise TaskError(f"budget must be one of {BUDGET_RULES}, got {budget!r}")
+    H = int(horizon)
+    if H < 1:
+        raise TaskError(f"receding_task: horizon must be at least 1, got {horizon!r}")
+    if t < 0:
+        raise TaskError(f"receding_task: t must be >= 0, got {t}")
+    N = task.N
+    ineq = task.inequalities()
+    theta = task.theta(system)
+    rows = []  # (l, window step)
+    for l in range(len(ineq)):
+        k = int(ineq.k[l])
+        if t < k <= min(t + H, N):
+            rows.append((l, k - t))
+        if k == N and terminal_set:
+            for kk in range(max(N, t) + 1, t + H + 1):
+                rows.append((l, kk - t))
+    f = 1.0
+    if budget == "full":
+        within = [l for l, j in rows if t + j <= N]
+        pairs = max(min(t + H, N) - t, 0) * system.nc
+        spent = float(ineq.share[within].sum()) * task.delta + theta * pairs
+        if spent > 0:
+            f = task.total_risk(system) * task.delta / spent
+    cons = tuple(ChanceConstraint(ineq.a[l], hi=float(ineq.b[l]), steps=(j,), share=min(float(ineq.share[l] * f), 1.0),
+                                  name=task.constraints[int(ineq.constraint[l])].name
+                                  + (f" {TERMINAL_SET}" if t + j > N else ""))
+                 for l, j in sorted(rows, key=lambda r: (r[1], r[0])))
+    return task.replace(N=H, x0=np.asarray(x0, float), Sigma0=np.zeros((system.nx, system.nx)), constraints=cons,
                         comp_share=min(theta * f / task.delta, 1.0))
 
 

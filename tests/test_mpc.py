@@ -1,0 +1,304 @@
+"""The deadline MPC (sdlcs.control.mpc), its condensed QPs and the elastic problem."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import sdlcs
+from sdlcs.api import compile as compile_
+from sdlcs.api import explain_infeasible, solve_compiled
+from sdlcs.cli import build_problem, main
+from sdlcs.control.mpc import MPC, PATHS
+from sdlcs.errors import NoPlanError, ShapeError, TaskError
+from sdlcs.evaluation.step import lcs_step
+from sdlcs.formulations.miqpcc import x0_free_options
+from sdlcs.model.transforms import TERMINAL_SET, receding_task, split_task
+from sdlcs.solvers.condensed import CondensedQP, qp_backend_available
+from sdlcs.solvers.modesearch import FixedModeQP
+
+LANDING = "examples/soft_landing.toml"
+
+
+def _landing():
+    return sdlcs.load_system(LANDING), sdlcs.load_task(LANDING)
+
+
+# ------------------------------------------------------------------------------------
+# condensed fixed-mode QPs
+# ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["cartpole", "sliding_box"])
+def test_condensed_qp_matches_the_sparse_model_on_highs(name):
+    # oracle: the uncondensed MIQP with its binaries fixed, solved by HiGHS (another model, another solver)
+    p = sdlcs.get_preset(name)
+    task = p.task.with_delta(0.1)
+    plan = sdlcs.solve(p.system, task)
+    c = compile_(p.system, task, "miqpcc", **x0_free_options())
+    ref = FixedModeQP(c.problem)
+    q = CondensedQP(c.problem)
+    rng = np.random.default_rng(0)
+    compared = 0
+    for i in range(6):
+        x0 = task.x0 + (0 if i == 0 else 1e-3) * rng.standard_normal(p.system.nx)
+        r = q.solve(x0, plan.z)
+        v, _ = ref.solve(x0, plan.z)
+        if v is None or ref.h.getModelStatus() != ref._hs.HighsModelStatus.kOptimal:
+            continue
+        assert r.v is not None and r.status == "optimal"
+        assert c.problem.objective(r.v) == pytest.approx(c.problem.objective(v), rel=1e-6, abs=1e-9)
+        assert np.allclose(c.problem.extract(r.v)["x"][0], x0)
+        compared += 1
+    assert compared >= 1
+    # the MIQP's own optimum with its modes, from its own x0
+    assert c.problem.objective(q.solve(task.x0, plan.z).v) == pytest.approx(plan.objective, rel=1e-6)
+
+
+def test_condensed_backends_agree():
+    p = sdlcs.get_preset("sliding_box")
+    task = p.task.with_delta(0.1)
+    plan = sdlcs.solve(p.system, task)
+    c = compile_(p.system, task, "miqpcc", **x0_free_options())
+    objs = {}
+    for be in ("daqp", "highs", "piqp", "osqp"):
+        if not qp_backend_available(be):
+            continue
+        r = CondensedQP(c.problem, be).solve(task.x0, plan.z)
+        assert r.v is not None, be
+        objs[be] = c.problem.objective(r.v)
+    assert {"daqp", "highs"} <= set(objs)
+    for be, o in objs.items():
+        assert o == pytest.approx(plan.objective, rel=1e-5), be
+    with pytest.raises(ShapeError):
+        CondensedQP(c.problem, "nonexistent")
+
+
+def test_condensed_qp_reports_infeasible_modes():
+    s, task = _landing()
+    c = compile_(s, task, "miqpcc", **x0_free_options())
+    q = CondensedQP(c.problem)
+    # contact with the ground at every step from 0.3 m up: the gap rows (14i) cannot hold
+    r = q.solve(task.x0, np.ones((task.N, 1)))
+    assert r.v is None and r.status != "optimal"
+
+
+# ------------------------------------------------------------------------------------
+# the elastic problem
+# ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["cartpole", LANDING])
+def test_elastic_is_exact_where_a_plan_exists(name):
+    if name == LANDING:
+        s, task = _landing()
+    else:
+        p = sdlcs.get_preset(name)
+        s, task = p.system, p.task.with_delta(0.1)
+    plan = sdlcs.solve(s, task)
+    ep = solve_compiled(compile_(s, task, "elastic"))
+    assert ep.info["slack_total"] == pytest.approx(0.0, abs=1e-7)
+    assert ep.objective == pytest.approx(plan.objective, rel=1e-5, abs=1e-7)
+
+
+def test_elastic_explains_an_infeasible_task_and_its_relaxation_suffices():
+    # the landing speed bound 0.2 m/s cannot bring the body from 0.3 m down by step N-3
+    system, task = build_problem(LANDING, ["v_land=0.2"], None, None)[1:]
+    with pytest.raises(NoPlanError):
+        sdlcs.solve(system, task)
+    ex = explain_infeasible(system, task)
+    rel = ex["relaxations"]
+    assert rel and ex["slack_total"] > 1e-4
+    assert all(r.slack > 0 for r in rel) and [r.slack for r in rel] == sorted((r.slack for r in rel), reverse=True)
+    names = {r.constraint for r in rel}
+    assert names <= {"landing speed", "ground squeeze", "landed"}
+    # oracle: the task with exactly those bounds loosened by the slack (and nothing else) has a plan
+    ineq = task.inequalities()
+    b = ineq.b.copy()
+    for r in rel:
+        b[ineq.names.index(r.name)] += r.slack * (1 + 1e-6) + 1e-9
+    loosened = split_task(task, b=b)
+    plan = sdlcs.solve(system, loosened)
+    assert plan.objective <= ex["objective"] * (1 + 1e-4) + 1e-6
+    # and the elastic plan itself meets the loosened rows: verified by solve_compiled
+    assert ex["plan"].status in ("optimal", "feasible")
+
+
+def test_elastic_refuses_strengthening_options():
+    s, task = _landing()
+    with pytest.raises(TaskError, match="hard state"):
+        compile_(s, task, "elastic", formulation="default")
+    with pytest.raises(TaskError, match="penalty"):
+        compile_(s, task, "elastic", penalty=-1)
+
+
+def test_cli_solve_prints_the_elastic_explanation(capsys):
+    code = main(["solve", LANDING, "--set", "v_land=0.2"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "elastic problem" in err and "relax by" in err and "@k=" in err
+    code = main(["solve", LANDING, "--set", "v_land=0.2", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 1 and out["status"] == "infeasible"
+    assert out["elastic"]["relaxations"] and out["elastic"]["slack_total"] > 0
+
+
+# ------------------------------------------------------------------------------------
+# the receding window
+# ------------------------------------------------------------------------------------
+def test_receding_task_keeps_the_rows_and_holds_the_terminal_set():
+    p = sdlcs.get_preset("cartpole")
+    s, task = p.system, p.task
+    N, H = task.N, 8
+    ineq = task.inequalities()
+    for t in (0, 5, 15, 19, 25):
+        rt = receding_task(s, task, t, task.x0, H)
+        ri = rt.inequalities()
+        assert rt.N == H
+        inside = [(l, int(ineq.k[l]) - t) for l in range(len(ineq)) if t < ineq.k[l] <= min(t + H, N)]
+        term = [(l, kk - t) for l in range(len(ineq)) if ineq.k[l] == N for kk in range(max(N, t) + 1, t + H + 1)]
+        assert len(ri) == len(inside) + len(term)
+        soft = np.array([TERMINAL_SET in nm for nm in ri.names])
+        assert soft.sum() == len(term)
+        assert np.all(ri.k[soft] + t > N) and np.all(ri.k[~soft] + t <= N)
+        # allocated: every row keeps its individual risk
+        assert np.allclose(np.sort(ri.share * rt.delta),
+                           np.sort([ineq.share[l] * task.delta for l, _ in inside + term]))
+        assert rt.theta(s) == pytest.approx(task.theta(s))
+    hard = receding_task(s, task, 15, task.x0, H, terminal_set=False)
+    assert not any(TERMINAL_SET in nm for nm in hard.inequalities().names)
+    with pytest.raises(TaskError):
+        receding_task(s, task, 0, task.x0, 0)
+
+
+# ------------------------------------------------------------------------------------
+# the controller
+# ------------------------------------------------------------------------------------
+class _Clock:
+    """An injected clock: every reading advances it by ``tick`` seconds."""
+
+    def __init__(self, tick: float) -> None:
+        self.now, self.tick = 0.0, tick
+
+    def __call__(self) -> float:
+        self.now += self.tick
+        return self.now
+
+
+def test_step_accounts_for_its_deadline_with_an_injected_clock():
+    s, task = _landing()
+    # a clock so slow that the deadline is gone before the first try: nothing runs, the
+    # previous plan's next input is returned, flagged, and counted as a miss
+    slow = MPC(s, task, deadline=0.5, background=None, clock=_Clock(1.0))
+    slow.reset()
+    r = slow.step(task.x0)
+    assert r.path == "shifted" and not r.verified and r.qps == 0
+    assert r.deadline_miss and r.latency > 0.5
+    assert np.allclose(r.u, slow._initial[task.x0.tobytes()].u[0])
+    # a fast clock: every try fits, the QP answers, no miss; the latency is what the clock said
+    fast = MPC(s, task, deadline=0.5, background=None, clock=_Clock(1e-6))
+    fast.reset()
+    r = fast.step(task.x0)
+    assert r.path == "qp" and r.verified and not r.deadline_miss and r.qps == 1
+    assert r.latency == pytest.approx(1e-6 * round(r.latency / 1e-6))
+    assert fast.t == 1
+
+
+def test_mpc_validates_its_arguments():
+    s, task = _landing()
+    with pytest.raises(TaskError):
+        MPC(s, task, mode="tube")
+    with pytest.raises(TaskError):
+        MPC(s, task, deadline=0)
+    with pytest.raises(TaskError):
+        MPC(s, task, method="erm")
+    ctrl = MPC(s, task, background=None)
+    with pytest.raises(TaskError, match="reset"):
+        ctrl.step(task.x0)
+    ctrl.reset()
+    with pytest.raises(ShapeError):
+        ctrl.step(np.zeros(3))
+    with pytest.raises(TaskError):
+        ctrl.step(np.array([np.nan, 0.0]))
+
+
+def test_a_python_built_system_runs_an_episode():
+    # the system of examples/soft_landing.py, built in Python
+    m, k, grav, dt, N = 1.0, 500.0, 9.81, 0.05, 12
+    system = sdlcs.SDLCS.from_continuous(Ac=[[0, 1], [0, 0]], Bc=[[0], [1 / m]], Cc=[[0], [1 / m]], gc=[0, -grav],
+                                         D=[[1, 0]], E=[[0]], F=[[1 / k]], h=[0], dt=dt, W=np.diag([1e-8, 1e-6]),
+                                         std_F=[[1e-6]], std_h=[1e-5])
+    task = sdlcs.Task(N=N, x0=[0.2, 0.0], Q=np.zeros((2, 2)), R=[[1e-3]], eps=1e-3, M=100, lambda_u=30, u_min=0,
+                      u_max=30, psi_model="param", delta=0.1, constraints=[
+                          sdlcs.ChanceConstraint([0, 1], lo=-0.6, steps=range(N + 1), share=1 / (4 * (N + 1))),
+                          sdlcs.ChanceConstraint([1, 0], hi=0.01, steps=range(N - 2, N + 1), share=1 / 12)])
+    with sdlcs.MPC(system, task, horizon=8, deadline=10.0, background=None) as ctrl:
+        ctrl.reset()
+        x = task.x0.copy()
+        for t in range(N + 3):          # receding mode runs past the task's horizon (terminal set held)
+            r = ctrl.step(x)
+            assert r.path in PATHS and r.verified == (r.path != "shifted")
+            x = lcs_step(system, x[None], r.u).x[0]
+        assert x[0] <= 0.01 + 1e-6
+
+
+def test_process_background_result_is_adopted_later_and_step_does_not_wait():
+    s, task = _landing()
+    with MPC(s, task, deadline=10.0, background="process") as ctrl:
+        ctrl.reset()
+        x = task.x0.copy()
+        r0 = ctrl.step(x)
+        assert ctrl._bg.submit(0, task.x0)            # ask for the MIQP from x0, as a failed step would
+        x = lcs_step(s, x[None], r0.u).x[0]
+        r1 = ctrl.step(x)                              # returns whether or not the worker is done
+        assert r1.path in PATHS
+        res = ctrl._bg.wait(120.0)                     # the test waits; step never does
+        assert res is not None and res["z"] is not None and res["t"] == 0
+        x = lcs_step(s, x[None], r1.u).x[0]
+        r2 = ctrl.step(x)
+        assert "background" in r2.phases               # its modes were tried at step 2
+        assert ctrl.stats["background_results"] == 1
+
+
+def _run(system, task, episodes, **kw):
+    from sdlcs.control.closedloop import closed_loop
+
+    return closed_loop(system, task, samples=episodes, seed=4, **kw)
+
+
+@pytest.mark.parametrize("name", ["cartpole", "sliding_box", LANDING])
+def test_mpc_end_to_end_deadline_accounting_and_verification(name):
+    if name == LANDING:
+        s, task = _landing()
+    else:
+        p = sdlcs.get_preset(name)
+        s, task = p.system, p.task.with_delta(0.1)
+    deadline = 5.0        # generous: the test checks the accounting, not the speed
+    res = _run(s, task, 2, controller="mpc", deadline=deadline)
+    N = task.N
+    assert res.latency.shape == (2, N) and np.all(res.latency > 0)
+    # every step returns within its deadline or is counted as a miss
+    assert np.array_equal(res.deadline_miss, res.latency > deadline)
+    assert res.summary()["deadline_misses"] == int(res.deadline_miss.sum())
+    # every returned input is verified or flagged (only the previous plan's input is unverified)
+    assert set(res.path.ravel()) <= set(PATHS)
+    assert np.array_equal(~res.verified, res.path == "shifted")
+    assert np.all(res.slack[res.path != "elastic"] == 0)
+    assert np.all(np.isfinite(res.inputs))
+    assert np.allclose(res.trajectories[:, 0], task.x0)
+
+
+@pytest.mark.slow
+def test_mpc_end_to_end_on_the_dual_manipulators():
+    p = sdlcs.get_preset("dual_manipulators")
+    res = _run(p.system, p.task.with_delta(0.3), 2, controller="mpc", deadline=10.0)
+    assert np.array_equal(res.deadline_miss, res.latency > 10.0)
+    assert np.array_equal(~res.verified, res.path == "shifted")
+
+
+def test_same_seed_same_results_for_any_jobs():
+    s, task = _landing()
+    plan = sdlcs.solve(s, task)
+    a = _run(s, task, 3, controller="mpc", open_loop=plan, jobs=1)
+    b = _run(s, task, 3, controller="mpc", open_loop=plan, jobs=2, chunk=1)
+    assert np.array_equal(a.trajectories, b.trajectories) and np.array_equal(a.path, b.path)
+    assert a.violations == b.violations and a.cost_mean == b.cost_mean
+
