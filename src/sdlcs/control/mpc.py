@@ -216,9 +216,10 @@ class _Stage:
     qp: CondensedQP             # slacks held at 0 except the terminal set's
     qp_elastic: CondensedQP     # every slack free
     H: int
-    soft: np.ndarray            # slack entries of terminal-set rows (a terminal cost, always free)
+    soft: np.ndarray            # per row: a terminal-set row (its slack is a terminal cost, always free)
     verifier: PointVerifier
     norm: np.ndarray            # ||a_l|| of the state rows (the slack's unit)
+    groups: np.ndarray          # the slack column of each row
 
 
 @dataclass
@@ -465,12 +466,22 @@ class MPC:
         st = self._stages.get(key)
         if st is None:
             tk = window_task(self.system, self.task, self.mode, key, self.task.x0, self.horizon, self.budget)
-            c = compile_(self.system, tk, "elastic", base=self.method, penalty=self.penalty, **x0_free_options())
-            soft = np.array([TERMINAL_SET in nm for nm in c.margins.ineq.names], bool)
+            names = tk.inequalities().names
+            soft = np.array([TERMINAL_SET in nm for nm in names], bool)
+            # the copies of one terminal row past N share one slack (the worst violation is priced)
+            label: dict[str, int] = {}
+            groups = np.empty(len(names), int)
+            for l, nm in enumerate(names):
+                key_ = nm.rsplit(" @k=", 1)[0] if soft[l] else f"row {l}"
+                groups[l] = label.setdefault(key_, len(label))
+            c = compile_(self.system, tk, "elastic", base=self.method, penalty=self.penalty, groups=groups,
+                         **x0_free_options())
+            col_soft = np.zeros(len(label), bool)
+            col_soft[groups[soft]] = True
             rho = {"slack": self._penalty()}
-            st = _Stage(key, tk, c, CondensedQP(c.problem, self.qp_solver, fixed={"slack": ~soft}, diag=rho),
+            st = _Stage(key, tk, c, CondensedQP(c.problem, self.qp_solver, fixed={"slack": ~col_soft}, diag=rho),
                         CondensedQP(c.problem, self.qp_solver, diag=rho), tk.N, soft,
-                        PointVerifier(self.system, tk, c.margins), c.info["verify_margins"].norm)
+                        PointVerifier(self.system, tk, c.margins), c.info["verify_margins"].norm, groups)
             self._stages[key] = st
         return st
 
@@ -632,7 +643,7 @@ class MPC:
             out = None
             if r.v is not None:
                 sol = stage.compiled.problem.extract(r.v)
-                s_all = np.maximum(sol["slack"], 0.0)
+                s_all = np.maximum(sol["slack"], 0.0)[stage.groups] if stage.groups.size else np.zeros(0)
                 ver = stage.verifier(sol, x0=xs, b_tight=stage.verifier.b_tight + stage.norm * s_all)
                 if ver.ok:
                     s = np.where(stage.soft, 0.0, s_all)     # terminal-set slack is a cost

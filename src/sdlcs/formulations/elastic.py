@@ -20,7 +20,7 @@ and the MIQPCC's optimum where a plan exists (``tests/test_mpc.py``).
 The base model is compiled with the paper's formulation: the strengthened options derive
 bounds and fix modes from the hard rows (14e), which would be wrong once they are elastic.
 The slacks are the layout block ``"slack"`` (one per one-sided inequality, in the order of
-``task.inequalities()``).  A point is verified against the model with the right-hand sides
+``task.inequalities()``, unless ``groups`` lets rows share one).  A point is verified against the model with the right-hand sides
 it relaxed (:func:`relaxed_margins`), so a verified elastic plan is exactly feasible for the
 task with those bounds loosened by its slack and nothing else.
 """
@@ -55,7 +55,7 @@ _ROW = "14e state chance constraint"
 
 
 def compile_elastic(system: SDLCS, task: Task, *, base: str = "miqpcc", penalty: float | None = None,
-                    **options: Any) -> Compiled:
+                    groups: Any = None, **options: Any) -> Compiled:
     """Compile the elastic MIQPCC (module docstring).
 
     Parameters
@@ -65,6 +65,10 @@ def compile_elastic(system: SDLCS, task: Task, *, base: str = "miqpcc", penalty:
         The model made elastic: eq. (14) or its deterministic twin.
     penalty : float, optional
         ρ, default :data:`PENALTY`.
+    groups : array_like of int (L,), optional
+        The slack column of each one-sided inequality (default: one each).  Rows that share
+        a column share one slack: the penalty then prices the largest violation among them
+        (the MPC's terminal-set rows past the task's horizon share one per row of the task).
     **options
         Options of the base compiler; ``formulation`` defaults to "paper", and the options
         that derive bounds from the rows (14e) are refused.
@@ -96,23 +100,26 @@ def compile_elastic(system: SDLCS, task: Task, *, base: str = "miqpcc", penalty:
         raise TaskError(f"elastic: found {rows.size} state rows for {len(ineq)} inequalities")
     L = rows.size
     n = prob.n
+    grp = np.arange(L) if groups is None else np.asarray(groups, dtype=int)
+    if grp.shape != (L,) or (L and (grp.min() < 0 or np.unique(grp).size != grp.max() + 1)):
+        raise TaskError(f"elastic: groups must give each of the {L} inequalities a slack column 0..G-1, every "
+                        "column used")
+    G = int(grp.max()) + 1 if L else 0
     norm = np.linalg.norm(ineq.a, axis=1) if L else np.zeros(0)
     norm = np.where(norm > 0, norm, 1.0)
-    pad = sp.hstack([prob.A_in, sp.csr_matrix((prob.A_in.shape[0], L))], format="lil")
-    for j, r in enumerate(rows):
-        pad[r, n + j] = -norm[j]
-    A_in = pad.tocsr()
-    A_eq = sp.hstack([prob.A_eq, sp.csr_matrix((prob.A_eq.shape[0], L))], format="csr")
-    P = sp.block_diag([prob.P, sp.csc_matrix((L, L))], format="csc")
-    lay = {**prob.layout, "slack": Block(n, (L,))}
-    new = replace(prob, P=P, q=np.concatenate([prob.q, np.full(L, float(rho))]), A_eq=A_eq, A_in=A_in,
-                  lb=np.concatenate([prob.lb, np.zeros(L)]), ub=np.concatenate([prob.ub, np.full(L, np.inf)]),
-                  integer=np.concatenate([prob.integer, np.zeros(L, bool)]), layout=lay,
-                  priority=None if prob.priority is None else np.concatenate([prob.priority, np.zeros(L, int)]),
+    S = sp.csr_matrix((-norm, (rows, n + grp)), shape=(prob.A_in.shape[0], n + G))
+    A_in = (sp.hstack([prob.A_in, sp.csr_matrix((prob.A_in.shape[0], G))], format="csr") + S).tocsr()
+    A_eq = sp.hstack([prob.A_eq, sp.csr_matrix((prob.A_eq.shape[0], G))], format="csr")
+    P = sp.block_diag([prob.P, sp.csc_matrix((G, G))], format="csc")
+    lay = {**prob.layout, "slack": Block(n, (G,))}
+    new = replace(prob, P=P, q=np.concatenate([prob.q, np.full(G, float(rho))]), A_eq=A_eq, A_in=A_in,
+                  lb=np.concatenate([prob.lb, np.zeros(G)]), ub=np.concatenate([prob.ub, np.full(G, np.inf)]),
+                  integer=np.concatenate([prob.integer, np.zeros(G, bool)]), layout=lay,
+                  priority=None if prob.priority is None else np.concatenate([prob.priority, np.zeros(G, int)]),
                   start=None, refine=None, indicators=None,
                   meta={**prob.meta, "method": f"elastic-{base}", "penalty": float(rho)})
-    info = {**comp.info, "elastic": {"base": base, "penalty": float(rho), "rows": int(L)},
-            "verify_margins": _Relaxer(comp.margins, norm)}
+    info = {**comp.info, "elastic": {"base": base, "penalty": float(rho), "rows": int(L), "columns": G},
+            "verify_margins": _Relaxer(comp.margins, norm, grp)}
     return replace(comp, method=f"elastic-{base}", problem=new, options={**comp.options, "base": base,
                                                                           "penalty": float(rho)}, info=info)
 
@@ -130,9 +137,15 @@ class _Relaxer:
 
     margins: Margins
     norm: np.ndarray
+    groups: np.ndarray
+
+    def rows(self, slack: np.ndarray) -> np.ndarray:
+        """The slack of every one-sided inequality from the slack columns."""
+        s = np.maximum(np.asarray(slack, float), 0.0)
+        return s[self.groups] if s.size else np.zeros(self.groups.shape)
 
     def __call__(self, sol: dict[str, np.ndarray]) -> tuple[Margins, dict[str, Any]]:
-        s = np.maximum(np.asarray(sol.get("slack", np.zeros(0)), float), 0.0)
+        s = self.rows(sol.get("slack", np.zeros(0)))
         return relaxed_margins(self.margins, s, self.norm), {"slack": s.copy(), "slack_total": float(s.sum())}
 
 

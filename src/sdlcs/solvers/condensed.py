@@ -296,12 +296,17 @@ class _Daqp:
         upper = _fin(np.concatenate([ub, bu]))
         lower = _fin(np.concatenate([lb, np.full(bu.size, -np.inf)]))
         sense = np.zeros(upper.size, dtype=np.int32)
+        if self.ready:
+            flag = self.m.update(f=np.ascontiguousarray(f), bupper=upper, blower=lower, sense=sense)
+            if flag is not None and np.ndim(flag) == 0 and int(flag) < 0:
+                self.ready = False          # set the workspace up again below
         if not self.ready:
-            self.m.setup(self.H, np.ascontiguousarray(f), self.G, upper, lower, sense)
+            out = self.m.setup(self.H, np.ascontiguousarray(f), self.G, upper, lower, sense)
+            flag = int(out[0] if isinstance(out, tuple) else out)
+            if flag < 0:                    # e.g. bounds DAQP finds contradictory on setup
+                return None, "infeasible" if flag == -1 else f"daqp_setup_{flag}", 0
             self.m.settings = {"eps_prox": 1e-8, "iter_limit": 2000, "primal_tol": 1e-9}
             self.ready = True
-        else:
-            self.m.update(f=np.ascontiguousarray(f), bupper=upper, blower=lower, sense=sense)
         if time_limit is not None:
             self.m.settings = {"time_limit": max(float(time_limit), 1e-6)}
         x, _, flag, info = self.m.solve()
