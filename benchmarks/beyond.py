@@ -35,11 +35,15 @@ from sdlcs.control.closedloop import closed_loop
 from sdlcs.errors import SdlcsError
 from sdlcs.evaluation.montecarlo import evaluate
 from sdlcs.control.riskalloc import iterative_risk_allocation
-from sdlcs.solvers.base import SolverSettings
 
 SYSTEMS = ("cartpole", "sliding_box", "dual_manipulators")
 PART_SEED = {"open": 0, "consistent": 1, "certified": 2, "certified-noswitch": 3, "riskalloc": 4,
-             "riskalloc-consistent": 5, "closedloop-miqpcc": 6, "closedloop-consistent": 7, "certified-switch": 8}
+             "riskalloc-consistent": 5, "closedloop-miqpcc": 6, "closedloop-consistent": 7, "certified-switch": 8,
+             "closedloop-mpc": 9}
+
+#: The closed-loop controllers of item 4 (through the harness of sdlcs.control.closedloop): the
+#: shrinking-horizon re-planner of the earlier study and the receding MPC, both on eq. (14).
+CL_CONTROLLERS = (("closedloop-miqpcc", "shrinking"), ("closedloop-mpc", "mpc"))
 
 
 def seed_of(root: int, system: str, di: int, part: str) -> np.random.SeedSequence:
@@ -122,17 +126,15 @@ def part_closedloop(name: str, di: int, delta: float, a: argparse.Namespace) -> 
     task = p.task.with_delta(delta)
     res: dict[str, Any] = {}
     n = a.cl_samples.get(name, 100)
-    fb = SolverSettings(time_limit=a.fallback_time, mip_gap=1e-4)
-    for key, method in (("closedloop-miqpcc", "miqpcc"), ("closedloop-consistent", "miqpcc-consistent")):
+    for key, ctrl in CL_CONTROLLERS:
         t0 = time.perf_counter()
         try:
-            r = closed_loop(p.system, task, samples=n, seed=seed_of(a.seed, name, di, key), method=method,
-                            jobs=a.jobs, fallback_settings=fb)
+            r = closed_loop(p.system, task, controller=ctrl, samples=n, seed=seed_of(a.seed, name, di, key),
+                            jobs=a.jobs, deadline=a.deadline, keep=False)
         except SdlcsError as exc:
             res[key] = {"error": f"{type(exc).__name__}: {exc}"}
             continue
-        res[key] = {**r.summary(), "paths": r.info["paths"], "timing": r.timing(),
-                    "per_step_fallback": np.bincount(r.replan_step[r.fallback], minlength=task.N).tolist(),
+        res[key] = {**r.summary(), "timing": r.timing(),
                     "per_inequality_top": sorted(((float(v), nm) for v, nm in zip(r.per_inequality, r.inequality_names)
                                                   if v > 0), reverse=True)[:4],
                     "elapsed": time.perf_counter() - t0}
@@ -222,33 +224,35 @@ def tables(data: dict[str, Any]) -> str:
                            f"| {_f(x['eps-consistent']['rate'])} | {_f(un)} |")
     # ---- closed loop
     out += ["", "### Closed loop against open loop (item 4)", "",
-            "Shrinking-horizon re-planning against the exact LCP with noise, budget rule \"allocated\", no "
-            "certification tightening. Violation with its exact 95 % CI; cost = realized Σ u'Ru (mean ± std). "
-            "Re-plan time per step (t ≥ 1): median / p90 / max; fallback = full MIQP (or the relaxed problem) "
-            "needed.", "",
-            "| system | Δ | re-planner | samples | closed-loop viol. [95 % CI] | open-loop exact viol. | "
-            "closed-loop cost | open-loop cost | re-plan median / p90 / max | QP median | fallback | no plan |",
+            "Re-planning against the exact LCP with noise through the closed-loop harness "
+            "(`sdlcs.control.closedloop`), budget rule \"allocated\", no certification tightening, eq. (14) "
+            "re-planned: *shrinking* (the window t..N) and *mpc* (receding, H = N, the terminal set held past N; "
+            "docs/mpc.md). Violation with its exact 95 % CI; cost = realized Σ u'Ru (mean ± std). Step latency "
+            "(everything the controller does per step, t ≥ 0): median / p99 / max; slack = steps that needed the "
+            "elastic problem; unverified = steps that returned the previous plan's input.", "",
+            "| system | Δ | controller | samples | closed-loop viol. [95 % CI] | open-loop exact viol. | "
+            "closed-loop cost | open-loop cost | latency median / p99 / max | slack steps | unverified | deadline misses |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name in SYSTEMS:
         for key in sorted((k for k in res if k.startswith(f"closedloop/{name}/")), key=lambda k: -float(k.split("/")[2])):
             r = res[key]
             d = float(key.split("/")[2])
             cert = res.get(f"certify/{name}/{d:g}", {})
-            for sub, base in (("closedloop-miqpcc", "miqpcc"), ("closedloop-consistent", "miqpcc-consistent")):
+            for sub, base in CL_CONTROLLERS:
                 x = r.get(sub)
-                if x is None:
+                if x is None or ("controller" not in x and "error" not in x):
                     continue
                 if "error" in x:
                     out.append(f"| {name} | {d:g} | {base} | — | {x['error'][:60]} |  |  |  |  |  |  |  |")
                     continue
-                ol = cert.get("open" if base == "miqpcc" else "consistent", {}).get("exact", {}).get("rate")
-                tm = x["timing"]
+                ol = cert.get("open", {}).get("exact", {}).get("rate")
                 out.append(f"| {name} | {d:g} | {base} | {x['samples']} | {_f(x['rate'])} "
                            f"[{_f(x['ci_low'])}, {_f(x['ci_high'])}] | {_f(ol)} "
                            f"| {_f(x['cost_mean'], '.6g')} ± {_f(x['cost_std'], '.3g')} "
                            f"| {_f(x['open_loop_objective'], '.6g')} "
-                           f"| {1e3 * tm['median']:.1f} ms / {1e3 * tm['p90']:.0f} ms / {tm['max']:.1f} s "
-                           f"| {1e3 * tm['qp_median']:.1f} ms | {100 * tm['fallback_fraction']:.1f} % | {x['no_plan']} |")
+                           f"| {1e3 * x['latency_p50']:.2f} ms / {1e3 * x['latency_p99']:.1f} ms / "
+                           f"{1e3 * x['latency_max']:.0f} ms | {x['slack_steps']} | {x['unverified_steps']} "
+                           f"| {x['deadline_misses']} |")
     return "\n".join(out) + "\n"
 
 
@@ -283,10 +287,12 @@ def acceptance(data: dict[str, Any]) -> str:
                  "; ".join(f"{s}: {100 * min(v):.2f}–{100 * max(v):.2f} %" for s, v in lower.items()) + ".")
     # 4. closed loop cartpole Δ = 0.1 without tightening
     cl = res.get("closedloop/cartpole/0.1", {}).get("closedloop-miqpcc")
-    if cl and "rate" in cl:
-        verdict = "holds" if cl["rate"] <= 0.1 else "FAILS"
+    if cl and "controller" in cl:
+        verdict = "holds" if cl["ci_high"] <= 0.1 else ("not shown (the exact bound exceeds Δ)" if cl["ci_low"] <= 0.1
+                                                        else "FAILS")
         lines.append(f"- Closed loop keeps the cartpole's exact violation under Δ = 0.1 with the paper's formulation and "
-                     f"no certification tightening: **{verdict}** ({cl['violations']}/{cl['samples']} = {cl['rate']:.3g}, "
+                     f"no certification tightening (shrinking controller; the exact 95 % upper bound ≤ Δ): "
+                     f"**{verdict}** ({cl['violations']}/{cl['samples']} = {cl['rate']:.3g}, "
                      f"95 % CI [{cl['ci_low']:.3g}, {cl['ci_high']:.3g}]).")
     return "\n".join(lines) + "\n"
 
@@ -328,9 +334,9 @@ def pareto(data: dict[str, Any], outdir: Path) -> list[str]:
                     if "exact" in x:
                         rows.append({"method": label, "delta": d, "violation": x["exact"]["rate"], "objective": x["objective"]})
             elif parts[0] == "closedloop":
-                for sub, label in (("closedloop-miqpcc", "closed loop"), ("closedloop-consistent", "closed loop consistent")):
+                for sub, label in (("closedloop-miqpcc", "closed loop"), ("closedloop-mpc", "closed loop MPC")):
                     x = r.get(sub, {})
-                    if "rate" in x:
+                    if "controller" in x:
                         rows.append({"method": label, "delta": d, "violation": x["rate"], "objective": x["cost_mean"]})
         if rows:
             rows.sort(key=lambda r: 0 if r["method"].startswith("miqpcc") else 1)
@@ -424,19 +430,19 @@ point, which stays feasible, so the cost never rises. Σ risks = Δ throughout (
 
 ### 4. Closed loop (`sdlcs.control.closedloop.closed_loop`, `sdlcs closed-loop`)
 
-At every step t ≥ 1 of every sample the MIQPCC is re-solved over the remaining N − t steps
-from the measured state, with Σ_0 = 0, keeping the inequalities still to come. **Remaining
-budget** (rule "allocated", the default): every remaining inequality and complementarity pair
-keeps the risk the open-loop split gave it, i.e. Δ minus the risk allocated to the executed
-steps (rule "full" re-spends Δ). **Warm start**: the previous plan's modes, shifted one step,
-are fixed and the QP solved by HiGHS; then the mode sequences that move one mode switch by
-one step; then the full MIQP (SCIP, compiled for the measured state, 10 s limit); if the
-chance-constrained re-plan is infeasible from the measured state, the same chain on the
-deterministic twin (margins 0); else the previous plan's next input. Every re-plan is
-re-verified. The simulator steps the exact LCP (`sdlcs.evaluation.lcp.solve_lcp_batch`) with the
-parameters drawn once per trajectory and the noise of `RolloutModel.draw` (same blocks and seed
-layout as `sdlcs.evaluation.montecarlo`). Violation has an exact binomial CI; the closed-loop sample counts
-are small (the table says how many) because every sample costs N − 1 re-plans.
+Every episode runs the deadline controller `sdlcs.MPC` (docs/mpc.md) against the exact LCP
+through the closed-loop harness: at every step t the MIQPCC of the window is re-planned from
+the measured state with Σ_0 = 0 — *shrinking*: the remaining N − t steps; *mpc*: a receding
+window of N steps whose part past the task's horizon holds the terminal set. **Remaining
+budget** (rule "allocated", the default): every remaining inequality and complementarity
+pair keeps the risk the open-loop split gave it (rule "full" re-spends Δ). **Re-plan**:
+condensed fixed-mode QPs on DAQP with the shifted modes, their neighbours, the modes of a
+background MIQP (SCIP, between steps) adopted a step later, and the elastic problem when the
+tightened window is infeasible (L1 slacks on the state rows); every re-plan is re-verified,
+and a step that finds nothing in time returns the previous plan's next input (counted as
+unverified). The deadline is 33 ms (the presets' dt). Parameters are drawn once per
+trajectory and the noise follows `RolloutModel.draw` (same blocks and seed layout as
+`sdlcs.evaluation.montecarlo`). Violation has an exact binomial CI.
 
 {{ACCEPTANCE}}
 
@@ -464,7 +470,7 @@ python benchmarks/beyond.py --parts riskalloc               # item 3
 python benchmarks/beyond.py --parts closedloop              # item 4
 python benchmarks/beyond.py --docs-only                     # rewrite this page from the JSON
 sdlcs solve cartpole --delta 0.1 --certify --samples 100000 --confidence 0.95 --max-iter 12
-sdlcs closed-loop cartpole --delta 0.1 --samples 200 --jobs 2
+sdlcs closed-loop cartpole --delta 0.1 --controller shrinking,mpc --episodes 200 --deadline 0.033 --jobs 2
 ```
 
 Machine: {{MACHINE}}. Configuration: `{{CONFIG}}`.
@@ -517,21 +523,24 @@ def findings(data: dict[str, Any]) -> str:
             out.append(f"- Risk allocation on the {label} formulation: cost {_rng([-r for r in red], pct=True)} "
                        f"against the paper's uniform split; exact rate/Δ {_rng(over)} (uniform split: {_rng(unif)}).")
         cl = [(float(k.split("/")[2]), res[k]) for k in res if k.startswith(f"closedloop/{name}/")]
-        for sub, label in (("closedloop-miqpcc", "paper"), ("closedloop-consistent", "consistent")):
-            xs = [(d, r[sub]) for d, r in cl if "rate" in r.get(sub, {})]
+        for sub, label in (("closedloop-miqpcc", "shrinking"), ("closedloop-mpc", "mpc (receding)")):
+            xs = [(d, r[sub]) for d, r in cl if "controller" in r.get(sub, {})]
             if not xs:
                 continue
             above = [f"Δ = {d:g} ({x['violations']}/{x['samples']})" for d, x in sorted(xs, reverse=True)
                      if x["ci_low"] > d]
             over = [f"Δ = {d:g} ({x['violations']}/{x['samples']}, CI [{x['ci_low']:.3g}, {x['ci_high']:.3g}])"
                     for d, x in sorted(xs, reverse=True) if x["rate"] > d and x["ci_low"] <= d]
-            med = [x["timing"]["median"] for _, x in xs]
-            mx = [x["timing"]["max"] for _, x in xs]
-            out.append(f"- Closed loop on the {label} formulation: rate {_rng([x['rate'] for _, x in xs])} on "
+            med = [x["latency_p50"] for _, x in xs]
+            mx = [x["latency_max"] for _, x in xs]
+            out.append(f"- Closed loop, {label} controller: rate {_rng([x['rate'] for _, x in xs])} on "
                        f"{_rng([x['samples'] for _, x in xs], 'd')} samples"
                        f"{'; its CI lies above Δ at ' + ', '.join(above) if above else ', never significantly above Δ'}"
                        f"{' (the rate itself exceeds Δ at ' + ', '.join(over) + ')' if over else ''}; "
-                       f"re-plan median {_rng([1e3 * m for m in med], '.2g')} ms, worst {_rng(mx, '.2g')} s.")
+                       f"step latency median {_rng([1e3 * m for m in med], '.2g')} ms, worst "
+                       f"{_rng([1e3 * m for m in mx], '.2g')} ms; "
+                       f"{sum(x['slack_steps'] for _, x in xs)} slack steps, "
+                       f"{sum(x['unverified_steps'] for _, x in xs)} unverified.")
         out.append("")
     out += ["What this means:", "",
             "- **Phantom forces decide the cartpole.** Its plans rest on the pole against a wall with a gap up to "
@@ -547,12 +556,10 @@ def findings(data: dict[str, Any]) -> str:
             "the 1/k and μ factors of the arm contacts. Widening the paper's margins is the cheaper repair there, "
             "and the portfolio search of the certification finds it; on the cartpole only the consistent family "
             "can pass.",
-            "- **Closed loop repairs the cartpole's phantom forces without any tightening**, at the price of a "
-            "per-step solve with a heavy tail (the full MIQP fallback). The dual manipulators have no closed-loop "
-            "row: 4 samples at Δ = 0.5 (2 per worker, 19 re-plans each, for each re-planner) did not finish in "
-            "21 minutes on 2 workers, i.e. re-plans of about 15 s or more on average (the chain can take "
-            "the MIQP fallback with its 10 s limit and then the deterministic twin's). As it stands the "
-            "closed loop is usable on the cartpole and the box, not on the dual. Certification is the "
+            "- **Closed loop repairs the cartpole's phantom forces without any tightening** (rows above). "
+            "Through the deadline controller every step answers in milliseconds and the dual manipulators "
+            "have a closed-loop row now; the earlier study's chain (a full MIQP with a 10 s limit inside the "
+            "step) could not finish 4 of their episodes in 21 minutes. Certification is the "
             "offline guarantee, the closed loop the online one.",
             ""]
     return "\n".join(out)
@@ -570,9 +577,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-iter", type=int, default=12)
     ap.add_argument("--ra-iter", type=int, default=12)
     ap.add_argument("--ra-bases", default="paper,consistent")
-    ap.add_argument("--cl-samples", default="cartpole=200,sliding_box=200,dual_manipulators=24")
+    ap.add_argument("--cl-samples", default="cartpole=200,sliding_box=200,dual_manipulators=100")
     ap.add_argument("--cl-deltas", help="Δ for the closed loop (default: the table Δ)")
-    ap.add_argument("--fallback-time", type=float, default=10.0)
+    ap.add_argument("--deadline", type=float, default=0.033, help="closed-loop deadline per step (s)")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=2023)
     ap.add_argument("--quick", action="store_true", help="tiny sample counts (a smoke test, not for the docs)")

@@ -26,6 +26,14 @@ def _landing():
     return sdlcs.load_system(LANDING), sdlcs.load_task(LANDING)
 
 
+def _problem(name):
+    """The soft-landing file as it is, or a preset at Δ = 0.1."""
+    if name == LANDING:
+        return _landing()
+    p = sdlcs.get_preset(name)
+    return p.system, p.task.with_delta(0.1)
+
+
 # ------------------------------------------------------------------------------------
 # condensed fixed-mode QPs
 # ------------------------------------------------------------------------------------
@@ -88,11 +96,7 @@ def test_condensed_qp_reports_infeasible_modes():
 # ------------------------------------------------------------------------------------
 @pytest.mark.parametrize("name", ["cartpole", LANDING])
 def test_elastic_is_exact_where_a_plan_exists(name):
-    if name == LANDING:
-        s, task = _landing()
-    else:
-        p = sdlcs.get_preset(name)
-        s, task = p.system, p.task.with_delta(0.1)
+    s, task = _problem(name)
     plan = sdlcs.solve(s, task)
     ep = solve_compiled(compile_(s, task, "elastic"))
     assert ep.info["slack_total"] == pytest.approx(0.0, abs=1e-7)
@@ -266,11 +270,7 @@ def _run(system, task, episodes, **kw):
 
 @pytest.mark.parametrize("name", ["cartpole", "sliding_box", LANDING])
 def test_mpc_end_to_end_deadline_accounting_and_verification(name):
-    if name == LANDING:
-        s, task = _landing()
-    else:
-        p = sdlcs.get_preset(name)
-        s, task = p.system, p.task.with_delta(0.1)
+    s, task = _problem(name)
     deadline = 5.0        # generous: the test checks the accounting, not the speed
     res = _run(s, task, 2, controller="mpc", deadline=deadline)
     N = task.N

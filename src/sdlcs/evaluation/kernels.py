@@ -2376,6 +2376,19 @@ def _vscaled(v, rhs):  # pragma: no cover - numba
     return v / (r if r > 1.0 else 1.0)
 
 
+@njit(cache=True, inline="always")
+def _affine_row(x, u, lam, k, A, B, C, c, i):  # pragma: no cover - numba
+    """Row i of A x_k + B u_k + C λ_{k+1} + c, summed in that order."""
+    p = 0.0
+    for j in range(A.shape[1]):
+        p += x[k, j] * A[i, j]
+    for j in range(B.shape[1]):
+        p += u[k, j] * B[i, j]
+    for j in range(C.shape[1]):
+        p += lam[k, j] * C[i, j]
+    return p + c[i]
+
+
 @njit(cache=True)
 def verify_kernel(x, u, lam, z, x0, A, B, C, g, D, E, F, h, umin, umax, lamu, ia, ik, ib, clo, chi, flo, M,
                   check_modes, out_max, out_arg):  # pragma: no cover - numba
@@ -2402,14 +2415,7 @@ def verify_kernel(x, u, lam, z, x0, A, B, C, g, D, E, F, h, umin, umax, lamu, ia
         put(0, _vscaled(abs(x[0, j] - x0[j]), x0[j]), j)
     for k in range(N):
         for i in range(nx):
-            p = 0.0
-            for j in range(nx):
-                p += x[k, j] * A[i, j]
-            for j in range(nu):
-                p += u[k, j] * B[i, j]
-            for j in range(nc):
-                p += lam[k, j] * C[i, j]
-            p += g[i]
+            p = _affine_row(x, u, lam, k, A, B, C, g, i)
             put(1, _vscaled(abs(x[k + 1, i] - p), p), k * nx + i)
         for j in range(nu):
             uv = u[k, j]
@@ -2428,14 +2434,7 @@ def verify_kernel(x, u, lam, z, x0, A, B, C, g, D, E, F, h, umin, umax, lamu, ia
             for i in range(nc):
                 zv = z[k, i]
                 put(6, _vscaled(abs(zv - np.round(zv)), 1.0), k * nc + i)
-                y = 0.0
-                for j in range(nx):
-                    y += x[k, j] * D[i, j]
-                for j in range(nu):
-                    y += u[k, j] * E[i, j]
-                for j in range(nc):
-                    y += lam[k, j] * F[i, j]
-                y += h[i]
+                y = _affine_row(x, u, lam, k, D, E, F, h, i)
                 contact = np.round(zv) >= 0.5
                 lo = clo[k, i] if contact else flo[k, i]
                 hi = chi[k, i] if contact else M

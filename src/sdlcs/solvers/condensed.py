@@ -353,39 +353,13 @@ class _Highs:
     def __init__(self, H: np.ndarray, G: np.ndarray) -> None:
         import highspy
 
-        from sdlcs.solvers.highs import new_highs
+        from sdlcs.solvers.highs import highs_qp
 
         self.hs = highspy
         n = H.shape[0]
-        inf = highspy.kHighsInf
         A = sp.csc_matrix(G)
-        A.sort_indices()
-        lp = highspy.HighsLp()
-        lp.num_col_, lp.num_row_ = n, A.shape[0]
-        lp.col_cost_ = np.zeros(n)
-        lp.col_lower_ = np.full(n, -inf)
-        lp.col_upper_ = np.full(n, inf)
-        lp.row_lower_ = np.full(A.shape[0], -inf)
-        lp.row_upper_ = np.full(A.shape[0], inf)
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = A.indptr.astype(np.int32)
-        lp.a_matrix_.index_ = A.indices.astype(np.int32)
-        lp.a_matrix_.value_ = A.data.astype(float)
-        lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n, A.shape[0]
-        model = highspy.HighsModel()
-        model.lp_ = lp
-        Ht = sp.tril(sp.csc_matrix(H), format="csc")
-        Ht.sort_indices()
-        hess = highspy.HighsHessian()
-        hess.dim_ = n
-        hess.format_ = highspy.HessianFormat.kTriangular
-        hess.start_ = Ht.indptr.astype(np.int32)
-        hess.index_ = Ht.indices.astype(np.int32)
-        hess.value_ = Ht.data.astype(float)
-        model.hessian_ = hess
-        self.h = new_highs()
-        self.h.setOptionValue("threads", 1)
-        self.h.passModel(model)
+        self.h = highs_qp(A, H, np.zeros(n), np.full(n, -np.inf), np.full(n, np.inf), np.full(A.shape[0], -np.inf),
+                          np.full(A.shape[0], np.inf))
         self.n, self.m = n, A.shape[0]
         self.cols = np.arange(n, dtype=np.int32)
         self.rows = np.arange(self.m, dtype=np.int32)

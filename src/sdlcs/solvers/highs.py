@@ -28,7 +28,7 @@ import scipy.sparse as sp
 from sdlcs.solvers.miqp import MIQP, is_diagonal
 from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap
 
-__all__ = ["HighsBackend", "new_highs"]
+__all__ = ["HighsBackend", "new_highs", "highs_qp"]
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +62,50 @@ def new_highs() -> Any:
     finally:
         os.close(saved)
     h.setOptionValue("output_flag", False)
+    return h
+
+
+def highs_qp(A: Any, P: Any, cost: np.ndarray, col_lower: np.ndarray, col_upper: np.ndarray,
+             row_lower: np.ndarray, row_upper: np.ndarray, offset: float = 0.0) -> Any:
+    """A one-thread ``highspy.Highs`` holding min ½ v'Pv + cost'v (+ offset), row_lower <= A v <= row_upper.
+
+    Infinite bounds may be given as ±inf.  Used by the fixed-mode QPs
+    (:mod:`sdlcs.solvers.modesearch`, :mod:`sdlcs.solvers.condensed`), which re-solve the
+    instance with new bounds.
+    """
+    import highspy
+
+    inf = highspy.kHighsInf
+    fin = lambda a, side: np.where(np.isfinite(a), a, side * inf)  # noqa: E731
+    A = sp.csc_matrix(A)
+    A.sort_indices()
+    n, m = A.shape[1], A.shape[0]
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = n, m
+    lp.col_cost_ = np.asarray(cost, float)
+    lp.offset_ = float(offset)
+    lp.col_lower_, lp.col_upper_ = fin(np.asarray(col_lower, float), -1), fin(np.asarray(col_upper, float), 1)
+    lp.row_lower_, lp.row_upper_ = fin(np.asarray(row_lower, float), -1), fin(np.asarray(row_upper, float), 1)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = A.indptr.astype(np.int32)
+    lp.a_matrix_.index_ = A.indices.astype(np.int32)
+    lp.a_matrix_.value_ = A.data.astype(float)
+    lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n, m
+    model = highspy.HighsModel()
+    model.lp_ = lp
+    Pt = sp.tril(sp.csc_matrix(P), format="csc")
+    Pt.sort_indices()
+    if Pt.nnz:
+        hess = highspy.HighsHessian()
+        hess.dim_ = n
+        hess.format_ = highspy.HessianFormat.kTriangular
+        hess.start_ = Pt.indptr.astype(np.int32)
+        hess.index_ = Pt.indices.astype(np.int32)
+        hess.value_ = Pt.data.astype(float)
+        model.hessian_ = hess
+    h = new_highs()
+    h.setOptionValue("threads", 1)
+    h.passModel(model)
     return h
 
 

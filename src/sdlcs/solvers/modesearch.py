@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from sdlcs.solvers.miqp import MIQP
-from sdlcs.solvers.highs import new_highs
+from sdlcs.solvers.highs import highs_qp
 
 __all__ = ["FixedModeQP", "solve_fixed_modes", "mode_neighbors", "polish_modes"]
 
@@ -40,41 +40,11 @@ class FixedModeQP:
 
         self._hs = highspy
         self.prob = prob
-        n = prob.n
         A = sp.vstack([prob.A_eq, prob.A_in], format="csc")
-        A.sort_indices()
         m_eq = prob.A_eq.shape[0]
-        inf = highspy.kHighsInf
-        lp = highspy.HighsLp()
-        lp.num_col_ = n
-        lp.num_row_ = A.shape[0]
-        lp.col_cost_ = np.asarray(prob.q, float)
-        lp.offset_ = float(prob.c)
-        lp.col_lower_ = np.where(np.isfinite(prob.lb), prob.lb, -inf)
-        lp.col_upper_ = np.where(np.isfinite(prob.ub), prob.ub, inf)
-        lp.row_lower_ = np.concatenate([prob.b_eq, np.full(prob.A_in.shape[0], -inf)])
-        lp.row_upper_ = np.concatenate([prob.b_eq, prob.b_in])
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = A.indptr.astype(np.int32)
-        lp.a_matrix_.index_ = A.indices.astype(np.int32)
-        lp.a_matrix_.value_ = A.data.astype(float)
-        lp.a_matrix_.num_col_ = n
-        lp.a_matrix_.num_row_ = A.shape[0]
-        model = highspy.HighsModel()
-        model.lp_ = lp
-        P = sp.tril(sp.csc_matrix(prob.P), format="csc")
-        P.sort_indices()
-        if P.nnz:
-            hess = highspy.HighsHessian()
-            hess.dim_ = n
-            hess.format_ = highspy.HessianFormat.kTriangular
-            hess.start_ = P.indptr.astype(np.int32)
-            hess.index_ = P.indices.astype(np.int32)
-            hess.value_ = P.data.astype(float)
-            model.hessian_ = hess
-        h = new_highs()
-        h.setOptionValue("threads", 1)
-        h.passModel(model)
+        h = highs_qp(A, prob.P, prob.q, prob.lb, prob.ub,
+                     np.concatenate([prob.b_eq, np.full(prob.A_in.shape[0], -np.inf)]),
+                     np.concatenate([prob.b_eq, prob.b_in]), offset=float(prob.c))
         self.h = h
         self.m_eq = m_eq
         self._zidx = np.nonzero(prob.integer)[0].astype(np.int32)
