@@ -48,7 +48,9 @@ DT = {"cartpole": 0.033, "sliding_box": 0.033, "dual_manipulators": 0.033, "soft
 GOALS = {"cartpole": (0.5e-3, 2e-3), "sliding_box": (1e-3, 5e-3), "dual_manipulators": (10e-3, 33e-3),
          "soft_landing": (1e-3, 5e-3)}
 EPISODES = {"cartpole": 1000, "sliding_box": 1000, "dual_manipulators": 200, "soft_landing": 1000}
-CONTROLLERS = ("mpc", "shrinking", "deterministic", "open-loop", "certified")
+CONTROLLERS = ("mpc", "mpc-full", "shrinking", "deterministic", "open-loop", "certified")
+#: Benchmark names that are a harness controller with another budget rule.
+BUDGET = {"mpc-full": ("mpc", "full")}
 BINS = np.geomspace(1e-5, 10.0, 61)
 
 
@@ -99,8 +101,9 @@ def part_closedloop(name: str, di: int, delta: float, ctrl: str, a: argparse.Nam
                                              initial=cache[ck]["open"], jobs=a.jobs).plan
         kw["certified"] = cache[ck]["certified"]
     load0 = os.getloadavg()[0]
-    r = closed_loop(system, task, controller=ctrl, samples=n, seed=seed_of(a.seed, name, di), deadline=DT[k],
-                    open_loop=cache[ck]["open"], jobs=a.jobs, **kw)
+    controller, budget = BUDGET.get(ctrl, (ctrl, "allocated"))
+    r = closed_loop(system, task, controller=controller, budget=budget, samples=n, seed=seed_of(a.seed, name, di),
+                    deadline=DT[k], open_loop=cache[ck]["open"], jobs=a.jobs, **kw)
     sm = r.summary()
     lat = r.latency.ravel()
     hist, _ = np.histogram(np.clip(lat, BINS[0], BINS[-1]), bins=BINS)
@@ -166,23 +169,25 @@ def _ms(v: float | None) -> str:
 
 
 def goals_table(res: dict[str, Any]) -> list[str]:
-    rows = ["| system | Δ | controller | episodes | latency p50 | p99 | max | deadline misses | "
+    rows = ["| system | Δ | controller | episodes | latency p50 | p99 | max | CPU p50 / p99 | deadline misses | "
             "exact violation [95 % CI] | CI upper ≤ Δ | mean cost (plan cost) | slack steps | unverified | paths | "
             "run time |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for key in sorted((k_ for k_ in res if k_.startswith("closedloop/")), key=_order):
         r = res[key]
         k = key.split("/")[1]
         g50, g99 = GOALS[k]
         lat_note = ""
-        if r["controller"] in ("mpc", "deterministic"):
+        label = key.split("/")[3]
+        if r["controller"] in ("mpc", "shrinking", "deterministic"):
             miss50 = "" if r["latency_p50"] <= g50 else " (goal ≤ " + _ms(g50) + ": not met)"
             miss99 = "" if r["latency_p99"] <= g99 else " (goal ≤ " + _ms(g99) + ": not met)"
         else:
             miss50 = miss99 = ""
         paths = ", ".join(f"{p} {c}" for p, c in r["paths"].items() if c)
-        rows.append(f"| {k} | {r['delta']:g} | {r['controller']} | {r['episodes']} | {_ms(r['latency_p50'])}{miss50} "
-                    f"| {_ms(r['latency_p99'])}{miss99} | {_ms(r['latency_max'])}{lat_note} | {r['deadline_misses']} | "
+        rows.append(f"| {k} | {r['delta']:g} | {label} | {r['episodes']} | {_ms(r['latency_p50'])}{miss50} "
+                    f"| {_ms(r['latency_p99'])}{miss99} | {_ms(r['latency_max'])}{lat_note} | "
+                    f"{_ms(r.get('cpu_p50'))} / {_ms(r.get('cpu_p99'))} | {r['deadline_misses']} | "
                     f"{r['violation_rate']:.4g} [{r['ci_low']:.3g}, {r['ci_high']:.3g}] | "
                     f"{'yes' if r['ci_high'] <= r['delta'] else 'not met'} | {r['cost_mean']:.5g} "
                     f"({r['plan_objective']:.5g}) | {r['slack_steps']} | {r['unverified_steps']} | {paths} | "
@@ -199,27 +204,32 @@ def verdicts(res: dict[str, Any]) -> list[str]:
     out = []
     for k in [key_of(s) for s in SYSTEMS]:
         for d in DELTAS[k]:
-            m = res.get(f"closedloop/{k}/{d}/mpc")
             c = res.get(f"closedloop/{k}/{d}/certified")
-            if m is None:
-                out.append(f"- {k}, Δ = {d:g}: not measured.")
-                continue
-            g50, g99 = GOALS[k]
-            parts = [f"p50 {_ms(m['latency_p50'])} ({'met' if m['latency_p50'] <= g50 else 'not met'}, goal ≤ {_ms(g50)})",
-                     f"p99 {_ms(m['latency_p99'])} ({'met' if m['latency_p99'] <= g99 else 'not met'}, goal ≤ {_ms(g99)})",
-                     f"max {_ms(m['latency_max'])} with {m['deadline_misses']} misses "
-                     f"({'met' if m['deadline_misses'] == 0 and m['latency_max'] < DT[k] else 'not met'})",
-                     f"{m['episodes']} episodes ({'met' if m['episodes'] >= EPISODES[k] else 'not met'}, goal ≥ "
-                     f"{EPISODES[k]})",
-                     f"violation CI upper {m['ci_high']:.3g} ({'met' if m['ci_high'] <= d else 'not met'}, goal ≤ Δ)"]
-            if c is not None:
-                parts.append(f"mean cost {m['cost_mean']:.5g} vs certified plan {c['plan_objective']:.5g} "
-                             f"({'met' if m['cost_mean'] <= c['plan_objective'] else 'not met'})")
-            if k == "soft_landing":
-                parts.append(f"{m['slack_steps']} slack steps ({'met' if m['slack_steps'] == 0 else 'not met'})")
-            if k == "dual_manipulators":
-                parts.append(f"run time {m['wall']:.0f} s ({'met' if m['wall'] <= 600 else 'not met'}, goal ≤ 600 s)")
-            out.append(f"- **{k}, Δ = {d:g}**: " + "; ".join(parts) + ".")
+            for ctrl in ("mpc", "shrinking"):
+                m = res.get(f"closedloop/{k}/{d}/{ctrl}")
+                if m is None:
+                    out.append(f"- {k}, Δ = {d:g}, {ctrl}: not measured.")
+                    continue
+                g50, g99 = GOALS[k]
+                ok = lambda b: "met" if b else "not met"  # noqa: E731
+                parts = [f"p50 {_ms(m['latency_p50'])} ({ok(m['latency_p50'] <= g50)}, goal ≤ {_ms(g50)})",
+                         f"p99 {_ms(m['latency_p99'])} ({ok(m['latency_p99'] <= g99)}, goal ≤ {_ms(g99)})",
+                         f"max {_ms(m['latency_max'])} with {m['deadline_misses']} misses "
+                         f"({ok(m['deadline_misses'] == 0 and m['latency_max'] < DT[k])})",
+                         f"{m['episodes']} episodes ({ok(m['episodes'] >= EPISODES[k])}, goal ≥ {EPISODES[k]})",
+                         f"violation CI upper {m['ci_high']:.3g} ({ok(m['ci_high'] <= d)}, goal ≤ Δ)"]
+                if c is not None:
+                    parts.append(f"mean cost {m['cost_mean']:.5g} vs certified plan {c['plan_objective']:.5g} "
+                                 f"({ok(m['cost_mean'] <= c['plan_objective'])})")
+                if k == "soft_landing":
+                    parts.append(f"{m['slack_steps']} slack steps ({ok(m['slack_steps'] == 0)})")
+                if k == "dual_manipulators":
+                    parts.append(f"run time {m['wall']:.0f} s ({ok(m['wall'] <= 600)}, goal ≤ 600 s)")
+                out.append(f"- **{k}, Δ = {d:g}, {ctrl}**: " + "; ".join(parts) + ".")
+            fu = res.get(f"closedloop/{k}/{d}/mpc-full")
+            if fu is not None:
+                out.append(f"- {k}, Δ = {d:g}, mpc with budget \"full\": violation {fu['violation_rate']:.3g} "
+                           f"[{fu['ci_low']:.3g}, {fu['ci_high']:.3g}], cost {fu['cost_mean']:.5g} (no guarantee).")
     return out
 
 
