@@ -382,8 +382,9 @@ class MPC:
     background : {"process", "idle", None}
         Where the background MIQP runs (module docstring).
     background_settings : SolverSettings, optional
-        Limits of the background MIQP (default: 1 s time limit with ``"process"``; a
-        2000-node limit with ``"idle"``, deterministic).
+        Limits of the background MIQP (default: 1 s time limit with ``"process"``; with
+        ``"idle"`` a 1000-node limit, deterministic, and a 10 s time limit as a safety net:
+        a solve that reaches it depends on the machine's speed).
     initial_settings : SolverSettings, optional
         Limits of the MIQP solved by :meth:`reset` (default 60 s, gap 1e-6).
     solver : str, optional
@@ -438,7 +439,7 @@ class MPC:
         self.initial_settings = initial_settings or SolverSettings(time_limit=60.0)
         if background_settings is None:
             background_settings = (SolverSettings(time_limit=1.0, mip_gap=1e-4) if background == "process" else
-                                   SolverSettings(mip_gap=1e-4, options={"limits/nodes": 2000}))
+                                   SolverSettings(time_limit=10.0, mip_gap=1e-4, options={"limits/nodes": 1000}))
         self.background_mode = background
         self.background_settings = background_settings
         self._spec = {"system": system, "task": task, "mode": mode, "horizon": self.horizon, "budget": budget,
