@@ -25,7 +25,8 @@ from sdlcs.model.task import Task
 from sdlcs.model.validate import check_type
 from sdlcs.verify import VERIFY_TOL, verify_point
 
-__all__ = ["compile", "solve", "solve_compiled", "plan_from_result", "default_solver", "DEFAULT_SOLVER"]
+__all__ = ["compile", "solve", "solve_compiled", "plan_from_result", "default_solver", "DEFAULT_SOLVER",
+           "explain_infeasible"]
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +123,11 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
     prob = compiled.problem
     sol = prob.extract(result.x) if hasattr(prob, "extract") else dict(result.info["solution"])
     has_modes = compiled.kind == "miqp"
-    ver = verify_point(compiled.system, compiled.task, compiled.margins, sol, tol=tol, check_modes=has_modes)
+    margins, relax_info = compiled.margins, {}
+    relax = compiled.info.get("verify_margins")
+    if relax is not None:  # an elastic model: verified with the right-hand sides its slack loosened
+        margins, relax_info = relax(sol)
+    ver = verify_point(compiled.system, compiled.task, margins, sol, tol=tol, check_modes=has_modes)
     if not ver.ok:
         raise VerificationError(
             f"the {result.solver} point for {compiled.system.name} ({compiled.method}) fails re-verification: "
@@ -151,7 +156,7 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
                 options=dict(compiled.options),
                 settings={} if settings is None else {k: v for k, v in vars(settings).items()},
                 verification={"tol": ver.tol, **violations},
-                info={**extra_info, **{k: v for k, v in result.info.items() if k != "solution"}},
+                info={**extra_info, **relax_info, **{k: v for k, v in result.info.items() if k != "solution"}},
                 point=None if result.x is None else np.asarray(result.x, dtype=float))
 
 
@@ -231,3 +236,32 @@ def solve(system: SDLCS, task: Task, *, delta: float | None = None, method: str 
         settings = settings.replace(mip_gap=mip_gap)
     compiled = compile(system, task, method, **options)
     return solve_compiled(compiled, solver, settings)
+
+
+def explain_infeasible(system: SDLCS, task: Task, *, method: str = "miqpcc", solver: str | None = None,
+                       settings: SolverSettings | None = None, penalty: float | None = None) -> dict[str, Any]:
+    """Why ``task`` has no plan: the elastic problem's least-violating plan and what it relaxes.
+
+    Solves the elastic form of ``method`` (:mod:`sdlcs.formulations.elastic`: L1 slacks on
+    the state chance constraints, exact penalty) through :func:`solve_compiled`.
+
+    Returns
+    -------
+    dict with ``relaxations`` (list of :class:`~sdlcs.formulations.elastic.Relaxation`,
+    largest first), ``slack_total``, ``objective`` (the cost without the penalty), ``plan``
+    (the elastic plan, verified with those bounds loosened), ``status``.
+
+    Raises
+    ------
+    NoPlanError, InfeasibleTaskError
+        When not even the elastic problem has a plan (the complementarity rows or the input
+        box cannot be met; they stay hard).
+    """
+    from sdlcs.formulations.elastic import PENALTY, explain
+
+    compiled = compile(system, task, "elastic", base=method, penalty=penalty)
+    plan = solve_compiled(compiled, solver, settings)
+    slack = np.asarray(plan.info.get("slack", np.zeros(0)), float)
+    rho = PENALTY if penalty is None else float(penalty)
+    return {"relaxations": explain(task, compiled.margins, slack), "slack_total": float(slack.sum()),
+            "objective": float(plan.objective - rho * slack.sum()), "plan": plan, "status": plan.status}
