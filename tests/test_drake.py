@@ -286,8 +286,9 @@ def test_the_cartpole_file_solves_and_is_evaluated_in_both_simulators(tmp_path, 
     assert main(["evaluate", str(plan_file), "--simulator", "drake", "--samples", "40", "--json"]) == 0
     drk = json.loads(capsys.readouterr().out)
     assert lcp["replay"] == "eps-consistent" and drk["replay"] == "drake" and drk["samples"] == 40
-    assert 0 <= drk["ci_low"] <= drk["violation_rate"] <= drk["ci_high"] <= 1
-    assert lcp["violation_rate"] < 0.2            # the plan at Δ = 0.1 meets its budget in the ε-consistent replay
+    assert drk["violations"] == round(40 * drk["violation_rate"])
+    # the plan at Δ = 0.1 meets its budget in the ε-consistent replay: the exact 95 % lower bound is below Δ
+    assert lcp["ci_low"] <= 0.1
 
 
 def test_drake_files_work_with_every_command_that_takes_a_system(tmp_path, capsys):
@@ -465,3 +466,53 @@ def test_the_geometry_examples_solve_evaluate_and_plot_from_their_files_alone(tm
     assert lcp["samples"] == 1000 and drk["samples"] == 100 and drk["replay"] == "drake"
     assert main(["plot", plan, "--eval", ev, "--state", state, "--dt", "0.033", "--out", str(tmp_path / "f.png")]) == 0
     assert (tmp_path / "f.png").stat().st_size > 10_000
+
+
+# ------------------------------------------------------------------------------------ closed loop in Drake
+
+def test_the_drake_plant_draws_evaluate_drakes_parameters_for_each_episode():
+    from sdlcs.control.closedloop import EpisodeSample
+    from sdlcs.drake.simulate import DRAKE_STREAM, drake_plant, sample_parameters
+
+    prob = load(EX / "cartpole.toml")
+    model, s = prob.drake, prob.system
+    assert model.parameters, "the cartpole file has uncertain physical parameters"
+    nominal = build_system(model).nominal
+    plant = drake_plant(model, seed=5)(s)
+    x0 = np.asarray(prob.task.x0, float)
+    u = np.full(s.nu, 0.7)
+    for i in (0, 3):
+        sample = EpisodeSample(index=i, C=None, F=None, h=s.h, w=np.zeros((prob.task.N, s.nx)), v=None)
+        x = plant.reset(x0, sample)
+        x1, ok = plant.step(x, u)
+        # the oracle: the documented stream of evaluate_drake's sample i, stepped by hand in Drake
+        rng = np.random.Generator(np.random.SFC64(np.random.SeedSequence(5, spawn_key=(DRAKE_STREAM, i))))
+        values = sample_parameters(model, nominal, rng.standard_normal(len(model.parameters)))
+        sim = DrakeSimulator(model)
+        sim.reset(x0, values)
+        assert ok and np.array_equal(x1, sim.step(u))
+    w = np.random.default_rng(1).normal(size=(prob.task.N, s.nx))
+    plant.reset(x0, EpisodeSample(index=0, C=None, F=None, h=s.h, w=w, v=None))
+    y1, _ = plant.step(x0, u)
+    plant.reset(x0, EpisodeSample(index=0, C=None, F=None, h=s.h, w=np.zeros_like(w), v=None))
+    z1, _ = plant.step(x0, u)
+    assert np.allclose(y1 - z1, w[0], rtol=0, atol=1e-12)    # the episode's noise w_0 is added after the step
+
+
+def test_closed_loop_runs_the_controllers_in_drake_from_the_cli(tmp_path, capsys):
+    f = str(EX / "cartpole.toml")
+    args = ["closed-loop", f, "--simulator", "drake", "--controller", "shrinking,open-loop", "--episodes", "3",
+            "--seed", "2", "--json"]
+    assert main(args) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert main([*args, "--jobs", "2"]) == 0
+    b = json.loads(capsys.readouterr().out)
+    for k in ("violations", "cost_mean", "slack_steps", "unverified_steps", "paths"):
+        assert a[k] == b[k], k                                # a fixed seed: the same episodes for any --jobs
+        assert a["baselines"]["open-loop"][k] == b["baselines"]["open-loop"][k], k
+    assert a["episodes"] == 3 and a["controller"] == "shrinking" and a["simulator"] == "drake"
+    assert sum(a["paths"].values()) == a["steps"]            # every step took a counted path
+    # a preset has no Drake model: one line, exit 2
+    assert main(["closed-loop", "cartpole", "--simulator", "drake", "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "needs a system file with a [system.drake] table" in err and "\n" not in err.strip()

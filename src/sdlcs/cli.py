@@ -520,6 +520,12 @@ def _with_drake_model(plan: Any, system_name: str, sets: Sequence[str]) -> Any:
         return plan
     from dataclasses import replace
 
+    drake = _file_drake_model(system_name, sets)
+    return plan if drake is None else replace(plan, info={**plan.info, "drake": drake.to_dict()})
+
+
+def _file_drake_model(system_name: str, sets: Sequence[str]) -> Any:
+    """The Drake model of a system file's ``[system.drake]`` table with its ``--set`` parameters (None: no table)."""
     from sdlcs.io.files import load, parameter_names
 
     names = set(parameter_names(system_name))
@@ -528,8 +534,7 @@ def _with_drake_model(plan: Any, system_name: str, sets: Sequence[str]) -> Any:
         k, _, v = item.partition("=")
         if k.strip() in names:
             params[k.strip()] = _parse_value(v.strip())
-    drake = load(system_name, **params).drake  # the Drake build is cached: no second linearization
-    return plan if drake is None else replace(plan, info={**plan.info, "drake": drake.to_dict()})
+    return load(system_name, **params).drake  # the Drake build is cached: no second linearization
 
 
 def _drake_model_for(plan: Any, system_file: str | None) -> Any:
@@ -894,8 +899,11 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         raise TaskError(f"--deadline must be a positive number of seconds, got {args.deadline}")
     if args.horizon is not None and args.horizon < 1:
         raise TaskError(f"--horizon must be at least 1, got {args.horizon}")
-    if args.simulator not in PLANTS:
-        raise TaskError(f"--simulator {args.simulator!r}: choose from {', '.join(PLANTS)}")
+    if args.simulator not in (*PLANTS, "drake"):
+        raise TaskError(f"--simulator {args.simulator!r}: choose from {', '.join((*PLANTS, 'drake'))}")
+    if args.simulator == "drake" and not _is_file(args.system):
+        raise TaskError(f"--simulator drake needs a system file with a [system.drake] table (docs/drake.md); "
+                        f"{args.system!r} is a preset, which has no Drake model: e.g. examples/drake/cartpole.toml")
     if args.out is not None:
         from sdlcs.io.outputs import check_outputs
 
@@ -908,6 +916,15 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     _, system, task = build_problem(args.system, args.set or [], args.delta, None)
     from sdlcs.api import solve
 
+    plant = PLANTS.get(args.simulator)
+    if args.simulator == "drake":
+        from sdlcs.drake.simulate import drake_plant
+
+        model = _file_drake_model(args.system, args.set or [])
+        if model is None:
+            raise TaskError(f"--simulator drake: {args.system} has no [system.drake] table, so there is no Drake model "
+                            "to simulate (docs/drake.md)")
+        plant = drake_plant(model, args.seed)
     open_loop = solve(system, task)
     show = _progress_bar(sys.stderr.isatty() and not args.json)
     background = None if args.background == "none" else args.background
@@ -915,11 +932,11 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     for c in names:
         res = closed_loop(system, task, controller=c, samples=args.episodes, seed=args.seed, budget=args.budget,
                           horizon=args.horizon, deadline=args.deadline, background=background, jobs=args.jobs,
-                          open_loop=open_loop, plant=PLANTS[args.simulator], progress=show,
+                          open_loop=open_loop, plant=plant, progress=show,
                           certify_samples=args.certify_samples, tune_samples=args.tune_samples)
         results.append(res)
     main_res = results[0]
-    out: dict[str, Any] = {k: v for k, v in main_res.summary().items()}
+    out: dict[str, Any] = {**main_res.summary(), "simulator": args.simulator}
     if len(results) > 1:
         out["baselines"] = {r.controller: r.summary() for r in results[1:]}
     if args.out:
@@ -931,7 +948,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         sm = r.summary()
         dl = "no deadline" if r.deadline is None else f"deadline {1e3 * r.deadline:g} ms"
         print(f"{r.system}: {r.controller} ({r.method}, budget {r.budget}), Δ = {r.delta:g}, {r.samples} episodes, "
-              f"exact LCP, seed {r.seed}, {dl}")
+              f"{'Drake' if args.simulator == 'drake' else 'exact LCP'}, seed {r.seed}, {dl}")
         print(f"  violation   {r.rate:.4g} ({r.violations}/{r.samples}), {r.confidence:.0%} CI "
               f"[{r.ci_low:.4g}, {r.ci_high:.4g}]")
         print(f"  cost        {r.cost_mean:.6g} ± {r.cost_std:.3g} (open-loop plan {r.open_loop_objective:.6g})")
@@ -1131,7 +1148,9 @@ def make_parser() -> argparse.ArgumentParser:
     cl.add_argument("--background", choices=("idle", "process", "none"), default="idle",
                     help="where the background MIQP runs: idle (between steps, deterministic; default), process "
                          "(a worker process, wall-clock timing), none")
-    cl.add_argument("--simulator", default="lcp", help="the plant: lcp (the exact LCP, default)")
+    cl.add_argument("--simulator", default="lcp",
+                    help="the plant: lcp (the exact LCP, default) or drake (Drake's simulator of a system file's "
+                         "[system.drake] model, docs/drake.md)")
     cl.add_argument("--certify-samples", dest="certify_samples", type=int, default=10_000,
                     help="certificate samples of --controller certified (default 10000)")
     cl.add_argument("--tune-samples", dest="tune_samples", type=int, default=2_000,

@@ -13,7 +13,8 @@ raises :class:`DrakeNotAvailableError` with the ``pip install`` that fixes it.
 - :func:`build_system`: the SDLCS of a :class:`DrakeModel`, with the parameter stds mapped on
   std_C, std_F, std_h and shared draws through the sensitivities;
 - :class:`DrakeSimulator`: the plant as a simulator object (reset to x0 with one sample's
-  parameters; step x, u -> x'), and :func:`evaluate_drake`, the Monte Carlo of a plan in it.
+  parameters; step x, u -> x'), :func:`evaluate_drake`, the Monte Carlo of a plan in it, and
+  :func:`drake_plant`, the plant of the closed-loop harness (controllers stepped in Drake).
 """
 
 from __future__ import annotations
@@ -24,11 +25,12 @@ from sdlcs.drake.spec import (INSTALL_HINT, PARAMETER_KINDS, SCHEMES, ContactSpe
                               ParameterStd, require_pydrake)
 
 __all__ = ["lcs_from_plant", "build_system", "DrakeSystem", "DrakeModel", "ContactSpec", "ParameterStd",
-           "DrakeSimulator", "evaluate_drake", "DrakeNotAvailableError", "require_pydrake", "SCHEMES",
+           "DrakeSimulator", "evaluate_drake", "DrakePlant", "drake_plant", "DrakeNotAvailableError", "require_pydrake", "SCHEMES",
            "PARAMETER_KINDS", "INSTALL_HINT"]
 
 _LAZY = {"lcs_from_plant": "sdlcs.drake.lcs", "build_system": "sdlcs.drake.lcs", "DrakeSystem": "sdlcs.drake.lcs",
-         "DrakeSimulator": "sdlcs.drake.simulate", "evaluate_drake": "sdlcs.drake.simulate"}
+         "DrakeSimulator": "sdlcs.drake.simulate", "evaluate_drake": "sdlcs.drake.simulate",
+         "DrakePlant": "sdlcs.drake.simulate", "drake_plant": "sdlcs.drake.simulate"}
 
 
 def __getattr__(name: str) -> Any:

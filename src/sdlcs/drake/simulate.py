@@ -17,6 +17,10 @@ the state after the step, as in eq. (3)).  So the numbers of a sample do not dep
 many samples or workers there are.  The violation rule is that of the LCP Monte Carlo
 (:mod:`sdlcs.evaluation.montecarlo`): an untightened state inequality that fails at its step;
 a sample whose simulation fails or leaves the finite numbers counts as a violation.
+
+:class:`DrakePlant` (made by :func:`drake_plant`) is the same simulator as the plant of the
+closed-loop harness (:func:`sdlcs.control.closedloop.closed_loop`, ``sdlcs closed-loop
+--simulator drake``): the controllers plan with the linearized SDLCS and are stepped in Drake.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from sdlcs.evaluation.montecarlo import Evaluation, RolloutModel, combine, traje
 from sdlcs.evaluation.parallel import run_units
 from sdlcs.plan import Plan
 
-__all__ = ["DrakeSimulator", "evaluate_drake", "DRAKE_STREAM", "sample_parameters"]
+__all__ = ["DrakeSimulator", "evaluate_drake", "DRAKE_STREAM", "sample_parameters", "DrakePlant", "drake_plant"]
 
 log = logging.getLogger(__name__)
 
@@ -230,3 +234,79 @@ def evaluate_drake(plan: Plan, model: DrakeModel, samples: int = 100, *, seed: i
     stats = trajectory_stats(rm, x, failed, keep_trajectories)  # a failed sample's later states stay NaN
     return combine(plan, rm, [stats], int(samples), int(seed), "drake", False, confidence, elapsed,
                    keep_trajectories)
+
+
+class DrakePlant:
+    """Drake's simulator as the plant of the closed-loop harness (:class:`sdlcs.control.closedloop.Plant`).
+
+    Episode ``i`` draws its physical parameters from the stream of sample ``i`` of
+    :func:`evaluate_drake` (``SeedSequence(seed, spawn_key=(DRAKE_STREAM, i))``, one standard
+    normal per uncertain parameter), so an open-loop controller in this plant sees exactly
+    the samples of ``evaluate_drake``'s parameters; the process noise ``w_k`` is the
+    harness's own (the Monte Carlo layout of the episode, :class:`EpisodeSample`), added to
+    the state after each step as in eq. (3).  The controller measures the Drake state and
+    plans with the SDLCS linearized from the same model, so the loop closes over the
+    mismatch between the two.
+
+    Parameters
+    ----------
+    system : SDLCS
+        The system the controller plans with (the harness passes it; only its sizes are used).
+    model : dict
+        ``DrakeModel.to_dict()`` (a dict, so that worker processes can receive it).
+    nominal : mapping
+        Nominal parameter values by label (:attr:`DrakeSystem.nominal`).
+    seed : int
+        The seed of the parameter draws (the harness's ``seed``).
+    substeps : int, optional
+        Drake steps per LCS step (default the model's).
+    """
+
+    def __init__(self, system: Any, model: dict[str, Any], nominal: Mapping[str, float], seed: int,
+                 substeps: int | None = None) -> None:
+        self.model = DrakeModel.from_dict(model)
+        self.nominal = dict(nominal)
+        self.seed = int(seed)
+        self.sim = DrakeSimulator(self.model, substeps=substeps)
+        self.nx = int(system.nx)
+        self.w: np.ndarray | None = None
+        self.k = 0
+
+    def reset(self, x0: np.ndarray, sample: Any) -> np.ndarray:
+        """Build the episode's parameters into the plant and put it at ``x0``."""
+        rng = np.random.Generator(np.random.SFC64(np.random.SeedSequence(
+            self.seed, spawn_key=(DRAKE_STREAM, int(sample.index)))))
+        xi = rng.standard_normal(len(self.model.parameters))
+        self.w, self.k = np.asarray(sample.w, float), 0
+        return self.sim.reset(x0, sample_parameters(self.model, self.nominal, xi))
+
+    def step(self, x: np.ndarray, u: np.ndarray, prefer: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+        """Hold ``u`` for one step from ``x``; a failed or non-finite step returns ``(NaN state, False)``."""
+        try:
+            self.sim.set_state(x)
+            xn = self.sim.step(u)
+        except (RuntimeError, ModelError) as exc:
+            log.warning("drake closed loop: a step failed (%s); the episode counts as a violation",
+                        str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__)
+            return np.full(self.nx, np.nan), False
+        if self.w is not None and self.k < self.w.shape[0]:
+            xn = xn + self.w[self.k]
+        self.k += 1
+        return xn, bool(np.all(np.isfinite(xn)))
+
+
+def drake_plant(model: DrakeModel, seed: int = 0, *, substeps: int | None = None,
+                nominal: Mapping[str, float] | None = None) -> Callable[[Any], DrakePlant]:
+    """The plant factory of :func:`sdlcs.control.closedloop.closed_loop` for Drake's simulator of ``model``.
+
+    ``closed_loop(system, task, ..., seed=s, plant=drake_plant(model, s))`` runs the
+    controllers against Drake instead of the exact LCP (:class:`DrakePlant`); the factory
+    can be sent to worker processes (``jobs > 1``) and gives the same numbers for any ``jobs``.
+    """
+    require_pydrake()
+    if nominal is None:
+        from sdlcs.drake.lcs import build_system
+
+        nominal = build_system(model).nominal
+    return functools.partial(DrakePlant, model=model.to_dict(), nominal=dict(nominal), seed=int(seed),
+                             substeps=substeps)
