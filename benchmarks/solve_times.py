@@ -46,7 +46,11 @@ Variants
                and the deterministic twin last (polished starts and cutoffs);
 ``sweep-plain`` the same sweep with the start passed as it is (``polish=False, cutoff=False``);
 ``paper+X``    the paper's formulation with one option X switched on;
-``default-X``  the defaults with one option X switched off.
+``default-X``  the defaults with one option X switched off;
+``default-convex`` the defaults with SCIP *not* told that the objective is convex (SCIP only):
+               the before of ``sdlcs.solvers.scip.CONVEX_PARAMS``, whose effect the
+               branchings table shows (branchings on binaries against spatial branchings on
+               the continuous variables of the objective's epigraph rows).
 
 Baselines (issue 4): ``--baselines on`` also solves ERM [13] at β ∈ {1e3, 1e4, 1e5} and the
 chance complementarity of [14] at Δ_z = 0.5 on IPOPT, per preset, from the deterministic MIQP
@@ -98,6 +102,13 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default-hull": {"cuts": None},
     "default+prio": {"priorities": True},
     "default+ind": {"indicators": True},
+    "default-convex": {},
+}
+#: variants that differ in the backend's parameters, not the formulation (SCIP only):
+#: ``default-convex`` is the defaults without telling SCIP that the objective's epigraph rows
+#: are convex (``sdlcs.solvers.scip.CONVEX_PARAMS``), the run before that fix
+SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
+    "default-convex": {"constraints/nonlinear/assumeconvex": False},
 }
 CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)
@@ -199,7 +210,8 @@ def _load_module(path: Path, name: str) -> Any:
 
 
 def reference_optima() -> dict[str, float]:
-    """The stored reference optima of the tests, by :attr:`Case.key`."""
+    """The stored reference optima of the tests, by :attr:`Case.key` (the presets' table and
+    horizon cases, and Gurobi's optimum of ``examples/block_wall.toml``)."""
     out: dict[str, float] = {}
     sys.path.insert(0, str(ROOT / "tests"))
     try:
@@ -213,6 +225,9 @@ def reference_optima() -> dict[str, float]:
                 c = next((h for h in HORIZON_CASES if h.system == name and h.delta == d and h.N == N), None)
                 if c is not None:
                     out[c.key] = float(v)
+        mod = _load_module(ROOT / "tests" / "test_scip_convex.py", "_ref_convex")
+        if mod is not None:
+            out[Case("examples/block_wall.toml", 0.1, "own").key] = float(mod.BLOCK_WALL_OPTIMUM)
     finally:
         sys.path.pop(0)
     return out
@@ -238,7 +253,8 @@ def run_one(case: Case, variant: str, solver: str, seed: int, time_limit: float,
     t0 = time.perf_counter()
     c = compile_(p.system, task, method, **kw)
     compile_time = time.perf_counter() - t0
-    settings = SolverSettings(mip_gap=1e-6, threads=1, time_limit=time_limit, seed=seed)
+    options = {"sdlcs/statistics": True, **SOLVER_OPTIONS.get(variant, {})} if solver == "scip" else {}
+    settings = SolverSettings(mip_gap=1e-6, threads=1, time_limit=time_limit, seed=seed, options=options)
     try:
         res = _backend(solver).solve(c.problem, settings)
     except SolverLicenseError:
@@ -254,6 +270,7 @@ def run_one(case: Case, variant: str, solver: str, seed: int, time_limit: float,
     return {"status": status, "termination": res.termination.value, "objective": res.objective,
             "bound": res.bound, "gap": res.gap, "nodes": int(res.nodes),
             "lp_iterations": int(res.info.get("lp_iterations", 0)), "restart": "restart" in res.info,
+            "branchings": res.info.get("branchings"),
             "solver_version": res.solver_version, "compile_time": compile_time,
             "bounds_time": bd.get("bounds", 0.0), "start_time": bd.get("start", 0.0),
             "backend_build_time": res.build_time, "solve_time": res.solve_time, "verify_time": verify_time,
@@ -261,7 +278,8 @@ def run_one(case: Case, variant: str, solver: str, seed: int, time_limit: float,
 
 
 def _pairs(variants: list[str], solvers: list[str]) -> list[tuple[str, str]]:
-    pairs = [(v, s) for v in variants for s in solvers if v in CORE or s not in CORE_ONLY_SOLVERS]
+    pairs = [(v, s) for v in variants for s in solvers
+             if (v in CORE or s not in CORE_ONLY_SOLVERS) and (v not in SOLVER_OPTIONS or s == "scip")]
     if "gurobi" in solvers and REFERENCE_PAIR not in pairs:
         pairs.append(REFERENCE_PAIR)
     return pairs
@@ -455,7 +473,8 @@ def summarize(rows: list[dict[str, Any]], refs: dict[str, float]) -> dict[str, A
                           "measured": f"{w['wait']:.2f} s (seed {w['seed']}); median "
                                       f"{statistics.median(r['wait'] for r in hr):.2f} s",
                           "met": w["wait"] <= target})
-    checked = [r for r in rows if r["case"] in refs and r.get("status") != "licence"]
+    checked = [r for r in rows if r["case"] in refs and r.get("status") != "licence"
+               and r["variant"] not in SOLVER_OPTIONS]          # not the runs that show a "before"
     if checked:
         good = [r for r in checked if _ok(r)]
         err = max((abs(r["objective"] - refs[r["case"]]) / abs(refs[r["case"]]) for r in good), default=float("nan"))
@@ -573,6 +592,27 @@ def compare_table(before: list[dict[str, Any]], rows: list[dict[str, Any]]) -> s
     return "\n".join(lines)
 
 
+def branchings_table(rows: list[dict[str, Any]]) -> str:
+    """Per case and SCIP variant: nodes, branchings on binaries (SCIP's ``BranchLP``) and on
+    external candidates (``BranchExt``: spatial branching on continuous variables), median
+    (max) over seeds, and how many seeds proved the optimum."""
+    lines = ["| case | variant | nodes, median (max) | binary branchings | continuous branchings | proved |",
+             "|---|---|---|---|---|---|"]
+    keys = list(dict.fromkeys((r["label"], r["variant"]) for r in rows
+                              if r["solver"] == "scip" and r.get("branchings") is not None))
+    for label, v in keys:
+        rs = [r for r in rows if (r["label"], r["variant"], r["solver"]) == (label, v, "scip") and r.get("branchings")]
+
+        def dist(vals: list[int]) -> str:
+            return f"{statistics.median(vals):.0f} ({max(vals)})"
+
+        lines.append(f"| {label} | {v} | {dist([r['nodes'] for r in rs])} "
+                     f"| {dist([r['branchings']['lp'] + r['branchings']['pseudo'] for r in rs])} "
+                     f"| {dist([r['branchings']['external'] for r in rs])} "
+                     f"| {sum(_ok(r) and r['termination'] == 'optimal' for r in rs)}/{len(rs)} |")
+    return "\n".join(lines)
+
+
 def markdown(payload: dict[str, Any]) -> str:
     meta, summary = payload["machine"], payload["summary"]
     load = payload.get("load", {})
@@ -587,6 +627,8 @@ def markdown(payload: dict[str, Any]) -> str:
                                 if (c["variant"], c["solver"]) not in (DEFAULT_PAIRS[0], REFERENCE_PAIR)))
     for pair in others:
         lines += ["", f"## Per case: {pair[0]} / {pair[1]}", "", cases_table(summary, pair)]
+    if any(r.get("branchings") for r in payload["rows"]):
+        lines += ["", "## Branchings of SCIP (machine-independent)", "", branchings_table(payload["rows"])]
     lines += ["", "## Objective per case (relative spread over seeds; error against the stored reference)", "",
               "| case | variant | solver | spread | error |", "|---|---|---|---|---|"]
     for c in summary["cells"]:

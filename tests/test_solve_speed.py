@@ -205,6 +205,25 @@ def test_harness_docs_blocks_are_regenerated(tmp_path):
         st.replace_block("no markers", "goals", "x")
 
 
+def test_harness_branchings_table_and_solver_option_variants():
+    st = _harness()
+    assert ("default-convex", "scip") in st._pairs(["default", "default-convex"], ["scip", "gurobi"])
+    assert ("default-convex", "gurobi") not in st._pairs(["default", "default-convex"], ["scip", "gurobi"])
+    rows = []
+    for seed, (lp, ext) in enumerate(((3, 0), (2, 0), (5, 1))):
+        rows.append({**_row("block_wall/Δ=0.1", "default", "scip", seed, 0.1, 0.1, group="own"),
+                     "branchings": {"lp": lp, "external": ext, "pseudo": 0}})
+    rows.append({**_row("block_wall/Δ=0.1", "default-convex", "scip", 0, 10.0, 10.0, group="own",
+                        termination="feasible"), "branchings": {"lp": 3, "external": 16301, "pseudo": 1}})
+    table = st.branchings_table(rows)
+    assert "| block_wall Δ=0.1 | default | 20 (30) | 3 (5) | 0 (1) | 3/3 |" in table
+    assert "| block_wall Δ=0.1 | default-convex | 10 (10) | 4 (4) | 16301 (16301) | 0/1 |" in table
+    # the runs that show the "before" do not count in the objective goal
+    s = st.summarize(rows, {"block_wall/Δ=0.1": 1.0})
+    obj = {g["goal"]: g for g in s["goals"]}["objective against the stored references, every run"]
+    assert obj["met"] is True and "over 3 runs" in obj["measured"]
+
+
 def test_harness_cases_cover_the_issue():
     st = _harness()
     cs = st.cases(["cartpole", "sliding_box", "dual_manipulators"], ["table", "horizon", "own"])
@@ -214,7 +233,7 @@ def test_harness_cases_cover_the_issue():
     assert len([c for c in cs if c.group == "table"]) == 15
     refs = st.reference_optima()
     for c in cs:
-        if c.group != "own":
+        if c.group != "own" or c.name == "block_wall":
             assert c.key in refs, c.label                                 # every objective is checked
 
 

@@ -87,6 +87,7 @@ class GurobiBackend:
             use_ind = bool(options.pop("sdlcs/indicators", True)) and prob.indicators is not None
             options.pop("sdlcs/restart_gap", None)             # SCIP's restart rule (no restart here)
             options.pop("sdlcs/race_roots", None)
+            options.pop("sdlcs/statistics", None)
             A_in, b_in = sp.csr_matrix(prob.A_in), prob.b_in
             if use_ind:
                 ind = prob.indicators.padded(prob.n)

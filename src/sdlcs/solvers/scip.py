@@ -2,7 +2,11 @@
 
 SCIP's objective must be linear, so the convex quadratic part goes into epigraph
 variables: one ``t_j >= ½ P_jj v_j²`` per variable when P is diagonal (tighter outer
-approximation), else one ``t >= ½ v'Pv``.
+approximation), else one ``t >= ½ v'Pv``.  These rows are convex exactly when P is positive
+semidefinite (:func:`convex_objective`), and SCIP is then told so (:data:`CONVEX_PARAMS`):
+its separator linearizes a violated row by a tangent, which is a valid cut everywhere, where
+it would otherwise branch spatially on the continuous v_j (``examples/block_wall.toml``: 3-5
+nodes instead of 28 841-178 000).
 
 The model is handed to SCIP as CPLEX-LP text that SCIP's own (C) reader parses: at these
 sizes that is 3-5 times faster than adding the rows one by one through the Python API.
@@ -64,7 +68,8 @@ from sdlcs.errors import SolverError
 from sdlcs.solvers.miqp import MIQP, is_diagonal
 from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap
 
-__all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "RESTART_GAP", "seed_params"]
+__all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "CONVEX_PARAMS", "RESTART_GAP", "seed_params",
+           "convex_objective", "branching_counts"]
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +88,51 @@ DEFAULT_PARAMS: dict[str, Any] = {
 STRENGTHENED_PARAMS: dict[str, Any] = {
     "separating/maxstallroundsroot": 3,
 }
+
+#: Set whenever the objective's Hessian is positive semidefinite (every MIQP of
+#: :mod:`sdlcs.formulations`; checked by :func:`convex_objective`).  The epigraph rows
+#: ``-t_j + ½ P_jj v_j² <= 0`` (or ``-t + ½ v'Pv <= 0``) are the only nonlinear constraints
+#: of the model (indicators have their own handler), and they are convex exactly then, so
+#: SCIP's ``assumeconvex`` ("assume that any constraint in the presolved problem is convex";
+#: presolve only fixes and substitutes variables affinely, which keeps convexity) is true of
+#: the model, not an approximation.  SCIP's convex nonlinear handler then takes every row,
+#: adds tangent cuts at five points to the first LP and separates a violated row by its
+#: tangent, a globally valid cut.  Without it SCIP also enforces violated rows by branching
+#: *spatially* on the continuous v_j (the external branchings of its statistics): on
+#: ``examples/block_wall.toml`` (objective 0.21) 16 301 branchings on continuous variables
+#: against 3 on binaries, 28 841-178 000 nodes and no proof of the 1e-6 gap, against 3-5
+#: nodes with it (``docs/solve_speed.md``, the harness's ``default-convex`` variant).
+CONVEX_PARAMS: dict[str, Any] = {
+    "constraints/nonlinear/assumeconvex": True,
+}
+
+
+def convex_objective(P: sp.spmatrix) -> bool:
+    """Whether the objective ½ v'Pv of eq. (14) is convex, i.e. P positive semidefinite.
+
+    Parameters
+    ----------
+    P : scipy.sparse matrix, shape (n, n)
+        The Hessian (symmetrized here).
+
+    Returns
+    -------
+    bool
+        True without a quadratic term; for a diagonal P, whether every entry is >= 0;
+        otherwise whether the smallest eigenvalue of the block of the rows and columns that P
+        touches is >= -1e-10 times its largest entry in magnitude (rounding in a PSD P; a
+        tangent cut of so slightly nonconvex a row errs by far less than the 1e-6 gap).
+    """
+    P = sp.csc_matrix(P)
+    if P.nnz == 0:
+        return True
+    if is_diagonal(P):
+        return bool(np.all(P.diagonal() >= 0.0))
+    used = np.union1d(np.nonzero(np.diff(P.indptr))[0], P.indices)
+    Pd = P[used][:, used].toarray()
+    Pd = 0.5 * (Pd + Pd.T)
+    scale = float(np.abs(Pd).max())
+    return bool(np.linalg.eigvalsh(Pd).min() >= -1e-10 * scale)
 
 
 def seed_params(seed: int) -> dict[str, Any]:
@@ -125,6 +175,42 @@ def _race_roots(settings: SolverSettings) -> int:
     if isinstance(raw, bool) or not isinstance(raw, (int, np.integer)) or raw < 0:
         raise SolverError(f"option sdlcs/race_roots must be an integer >= 0 (0: no racing roots), got {raw!r}")
     return int(raw)
+
+
+def branching_counts(model: Any) -> dict[str, int]:
+    """Branchings of a solved SCIP model, summed over its branching rules: ``"lp"`` on
+    fractional binaries of the LP solution, ``"external"`` on the candidates of constraint
+    handlers (the nonlinear handler's spatial branching on continuous variables of the
+    epigraph rows) and ``"pseudo"`` on pseudo solutions.  Read from SCIP's statistics
+    (about a millisecond); the harness asks for it with ``options["sdlcs/statistics"]``."""
+    fd, path = tempfile.mkstemp(suffix=".txt", prefix="sdlcs_stats_")
+    os.close(fd)
+    try:
+        model.writeStatistics(path)
+        with open(path, encoding="utf-8", errors="replace") as f:
+            lines = f.read().splitlines()
+    finally:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+    out = {"lp": 0, "external": 0, "pseudo": 0}
+    head = next((i for i, ln in enumerate(lines) if ln.startswith("Branching Rules")), None)
+    if head is None:
+        return out
+    cols = [c.strip() for c in lines[head].split(":", 1)[1].split()]
+    where = {k: cols.index(c) for k, c in (("lp", "BranchLP"), ("external", "BranchExt"), ("pseudo", "BranchPS"))
+             if c in cols}
+    for ln in lines[head + 1:]:
+        if not ln.startswith("  "):
+            break
+        vals = ln.split(":", 1)[1].split()
+        for k, j in where.items():
+            try:
+                out[k] += int(float(vals[j]))
+            except (IndexError, ValueError):
+                pass
+    return out
 
 
 def _num(v: float) -> str:
@@ -256,6 +342,7 @@ class ScipBackend:
         use_ind = bool(options.pop("sdlcs/indicators", True))
         options.pop("sdlcs/restart_gap", None)
         options.pop("sdlcs/race_roots", None)
+        options.pop("sdlcs/statistics", None)
         model = scip.Model("sdlcs")
         if not settings.verbose:
             model.hideOutput()
@@ -289,7 +376,9 @@ class ScipBackend:
         for k, val in seed_params(settings.seed).items():
             model.setParam(k, val)
         model.setParam("parallel/maxnthreads", int(settings.threads))
-        extra = STRENGTHENED_PARAMS if prob.meta.get("strengthened") else {}
+        extra = dict(STRENGTHENED_PARAMS) if prob.meta.get("strengthened") else {}
+        if convex_objective(prob.P):
+            extra.update(CONVEX_PARAMS)
         for k, val in {**DEFAULT_PARAMS, **extra, **options}.items():
             model.setParam(k, val)
         if prob.start is not None:
@@ -376,10 +465,11 @@ class ScipBackend:
             term = Termination.TIME_LIMIT_NO_INCUMBENT
         else:
             term = Termination.ERROR
+        stats = {"branchings": branching_counts(model)} if settings.options.get("sdlcs/statistics") else {}
         return SolverResult(term, x, obj, bound, gap, nodes, build, solve, self.name, version,
                             message=f"SCIP status {status}",
                             info={"n_solutions": int(nsols), "lp_iterations": int(model.getNLPIterations()),
-                                  **({"probe": probe_info} if probe_info else {})})
+                                  **({"probe": probe_info} if probe_info else {}), **stats})
 
     # ------------------------------------------------------------------ restart
     def _root_incumbent(self, model: Any, v: list[Any], prob: MIQP, settings: SolverSettings,
@@ -436,6 +526,8 @@ class ScipBackend:
                 "root_time": t2 - t1, "root_nodes": int(model.getNNodes()),
                 "root_lp_iterations": int(model.getNLPIterations()), "refine_time": time.perf_counter() - t2,
                 **new.meta.get("refined", {})}
+        if settings.options.get("sdlcs/statistics"):
+            info["root_branchings"] = branching_counts(model)
         log.info("SCIP: root gap %.3g > %.3g; restarting from the polished incumbent (%.6g -> %.6g)", gap,
                  threshold, primal, info.get("polished_cost", float("nan")))
         return new, info
@@ -464,9 +556,13 @@ class ScipBackend:
         term = r.termination
         if term is Termination.FEASIBLE and gap <= max(settings.mip_gap, 1e-9) * 1.0001:
             term = Termination.OPTIMAL
+        extra: dict[str, Any] = {}
+        if "branchings" in r.info and "root_branchings" in info:
+            extra["branchings"] = {k: r.info["branchings"][k] + info["root_branchings"].get(k, 0)
+                                   for k in r.info["branchings"]}
         return SolverResult(term, r.x, r.objective, bound, gap, r.nodes + info["root_nodes"], build,
                             time.perf_counter() - t1, self.name, version, message=f"{r.message} (after a restart)",
-                            info={**r.info, "restart": info,
+                            info={**r.info, "restart": info, **extra,
                                   "lp_iterations": r.info.get("lp_iterations", 0) + info["root_lp_iterations"]})
 
     @staticmethod
