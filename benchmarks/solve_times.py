@@ -108,7 +108,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
 #: ``default-convex`` is the defaults without telling SCIP that the objective's epigraph rows
 #: are convex (``sdlcs.solvers.scip.CONVEX_PARAMS``), the run before that fix
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
-    "default-convex": {"constraints/nonlinear/assumeconvex": False},
+    "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
 }
 CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)
@@ -473,8 +473,10 @@ def summarize(rows: list[dict[str, Any]], refs: dict[str, float]) -> dict[str, A
                           "measured": f"{w['wait']:.2f} s (seed {w['seed']}); median "
                                       f"{statistics.median(r['wait'] for r in hr):.2f} s",
                           "met": w["wait"] <= target})
+    # ours and the reference; not the other pairs of a --variants run (the "before" of a fix,
+    # or the default formulation on Gurobi, whose points are judged in the per-case tables)
     checked = [r for r in rows if r["case"] in refs and r.get("status") != "licence"
-               and r["variant"] not in SOLVER_OPTIONS]          # not the runs that show a "before"
+               and (r["variant"], r["solver"]) in DEFAULT_PAIRS]
     if checked:
         good = [r for r in checked if _ok(r)]
         err = max((abs(r["objective"] - refs[r["case"]]) / abs(refs[r["case"]]) for r in good), default=float("nan"))
@@ -658,6 +660,8 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
     d = replace_block(d, "goals", stamp + "\n\n" + goals_table(summary))
     d = replace_block(d, "presets", readme_table(summary))
     d = replace_block(d, "cases", cases_table(summary))
+    if "<!-- solve_times:branchings -->" in d:
+        d = replace_block(d, "branchings", branchings_table(payload["rows"]))
     if BEFORE.is_file() and "<!-- solve_times:before -->" in d:
         d = replace_block(d, "before", compare_table(json.loads(BEFORE.read_text())["rows"], payload["rows"]))
     docs.write_text(d, encoding="utf-8")

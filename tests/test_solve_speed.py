@@ -218,7 +218,9 @@ def test_harness_branchings_table_and_solver_option_variants():
     table = st.branchings_table(rows)
     assert "| block_wall Δ=0.1 | default | 20 (30) | 3 (5) | 0 (1) | 3/3 |" in table
     assert "| block_wall Δ=0.1 | default-convex | 10 (10) | 4 (4) | 16301 (16301) | 0/1 |" in table
-    # the runs that show the "before" do not count in the objective goal
+    # the runs that show the "before", and other pairs than ours and the reference, do not
+    # count in the objective goal
+    rows.append({**_row("block_wall/Δ=0.1", "default", "gurobi", 0, 0.1, 0.1, group="own", status="no plan: x")})
     s = st.summarize(rows, {"block_wall/Δ=0.1": 1.0})
     obj = {g["goal"]: g for g in s["goals"]}["objective against the stored references, every run"]
     assert obj["met"] is True and "over 3 runs" in obj["measured"]

@@ -102,8 +102,14 @@ STRENGTHENED_PARAMS: dict[str, Any] = {
 #: ``examples/block_wall.toml`` (objective 0.21) 16 301 branchings on continuous variables
 #: against 3 on binaries, 28 841-178 000 nodes and no proof of the 1e-6 gap, against 3-5
 #: nodes with it (``docs/solve_speed.md``, the harness's ``default-convex`` variant).
+#:
+#: With the convexity assumed, RENS's sub-MIP can grow a tree of slow nodes: on the dual
+#: manipulators at Δ = 0.5, seed 0, the root spent the whole 60 s in it with SCIP's limit of
+#: 5000 sub-MIP nodes (23 s with 500, 0.85 s with 100; the plan then came after 36 nodes), so
+#: the sub-MIP is capped at 100 nodes with it.
 CONVEX_PARAMS: dict[str, Any] = {
     "constraints/nonlinear/assumeconvex": True,
+    "heuristics/rens/maxnodes": 100,
 }
 
 
