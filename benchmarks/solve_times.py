@@ -105,8 +105,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default-convex": {},
 }
 #: variants that differ in the backend's parameters, not the formulation (SCIP only):
-#: ``default-convex`` is the defaults without telling SCIP that the objective's epigraph rows
-#: are convex (``sdlcs.solvers.scip.CONVEX_PARAMS``), the run before that fix
+#: ``default-convex`` is the defaults without ``sdlcs.solvers.scip.CONVEX_PARAMS`` (SCIP not
+#: told that the objective's epigraph rows are convex, RENS at SCIP's default node limit),
+#: the run before that fix
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
 }
