@@ -78,6 +78,11 @@ def test_the_backend_assumes_convexity_only_for_a_psd_objective():
     P[0, 0], P[0, 1], P[1, 0], P[1, 1] = 1.0, 2.0, 2.0, 1.0               # indefinite
     model, _ = backend.build(dataclasses.replace(c.problem, P=P.tocsc(), refine=None), SolverSettings())
     assert model.getParam(ASSUME) is False
+    # not on a formulation without the strengthened rows (measured slower there)
+    p = sdlcs.get_preset(str(ROOT / "examples" / "block_wall.toml"))
+    paper = compile_(p.system, p.task, "miqpcc", formulation="paper")
+    model, _ = backend.build(paper.problem, SolverSettings())
+    assert model.getParam(ASSUME) is False
     # an explicit option still wins (the harness's "default-convex" variant)
     model, _ = backend.build(c.problem, SolverSettings(options={ASSUME: False}))
     assert model.getParam(ASSUME) is False

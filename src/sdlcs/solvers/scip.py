@@ -3,7 +3,8 @@
 SCIP's objective must be linear, so the convex quadratic part goes into epigraph
 variables: one ``t_j >= ½ P_jj v_j²`` per variable when P is diagonal (tighter outer
 approximation), else one ``t >= ½ v'Pv``.  These rows are convex exactly when P is positive
-semidefinite (:func:`convex_objective`), and SCIP is then told so (:data:`CONVEX_PARAMS`):
+semidefinite (:func:`convex_objective`), and on the default (strengthened) formulation SCIP
+is then told so (:data:`CONVEX_PARAMS`):
 its separator linearizes a violated row by a tangent, which is a valid cut everywhere, where
 it would otherwise branch spatially on the continuous v_j (``examples/block_wall.toml``: 3-5
 nodes instead of 28 841-178 000).
@@ -107,6 +108,12 @@ STRENGTHENED_PARAMS: dict[str, Any] = {
 #: manipulators at Δ = 0.5, seed 0, the root spent the whole 60 s in it with SCIP's limit of
 #: 5000 sub-MIP nodes (23 s with 500, 0.85 s with 100; the plan then came after 36 nodes), so
 #: the sub-MIP is capped at 100 nodes with it.
+#:
+#: Set on the strengthened models only (``MIQP.meta["strengthened"]``, the default
+#: formulation, where it was measured over the whole harness).  On a weaker formulation it
+#: did not stop the external branchings and cost more than it saved: the dual manipulators at
+#: Δ = 0.3 with the paper's formulation, tight M and interval bounds took 6059 nodes and 106 s
+#: with it against 1178 nodes and 11 s without (seed 0).
 CONVEX_PARAMS: dict[str, Any] = {
     "constraints/nonlinear/assumeconvex": True,
     "heuristics/rens/maxnodes": 100,
@@ -383,7 +390,7 @@ class ScipBackend:
             model.setParam(k, val)
         model.setParam("parallel/maxnthreads", int(settings.threads))
         extra = dict(STRENGTHENED_PARAMS) if prob.meta.get("strengthened") else {}
-        if convex_objective(prob.P):
+        if prob.meta.get("strengthened") and convex_objective(prob.P):
             extra.update(CONVEX_PARAMS)
         for k, val in {**DEFAULT_PARAMS, **extra, **options}.items():
             model.setParam(k, val)
