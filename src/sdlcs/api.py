@@ -119,7 +119,9 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
     prob = compiled.problem
     sol = prob.extract(result.x) if hasattr(prob, "extract") else dict(result.info["solution"])
     has_modes = compiled.kind == "miqp"
-    ver = verify_point(compiled.system, compiled.task, compiled.margins, sol, tol=tol, check_modes=has_modes)
+    # the task and margins of this point (its own risk allocation, if the model allocates jointly)
+    task_v, margins_v = compiled.plan_margins(result.x)
+    ver = verify_point(compiled.system, task_v, margins_v, sol, tol=tol, check_modes=has_modes)
     if not ver.ok:
         raise VerificationError(
             f"the {result.solver} point for {compiled.system.name} ({compiled.method}) fails re-verification: "
@@ -136,7 +138,11 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
                 f"{worst}; it is not returned as a plan")
         violations.update(nlp_viol)
         extra_info = {k: v for k, v in compiled.info.items() if k not in ("precheck",)}
-    s, t, m = compiled.system, compiled.task, compiled.margins
+    if "allocation" in compiled.info:
+        al = {k: v for k, v in compiled.info["allocation"].items() if k != "rows"}
+        al["state_risk"] = float(np.sum(task_v.inequalities().share) * task_v.delta)
+        extra_info["allocation"] = al
+    s, t, m = compiled.system, task_v, margins_v
     x, u, lam = sol["x"], sol["u"], sol["lam"]
     z = np.round(sol["z"]) if has_modes else (lam > tol).astype(float)
     y = x[:-1] @ s.D.T + u @ s.E.T + lam @ s.F.T + s.h

@@ -39,7 +39,8 @@ import numpy as np
 
 from sdlcs.api import compile as compile_problem
 from sdlcs.api import solve, solve_compiled
-from sdlcs.errors import InfeasibleTaskError, NoPlanError, TaskError
+from sdlcs.errors import InfeasibleTaskError, NoPlanError, TaskError, VerificationError
+from sdlcs.formulations.allocation import ALLOCATION_ROWS
 from sdlcs.formulations.base import Compiled
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
@@ -165,12 +166,23 @@ def own_mode_check(plan: Plan, own: Compiled, tol: float = VERIFY_TOL) -> tuple[
     ok, worst violation, where
     """
     sol = {"x": plan.x, "u": plan.u, "lam": plan.lam, "z": plan.z}
-    ver = verify_point(own.system, own.task, own.margins, sol, tol=tol, check_modes=True)
+    prob = own.problem
+    task, margins = own.task, own.margins
+    if own.finish is not None:
+        # a joint risk allocation: the rows' risks the plan needs under these margins must fit the budget
+        if plan.point is None or plan.point.shape != (prob.n,):
+            return False, float("inf"), "the plan has no solver point of this model to check its allocation"
+        try:
+            task, margins = own.plan_margins(plan.point)
+        except VerificationError as exc:
+            return False, float("inf"), str(exc)
+    ver = verify_point(own.system, task, margins, sol, tol=tol, check_modes=True)
     worst_v = max(ver.violations.values(), default=0.0)
     worst = ver.worst
-    prob = own.problem
     names = getattr(prob, "row_names_in", None) or ()
-    extra = np.array([not str(nm).startswith(_EQ14_PREFIXES) for nm in names], bool)
+    extra = np.array([not str(nm).startswith(_EQ14_PREFIXES) and str(nm) not in ALLOCATION_ROWS for nm in names], bool)
+    if "allocation" in own.info:     # rows that carry a quantile term: checked through the allocation above
+        extra[np.asarray(own.info["allocation"]["rows"], int)] = False
     if extra.any():
         if plan.point is None or plan.point.shape != (prob.n,):
             return False, float("inf"), "the plan has no solver point of this model to check its method's rows"
@@ -270,8 +282,10 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
     def own_model(p: Plan) -> Compiled:
         return compile_problem(system, task, method, propagation="mode-aware", reference=p, **options)
 
+    # iterate 0 has the paper's propagation: the closure is an option of the mode-aware margins only
+    paper_options = {k: v for k, v in options.items() if k != "closure"}
     plan0 = initial if initial is not None else solve(system, task, method=method, solver=solver, settings=settings,
-                                                      **options)
+                                                      **paper_options)
     plans: list[Plan] = [plan0]
     owns: list[Compiled | None] = []
     recs: list[ModeAwareIterate] = []
@@ -342,10 +356,11 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
     chosen = (fixed if fixed >= 0 else len(plans) - 1) if converged else min(ok, key=lambda i: plans[i].objective)
     best, own = plans[chosen], owns[chosen]
     assert own is not None
-    m = own.margins
+    own_task, m = own.plan_margins(best.point) if own.finish is not None else (best.task, own.margins)
     res = ModeAwareResult(plan=best, iterations=tuple(recs), chosen=chosen, converged=converged, cycled=cycled,
                           reason=reason, elapsed=time.perf_counter() - t0)
-    plan = replace(best, Sigma_x=m.Sigma_x, psi=m.psi, kappa=m.kappa, alpha=m.alpha, tightening=m.tightening,
+    plan = replace(best, task=own_task, Sigma_x=m.Sigma_x, psi=m.psi, kappa=m.kappa, alpha=m.alpha,
+                   tightening=m.tightening,
                    options={**best.options, "propagation": "mode-aware", "reference": "own modes"},
                    info={**best.info, "mode_aware": res.to_dict()})
     log.info("mode-aware %s Δ=%g: %s; iterate %d of %d", method, task.delta, reason, chosen, len(recs) - 1)

@@ -4,7 +4,8 @@
 
 - the std the plan's margins were sized with (``plan.Sigma_x``: eq. 13 for the paper's
   propagation, the mode-aware one for a mode-aware plan);
-- the mode-aware prediction for the plan's own modes and forces
+- the mode-aware prediction for the plan's own modes and forces, with the one-sided
+  closure of its isolated contacts as each replay sees them
   (:func:`sdlcs.model.propagation.propagate_mode_aware`, docs/modeaware.md);
 - the measured std of each evaluation given (one per replay: ``sdlcs evaluate --spread``
   runs both, the exact and the ε-consistent one).
@@ -56,10 +57,16 @@ class SpreadReport:
     planned_propagation : str
         "paper" (eq. 13) or "mode-aware".
     mode_aware : ndarray (N + 1, nx)
-        The mode-aware prediction for the plan's modes and forces.
+        The mode-aware prediction for the plan's modes and forces (every contact holding its mode).
     measured : dict of str to ndarray (N + 1, nx)
         The Monte Carlo std per replay.
     samples : dict of str to int
+    predicted : dict of str to ndarray (N + 1, nx)
+        The mode-aware prediction per replay: the one-sided closure with that replay's gaps.
+    predicted_mean : dict of str to ndarray (N + 1, nx)
+        The mean state error E[x_k] − x̄_k the same closure predicts.
+    measured_mean : dict of str to ndarray (N + 1, nx)
+        The Monte Carlo mean minus the planned mean, per replay.
     """
 
     states: tuple[str, ...]
@@ -69,6 +76,9 @@ class SpreadReport:
     mode_aware: np.ndarray
     measured: dict[str, np.ndarray] = field(default_factory=dict)
     samples: dict[str, int] = field(default_factory=dict)
+    predicted: dict[str, np.ndarray] = field(default_factory=dict)
+    predicted_mean: dict[str, np.ndarray] = field(default_factory=dict)
+    measured_mean: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def N(self) -> int:
@@ -76,8 +86,16 @@ class SpreadReport:
         return int(self.planned.shape[0] - 1)
 
     def ratio(self, replay: str, prediction: str = "planned") -> np.ndarray:
-        """measured / predicted std (N + 1, nx); inf where the prediction is 0 and the measurement is not."""
-        pred = self.planned if prediction == "planned" else self.mode_aware
+        """measured / predicted std (N + 1, nx); inf where the prediction is 0 and the measurement is not.
+
+        ``prediction``: "planned" (what the margins used), "mode-aware" (the plan's modes held)
+        or "closure" (the one-sided closure of that replay's contacts).
+        """
+        if prediction not in ("planned", "mode-aware", "closure"):
+            raise ValueError(f"prediction must be 'planned', 'mode-aware' or 'closure', got {prediction!r}")
+        pred = {"planned": self.planned, "mode-aware": self.mode_aware}.get(prediction)
+        if pred is None:
+            pred = self.predicted.get(replay, self.mode_aware)
         meas = self.measured[replay]
         with np.errstate(divide="ignore", invalid="ignore"):
             r = meas / pred
@@ -94,18 +112,27 @@ class SpreadReport:
                 row[f"measured_{rep}"] = float(m[N, i])
                 row[f"ratio_{rep}"] = float(self.ratio(rep)[N, i])
                 row[f"ratio_mode_aware_{rep}"] = float(self.ratio(rep, "mode-aware")[N, i])
+                if rep in self.predicted:
+                    row[f"closure_{rep}"] = float(self.predicted[rep][N, i])
+                    row[f"ratio_closure_{rep}"] = float(self.ratio(rep, "closure")[N, i])
+                if rep in self.predicted_mean:
+                    row[f"mean_error_predicted_{rep}"] = float(self.predicted_mean[rep][N, i])
+                if rep in self.measured_mean:
+                    row[f"mean_error_measured_{rep}"] = float(self.measured_mean[rep][N, i])
             out.append(row)
         return out
 
     def lines(self) -> list[str]:
         """The terminal step of the constrained states, as the CLI prints it."""
         reps = list(self.measured)
-        head = (f"  spread at k = {self.N} (std; planned = {self.planned_propagation} propagation, "
-                f"mode-aware = through the plan's own modes)")
-        cols = "".join(f"  {'measured ' + r:>22}" for r in reps)
+        head = (f"  spread at k = {self.N} (std; planned = {self.planned_propagation} propagation, mode-aware = "
+                "through the plan's own modes; per replay: the one-sided closure of that replay's contacts, and the "
+                "measurement with its ratio to planned)")
+        cols = "".join(f"  {'closure ' + r:>22}  {'measured ' + r:>22}" for r in reps)
         out = [head, f"    {'state':<22}{'planned':>11}{'mode-aware':>12}{cols}"]
         for row in self.terminal_rows():
-            cells = "".join(f"  {row[f'measured_{r}']:>10.4g} ({row[f'ratio_{r}']:>6.3g}x)" for r in reps)
+            cells = "".join(f"  {row.get(f'closure_{r}', float('nan')):>22.4g}  {row[f'measured_{r}']:>10.4g} "
+                            f"({row[f'ratio_{r}']:>6.3g}x)" for r in reps)
             out.append(f"    {row['state'][:22]:<22}{row['planned']:>11.4g}{row['mode_aware']:>12.4g}{cells}")
         return out
 
@@ -116,6 +143,9 @@ class SpreadReport:
         return {"states": list(self.states), "constrained": list(self.constrained),
                 "planned_propagation": self.planned_propagation, "planned": arr(self.planned),
                 "mode_aware": arr(self.mode_aware), "measured": {k: arr(v) for k, v in self.measured.items()},
+                "predicted": {k: arr(v) for k, v in self.predicted.items()},
+                "predicted_mean": {k: arr(v) for k, v in self.predicted_mean.items()},
+                "measured_mean": {k: arr(v) for k, v in self.measured_mean.items()},
                 "samples": dict(self.samples), "terminal": self.terminal_rows()}
 
 
@@ -126,12 +156,20 @@ def spread_report(plan: Plan, evaluations: Sequence[Any]) -> SpreadReport:
     ----------
     plan : Plan
     evaluations : sequence of Evaluation
-        Each contributes its ``cov`` under its ``replay``; a later one of the same replay wins.
+        Each contributes its ``cov`` and ``mean`` under its ``replay``; a later one of the
+        same replay wins.
     """
-    spread = propagate_mode_aware(plan.system, plan.task.Sigma0, plan.z, plan.lam, psi_model=plan.task.psi_model)
+    kw = {"psi_model": plan.task.psi_model, "y": plan.y}
+    pred = {rep: propagate_mode_aware(plan.system, plan.task.Sigma0, plan.z, plan.lam, closure=rep, **kw)
+            for rep in ("linear", "eps-consistent", "exact")}
+    linear = pred.pop("linear")
     return SpreadReport(states=tuple(plan.system.state_names), constrained=tuple(constrained_states(plan)),
                         planned=_std(plan.Sigma_x),
                         planned_propagation=str(plan.options.get("propagation", "paper")),
-                        mode_aware=_std(spread.Sigma_x),
+                        mode_aware=_std(linear.Sigma_x),
                         measured={ev.replay: _std(ev.cov) for ev in evaluations},
-                        samples={ev.replay: int(ev.samples) for ev in evaluations})
+                        samples={ev.replay: int(ev.samples) for ev in evaluations},
+                        predicted={rep: _std(sp.Sigma_x) for rep, sp in pred.items()},
+                        predicted_mean={rep: np.asarray(sp.mean, float) for rep, sp in pred.items()},
+                        measured_mean={ev.replay: np.asarray(ev.mean, float) - np.asarray(plan.x, float)
+                                       for ev in evaluations})

@@ -41,6 +41,10 @@ class Compiled:
         The method's options, recorded in the plan's provenance.
     info : dict
         Extra method-specific data (precheck results, ...).
+    finish : callable(compiled, point) -> (Task, Margins), optional
+        For a model whose margins are decisions (the joint risk allocation,
+        :mod:`sdlcs.formulations.allocation`): the task and margins a solver point is verified
+        against and its plan carries.  None: ``task`` and ``margins``.
     """
 
     method: str
@@ -52,6 +56,13 @@ class Compiled:
     build_time: float
     options: dict[str, Any] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    finish: Any = None
+
+    def plan_margins(self, point: Any) -> tuple[Task, Margins]:
+        """The task and margins of the solver point ``point`` (``finish``, or the compiled ones)."""
+        if self.finish is None:
+            return self.task, self.margins
+        return self.finish(self, point)
 
 
 class Compiler(Protocol):

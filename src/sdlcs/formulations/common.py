@@ -18,7 +18,8 @@ import scipy.sparse as sp
 
 from sdlcs.errors import InfeasibleTaskError, TaskError
 from sdlcs.solvers.miqp import Block
-from sdlcs.model.propagation import ModeAwareSpread, contact_std, propagate_covariance, propagate_mode_aware
+from sdlcs.model.propagation import (CLOSURES, ModeAwareSpread, contact_std, isolated_contacts,
+                                     propagate_covariance, propagate_mode_aware)
 from sdlcs.model.risk import complementarity_margins, lemma_iv1, state_margin
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import StateInequalities, Task
@@ -59,6 +60,11 @@ class Margins:
         (:func:`~sdlcs.model.propagation.propagate_mode_aware`, docs/modeaware.md).
     spread : ModeAwareSpread or None
         The mode-aware propagation (its transitions, modes), when ``propagation`` is "mode-aware".
+    shift : ndarray (L,) or None
+        The mean error a_l' E[δx_{k_l}] that the one-sided closure of touching contacts
+        predicts (eq. MA-8 of docs/modeaware.md), already part of ``tightening``
+        (``tightening = α κ + shift``); None where the mean error is zero (eq. 13, the linear
+        closure).
     """
 
     stochastic: bool
@@ -78,6 +84,7 @@ class Margins:
     eps: float
     propagation: str = "paper"
     spread: ModeAwareSpread | None = None
+    shift: np.ndarray | None = None
 
     @property
     def b_tight(self) -> np.ndarray:
@@ -100,12 +107,27 @@ class Margins:
         return self.eps + self.eta * self.psi
 
 
-def mode_aware_spread(system: SDLCS, task: Task, reference: Any) -> ModeAwareSpread:
+def mode_aware_spread(system: SDLCS, task: Task, reference: Any, closure: str = "linear",
+                      ) -> tuple[ModeAwareSpread, ModeAwareSpread | None]:
     """The mode-aware spread of ``task`` for the modes and forces of ``reference``.
 
-    ``reference`` is a plan (anything with ``z`` and ``lam`` of shape (N, nc)) or a pair
-    ``(z, lam)``; its modes and forces are those of the mode sequence the margins are
-    computed for (docs/modeaware.md).
+    ``reference`` is a plan (anything with ``z``, ``lam`` and ``y`` of shape (N, nc)), a pair
+    ``(z, lam)`` or a triple ``(z, lam, y)``; its modes and forces are those of the mode
+    sequence the margins are computed for, its gaps those of the one-sided closure
+    (docs/modeaware.md).  A reference without gaps gets the linear closure.
+
+    Parameters
+    ----------
+    closure : {"linear", "eps-consistent", "exact"}
+        The closure of the margins' spread (:func:`~sdlcs.model.propagation.propagate_mode_aware`).
+
+    Returns
+    -------
+    spread : ModeAwareSpread
+        Of ``closure``: Σ_x, ψ and the mean error the margins are sized with.
+    other : ModeAwareSpread or None
+        For a one-sided closure, the same propagation under the other replay: a mean error
+        that relieves a row is taken only as far as both replays agree (:func:`prepare`).
 
     Raises
     ------
@@ -115,21 +137,40 @@ def mode_aware_spread(system: SDLCS, task: Task, reference: Any) -> ModeAwareSpr
     if reference is None:
         raise TaskError('propagation="mode-aware" needs reference=: a plan (its modes z and forces lam) or a pair '
                         "(z, lam) of shape (N, nc)")
+    y = None
     if hasattr(reference, "z") and hasattr(reference, "lam"):
-        z, lam = reference.z, reference.lam
+        z, lam, y = reference.z, reference.lam, getattr(reference, "y", None)
     else:
         try:
-            z, lam = reference
+            z, lam, *rest = reference
         except (TypeError, ValueError):
-            raise TaskError("reference must be a plan or a pair (z, lam) of arrays of shape (N, nc)") from None
+            raise TaskError("reference must be a plan, a pair (z, lam) or a triple (z, lam, y) of arrays of shape "
+                            "(N, nc)") from None
+        if len(rest) > 1:
+            raise TaskError("reference must be a plan, a pair (z, lam) or a triple (z, lam, y) of arrays of shape "
+                            "(N, nc)")
+        y = rest[0] if rest else None
     z, lam = np.asarray(z, float), np.asarray(lam, float)
     if z.shape != (task.N, system.nc) or lam.shape != (task.N, system.nc):
         raise TaskError(f"reference modes {z.shape} and forces {lam.shape} must both be (N, nc) = "
                         f"({task.N}, {system.nc})")
-    return propagate_mode_aware(system, task.Sigma0, z, lam, psi_model=task.psi_model)
+    if closure not in CLOSURES:
+        raise TaskError(f"closure must be one of {CLOSURES}, got {closure!r}")
+    if y is None or np.shape(y) != z.shape:
+        if closure != "linear":
+            log.info("mode-aware margins: the reference has no gaps y, so the linear closure is used")
+        closure = "linear"
+    kw = {"psi_model": task.psi_model, "y": None if y is None else np.asarray(y, float)}
+    spread = propagate_mode_aware(system, task.Sigma0, z, lam, closure=closure, **kw)
+    other = None
+    if closure != "linear":
+        other = propagate_mode_aware(system, task.Sigma0, z, lam,
+                                     closure="exact" if closure == "eps-consistent" else "eps-consistent", **kw)
+    return spread, other
 
 
-def prepare(system: SDLCS, task: Task, *, stochastic: bool = True, spread: ModeAwareSpread | None = None) -> Margins:
+def prepare(system: SDLCS, task: Task, *, stochastic: bool = True, spread: ModeAwareSpread | None = None,
+            other: ModeAwareSpread | None = None) -> Margins:
     """Validate ``task`` against ``system`` and compute all margins of eq. (14).
 
     Parameters
@@ -139,7 +180,12 @@ def prepare(system: SDLCS, task: Task, *, stochastic: bool = True, spread: ModeA
         False gives the deterministic problem (2): Σ = 0 and ψ = 0.
     spread : ModeAwareSpread, optional
         Take Σ_x and ψ from this mode-aware propagation instead of eq. (13) at λ_wc
-        (:func:`mode_aware_spread`); the margins α κ, ζψ, ηψ are then formed as usual.
+        (:func:`mode_aware_spread`); the margins α κ, ζψ, ηψ are then formed as usual.  A
+        one-sided closure also predicts a mean error; each state row is shifted by it,
+        ``tightening = α κ + a' E[δx_k]`` (eq. MA-8).
+    other : ModeAwareSpread, optional
+        The same propagation under the other replay: a mean error that *relieves* a row
+        (a' E[δx] < 0) is taken only as far as both replays agree, a tightening one as it is.
     """
     task.check_against(system)
     u_min, u_max, lam_u, lam_wc = task.bounds(system)
@@ -148,6 +194,10 @@ def prepare(system: SDLCS, task: Task, *, stochastic: bool = True, spread: ModeA
     theta = task.theta(system)
     if stochastic and spread is not None:
         Sigma, psi = spread.Sigma_x, spread.psi
+        if spread.closure != "linear":
+            # the one-sided closure models the isolated contacts on both sides of their switch, so the
+            # spread does not rest on their modes: their rows (14h)-(14i) hold for the mean (eq. MA-9)
+            psi = np.where(isolated_contacts(system)[None, :], 0.0, psi)
     elif stochastic:
         Sigma = propagate_covariance(system, task.Sigma0, N, lam_wc)
         psi = contact_std(system, Sigma, lam_wc, task.psi_model)
@@ -161,11 +211,18 @@ def prepare(system: SDLCS, task: Task, *, stochastic: bool = True, spread: ModeA
         zeta = eta = 0.0
         alpha = np.zeros(len(ineq))
         kappa = np.zeros(len(ineq))
+    shift = None
+    if stochastic and spread is not None and spread.mean is not None and np.any(spread.mean) and len(ineq):
+        shift = np.einsum("lj,lj->l", ineq.a, spread.mean[ineq.k])
+        if other is not None and other.mean is not None:
+            alt = np.einsum("lj,lj->l", ineq.a, other.mean[ineq.k])
+            shift = np.where(shift < 0.0, np.minimum(0.0, np.maximum(shift, alt)), shift)
+    tightening = alpha * kappa if shift is None else alpha * kappa + shift
     m = Margins(stochastic=stochastic, Sigma_x=Sigma, psi=psi, theta=theta, zeta=zeta, eta=eta, ineq=ineq,
-                alpha=alpha, kappa=kappa, tightening=alpha * kappa, u_min=u_min, u_max=u_max,
+                alpha=alpha, kappa=kappa, tightening=tightening, u_min=u_min, u_max=u_max,
                 lambda_u=lam_u, lambda_wc=lam_wc, eps=task.eps,
                 propagation="mode-aware" if (stochastic and spread is not None) else "paper",
-                spread=spread if stochastic else None)
+                spread=spread if stochastic else None, shift=shift)
     return m
 
 

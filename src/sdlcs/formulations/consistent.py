@@ -69,9 +69,10 @@ import scipy.sparse as sp
 
 from sdlcs.errors import TaskError
 from sdlcs.solvers.miqp import MIQP, Block
-from sdlcs.model.propagation import ModeAwareSpread, effective_columns
+from sdlcs.model.propagation import ModeAwareSpread, effective_columns, isolated_contacts
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
+from sdlcs.formulations.allocation import extend_allocation
 from sdlcs.formulations.base import Compiled
 from sdlcs.formulations.common import linear_blocks
 from sdlcs.formulations.miqpcc import compile_miqpcc
@@ -82,20 +83,6 @@ __all__ = ["compile_consistent", "isolated_contacts", "phantom_bounds", "phantom
 log = logging.getLogger(__name__)
 
 METHOD = "miqpcc-consistent"
-
-
-def isolated_contacts(system: SDLCS) -> np.ndarray:
-    """Contacts whose row of F is isolated: F_ij = 0 for j ≠ i and F_ii > 0.
-
-    For these the exact force at the plan's state is ``max(0, λ̄_i − ȳ_i/F_ii)``.
-
-    Returns
-    -------
-    ndarray of bool, shape (nc,)
-    """
-    F = system.F
-    off = F - np.diag(np.diag(F))
-    return (np.abs(off).max(axis=1) == 0.0) & (np.diag(F) > 0.0)
 
 
 def _contact_mask(system: SDLCS, spec: Any, default: np.ndarray, what: str) -> np.ndarray:
@@ -348,6 +335,10 @@ def compile_consistent(system: SDLCS, task: Task, *, slack: Any = "optimize", co
     if rows:
         prob = replace(prob, A_in=sp.vstack([prob.A_in, *rows], format="csr"), b_in=np.concatenate([prob.b_in, *rhs]),
                        row_names_in=tuple(prob.row_names_in) + tuple(names))
+    if base.finish is not None and n_tight:
+        # allocation="joint": the phantom-tightened rows carry their inequality's quantile term too
+        base = extend_allocation(replace(base, problem=prob), first_row + np.arange(n_tight), tight_rows)
+        prob = base.problem
     prob = replace(prob, meta={**prob.meta, "method": METHOD})
     opts = {**base.options, "slack": "optimize" if optimize else slack,
             "contacts": [system.contact_names[i] for i in np.nonzero(cons_mask)[0]],

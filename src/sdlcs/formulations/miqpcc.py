@@ -62,6 +62,7 @@ from sdlcs.solvers.modesearch import polish_modes
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.formulations.base import Compiled
+from sdlcs.formulations.allocation import ALLOCATIONS, add_joint_allocation, joint_budget, loosest_margins
 from sdlcs.formulations.common import Margins, layout, linear_blocks, mode_aware_spread, precheck, prepare
 from sdlcs.formulations.strengthen import (Cutoff, ModeBounds, hull_cuts, lp_bounds, reachability_bounds,
                                            trivial_bounds)
@@ -414,7 +415,8 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, *, margins:
 PROPAGATIONS = ("paper", "mode-aware")
 
 
-def propagation_margins(system: SDLCS, task: Task, propagation: str, reference: Any) -> Margins | None:
+def propagation_margins(system: SDLCS, task: Task, propagation: str, reference: Any,
+                        closure: str = "linear") -> Margins | None:
     """The margins of ``propagation="mode-aware"`` for the modes and forces of ``reference``
     (docs/modeaware.md); None for the paper's propagation (the compiler's own eq. 13)."""
     if propagation not in PROPAGATIONS:
@@ -424,7 +426,8 @@ def propagation_margins(system: SDLCS, task: Task, propagation: str, reference: 
             raise TaskError('reference= is used only with propagation="mode-aware"')
         return None
     task.check_against(system)
-    return prepare(system, task, spread=mode_aware_spread(system, task, reference))
+    spread, other = mode_aware_spread(system, task, reference, closure)
+    return prepare(system, task, spread=spread, other=other)
 
 
 def _with_propagation(compiled: Compiled, propagation: str, reference: Any) -> Compiled:
@@ -432,13 +435,15 @@ def _with_propagation(compiled: Compiled, propagation: str, reference: Any) -> C
     if propagation == "paper":
         return compiled
     label = "plan" if hasattr(reference, "z") else "modes"
-    info = {**compiled.info, "propagation": {"kind": propagation, "singular_steps": list(compiled.margins.spread.singular),
-                                             "reference": label}}
-    return replace(compiled, options={**compiled.options, "propagation": propagation, "reference": label}, info=info)
+    sp = compiled.margins.spread
+    info = {**compiled.info, "propagation": {"kind": propagation, "singular_steps": list(sp.singular),
+                                             "reference": label, "closure": sp.closure}}
+    return replace(compiled, options={**compiled.options, "propagation": propagation, "reference": label,
+                                      "closure": sp.closure}, info=info)
 
 
 def compile_miqpcc(system: SDLCS, task: Task, *, propagation: str = "paper", reference: Any = None,
-                   **options: Any) -> Compiled:
+                   closure: str = "linear", allocation: str = "uniform", **options: Any) -> Compiled:
     """Compile the chance-constrained MIQP of eq. (14).
 
     Parameters
@@ -469,10 +474,21 @@ def compile_miqpcc(system: SDLCS, task: Task, *, propagation: str = "paper", ref
         dynamics of the modes of ``reference`` with the parameter sensitivities at its
         forces (:func:`~sdlcs.model.propagation.propagate_mode_aware`, docs/modeaware.md).
         The fixed point with the binaries is :func:`sdlcs.control.modeaware.solve_mode_aware`.
-    reference : Plan or (z, lam), optional
-        The mode sequence and forces of ``propagation="mode-aware"``.
+    reference : Plan, (z, lam) or (z, lam, y), optional
+        The mode sequence and forces of ``propagation="mode-aware"`` (and its gaps, for the
+        one-sided closure).
+    closure : {"linear", "eps-consistent", "exact"}
+        With ``propagation="mode-aware"``: how the isolated contacts respond.  The default
+        "linear" holds every contact in its planned mode (round 1's propagation); the others
+        moment-match their one-sided response as the named replay sees it (a contact touched
+        without force catches the samples that push into it; docs/modeaware.md, eq. MA-7).
+    allocation : {"uniform", "joint"}
+        How the state budget is split: the task's shares (the paper's uniform split), or
+        jointly with the plan, each row's risk a decision (:mod:`~.allocation`; the model is
+        built on the loosest margins, so its strengthening stays valid, and polish and cutoff
+        are off).
 
-    Every option but ``propagation`` keeps the feasible set and the optimal objective of the
+    Every option but ``propagation`` and ``allocation`` keeps the feasible set and the optimal objective of the
     paper's model.
 
     Raises
@@ -482,8 +498,20 @@ def compile_miqpcc(system: SDLCS, task: Task, *, propagation: str = "paper", ref
     TaskError
         An unknown option or value.
     """
-    margins = propagation_margins(system, task, propagation, reference)
-    return _with_propagation(_build(system, task, True, "miqpcc", margins=margins, **options), propagation, reference)
+    if propagation == "paper" and closure != "linear":
+        raise TaskError('closure= is used only with propagation="mode-aware"')
+    if allocation not in ALLOCATIONS:
+        raise TaskError(f"allocation must be one of {ALLOCATIONS}, got {allocation!r}")
+    margins = propagation_margins(system, task, propagation, reference, closure)
+    if allocation == "uniform":
+        return _with_propagation(_build(system, task, True, "miqpcc", margins=margins, **options), propagation,
+                                 reference)
+    t0 = time.perf_counter()
+    m = margins if margins is not None else prepare(system, task)
+    loose = loosest_margins(m, joint_budget(task, m).state)
+    c = _build(system, task, True, "miqpcc", margins=loose, **{**options, "polish": False, "cutoff": False})
+    c = add_joint_allocation(c, m)
+    return _with_propagation(replace(c, build_time=time.perf_counter() - t0), propagation, reference)
 
 
 def compile_deterministic(system: SDLCS, task: Task, **options: Any) -> Compiled:

@@ -353,8 +353,10 @@ def plot_spread(report: Any, title: str = "", ax: Any = None, dt: float | None =
     """Planned against measured std per step, one panel per constrained state.
 
     ``report`` is a :class:`sdlcs.evaluation.spread.SpreadReport`: the std the plan's margins
-    used (solid), the mode-aware prediction for its modes (dashed) and the Monte Carlo std
-    of each replay (markers).  Returns the figure.
+    used (solid), the mode-aware prediction for its modes (dashed), with each replay's
+    one-sided closure (dotted, the replay's colour) and the Monte Carlo std of each replay
+    (markers).
+    Returns the figure.
     """
     idx = list(report.constrained)
     fig, axes = _axes(ax, (1, len(idx)), (4.2 * len(idx), 3.2))
@@ -364,6 +366,9 @@ def plot_spread(report: Any, title: str = "", ax: Any = None, dt: float | None =
     for a, i in zip(axes.ravel(), idx):
         a.plot(t, report.planned[:, i], color="black", lw=1.6, label=f"planned ({report.planned_propagation})")
         a.plot(t, report.mode_aware[:, i], color="tab:blue", lw=1.4, ls="--", label="mode-aware (plan's modes)")
+        for rep, pr in (getattr(report, "predicted", None) or {}).items():
+            col = marks.get(rep, ("^", "tab:gray"))[1]
+            a.plot(t, pr[:, i], color=col, lw=1.2, ls=":", label=f"mode-aware, {rep} closure")
         for rep, m in report.measured.items():
             mk, col = marks.get(rep, ("^", "tab:gray"))
             a.plot(t, m[:, i], ls="none", marker=mk, ms=3.5, color=col,

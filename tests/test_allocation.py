@@ -1,0 +1,145 @@
+"""Joint risk allocation inside the MIQP (``allocation="joint"``) and the one-sided closure of
+touching contacts, against independent oracles.
+
+- The chords of the Gaussian tail charge at least the true risk Φ(−α) (scipy's tail).
+- A joint plan is re-checked from its own trajectory: each state row's risk Φ(−s/κ) from its
+  slack s = b − a'x̄ (recomputed here, not by the allocation code) sums to at most the budget
+  B = Δ − θ · #{ψ > 0}, and the plan is no dearer than the uniform split (which has the
+  smaller budget on these rows).
+- The moments of the one-sided response r = max(0, −w)/f against quadrature and a
+  fixed-seed sample (Stein's lemma for the covariance).
+- End to end (slow): the dual manipulators get a mode-aware plan with the joint allocation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import integrate
+from scipy.stats import beta as beta_dist
+from scipy.stats import norm
+
+import sdlcs
+from sdlcs.api import solve_compiled
+from sdlcs.errors import TaskError, VerificationError
+from sdlcs.formulations.allocation import allocation_of, risk_grid
+from sdlcs.model.propagation import one_sided_moments
+from sdlcs.presets import get_preset
+
+
+def _row_risks(plan: sdlcs.Plan, task: sdlcs.Task, kappa: np.ndarray) -> np.ndarray:
+    """Φ(−(b − a'x̄_k)/κ) of every state inequality of ``task``, from the plan's trajectory alone."""
+    ineq = task.inequalities()
+    s = ineq.b - np.einsum("lj,lj->l", ineq.a, plan.x[ineq.k])
+    with np.errstate(divide="ignore"):
+        return np.where(kappa > 0, norm.sf(s / np.where(kappa > 0, kappa, 1.0)), np.where(s >= -1e-9, 0.0, 1.0))
+
+
+def test_tail_chords_are_conservative():
+    a, r = risk_grid(0.243)
+    assert np.all(np.diff(a) > 0) and np.isclose(r[0], 0.243)
+    slope = np.diff(r) / np.diff(a)
+    al = np.linspace(a[0], a[-1], 2001)
+    charged = np.max(r[None, :-1] + slope[None, :] * (al[:, None] - a[None, :-1]), axis=1)
+    true = norm.sf(al)
+    assert np.all(charged >= true * (1 - 1e-12))
+    assert np.max(charged / true) < 1.2          # the grid's ratio 1.5 costs at most a few tens of per cent
+
+
+@pytest.fixture(scope="module")
+def dual_joint():
+    """The dual manipulators at Δ = 0.3 (paper propagation): the uniform plan, the joint model and its plan."""
+    p = get_preset("dual_manipulators")
+    task = p.task.with_delta(0.3)
+    uni = sdlcs.solve(p.system, task, method="miqpcc")
+    c = sdlcs.compile(p.system, task, "miqpcc", allocation="joint")
+    plan = solve_compiled(c, None, sdlcs.SolverSettings())
+    return p, task, uni, c, plan
+
+
+def test_joint_allocation_plan_meets_its_budget_and_beats_the_uniform_split(dual_joint):
+    p, task, uni, c, plan = dual_joint
+    info = plan.info["allocation"]
+    B = task.delta - c.margins.theta * np.count_nonzero(c.margins.psi > 0)
+    assert np.isclose(info["budget"], B)
+    risks = _row_risks(plan, task, c.margins.kappa)
+    assert risks.sum() <= B * (1 + 1e-6)
+    assert np.isclose(info["state_risk"], risks.sum(), rtol=1e-3, atol=1e-9)
+    # the uniform split gives these rows Δ Σ shares < B, so the joint optimum is no dearer
+    assert task.delta * task.inequalities().share.sum() < B
+    assert plan.objective <= uni.objective * (1 + 1e-6)
+    # the plan's task carries its own shares; its margins are met by its trajectory
+    assert np.isclose(plan.task.inequalities().share.sum() * task.delta, info["state_risk"], rtol=1e-6)
+    chk = allocation_of(c, plan.point)
+    assert chk.ok and chk.total <= chk.budget
+
+
+def test_allocation_rejects_a_point_over_budget_and_bad_options(dual_joint):
+    p, task, uni, c, plan = dual_joint
+    v = np.array(plan.point, float)
+    # move the terminal box position past its upper bound: that row alone then needs risk > 1/2
+    xb = c.problem.layout["x"]
+    x = v[xb.offset:xb.offset + int(np.prod(xb.shape))].reshape(xb.shape)
+    x[-1, 0] = 0.011
+    v[xb.offset:xb.offset + x.size] = x.ravel()
+    chk = allocation_of(c, v)
+    assert not chk.ok and chk.total > 0.5
+    with pytest.raises(VerificationError, match="budget"):
+        c.plan_margins(v)
+    with pytest.raises(TaskError, match="allocation must be one of"):
+        sdlcs.compile(p.system, task, "miqpcc", allocation="optimal")
+    with pytest.raises(TaskError, match="no joint allocation"):
+        allocation_of(sdlcs.compile(p.system, task, "miqpcc"), uni.point)
+
+
+@pytest.mark.parametrize("m, s, f", [(0.3, 1.0, 2.0), (-0.5, 0.2, 0.5), (0.0, 3.0, 1.0), (1.0, 0.8, 10.0)])
+def test_one_sided_moments_against_quadrature_and_stein(m, s, f):
+    mean, var, p = one_sided_moments(np.array([m]), np.array([s]), np.array([f]))
+    dens = lambda w: norm.pdf(w, m, s)  # noqa: E731
+    e1 = integrate.quad(lambda w: (-w / f) * dens(w), -np.inf, 0.0)[0]
+    e2 = integrate.quad(lambda w: (w / f) ** 2 * dens(w), -np.inf, 0.0)[0]
+    assert np.isclose(mean[0], e1, rtol=1e-7, atol=1e-12)
+    assert np.isclose(var[0], e2 - e1 ** 2, rtol=1e-6, atol=1e-12)
+    assert np.isclose(p[0], norm.cdf(0.0, m, s))
+    # Cov(ζ, r) = −(p/f) Cov(ζ, w) for ζ jointly Gaussian with w: a fixed-seed sample
+    rng = np.random.default_rng(17)
+    n = 400_000
+    zeta = rng.standard_normal(n)
+    w = m + s * (0.6 * zeta + 0.8 * rng.standard_normal(n))
+    r = np.maximum(0.0, -w) / f
+    c_hat = np.cov(zeta, r)[0, 1]
+    se = np.std((zeta - zeta.mean()) * (r - r.mean())) / np.sqrt(n)
+    assert abs(c_hat - (-(p[0] / f) * 0.6 * s)) < 5 * se + 1e-12
+
+
+def _clopper_pearson(k: int, n: int, conf: float = 0.99) -> tuple[float, float]:
+    a = 1 - conf
+    lo = 0.0 if k == 0 else float(beta_dist.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta_dist.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+@pytest.mark.slow
+def test_dual_manipulators_get_a_mode_aware_plan_with_the_joint_allocation():
+    """Round 1 found no mode-aware plan at any Δ of Table III; the joint allocation with the
+    ε-consistent closure gives one, verified against its own modes' margins and allocation,
+    and the ε-consistent replay meets Δ (exact Clopper-Pearson bound, fixed seed)."""
+    from sdlcs.control.modeaware import own_mode_check, solve_mode_aware
+    from sdlcs.evaluation.montecarlo import evaluate
+
+    p = get_preset("dual_manipulators")
+    delta = 0.3
+    res = solve_mode_aware(p.system, p.task, delta=delta, method="miqpcc", allocation="joint",
+                           closure="eps-consistent")
+    plan = res.plan
+    assert plan.options["propagation"] == "mode-aware"
+    assert res.iterations[res.chosen].own_ok
+    own = sdlcs.compile(p.system, p.task.with_delta(delta), "miqpcc", propagation="mode-aware", reference=plan,
+                        allocation="joint", closure="eps-consistent")
+    ok, worst, where = own_mode_check(plan, own)
+    assert ok, where
+    risks = _row_risks(plan, p.task.with_delta(delta), own.margins.kappa)
+    assert risks.sum() <= own.info["allocation"]["budget"] * (1 + 1e-6)
+    ev = evaluate(plan, 4000, seed=3, replay="eps-consistent")
+    lo, _ = _clopper_pearson(int(ev.violations), int(ev.samples))
+    assert lo <= delta, f"ε-consistent violation rate {ev.rate:.3f} is above Δ = {delta} beyond its 99 % interval"
