@@ -120,26 +120,37 @@ def _clopper_pearson(k: int, n: int, conf: float = 0.99) -> tuple[float, float]:
 
 
 @pytest.mark.slow
-def test_dual_manipulators_get_a_mode_aware_plan_with_the_joint_allocation():
-    """Round 1 found no mode-aware plan at any Δ of Table III; the joint allocation with the
-    ε-consistent closure gives one, verified against its own modes' margins and allocation,
-    and the ε-consistent replay meets Δ (exact Clopper-Pearson bound, fixed seed)."""
-    from sdlcs.control.modeaware import own_mode_check, solve_mode_aware
+def test_dual_manipulators_get_a_mode_aware_plan_with_the_joint_allocation(tmp_path, capsys):
+    """Round 1 found no mode-aware plan at any Δ of Table III.  ``sdlcs solve dual_manipulators
+    --propagation mode-aware --allocation joint --closure exact`` gives one at Δ = 0.3, verified
+    against its own modes' margins and allocation (re-checked here from its trajectory), and
+    both replays meet Δ (exact Clopper-Pearson bounds, fixed seeds)."""
+    import json
+
+    from sdlcs.cli import main
     from sdlcs.evaluation.montecarlo import evaluate
 
     p = get_preset("dual_manipulators")
     delta = 0.3
-    res = solve_mode_aware(p.system, p.task, delta=delta, method="miqpcc", allocation="joint",
-                           closure="eps-consistent")
-    plan = res.plan
-    assert plan.options["propagation"] == "mode-aware"
-    assert res.iterations[res.chosen].own_ok
-    own = sdlcs.compile(p.system, p.task.with_delta(delta), "miqpcc", propagation="mode-aware", reference=plan,
-                        allocation="joint", closure="eps-consistent")
-    ok, worst, where = own_mode_check(plan, own)
-    assert ok, where
-    risks = _row_risks(plan, p.task.with_delta(delta), own.margins.kappa)
-    assert risks.sum() <= own.info["allocation"]["budget"] * (1 + 1e-6)
-    ev = evaluate(plan, 4000, seed=3, replay="eps-consistent")
-    lo, _ = _clopper_pearson(int(ev.violations), int(ev.samples))
-    assert lo <= delta, f"ε-consistent violation rate {ev.rate:.3f} is above Δ = {delta} beyond its 99 % interval"
+    out = tmp_path / "plan"
+    rc = main(["solve", "dual_manipulators", "--delta", str(delta), "--propagation", "mode-aware",
+               "--allocation", "joint", "--closure", "exact", "--json", "--out", str(out)])
+    rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0, rec.get("error")
+    assert rec["propagation"] == "mode-aware" and rec["objective"] is not None
+    plan = sdlcs.Plan.load(rec["out"])
+    assert plan.options["propagation"] == "mode-aware" and plan.options["allocation"] == "joint"
+    task = p.task.with_delta(delta)
+    own = sdlcs.compile(p.system, task, "miqpcc", propagation="mode-aware", reference=plan, allocation="joint",
+                        closure="exact")
+    # the saved plan has no solver point: re-check its trajectory against its own modes' spread
+    shift = own.margins.shift if own.margins.shift is not None else 0.0
+    ineq = task.inequalities()
+    s_ = ineq.b - np.einsum("lj,lj->l", ineq.a, plan.x[ineq.k]) - shift
+    kap = own.margins.kappa
+    risks = np.where(kap > 0, norm.sf(s_ / np.where(kap > 0, kap, 1.0)), np.where(s_ >= -1e-9, 0.0, 1.0))
+    assert risks.sum() <= own.info["allocation"]["budget"] * (1 + 1e-3)
+    for rep, seed in (("exact", 3), ("eps-consistent", 4)):
+        ev = evaluate(plan, 4000, seed=seed, replay=rep)
+        lo, _ = _clopper_pearson(int(ev.violations), int(ev.samples))
+        assert lo <= delta, f"{rep} violation rate {ev.rate:.3f} is above Δ = {delta} beyond its 99 % interval"

@@ -159,6 +159,15 @@ def cmd_solve(args: argparse.Namespace) -> int:
         options["beta"] = args.beta
     if getattr(args, "delta_z", None) is not None:
         options["delta_z"] = args.delta_z
+    allocation, closure = getattr(args, "allocation", None), getattr(args, "closure", None)
+    if getattr(args, "certify", False) and (allocation not in (None, "uniform") or closure is not None):
+        raise TaskError("--allocation joint and --closure are not supported with --certify; drop one of them")
+    if closure is not None and getattr(args, "propagation", "paper") != "mode-aware":
+        raise TaskError("--closure is an option of --propagation mode-aware; add --propagation mode-aware or drop it")
+    if allocation is not None:
+        options["allocation"] = allocation
+    if closure is not None:
+        options["closure"] = closure
     if getattr(args, "propagation", "paper") == "mode-aware" and not getattr(args, "certify", False):
         return _solve_mode_aware(args, system, task, method, settings, options)
     compiled = compile_(system, task, method, **options)
@@ -629,6 +638,13 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--propagation", choices=("paper", "mode-aware"), default="paper",
                    help="paper: eq. (13) at λ_wc (default); mode-aware: margins from the plan's own modes, iterated "
                         "to a fixed point (docs/modeaware.md)")
+    s.add_argument("--allocation", choices=("uniform", "joint"),
+                   help="how the state rows share the budget: uniform, the task's shares (default), or joint, each "
+                        "row's risk a decision of the MIQP (docs/modeaware.md)")
+    s.add_argument("--closure", choices=("linear", "eps-consistent", "exact"),
+                   help="with --propagation mode-aware: linear holds every contact in its planned mode (default); "
+                        "exact or eps-consistent models the one-sided response of isolated contacts as that replay "
+                        "sees it (docs/modeaware.md)")
     s.add_argument("--rule", choices=("rows", "margin", "delta"), default="rows",
                    help="the --certify tightening: scale the failing rows' margins (default), every margin, or Δ")
     s.set_defaults(func=cmd_solve)
