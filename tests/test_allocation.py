@@ -154,3 +154,12 @@ def test_dual_manipulators_get_a_mode_aware_plan_with_the_joint_allocation(tmp_p
         ev = evaluate(plan, 4000, seed=seed, replay=rep)
         lo, _ = _clopper_pearson(int(ev.violations), int(ev.samples))
         assert lo <= delta, f"{rep} violation rate {ev.rate:.3f} is above Δ = {delta} beyond its 99 % interval"
+
+
+def test_cli_rejects_closure_without_mode_aware_and_joint_with_certify(capsys):
+    from sdlcs.cli import main
+
+    assert main(["solve", "cartpole", "--closure", "exact"]) == 2
+    assert "--closure is an option of --propagation mode-aware" in capsys.readouterr().err
+    assert main(["solve", "cartpole", "--allocation", "joint", "--certify"]) == 2
+    assert "not supported with --certify" in capsys.readouterr().err
