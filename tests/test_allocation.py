@@ -163,3 +163,20 @@ def test_cli_rejects_closure_without_mode_aware_and_joint_with_certify(capsys):
     assert "--closure is an option of --propagation mode-aware" in capsys.readouterr().err
     assert main(["solve", "cartpole", "--allocation", "joint", "--certify"]) == 2
     assert "not supported with --certify" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("method", ["miqpcc", "miqpcc-consistent"])
+def test_joint_allocation_on_the_cartpole_both_formulations(method):
+    """The consistent formulation's phantom-tightened rows carry the quantile term too."""
+    p = get_preset("cartpole")
+    task = p.task.with_delta(0.1)
+    c = sdlcs.compile(p.system, task, method, allocation="joint")
+    plan = solve_compiled(c, None, sdlcs.SolverSettings())
+    B = c.info["allocation"]["budget"]
+    assert np.isclose(B, task.delta - c.margins.theta * np.count_nonzero(c.margins.psi > 0))
+    chk = allocation_of(c, plan.point)
+    assert chk.ok and chk.total <= B * (1 + 1e-9)
+    if method == "miqpcc":       # no phantom tightening: the trajectory alone gives the risks
+        assert _row_risks(plan, task, c.margins.kappa).sum() <= B * (1 + 1e-6)
+    else:
+        assert len(c.info["allocation"]["rows"]) > len(task.inequalities())
