@@ -28,6 +28,7 @@ from sdlcs.model.propagation import propagate_mode_aware
 
 N = 10
 SAMPLES = 20_000
+N_CP = 20            # the cartpole preset's horizon
 
 
 def _clopper_pearson(k: int, n: int, conf: float) -> tuple[float, float]:
@@ -88,3 +89,25 @@ def test_std_within_twenty_percent_where_the_linear_closure_misses(touching):
     ratio = {cl: meas / np.sqrt(p.Sigma_x[1:, 0, 0]) for cl, p in pred.items()}
     assert np.all(np.abs(ratio["eps-consistent"] - 1.0) < 0.2), ratio["eps-consistent"]
     assert abs(ratio["linear"][-1] - 1.0) > 0.2, ratio["linear"]
+
+
+def test_closure_predicts_the_cartpole_consistent_plan_that_rests_the_pole_on_a_wall():
+    """Round 1's goal-1 miss: the consistent + mode-aware cartpole plan (Δ = 0.1) rests the pole on a
+    wall with no force; the linear closure predicts a terminal pole-angle std far below the
+    Monte Carlo.  The one-sided closure of that replay predicts the std within 20 % and the
+    mean error within 5 standard errors, under both replays (fixed seeds)."""
+    from sdlcs.control.modeaware import solve_mode_aware
+    from sdlcs.evaluation.spread import spread_report
+
+    p = sdlcs.get_preset("cartpole")
+    paper = sdlcs.solve(p.system, p.task.with_delta(0.1))
+    plan = solve_mode_aware(p.system, p.task, delta=0.1, method="miqpcc-consistent", initial=paper).plan
+    evs = [evaluate(plan, SAMPLES, seed=s, replay=rep) for s, rep in ((7, "exact"), (8, "eps-consistent"))]
+    rep = spread_report(plan, evs)
+    pole = plan.system.state_names.index("pole angle")
+    for ev in evs:
+        r = ev.replay
+        assert abs(rep.ratio(r, "mode-aware")[N_CP, pole] - 1.0) > 0.2        # the miss of the linear closure
+        assert abs(rep.ratio(r, "closure")[N_CP, pole] - 1.0) < 0.2, rep.ratio(r, "closure")[N_CP, pole]
+        se = np.sqrt(ev.cov[N_CP, pole, pole] / ev.samples)
+        assert abs(rep.predicted_mean[r][N_CP, pole] - rep.measured_mean[r][N_CP, pole]) < 5 * se
