@@ -180,3 +180,14 @@ def test_joint_allocation_on_the_cartpole_both_formulations(method):
         assert _row_risks(plan, task, c.margins.kappa).sum() <= B * (1 + 1e-6)
     else:
         assert len(c.info["allocation"]["rows"]) > len(task.inequalities())
+
+
+def test_certify_and_iterative_allocation_refuse_the_joint_allocation():
+    from sdlcs.control.certify import certify
+    from sdlcs.control.riskalloc import iterative_risk_allocation
+
+    p = get_preset("cartpole")
+    with pytest.raises(TaskError, match="not supported"):
+        certify(p.system, p.task, allocation="joint")
+    with pytest.raises(TaskError, match="do not combine"):
+        iterative_risk_allocation(p.system, p.task, allocation="joint")

@@ -351,6 +351,9 @@ def certify(system: SDLCS, task: Task, *, delta: float | None = None, method: st
         task = task.with_delta(delta)
     if rule not in RULES:
         raise TaskError(f"rule must be one of {RULES}, got {rule!r}")
+    if options.get("allocation", "uniform") != "uniform" or "closure" in options:
+        # the joint allocation sets the rows' shares itself, so the tightening knobs would not act
+        raise TaskError("certify: allocation='joint' and closure= are not supported; certify a uniform-share plan")
     if propagation not in ("paper", "mode-aware"):
         raise TaskError(f"propagation must be 'paper' or 'mode-aware', got {propagation!r}")
     if not 0 < confidence < 1:

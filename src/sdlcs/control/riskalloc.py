@@ -275,6 +275,9 @@ def iterative_risk_allocation(system: SDLCS, task: Task, *, delta: float | None 
         The best plan found, its allocation, the history and the uniform plan's cost;
         ``plan.task`` carries the allocation.
     """
+    if options.get("allocation", "uniform") != "uniform":
+        raise TaskError("iterative_risk_allocation re-allocates the task's shares itself; allocation='joint' is "
+                        "the one-shot alternative, do not combine them")
     if delta is not None:
         task = task.with_delta(delta)
     if not 0.0 <= mix < 1.0:
