@@ -123,11 +123,13 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
     prob = compiled.problem
     sol = prob.extract(result.x) if hasattr(prob, "extract") else dict(result.info["solution"])
     has_modes = compiled.kind == "miqp"
-    margins, relax_info = compiled.margins, {}
+    # the task and margins of this point (its own risk allocation, if the model allocates jointly)
+    task_v, margins_v = compiled.plan_margins(result.x)
+    margins_check, relax_info = margins_v, {}
     relax = compiled.info.get("verify_margins")
     if relax is not None:  # an elastic model: verified with the right-hand sides its slack loosened
-        margins, relax_info = relax(sol)
-    ver = verify_point(compiled.system, compiled.task, margins, sol, tol=tol, check_modes=has_modes)
+        margins_check, relax_info = relax(sol)
+    ver = verify_point(compiled.system, task_v, margins_check, sol, tol=tol, check_modes=has_modes)
     if not ver.ok:
         raise VerificationError(
             f"the {result.solver} point for {compiled.system.name} ({compiled.method}) fails re-verification: "
@@ -144,7 +146,11 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
                 f"{worst}; it is not returned as a plan")
         violations.update(nlp_viol)
         extra_info = {k: v for k, v in compiled.info.items() if k not in ("precheck",)}
-    s, t, m = compiled.system, compiled.task, compiled.margins
+    if "allocation" in compiled.info:
+        al = {k: v for k, v in compiled.info["allocation"].items() if k != "rows"}
+        al["state_risk"] = float(np.sum(task_v.inequalities().share) * task_v.delta)
+        extra_info["allocation"] = al
+    s, t, m = compiled.system, task_v, margins_v
     x, u, lam = sol["x"], sol["u"], sol["lam"]
     z = np.round(sol["z"]) if has_modes else (lam > tol).astype(float)
     y = x[:-1] @ s.D.T + u @ s.E.T + lam @ s.F.T + s.h
