@@ -167,7 +167,7 @@ def basis_tables(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 # =====================================================================================
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _factor_blocks(F, kk, members, off, rank_tol, lo, hi, inv, regular, nnull, cond, W, X,
                    cperm):  # pragma: no cover - numba
     """Factor the principal blocks F_BB, ``lo <= b < hi`` (b >= 1), by complete-pivoting Gauss-Jordan.
@@ -1120,7 +1120,7 @@ def _gj2_step(piv, p0, p1, px0, px1, o0, o1, ox0, ox1, f):  # pragma: no cover -
     return p0, p1, px0, px1, o0, o1, ox0, ox1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")  # as factor_lanes, its caller for the marked lanes
 def _factor(F, kk, members, off, rank_tol, todo, inv, regular, nnull, cond, pos, W, X, cperm):  # pragma: no cover
     """``fill_structure`` for the blocks in ``todo`` (all b >= 1); returns is_p over all blocks.
 
@@ -1497,7 +1497,7 @@ def _set_params(F0, h0, C0, Fs, hs, Cs, tgt, idx, std, did, xi, s, p):  # pragma
             Cs[j // nc, j % nc] = C0[j // nc, j % nc] + v
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def sample_stats(xs, ia, ithr, istart, ilist, ip, ij, per_ineq, cen, sum_x, sum_d, sum_dd):  # pragma: no cover
     """Check one trajectory xs (N+1, nx) and add it to the partial sums.
 
