@@ -13,7 +13,9 @@ cache).  A third process, cold as well, records which kernels and which type
 specialisations were compiled and what each cost (numba's ``numba:compile`` events and
 its per-overload timers; nested compiles are included in the caller's time).  It also
 checks that the cold and the warm run give bit-identical evaluations (violations, mean and
-covariance: the compile never changes a result).
+covariance: the compile never changes a result).  Beside the wall seconds it records the CPU
+seconds of each process (``getrusage`` of the children): the goal is in wall seconds, but on
+a shared machine the CPU seconds of cold − warm are the less noisy measure of the compile.
 
 The goal of issue #15: cold within 15 s of warm on 2 cores.  Output:
 ``benchmarks/results/coldstart.json`` (with the machine and the load average) and
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -67,14 +70,20 @@ print(json.dumps({"evaluate_s": total, "compiles": len(seen), "kernels": rows}))
 """
 
 
-def _run(args: list[str], cache: str) -> tuple[float, str, str]:
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _run(args: list[str], cache: str) -> tuple[float, float, str, str]:
+    """Run ``python ARGS`` with ``NUMBA_CACHE_DIR=cache``: wall seconds, CPU seconds, stdout, stderr."""
     env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(ROOT / "src")}
-    t = time.perf_counter()
+    c, t = _children_cpu(), time.perf_counter()
     r = subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env, timeout=1800)
-    el = time.perf_counter() - t
+    el, cpu = time.perf_counter() - t, _children_cpu() - c
     if r.returncode != 0:
         raise SystemExit(f"{' '.join(args)} failed:\n{r.stderr}")
-    return el, r.stdout, r.stderr
+    return el, cpu, r.stdout, r.stderr
 
 
 def _load() -> float:
@@ -94,31 +103,40 @@ def measure(systems: list[str], samples: int, repeats: int) -> dict:
             sdlcs.solve(p.system, p.task, delta=p.table_deltas[0]).save(plan_path)
             cmd = ["-m", "sdlcs.cli", "evaluate", str(plan_path), "--samples", str(samples), "--json", "--force",
                    "--out"]
-            cold, warm, same, loads = [], [], True, []
+            cold, warm, cold_cpu, warm_cpu, same, loads = [], [], [], [], True, []
             for i in range(repeats):
                 cache = tempfile.mkdtemp(prefix="numba-cache-", dir=tmp)
                 loads.append(_load())
-                c, out_c, err_c = _run([*cmd, f"{tmp}/cold.npz"], cache)
-                w, out_w, _ = _run([*cmd, f"{tmp}/warm.npz"], cache)
+                c, cc, out_c, err_c = _run([*cmd, f"{tmp}/cold.npz"], cache)
+                w, wc, out_w, _ = _run([*cmd, f"{tmp}/warm.npz"], cache)
                 cold.append(c)
                 warm.append(w)
+                cold_cpu.append(cc)
+                warm_cpu.append(wc)
                 ea, eb = sdlcs.Evaluation.load(f"{tmp}/cold.npz"), sdlcs.Evaluation.load(f"{tmp}/warm.npz")
                 same &= (ea.violations == eb.violations and np.array_equal(ea.mean, eb.mean)
                          and np.array_equal(ea.cov, eb.cov))
                 notices = [ln for ln in err_c.splitlines() if "compiling" in ln]
-                print(f"{name}: cold {c:.1f} s, warm {w:.1f} s (load {loads[-1]:.2f}); "
+                print(f"{name}: cold {c:.1f} s, warm {w:.1f} s (CPU {cc:.1f} s, {wc:.1f} s; load {loads[-1]:.2f}); "
                       f"{len(notices)} notice(s) on stderr", flush=True)
-            _, probe_out, _ = _run(["-c", PROBE, str(plan_path), str(samples)],
+            _, _, probe_out, _ = _run(["-c", PROBE, str(plan_path), str(samples)],
                                    tempfile.mkdtemp(prefix="numba-cache-", dir=tmp))
             probe = json.loads(probe_out.strip().splitlines()[-1])
             rows.append({"system": name, "samples": samples, "cold_s": cold, "warm_s": warm,
                          "cold_median_s": statistics.median(cold), "warm_median_s": statistics.median(warm),
                          "excess_median_s": statistics.median(c - w for c, w in zip(cold, warm)),
                          "excess_worst_s": max(c - w for c, w in zip(cold, warm)),
+                         "cold_cpu_s": cold_cpu, "warm_cpu_s": warm_cpu,
+                         "excess_cpu_median_s": statistics.median(c - w for c, w in zip(cold_cpu, warm_cpu)),
+                         "excess_cpu_worst_s": max(c - w for c, w in zip(cold_cpu, warm_cpu)),
                          "goal_met": max(c - w for c, w in zip(cold, warm)) <= GOAL_SECONDS,
                          "identical_results": same, "load_average": loads, "compile_events": probe["compiles"],
                          "kernels": probe["kernels"]})
     return {"benchmark": "coldstart", "goal_seconds": GOAL_SECONDS, "rows": rows}
+
+
+def _num(v: float | None) -> str:
+    return "-" if v is None else f"{v:.1f}"
 
 
 def markdown(doc: dict) -> str:
@@ -126,11 +144,13 @@ def markdown(doc: dict) -> str:
     lines = [f"Cold first `sdlcs evaluate --samples {doc['rows'][0]['samples']}` (empty `NUMBA_CACHE_DIR`) against a "
              f"warm one, {m.get('cpu', '?')}, {m.get('cores', '?')} cores; medians over "
              f"{len(doc['rows'][0]['cold_s'])} runs (`python benchmarks/coldstart.py`).", "",
-             "| system | cold s | warm s | cold − warm, median | worst | within 15 s | load |",
-             "|---|---|---|---|---|---|---|"]
+             "| system | cold s | warm s | cold − warm, median | worst | within 15 s | cold − warm CPU s, median | worst "
+             "| load |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in doc["rows"]:
         lines.append(f"| {r['system']} | {r['cold_median_s']:.1f} | {r['warm_median_s']:.1f} | "
                      f"{r['excess_median_s']:.1f} | {r['excess_worst_s']:.1f} | {'yes' if r['goal_met'] else 'no'} | "
+                     f"{_num(r.get('excess_cpu_median_s'))} | {_num(r.get('excess_cpu_worst_s'))} | "
                      f"{min(r['load_average']):.1f}-{max(r['load_average']):.1f} |")
     lines += ["", "What the cold run compiles (one cold process; a kernel's time includes the kernels it calls):", "",
               "| kernel | compile s | of which LLVM s | signature |", "|---|---|---|---|"]

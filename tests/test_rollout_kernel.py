@@ -294,3 +294,45 @@ def test_lane_factorization_equals_one_lane_at_a_time():
             for b in range(1, nb):  # the entries a block defines: its inverse, or its null vectors
                 used = slice(off[b], off[b] + kk[b] * (nnull[b] or kk[b]))
                 np.testing.assert_array_equal(inv[used].view(np.int64), invS[used, v].view(np.int64))
+
+
+_COMPILE_PROBE = """
+import json, sys
+from numba.core import event
+names = []
+class Seen(event.Listener):
+    def on_start(self, ev):
+        f = ev.data["dispatcher"].py_func
+        if f.__module__.startswith("sdlcs."):  # our kernels, not numba's own overloads
+            names.append(f.__module__ + "." + f.__name__)
+    def on_end(self, ev):
+        pass
+event.register("numba:compile", Seen())
+import sdlcs
+p = sdlcs.get_preset("sliding_box")
+plan = sdlcs.solve(p.system, p.task, delta=p.table_deltas[0])
+sdlcs.evaluate(plan, 300, seed=0)
+print(json.dumps(names))
+"""
+
+
+@pytest.mark.slow
+def test_a_cold_first_evaluation_compiles_each_kernel_once(tmp_path):
+    """With an empty numba cache an evaluation compiles every kernel it needs once, in one specialisation.
+
+    The block factorization ``_factor_blocks`` is a function of its own (a compile event of
+    its own), not numba-IR inlined and re-typed inside every caller: that was most of the
+    cold compile of the factorization (docs/montecarlo.md, "The first run").
+    """
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    r = subprocess.run([sys.executable, "-c", _COMPILE_PROBE], capture_output=True, text=True, env=env, timeout=1200)
+    assert r.returncode == 0, r.stderr
+    names = json.loads(r.stdout.strip().splitlines()[-1])
+    kern = "sdlcs.evaluation.kernels."
+    assert kern + "rollout_kernel" in names and kern + "_factor_blocks" in names, names
+    assert len(names) == len(set(names)), f"compiled more than once: {sorted(names)}"
