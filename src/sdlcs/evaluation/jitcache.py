@@ -115,8 +115,8 @@ def announce_compiles(module: str, location: str) -> None:
             if not _state["announced"]:
                 _state["announced"] = True
                 name = getattr(disp.py_func, "__name__", "a kernel")
-                log.warning("compiling sdlcs's numba kernels for this machine (%s first): first run only, about "
-                            "a minute on 2 cores; later runs load them from numba's cache (%s)", name,
+                log.warning("compiling sdlcs's numba kernels for this machine (%s first): first run only, some "
+                            "20-60 s on 2 cores; later runs load them from numba's cache (%s)", name,
                             location or "none: see NUMBA_CACHE_DIR")
 
         def on_end(self, ev: event.Event) -> None:
