@@ -455,7 +455,12 @@ def test_ctrl_c_while_importing_or_working_is_one_line(work):
             code, err = _interrupt(args, 2 * start + extra, work)
             assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
             if code == 130:
-                assert err.strip() == "sdlcs: interrupted"
+                # one line; before it, at most the documented one-time notice of a first compile
+                # (docs/errors.md, "The first run"), which a fresh install prints once
+                lines = err.strip().splitlines()
+                assert lines[-1] == "sdlcs: interrupted", err
+                assert all(ln.startswith("WARNING sdlcs.evaluation.kernels: compiling sdlcs's numba kernels")
+                           for ln in lines[:-1]) and len(lines) <= 2, err
             seen.add(code)
     assert 130 in seen  # at least one signal came while the command was still running
     assert not list(work.glob(f"*{TMP_MARK}*"))
