@@ -110,6 +110,32 @@ def test_verification_rejects_corrupted_solution(solved):
     assert not v.ok and v.violations["state chance constraints (14e)"] > 1e-3
 
 
+def test_the_compiled_verification_and_the_loaders_model_checks_agree(solved):
+    # two implementations of the model's residuals: the compiled pass of verify_point (what a
+    # solve and the MPC use) and the NumPy checks a plan file is held to on load
+    # (sdlcs.verify.model_checks, which keeps Plan.load free of a numba compile); each family
+    # must give the same scaled violation on the same (corrupted) points
+    from sdlcs.verify import model_checks, scaled_violations
+
+    c, r = solved("sliding_box", 0.1)
+    sol = c.problem.extract(r.x)
+    rng = np.random.default_rng(3)
+    m = c.margins
+    for trial in range(6):
+        s = {k: np.array(v, float) for k, v in sol.items()}
+        if trial:
+            key = ("x", "u", "lam")[trial % 3]
+            s[key] = s[key] + rng.normal(scale=10.0 ** -rng.integers(2, 6), size=s[key].shape)
+        if trial == 5:
+            s["u"][0, 0] = np.nan
+        v = verify_point(c.system, c.task, m, s)
+        viol, _, _ = scaled_violations(model_checks(c.system, c.task, s["x"], s["u"], s["lam"], m.u_min, m.u_max,
+                                                    m.lambda_u))
+        for name, value in viol.items():
+            assert v.violations[name] == pytest.approx(value, rel=1e-9, abs=1e-15), (trial, name)
+        assert max(viol.values()) > 0 or trial == 0
+
+
 def test_a_limit_reports_gap_not_plan():
     # a node limit, not a clock (the same stop on any machine): one node leaves the root's incumbent
     p = sdlcs.get_preset("dual_manipulators")

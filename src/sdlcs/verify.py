@@ -124,8 +124,11 @@ def model_checks(system: SDLCS, task: Task, x: np.ndarray, u: np.ndarray, lam: n
     """The checks of a point that need only the model: x0, the dynamics (14b), the input box and λ bounds (14d).
 
     Returns, per check family, the violations and the right-hand sides they are scaled by
-    (see :func:`scaled_violations`).  :func:`verify_point` adds the margins' checks; a
-    loaded plan (:meth:`sdlcs.plan.Plan.load`) is held to these.
+    (see :func:`scaled_violations`).  A loaded plan (:meth:`sdlcs.plan.Plan.load`) is held to
+    these.  They are the first five families of :func:`verify_point`'s compiled pass, written in
+    NumPy so that loading a plan needs no numba compile (about 2 s on a cold cache, which a
+    first ``sdlcs evaluate`` would pay); ``tests/test_miqpcc.py`` checks that both give the same
+    scaled violations.
     """
     checks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     checks["initial state"] = (np.abs(x[0] - task.x0), task.x0)
