@@ -59,7 +59,6 @@ import html
 
 import functools
 import logging
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -73,7 +72,7 @@ from sdlcs.errors import PlanFileError, TaskError
 from sdlcs.evaluation.lcp import AUTO_ENUM_N
 from sdlcs.evaluation.parallel import run_units
 from sdlcs.evaluation.step import lcs_step, matvec_lr
-from sdlcs.plan import Plan, system_from_arrays
+from sdlcs.plan import Plan
 from sdlcs.model.system import SDLCS
 from sdlcs.model.validate import check_seed
 

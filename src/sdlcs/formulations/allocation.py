@@ -35,7 +35,6 @@ point is :attr:`sdlcs.formulations.base.Compiled.finish`, called by :func:`sdlcs
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 import scipy.sparse as sp

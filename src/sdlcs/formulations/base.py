@@ -11,7 +11,6 @@ import importlib
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-import numpy as np
 
 from sdlcs.errors import TaskError
 from sdlcs.model.system import SDLCS
