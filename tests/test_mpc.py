@@ -91,6 +91,28 @@ def test_condensed_qp_reports_infeasible_modes():
     assert r.v is None and r.status != "optimal"
 
 
+@pytest.mark.parametrize("name", ["cartpole", "sliding_box", LANDING])
+def test_daqp_hot_starts_from_its_last_working_set(name):
+    # the condensed H is only semidefinite (forces without curvature): DAQP gets a ridge
+    # instead of its proximal iterations, and an update keeps the last working set.  The
+    # same QP again then starts from where it ended: 1 iteration against 67 on the box, 27
+    # against 47 on the cartpole (whose degenerate working set DAQP partly rebuilds); with
+    # the working set reset at each update the second solve repeated the first.
+    s, task = _problem(name)
+    plan = sdlcs.solve(s, task)
+    c = compile_(s, task, "miqpcc", **x0_free_options())
+    q = CondensedQP(c.problem, "daqp")
+    assert np.linalg.matrix_rank(q.H) < q.H.shape[0]       # the case the ridge is for
+    first = q.solve(task.x0, plan.z)
+    again = q.solve(task.x0, plan.z)
+    assert first.status == again.status == "optimal"
+    assert again.iterations < first.iterations
+    # the ridge moves the optimum by a negligible amount: HiGHS on the model without it
+    ref = CondensedQP(c.problem, "highs").solve(task.x0, plan.z)
+    assert c.problem.objective(again.v) == pytest.approx(c.problem.objective(ref.v), rel=1e-7, abs=1e-9)
+    assert c.problem.objective(again.v) == pytest.approx(plan.objective, rel=1e-6)
+
+
 # ------------------------------------------------------------------------------------
 # the elastic problem
 # ------------------------------------------------------------------------------------
@@ -204,6 +226,23 @@ def test_step_accounts_for_its_deadline_with_an_injected_clock():
     assert r.path == "qp" and r.verified and not r.deadline_miss and r.qps == 1
     assert r.latency == pytest.approx(1e-6 * round(r.latency / 1e-6))
     assert fast.t == 1
+
+
+def test_a_receding_horizon_shorter_than_the_task_resets_and_steps():
+    # H = 10 on the cartpole: the first plan's mode polish met a fixed-mode QP on which
+    # HiGHS' QP solver cycles (455,812 iterations in 3 s, no end); its iteration limit
+    # now ends that QP as not solved, and the polish goes on without it
+    p = sdlcs.get_preset("cartpole")
+    task = p.task.with_delta(0.1)
+    qp = FixedModeQP(compile_(p.system, task, "miqpcc").problem)
+    assert qp.h.getOptionValue("qp_iteration_limit")[1] < 10**6
+    with MPC(p.system, task, horizon=10, background=None) as ctrl:
+        ctrl.reset()
+        x = task.x0
+        for _ in range(3):
+            r = ctrl.step(x)
+            assert r.verified or r.path == "shifted"
+            x = lcs_step(p.system, x[None], r.u).x[0]
 
 
 def test_mpc_validates_its_arguments():

@@ -542,12 +542,17 @@ class MPC:
                 self._bg.close()
         # Fresh QP workspaces and timing history: an episode does not depend on the ones before
         # it (warm starts stay within the episode), so a simulation gives the same numbers for
-        # any split of its episodes.  The warm-up solves set the first time estimates.
+        # any split of its episodes.  The warm-up solves set the first time estimates, and
+        # leave each window's QP with the working set of the first plan at that window's
+        # step (its state and its shifted modes): where the closed loop follows the plan, the
+        # step's QP starts next to its optimum (about half the iterations of a start from x0).
         self._est.clear()
-        for st in self._stages.values():
+        last = init.x.shape[0] - 1
+        for key, st in self._stages.items():
+            xk = np.asarray(init.x[min(key, last)], float)
             for q in (st.qp, st.qp_elastic):
                 q.reset_backend()
-                r = q.solve(x0, _shift(init.z, 0, st.H))
+                r = q.solve(xk, _shift(init.z, key, st.H))
                 self._est.append(r.seconds)
 
     @property
