@@ -5,8 +5,8 @@ Usage::
     python benchmarks/qp_solvers.py [--systems cartpole,sliding_box,dual_manipulators,examples/soft_landing.toml]
                                     [--episodes 3] [--repeat 3] [--out benchmarks/results/qp_solvers.json]
 
-The QPs are the ones the controller solves: a shrinking-horizon closed loop (``sdlcs.MPC``,
-no deadline, no noise beyond the Monte Carlo's) records every (window, measured state,
+The QPs are the ones the controller solves: its default receding-horizon closed loop
+(``sdlcs.MPC``, no deadline, the model's process noise) records every (window, measured state,
 mode sequence) it tries; each backend then re-solves the same sequence in the same order,
 one workspace per window, as the controller would (set up once, vectors updated).  The
 reference is the old path: the whole sparse MIQP with its binaries fixed on HiGHS
@@ -48,7 +48,7 @@ def load(name: str) -> tuple[Any, Any]:
 
 def record(system: Any, task: Any, episodes: int, seed: int) -> tuple[MPC, list[tuple[int, np.ndarray, np.ndarray]]]:
     """Run the controller and record every QP it solves (window key, state, modes)."""
-    ctrl = MPC(system, task, mode="shrinking", background=None)
+    ctrl = MPC(system, task, background=None)
     seen: list[tuple[int, np.ndarray, np.ndarray]] = []
     rng = np.random.default_rng(seed)
     sd = np.sqrt(np.maximum(np.diag(system.W), 0.0))
@@ -79,8 +79,9 @@ def measure(ctrl: MPC, seen: list, backend: str, repeat: int) -> dict[str, Any]:
             st = ctrl._stages[key]
             prob = st.compiled.problem
             if key not in qps:
-                qps[key] = (FixedModeQP(_hard(prob)) if backend == "sparse-highs"
-                            else CondensedQP(prob, backend, fixed={"slack": ~st.soft},
+                held = ~_soft_columns(st)          # as the controller: the terminal set's slacks free
+                qps[key] = (FixedModeQP(_hard(prob, held)) if backend == "sparse-highs"
+                            else CondensedQP(prob, backend, fixed={"slack": held},
                                              diag={"slack": ctrl._penalty()}))
             q = qps[key]
             t0 = time.perf_counter()
@@ -100,12 +101,19 @@ def measure(ctrl: MPC, seen: list, backend: str, repeat: int) -> dict[str, Any]:
     return {"times": t, "iterations": np.array(iters), "optimal": np.array(verdict), "objective": np.array(objs)}
 
 
-def _hard(prob: Any) -> Any:
-    """The elastic model with every slack held at 0 (the sparse reference solves the hard QP)."""
+def _soft_columns(st: Any) -> np.ndarray:
+    """Which slack columns of a window are the terminal set's (a cost, not held at 0)."""
+    col = np.zeros(int(st.groups.max(initial=-1)) + 1, bool)
+    col[st.groups[st.soft]] = True
+    return col
+
+
+def _hard(prob: Any, held: np.ndarray) -> Any:
+    """The elastic model with the ``held`` slacks at 0 (the sparse reference solves the same QP)."""
     from dataclasses import replace
 
     lb, ub = prob.lb.copy(), prob.ub.copy()
-    sl = prob.layout["slack"].slice
+    sl = np.arange(prob.n)[prob.layout["slack"].slice][held]
     lb[sl] = 0.0
     ub[sl] = 0.0
     return replace(prob, lb=lb, ub=ub)
@@ -127,7 +135,6 @@ def main(argv: list[str] | None = None) -> int:
         for name in [s.strip() for s in a.systems.split(",") if s.strip()]:
             system, task = load(name)
             ctrl, seen = record(system, task, a.episodes, a.seed)
-            # the soft terminal slacks only exist in receding mode; shrinking windows have none
             res = {b: measure(ctrl, seen, b, a.repeat) for b in backends}
             cond = [b for b in backends if b != "sparse-highs"]
             ok = np.array([res[b]["optimal"] for b in cond])

@@ -93,21 +93,18 @@ def test_condensed_qp_reports_infeasible_modes():
 
 @pytest.mark.parametrize("name", ["cartpole", "sliding_box", LANDING])
 def test_daqp_hot_starts_from_its_last_working_set(name):
-    # the condensed H is only semidefinite (forces without curvature): DAQP gets a ridge
-    # instead of its proximal iterations, and an update keeps the last working set.  The
-    # same QP again then starts from where it ended: 1 iteration against 67 on the box, 27
-    # against 47 on the cartpole (whose degenerate working set DAQP partly rebuilds); with
-    # the working set reset at each update the second solve repeated the first.
+    # an update keeps the last working set: the same QP again starts from where it ended
+    # (1 iteration against 21 on the cartpole, 72 on the box, 26 on the file); with the
+    # working set reset at each update the second solve repeated the first
     s, task = _problem(name)
     plan = sdlcs.solve(s, task)
     c = compile_(s, task, "miqpcc", **x0_free_options())
     q = CondensedQP(c.problem, "daqp")
-    assert np.linalg.matrix_rank(q.H) < q.H.shape[0]       # the case the ridge is for
     first = q.solve(task.x0, plan.z)
     again = q.solve(task.x0, plan.z)
     assert first.status == again.status == "optimal"
     assert again.iterations < first.iterations
-    # the ridge moves the optimum by a negligible amount: HiGHS on the model without it
+    # the optimum is HiGHS' on the same condensed QP
     ref = CondensedQP(c.problem, "highs").solve(task.x0, plan.z)
     assert c.problem.objective(again.v) == pytest.approx(c.problem.objective(ref.v), rel=1e-7, abs=1e-9)
     assert c.problem.objective(again.v) == pytest.approx(plan.objective, rel=1e-6)

@@ -55,9 +55,6 @@ DEFAULT_QP_BACKEND = "daqp"
 
 _BIG = 1e30
 
-#: The ridge DAQP's H gets, relative to its largest diagonal entry (:class:`_Daqp`).
-DAQP_RIDGE = 1e-7
-
 
 def qp_backend_available(name: str) -> bool:
     """Whether the QP backend ``name`` can be imported."""
@@ -283,25 +280,19 @@ def _fin(a: np.ndarray) -> np.ndarray:
 
 
 class _Daqp:
-    """DAQP: a dual active-set method; workspace, factorisation and working set kept (``daqp.Model``).
+    """DAQP: a dual active-set method; workspace, factorisation of H and working set kept (``daqp.Model``).
 
-    DAQP needs a positive definite H.  The condensed H of a fixed-mode problem is only
-    semidefinite (a force with no cost of its own, or one the mode holds at zero, has no
-    curvature), and DAQP's proximal-point fallback (``eps_prox``) then repeats its inner solve
-    many times.  A ridge of :data:`DAQP_RIDGE` times the largest diagonal entry makes H
-    definite instead: the optimum moves by a relative 1e-12 or so in the objective (measured
-    on the presets' windows), the constraints stay exact, and a closed-loop step is about
-    2.5x faster (``benchmarks/qp_solvers.py``).  Between solves only the vectors change
-    (``update`` without ``sense``), so the next solve starts from the last working set.
+    The condensed H is only semidefinite (a force without cost of its own has no
+    curvature); DAQP's proximal-point iterations (``eps_prox``) solve such a QP exactly.  A
+    ridge instead was measured as no faster once the working set is kept (closed-loop
+    steps of the presets and the soft-landing file, 15 episodes each), so none is added.
     """
 
     def __init__(self, H: np.ndarray, G: np.ndarray) -> None:
         import daqp
 
         self.m = daqp.Model()
-        H = np.asarray(H, float)
-        scale = float(np.max(np.abs(np.diag(H)), initial=0.0)) if H.size else 0.0
-        self.H = np.ascontiguousarray(H + DAQP_RIDGE * (scale if scale > 0 else 1.0) * np.eye(H.shape[0]))
+        self.H = np.ascontiguousarray(H)
         self.G = np.ascontiguousarray(G)
         self.ready = False
         self.n = H.shape[0]
@@ -311,7 +302,8 @@ class _Daqp:
         upper = _fin(np.concatenate([ub, bu]))
         lower = _fin(np.concatenate([lb, np.full(bu.size, -np.inf)]))
         if self.ready:
-            # no ``sense``: passing it would reset the working set the last solve ended with
+            # no ``sense``: passing it resets the working set the last solve ended with, which
+            # is where the next solve should start (the controller's QPs move little)
             flag = self.m.update(f=np.ascontiguousarray(f), bupper=upper, blower=lower)
             if flag is not None and np.ndim(flag) == 0 and int(flag) < 0:
                 self.ready = False          # set the workspace up again below
@@ -321,7 +313,7 @@ class _Daqp:
             flag = int(out[0] if isinstance(out, tuple) else out)
             if flag < 0:                    # e.g. bounds DAQP finds contradictory on setup
                 return None, "infeasible" if flag == -1 else f"daqp_setup_{flag}", 0
-            self.m.settings = {"eps_prox": 0.0, "iter_limit": 2000, "primal_tol": 1e-9}
+            self.m.settings = {"eps_prox": 1e-8, "iter_limit": 2000, "primal_tol": 1e-9}
             self.ready = True
         if time_limit is not None:
             self.m.settings = {"time_limit": max(float(time_limit), 1e-6)}
