@@ -65,6 +65,10 @@ def new_highs() -> Any:
     return h
 
 
+#: The QP iteration limit of :func:`highs_qp` models, per column and row.
+QP_ITERATIONS_PER_SIZE = 20
+
+
 def highs_qp(A: Any, P: Any, cost: np.ndarray, col_lower: np.ndarray, col_upper: np.ndarray,
              row_lower: np.ndarray, row_upper: np.ndarray, offset: float = 0.0) -> Any:
     """A one-thread ``highspy.Highs`` holding min ½ v'Pv + cost'v (+ offset), row_lower <= A v <= row_upper.
@@ -105,6 +109,12 @@ def highs_qp(A: Any, P: Any, cost: np.ndarray, col_lower: np.ndarray, col_upper:
         model.hessian_ = hess
     h = new_highs()
     h.setOptionValue("threads", 1)
+    # HiGHS' QP active-set method can cycle on a degenerate fixed-mode QP: seen on a 10-step
+    # cartpole window (94 columns, 120 rows), 455,812 iterations in 3 s without an end, where
+    # DAQP on the same QP takes 2.  An active-set method needs a few times (columns + rows)
+    # iterations; past the limit HiGHS reports an iteration limit, which every caller counts
+    # as not solved.
+    h.setOptionValue("qp_iteration_limit", int(QP_ITERATIONS_PER_SIZE * (n + m) + 1000))
     h.passModel(model)
     return h
 

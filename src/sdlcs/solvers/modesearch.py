@@ -23,9 +23,6 @@ __all__ = ["FixedModeQP", "solve_fixed_modes", "mode_neighbors", "polish_modes"]
 
 log = logging.getLogger(__name__)
 
-#: HiGHS' QP iteration limit of a :class:`FixedModeQP`, per column and row of its model.
-QP_ITERATIONS_PER_SIZE = 20
-
 
 class FixedModeQP:
     """The MIQP with its binaries fixed, as a convex QP kept in one HiGHS instance.
@@ -48,11 +45,6 @@ class FixedModeQP:
         h = highs_qp(A, prob.P, prob.q, prob.lb, prob.ub,
                      np.concatenate([prob.b_eq, np.full(prob.A_in.shape[0], -np.inf)]),
                      np.concatenate([prob.b_eq, prob.b_in]), offset=float(prob.c))
-        # HiGHS' QP active-set method can cycle on a degenerate fixed-mode QP: seen on a
-        # 10-step cartpole window (94 columns, 120 rows), 455,812 iterations in 3 s without an
-        # end, where DAQP on the same QP takes 2.  An active-set method needs a few times
-        # (columns + rows) iterations; past the limit the QP counts as not solved (None).
-        h.setOptionValue("qp_iteration_limit", int(QP_ITERATIONS_PER_SIZE * (A.shape[0] + A.shape[1]) + 1000))
         self.h = h
         self.m_eq = m_eq
         self._zidx = np.nonzero(prob.integer)[0].astype(np.int32)
