@@ -151,6 +151,26 @@ def test_elastic_refuses_strengthening_options():
         compile_(s, task, "elastic", formulation="default")
     with pytest.raises(TaskError, match="penalty"):
         compile_(s, task, "elastic", penalty=-1)
+    with pytest.raises(TaskError, match="allocation"):
+        compile_(s, task, "elastic", allocation="joint")
+
+
+def test_an_elastic_point_is_verified_against_the_rows_its_slack_loosened():
+    # the one verification hook (Compiled.finish): the plan carries the model's margins and
+    # its slack; the check uses the rows loosened by that slack
+    from sdlcs.formulations.base import PointMargins
+
+    system, task = build_problem(LANDING, ["v_land=0.2"], None, None)[1:]   # infeasible without slack
+    c = compile_(system, task, "elastic")
+    plan = solve_compiled(c)
+    pm = c.point_margins(plan.point)
+    assert isinstance(pm, PointMargins)
+    assert np.array_equal(pm.margins.tightening, c.margins.tightening)
+    slack = pm.info["slack"]
+    assert slack.sum() > 1e-4
+    assert np.allclose(pm.check.tightening, c.margins.tightening - c.finish.norm * slack)
+    assert not np.allclose(pm.check.tightening, pm.margins.tightening)
+    assert plan.info["slack_total"] == pytest.approx(float(slack.sum()))
 
 
 def test_cli_solve_prints_the_elastic_explanation(capsys):

@@ -123,12 +123,9 @@ def plan_from_result(compiled: Compiled, result: SolverResult, settings: SolverS
     prob = compiled.problem
     sol = prob.extract(result.x) if hasattr(prob, "extract") else dict(result.info["solution"])
     has_modes = compiled.kind == "miqp"
-    # the task and margins of this point (its own risk allocation, if the model allocates jointly)
-    task_v, margins_v = compiled.plan_margins(result.x)
-    margins_check, relax_info = margins_v, {}
-    relax = compiled.info.get("verify_margins")
-    if relax is not None:  # an elastic model: verified with the right-hand sides its slack loosened
-        margins_check, relax_info = relax(sol)
+    # what this point is verified against and its plan carries (its own risk allocation, or
+    # for an elastic model the rows its slack loosened): the one hook, Compiled.finish
+    task_v, margins_v, margins_check, relax_info = compiled.point_margins(result.x)
     ver = verify_point(compiled.system, task_v, margins_check, sol, tol=tol, check_modes=has_modes)
     if not ver.ok:
         raise VerificationError(

@@ -40,7 +40,7 @@ import numpy as np
 from sdlcs.api import compile as compile_problem
 from sdlcs.api import solve, solve_compiled
 from sdlcs.errors import InfeasibleTaskError, NoPlanError, TaskError, VerificationError
-from sdlcs.formulations.allocation import ALLOCATION_ROWS
+from sdlcs.formulations.allocation import ALLOCATION_ROWS, JointAllocation
 from sdlcs.formulations.base import Compiled
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
@@ -168,7 +168,7 @@ def own_mode_check(plan: Plan, own: Compiled, tol: float = VERIFY_TOL) -> tuple[
     sol = {"x": plan.x, "u": plan.u, "lam": plan.lam, "z": plan.z}
     prob = own.problem
     task, margins = own.task, own.margins
-    if own.finish is not None:
+    if isinstance(own.finish, JointAllocation):
         # a joint risk allocation: the rows' risks the plan needs under these margins must fit the budget
         if plan.point is None or plan.point.shape != (prob.n,):
             return False, float("inf"), "the plan has no solver point of this model to check its allocation"
@@ -356,7 +356,7 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
     chosen = (fixed if fixed >= 0 else len(plans) - 1) if converged else min(ok, key=lambda i: plans[i].objective)
     best, own = plans[chosen], owns[chosen]
     assert own is not None
-    own_task, m = own.plan_margins(best.point) if own.finish is not None else (best.task, own.margins)
+    own_task, m = own.plan_margins(best.point) if isinstance(own.finish, JointAllocation) else (best.task, own.margins)
     res = ModeAwareResult(plan=best, iterations=tuple(recs), chosen=chosen, converged=converged, cycled=cycled,
                           reason=reason, elapsed=time.perf_counter() - t0)
     plan = replace(best, task=own_task, Sigma_x=m.Sigma_x, psi=m.psi, kappa=m.kappa, alpha=m.alpha,

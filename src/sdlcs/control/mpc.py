@@ -482,7 +482,7 @@ class MPC:
             rho = {"slack": self._penalty()}
             st = _Stage(key, tk, c, CondensedQP(c.problem, self.qp_solver, fixed={"slack": ~col_soft}, diag=rho),
                         CondensedQP(c.problem, self.qp_solver, diag=rho), tk.N, soft,
-                        PointVerifier(self.system, tk, c.margins), c.info["verify_margins"].norm, groups)
+                        PointVerifier(self.system, tk, c.margins), c.finish.norm, groups)
             self._stages[key] = st
         return st
 

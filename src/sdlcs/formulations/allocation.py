@@ -41,7 +41,7 @@ import scipy.sparse as sp
 from scipy.stats import norm
 
 from sdlcs.errors import TaskError, VerificationError
-from sdlcs.formulations.base import Compiled
+from sdlcs.formulations.base import Compiled, PointMargins
 from sdlcs.formulations.common import Margins
 from sdlcs.model.task import Task
 from sdlcs.model.transforms import split_task
@@ -327,7 +327,8 @@ class JointAllocation:
         tk = split_task(task, shares=shares)
         alpha = norm.isf(shares * d)
         shift = 0.0 if m.shift is None else m.shift
-        return tk, replace(m, ineq=tk.inequalities(), alpha=alpha, tightening=alpha * m.kappa + shift)
+        mv = replace(m, ineq=tk.inequalities(), alpha=alpha, tightening=alpha * m.kappa + shift)
+        return PointMargins(tk, mv, mv, {})
 
 
 def allocation_of(compiled: Compiled, v: np.ndarray, tol: float = 1e-9) -> AllocationCheck:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 
 from sdlcs.errors import TaskError
@@ -17,7 +17,29 @@ from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.formulations.common import Margins
 
-__all__ = ["Compiled", "Compiler", "Method", "METHODS", "get_method", "get_compiler"]
+__all__ = ["Compiled", "Compiler", "PointMargins", "Method", "METHODS", "get_method", "get_compiler"]
+
+
+class PointMargins(NamedTuple):
+    """What one solver point is verified against, and what its plan carries.
+
+    Attributes
+    ----------
+    task : Task
+        The task the plan carries (a joint allocation's own split, or the compiled task).
+    margins : Margins
+        The margins the plan carries.
+    check : Margins
+        The margins the point is verified against: ``margins``, or those loosened by an
+        elastic point's slack (:mod:`sdlcs.formulations.elastic`).
+    info : dict
+        Added to the plan's ``info`` (an elastic point's slack).
+    """
+
+    task: Task
+    margins: Margins
+    check: Margins
+    info: dict[str, Any]
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,10 +62,11 @@ class Compiled:
         The method's options, recorded in the plan's provenance.
     info : dict
         Extra method-specific data (precheck results, ...).
-    finish : callable(compiled, point) -> (Task, Margins), optional
-        For a model whose margins are decisions (the joint risk allocation,
-        :mod:`sdlcs.formulations.allocation`): the task and margins a solver point is verified
-        against and its plan carries.  None: ``task`` and ``margins``.
+    finish : callable(compiled, point) -> PointMargins, optional
+        The one verification hook of a model whose margins depend on the point: the joint
+        risk allocation (:mod:`sdlcs.formulations.allocation`: the point's own shares) and
+        the elastic model (:mod:`sdlcs.formulations.elastic`: the rows loosened by the point's
+        slack).  None: ``task`` and ``margins`` for every point.
     """
 
     method: str
@@ -57,11 +80,16 @@ class Compiled:
     info: dict[str, Any] = field(default_factory=dict)
     finish: Any = None
 
-    def plan_margins(self, point: Any) -> tuple[Task, Margins]:
-        """The task and margins of the solver point ``point`` (``finish``, or the compiled ones)."""
+    def point_margins(self, point: Any) -> PointMargins:
+        """What the solver point ``point`` is verified against and its plan carries (``finish``)."""
         if self.finish is None:
-            return self.task, self.margins
+            return PointMargins(self.task, self.margins, self.margins, {})
         return self.finish(self, point)
+
+    def plan_margins(self, point: Any) -> tuple[Task, Margins]:
+        """The task and margins the plan of the solver point ``point`` carries."""
+        pm = self.point_margins(point)
+        return pm.task, pm.margins
 
 
 class Compiler(Protocol):

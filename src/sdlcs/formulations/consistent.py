@@ -72,7 +72,7 @@ from sdlcs.solvers.miqp import MIQP, Block
 from sdlcs.model.propagation import ModeAwareSpread, effective_columns, isolated_contacts
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
-from sdlcs.formulations.allocation import extend_allocation
+from sdlcs.formulations.allocation import JointAllocation, extend_allocation
 from sdlcs.formulations.base import Compiled
 from sdlcs.formulations.common import linear_blocks
 from sdlcs.formulations.miqpcc import compile_miqpcc
@@ -335,7 +335,7 @@ def compile_consistent(system: SDLCS, task: Task, *, slack: Any = "optimize", co
     if rows:
         prob = replace(prob, A_in=sp.vstack([prob.A_in, *rows], format="csr"), b_in=np.concatenate([prob.b_in, *rhs]),
                        row_names_in=tuple(prob.row_names_in) + tuple(names))
-    if base.finish is not None and n_tight:
+    if isinstance(base.finish, JointAllocation) and n_tight:
         # allocation="joint": the phantom-tightened rows carry their inequality's quantile term too
         base = extend_allocation(replace(base, problem=prob), first_row + np.arange(n_tight), tight_rows)
         prob = base.problem

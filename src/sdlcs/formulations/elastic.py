@@ -34,13 +34,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from sdlcs.errors import TaskError
-from sdlcs.formulations.base import Compiled
+from sdlcs.formulations.base import Compiled, PointMargins
 from sdlcs.formulations.common import Margins
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.solvers.miqp import Block
 
-__all__ = ["compile_elastic", "relaxed_margins", "Relaxation", "explain", "PENALTY", "ELASTIC_BASES", "SLACK_TOL"]
+__all__ = ["compile_elastic", "relaxed_margins", "Relaxer", "Relaxation", "explain", "PENALTY", "ELASTIC_BASES", "SLACK_TOL"]
 
 #: Default exact-penalty weight ρ per unit of slack (a unit of the row's own left-hand side).
 PENALTY = 1e6
@@ -89,6 +89,9 @@ def compile_elastic(system: SDLCS, task: Task, *, base: str = "miqpcc", penalty:
         raise TaskError(f"elastic: penalty must be a positive number, got {penalty!r}")
     opts = {"formulation": "paper", **options}
     full = resolve_options(**opts)
+    if options.get("allocation", "uniform") != "uniform":
+        raise TaskError("elastic: allocation='joint' is not available (its shares are verified on the hard rows); "
+                        "use the uniform allocation")
     if full["bounds"] == "lp" or full["fix_modes"] or full["cutoff"] or full["start"] is not None:
         raise TaskError("elastic: the options bounds='lp', fix_modes, cutoff and start derive from the hard state "
                         "rows (14e); use the paper's formulation (the default here)")
@@ -118,10 +121,10 @@ def compile_elastic(system: SDLCS, task: Task, *, base: str = "miqpcc", penalty:
                   priority=None if prob.priority is None else np.concatenate([prob.priority, np.zeros(G, int)]),
                   start=None, refine=None, indicators=None,
                   meta={**prob.meta, "method": f"elastic-{base}", "penalty": float(rho)})
-    info = {**comp.info, "elastic": {"base": base, "penalty": float(rho), "rows": int(L), "columns": G},
-            "verify_margins": _Relaxer(comp.margins, norm, grp)}
+    info = {**comp.info, "elastic": {"base": base, "penalty": float(rho), "rows": int(L), "columns": G}}
     return replace(comp, method=f"elastic-{base}", problem=new, options={**comp.options, "base": base,
-                                                                          "penalty": float(rho)}, info=info)
+                                                                          "penalty": float(rho)}, info=info,
+                   finish=Relaxer(comp.margins, norm, grp))
 
 
 def relaxed_margins(margins: Margins, slack: np.ndarray, norm: np.ndarray | None = None) -> Margins:
@@ -131,9 +134,21 @@ def relaxed_margins(margins: Margins, slack: np.ndarray, norm: np.ndarray | None
     return replace(margins, tightening=margins.tightening - nrm * s)
 
 
-@dataclass(frozen=True)
-class _Relaxer:
-    """The verification hook of an elastic model: the margins relaxed by a point's slack."""
+@dataclass(frozen=True, eq=False)
+class Relaxer:
+    """The :attr:`~sdlcs.formulations.base.Compiled.finish` hook of an elastic model.
+
+    A point is verified against the margins loosened by its own slack (its plan carries the
+    model's margins, and its slack per row in ``info``).
+
+    Attributes
+    ----------
+    margins : Margins
+    norm : ndarray (L,)
+        ||a_l|| of each row: a slack is in the row's own units.
+    groups : ndarray of int (L,)
+        The slack column of each row.
+    """
 
     margins: Margins
     norm: np.ndarray
@@ -144,9 +159,11 @@ class _Relaxer:
         s = np.maximum(np.asarray(slack, float), 0.0)
         return s[self.groups] if s.size else np.zeros(self.groups.shape)
 
-    def __call__(self, sol: dict[str, np.ndarray]) -> tuple[Margins, dict[str, Any]]:
+    def __call__(self, compiled: Any, point: np.ndarray) -> PointMargins:
+        sol = compiled.problem.extract(np.asarray(point, float))
         s = self.rows(sol.get("slack", np.zeros(0)))
-        return relaxed_margins(self.margins, s, self.norm), {"slack": s.copy(), "slack_total": float(s.sum())}
+        return PointMargins(compiled.task, self.margins, relaxed_margins(self.margins, s, self.norm),
+                            {"slack": s.copy(), "slack_total": float(s.sum())})
 
 
 @dataclass(frozen=True)
