@@ -49,8 +49,10 @@ log = logging.getLogger(__name__)
 #: The dense QP backends, by name, with the pip package that provides each.
 QP_BACKENDS = {"daqp": "daqp", "osqp": "osqp", "highs": "highspy", "piqp": "piqp"}
 
-#: The backend used unless one is named: the fastest in ``benchmarks/qp_solvers.py`` on the
-#: fixed-mode QPs of the three presets and the soft-landing file (median and p99 both).
+#: The backend used unless one is named: in ``benchmarks/qp_solvers.py`` on the fixed-mode
+#: QPs of the three presets and the soft-landing file, the fastest at the median on three of
+#: the four and at p99 on three of the four (docs/mpc.md has the exceptions), agreeing with
+#: the majority verdict on every QP.
 DEFAULT_QP_BACKEND = "daqp"
 
 _BIG = 1e30
