@@ -79,7 +79,7 @@ def measure(ctrl: MPC, seen: list, backend: str, repeat: int) -> dict[str, Any]:
             st = ctrl._stages[key]
             prob = st.compiled.problem
             if key not in qps:
-                held = ~_soft_columns(st)          # as the controller: the terminal set's slacks free
+                held = ~st.soft_columns           # as the controller: the terminal set's slacks free
                 qps[key] = (FixedModeQP(_hard(prob, held)) if backend == "sparse-highs"
                             else CondensedQP(prob, backend, fixed={"slack": held},
                                              diag={"slack": ctrl._penalty()}))
@@ -99,13 +99,6 @@ def measure(ctrl: MPC, seen: list, backend: str, repeat: int) -> dict[str, Any]:
         iters, verdict, objs = iters_r, verdict_r, objs_r
     t = np.median(np.array(times), axis=0)          # per QP, the median over the repeats
     return {"times": t, "iterations": np.array(iters), "optimal": np.array(verdict), "objective": np.array(objs)}
-
-
-def _soft_columns(st: Any) -> np.ndarray:
-    """Which slack columns of a window are the terminal set's (a cost, not held at 0)."""
-    col = np.zeros(int(st.groups.max(initial=-1)) + 1, bool)
-    col[st.groups[st.soft]] = True
-    return col
 
 
 def _hard(prob: Any, held: np.ndarray) -> Any:

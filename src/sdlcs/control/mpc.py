@@ -220,6 +220,7 @@ class _Stage:
     verifier: PointVerifier
     norm: np.ndarray            # ||a_l|| of the state rows (the slack's unit)
     groups: np.ndarray          # the slack column of each row
+    soft_columns: np.ndarray    # per slack column: the terminal set's (free in ``qp``)
 
 
 @dataclass
@@ -482,7 +483,7 @@ class MPC:
             rho = {"slack": self._penalty()}
             st = _Stage(key, tk, c, CondensedQP(c.problem, self.qp_solver, fixed={"slack": ~col_soft}, diag=rho),
                         CondensedQP(c.problem, self.qp_solver, diag=rho), tk.N, soft,
-                        PointVerifier(self.system, tk, c.margins), c.finish.norm, groups)
+                        PointVerifier(self.system, tk, c.margins), c.finish.norm, groups, col_soft)
             self._stages[key] = st
         return st
 

@@ -90,8 +90,8 @@ def compile_elastic(system: SDLCS, task: Task, *, base: str = "miqpcc", penalty:
     opts = {"formulation": "paper", **options}
     full = resolve_options(**opts)
     if options.get("allocation", "uniform") != "uniform":
-        raise TaskError("elastic: allocation='joint' is not available (its shares are verified on the hard rows); "
-                        "use the uniform allocation")
+        raise TaskError(f"elastic: allocation={options['allocation']!r} is not available (a joint allocation's "
+                        "shares are verified on the hard rows); use allocation='uniform'")
     if full["bounds"] == "lp" or full["fix_modes"] or full["cutoff"] or full["start"] is not None:
         raise TaskError("elastic: the options bounds='lp', fix_modes, cutoff and start derive from the hard state "
                         "rows (14e); use the paper's formulation (the default here)")
