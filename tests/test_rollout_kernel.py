@@ -309,30 +309,56 @@ class Seen(event.Listener):
         pass
 event.register("numba:compile", Seen())
 import sdlcs
-p = sdlcs.get_preset("sliding_box")
+from numba.core.registry import CPUDispatcher
+from sdlcs.evaluation import jitcache, kernels
+ahead = []
+split = jitcache.compile_split
+def counted(groups):
+    ahead.append(split(groups))
+    return ahead[-1]
+jitcache.compile_split = counted
+p = sdlcs.get_preset(sys.argv[1])
 plan = sdlcs.solve(p.system, p.task, delta=p.table_deltas[0])
 sdlcs.evaluate(plan, 300, seed=0)
-print(json.dumps(names))
+entries = {n: len(d._cache._cache_file._load_index()) for n, d in vars(kernels).items()
+           if isinstance(d, CPUDispatcher)}
+print(json.dumps({"names": names, "ahead": ahead, "entries": {n: c for n, c in entries.items() if c}}))
 """
 
 
-@pytest.mark.slow
-def test_a_cold_first_evaluation_compiles_each_kernel_once(tmp_path):
+@pytest.mark.parametrize("preset, sampled_f", [("sliding_box", False), ("cartpole", True)])
+def test_a_cold_first_evaluation_compiles_each_kernel_once_on_two_cores(tmp_path, preset, sampled_f):
     """With an empty numba cache an evaluation compiles every kernel it needs once, in one specialisation.
 
-    The block factorization ``_factor_blocks`` is a function of its own (a compile event of
-    its own), not numba-IR inlined and re-typed inside every caller: that was most of the
-    cold compile of the factorization (docs/montecarlo.md, "The first run").
+    - The kernels the rollout calls are compiled ahead on two processes (``prepare_rollout``):
+      the types :func:`~sdlcs.evaluation.kernels.rollout_callees` gives them must be the
+      types of the calls, or the rollout's own compile would add a second specialisation
+      (a second entry in a kernel's cache index, or a second compile in this process).
+    - A switch that is off is pruned: the box (F not sampled) never compiles ``factor_lanes``.
+    - The block factorization ``_factor_blocks`` is a function of its own (a compile event
+      of its own), not numba-IR inlined and re-typed inside every caller.
     """
     import json
     import os
     import subprocess
     import sys
 
+    from sdlcs.evaluation.parallel import available_cores
+
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
-    r = subprocess.run([sys.executable, "-c", _COMPILE_PROBE], capture_output=True, text=True, env=env, timeout=1200)
+    r = subprocess.run([sys.executable, "-c", _COMPILE_PROBE, preset], capture_output=True, text=True, env=env,
+                       timeout=1200)
     assert r.returncode == 0, r.stderr
-    names = json.loads(r.stdout.strip().splitlines()[-1])
-    kern = "sdlcs.evaluation.kernels."
-    assert kern + "rollout_kernel" in names and kern + "_factor_blocks" in names, names
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    names, entries = out["names"], out["entries"]
     assert len(names) == len(set(names)), f"compiled more than once: {sorted(names)}"
+    assert all(c == 1 for c in entries.values()), f"a kernel cached in two specialisations: {entries}"
+    for k in ("rollout_kernel", "_vec_basis", "_step_lanes", "_block_results", "factor_all",
+              "_factor", "_factor_blocks", "_fmax", "finish_sums"):
+        assert k in entries, (k, entries)
+    assert ("factor_lanes" in entries) == sampled_f, entries
+    kern = "sdlcs.evaluation.kernels."
+    assert kern + "rollout_kernel" in names, names
+    if available_cores() >= 2:  # the second process compiled its half: loaded here, never compiled here
+        assert out["ahead"] and out["ahead"][0] >= 4, out["ahead"]
+        assert set(entries) - {n.removeprefix(kern) for n in names}, (entries, names)

@@ -1,7 +1,7 @@
 """Where numba caches the compiled kernels, and the one notice of a first-run compile.
 
-The kernels of :mod:`sdlcs.evaluation.kernels` are compiled once per machine (about a
-minute on 2 cores) and then loaded from numba's cache in a fraction of a second.  This
+The kernels of :mod:`sdlcs.evaluation.kernels` are compiled once per machine (some 10-15 s
+on 2 cores) and then loaded from numba's cache in a fraction of a second.  This
 module, which :mod:`~sdlcs.evaluation.kernels` imports before it defines any kernel,
 makes sure that
 
@@ -17,6 +17,11 @@ makes sure that
   kernels for this machine (... first): first run only ...", so that a first run does not
   sit silent.
 
+A cold compile also uses a second core: :func:`compile_split` compiles the kernels that a
+big kernel calls in two processes at once (this one and a forked child that writes them to
+the cache), before the big kernel itself is compiled and picks them up; see
+:func:`sdlcs.evaluation.kernels.prepare_rollout`.
+
 Kept apart from the kernels on purpose: numba decides that a cached kernel is stale from
 the content of the file the kernel is defined in, so editing this module does not make
 anyone compile again.
@@ -26,10 +31,16 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import tempfile
+import threading
+import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
-__all__ = ["ensure_cache_location", "cache_location", "announce_compiles", "compiles_seen"]
+__all__ = ["ensure_cache_location", "cache_location", "announce_compiles", "compiles_seen", "is_cached",
+           "compile_split"]
 
 log = logging.getLogger("sdlcs.evaluation.kernels")
 
@@ -116,7 +127,7 @@ def announce_compiles(module: str, location: str) -> None:
                 _state["announced"] = True
                 name = getattr(disp.py_func, "__name__", "a kernel")
                 log.warning("compiling sdlcs's numba kernels for this machine (%s first): first run only, some "
-                            "20-60 s on 2 cores; later runs load them from numba's cache (%s)", name,
+                            "10-30 s on 2 cores; later runs load them from numba's cache (%s)", name,
                             location or "none: see NUMBA_CACHE_DIR")
 
         def on_end(self, ev: event.Event) -> None:
@@ -124,3 +135,108 @@ def announce_compiles(module: str, location: str) -> None:
 
     _state["listener"] = _Listener()
     event.register("numba:compile", _state["listener"])
+
+
+def is_cached(dispatcher: Any, argtypes: tuple) -> bool:
+    """Whether ``dispatcher`` has a compiled or cached overload for ``argtypes`` (numba types).
+
+    Reads numba's cache index only (nothing is loaded).  Where numba's cache cannot be
+    asked (another numba version, no cache), the answer is True: nothing is compiled ahead.
+    """
+    if tuple(argtypes) in dispatcher.overloads:
+        return True
+    try:
+        cache = dispatcher._cache  # numba's caching API has no public query
+        key = cache._index_key(tuple(argtypes), dispatcher.targetctx.codegen())
+        name = cache._cache_file._load_index().get(key)
+        # numba writes the index before the data (each file atomically): both must be there
+        return name is not None and os.path.exists(cache._cache_file._data_path(name))
+    except Exception:  # noqa: BLE001 - only a speed-up: never in the way of the run
+        return True
+
+
+def _can_fork() -> bool:
+    # Linux only (a forked child that does not exec is unsafe with macOS' system libraries), and
+    # never beside another thread: a fork copies none of them, nor what they hold
+    if not sys.platform.startswith("linux") or threading.active_count() > 1:
+        return False
+    try:
+        from sdlcs.evaluation.parallel import available_cores
+
+        return available_cores() >= 2
+    except Exception:  # noqa: BLE001
+        return False
+
+
+Kernels = Sequence[tuple[Any, tuple]]
+
+
+def compile_split(groups: Sequence[tuple[float, Kernels] | tuple[float, Kernels, Kernels]]) -> int:
+    """Compile groups of kernels that are not cached yet on two cores, before their caller.
+
+    ``groups`` are ``(cost, [(dispatcher, argtypes), ...])``: the kernels a big kernel calls,
+    in groups that are compiled in order in one process (a kernel and the kernels it calls),
+    with a measured estimate of their seconds.  The groups are split so that both halves
+    take about as long: a forked child compiles one half and writes it to numba's cache,
+    this process compiles the other, then waits for the child.  When the big kernel is
+    compiled next, numba loads the child's half from the cache.  Nothing changes in what is
+    computed: each kernel is compiled from the same source for the same types.  Without a
+    second core, Linux's ``fork``, a cache, or where another thread runs (a fork would copy
+    none of them), nothing is done here and the big kernel compiles them itself, one after
+    another.
+
+    A group may name a third item, kernels it calls that another group compiles (two
+    kernels that share a callee): it then goes to this process, after its other groups,
+    and waits until the child has cached those (or has ended), so that the shared callee is
+    compiled once and loaded here.
+
+    Returns
+    -------
+    int
+        How many kernels were compiled ahead (0 on a warm cache).
+    """
+    todo = []
+    for grp in groups:
+        left = [(d, tuple(t)) for d, t in grp[1] if not is_cached(d, t)]
+        if left:
+            todo.append((grp[0], left, [(d, tuple(t)) for d, t in (grp[2] if len(grp) > 2 else ())]))
+    if len(todo) < 2 or not cache_location() or not _can_fork():
+        return 0
+    todo.sort(key=lambda x: -x[0])
+    halves: list[list[tuple[Any, tuple]]] = [[], []]  # [the child's, this process's]
+    load = [0.0, 0.0]
+    late = [(c, g, n) for c, g, n in todo if n]
+    for c, g, _ in (x for x in todo if not x[2]):  # longest first, to the half with less so far
+        side = 0 if load[0] <= load[1] + sum(x[0] for x in late) else 1
+        halves[side].extend(g)
+        load[side] += c
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child; coverage does not follow a fork
+        code = 1
+        try:
+            _state["announced"] = True  # the parent says it, once
+            for d, t in halves[0]:
+                d.compile(t)
+            code = 0
+        except BaseException:  # noqa: BLE001 - the parent compiles whatever is missing
+            pass
+        finally:
+            os._exit(code)
+    status = None
+    try:
+        for d, t in halves[1]:
+            d.compile(t)
+        for _, g, needs in late:
+            while status is None and not all(is_cached(d, t) for d, t in needs):
+                done, st = os.waitpid(pid, os.WNOHANG)
+                status = st if done else None
+                if status is None:
+                    time.sleep(0.02)
+            for d, t in g:
+                d.compile(t)
+    finally:
+        if status is None:
+            _, status = os.waitpid(pid, 0)
+    if status:
+        log.debug("the compile helper exited with status %s: its kernels are compiled here", status)
+    return sum(len(g) for _, g, _ in todo)

@@ -114,7 +114,7 @@ __all__ = [
     # the LCP kernels
     "basis_tables", "fill_structure", "enum_batch", "lemke_batch", "undecided_bases",
     # the fused rollout
-    "rollout_kernel", "sample_stats", "finish_sums", "factor_all", "factor_lanes", "dependent_blocks",
+    "rollout_kernel", "rollout_switches", "rollout_callees", "prepare_rollout", "sample_stats", "finish_sums", "factor_all", "factor_lanes", "dependent_blocks",
     "standard_normals",
     # re-verification
     "verify_kernel", "VERIFY_FAMILIES",
@@ -1748,6 +1748,155 @@ _PW = 4
 
 
 @njit(cache=True)
+def _step_lanes(nv, k, c0, A, Bu, C0, CS, g, Lw, wn, c_rand, pat_p, pat_j, traj, lamS, finq, dead, uns, fin, xa,
+                xc, xw):  # pragma: no cover - numba
+    """One step of lanes 0..nv-1 of :func:`rollout_kernel`: ``traj[k + 1]`` from ``traj[k]`` and λ.
+
+    A kernel apart only so that a first run compiles it beside the rest (:func:`prepare_rollout`).
+    """
+    nc = lamS.shape[0]
+    nx = traj.shape[1]
+    rw = Lw.shape[1]
+    # ---- x' = (((A x + B u) + C lam) + g) (+ Lw w), into traj[k + 1]
+    for v in range(nv):
+        fin[v] = finq[v] & (not dead[v])
+    for i in range(nx):
+        for v in range(nv):
+            xa[v] = 0.0
+            xc[v] = 0.0
+        for t in range(pat_p[0, i], pat_p[0, i + 1]):
+            j = pat_j[t]
+            cf = A[i, j]
+            for v in range(nv):
+                xa[v] += cf * traj[k, j, v]
+        for t in range(pat_p[2, i], pat_p[2, i + 1]):
+            j = pat_j[t]
+            if c_rand is not None:
+                for v in range(nv):
+                    xc[v] += CS[i * nc + j, v] * lamS[j, v]
+            else:
+                cf = C0[i, j]
+                for v in range(nv):
+                    xc[v] += cf * lamS[j, v]
+        bu = Bu[k, i]
+        gi = g[i]
+        for v in range(nv):
+            xa[v] = ((xa[v] + bu) + xc[v]) + gi
+        if rw:
+            for v in range(nv):
+                xw[v] = 0.0
+            for t in range(pat_p[3, i], pat_p[3, i + 1]):
+                j = pat_j[t]
+                cf = Lw[i, j]
+                for v in range(nv):
+                    xw[v] += cf * wn[k, c0 + v, j]
+            for v in range(nv):
+                xa[v] = xa[v] + xw[v]
+        for v in range(nv):
+            a = xa[v]
+            traj[k + 1, i, v] = a
+            fin[v] = fin[v] & np.isfinite(a)
+    # a diverged lane is unsolved and not rolled on: its later states are NaN
+    for v in range(nv):
+        f = fin[v]
+        uns[v] = uns[v] | (not f)
+        dead[v] = dead[v] | (not f)
+    for i in range(nx):
+        for v in range(nv):
+            traj[k + 1, i, v] = traj[k + 1, i, v] if fin[v] else np.nan
+
+
+@njit(cache=True)
+def _block_results(nv, c0, fbv, uns, nch, namb, lmin_s, wmin_s, comp_s, traj, live, fk, fl, xa, dev, psx, psd,
+                   psdd, cen, ia, ithr, istart, ilist, pat_p, pat_j, store_x, x_out, fallback, unsolved,
+                   choices, ambiguous, lam_min, w_min, comp_max, per_ineq, first_k, first_l,
+                   bad):  # pragma: no cover - numba
+    """The end of a block of :func:`rollout_kernel`: per-sample results, inequalities, partial sums.
+
+    A kernel apart only so that a first run compiles it beside the rest (:func:`prepare_rollout`).
+    """
+    N = traj.shape[0] - 1
+    nx = traj.shape[1]
+    V = traj.shape[2]
+    # ---- per-sample results, trajectories
+    for v in range(nv):
+        s = c0 + v
+        fallback[s] = fbv[v]
+        unsolved[s] = uns[v]
+        choices[s] = nch[v]
+        ambiguous[s] = namb[v]
+        lam_min[s] = lmin_s[v]
+        w_min[s] = wmin_s[v]
+        comp_max[s] = comp_s[v]
+    if store_x is not None:
+        for v in range(nv):
+            for k in range(N + 1):
+                for i in range(nx):
+                    x_out[c0 + v, k, i] = traj[k, i, v]
+    # fallback samples and the unused lanes add nothing here
+    for v in range(V):
+        live[v] = 1.0
+        if v >= nv or fbv[v]:
+            live[v] = 0.0
+            for k in range(N + 1):
+                for i in range(nx):
+                    traj[k, i, v] = 0.0
+    # ---- the inequalities (first failure: earliest step, then task order)
+    for v in range(nv):
+        fk[v] = -1
+        fl[v] = -1
+    for k in range(N + 1):
+        for t in range(istart[k], istart[k + 1]):
+            l = ilist[t]
+            for v in range(nv):
+                xa[v] = 0.0
+            for t2 in range(pat_p[5, l], pat_p[5, l + 1]):
+                j = pat_j[t2]
+                cf = ia[l, j]
+                for v in range(nv):
+                    xa[v] += cf * traj[k, j, v]
+            th = ithr[l]
+            cnt = 0
+            for v in range(nv):
+                viol = (xa[v] > th) & (not fbv[v])
+                cnt += 1 if viol else 0
+                first = viol & (fk[v] < 0)
+                fk[v] = k if first else fk[v]
+                fl[v] = l if first else fl[v]
+            per_ineq[l] += cnt
+    for v in range(nv):
+        s = c0 + v
+        if fbv[v]:
+            first_k[s] = -1
+            first_l[s] = -1
+            bad[s] = False
+        else:
+            first_k[s] = fk[v]
+            first_l[s] = fl[v]
+            bad[s] = uns[v] or fk[v] >= 0
+    # ---- partial sums, lane-wise (lane v adds into partial v % _PW)
+    nvp = ((nv + _PW - 1) // _PW) * _PW
+    for k in range(N + 1):
+        for i in range(nx):
+            for v in range(nvp):
+                dev[i, v] = traj[k, i, v] - cen[k, i] * live[v]  # 0 for a lane that adds nothing
+            for v0 in range(0, nvp, _PW):
+                for l in range(_PW):
+                    psx[k, i, l] += traj[k, i, v0 + l]
+                    psd[k, i, l] += dev[i, v0 + l]
+            for j in range(i + 1):
+                for v0 in range(0, nvp, _PW):
+                    for l in range(_PW):
+                        psdd[k, i, j, l] += dev[i, v0 + l] * dev[j, v0 + l]
+
+
+def rollout_switches(per_step: bool, f_rand: bool, c_rand: bool, store_x: bool,
+                     store_lam: bool) -> tuple[bool | None, ...]:
+    """The switches of :func:`rollout_kernel` as it takes them: ``True`` or ``None`` (off)."""
+    return tuple(True if f else None for f in (per_step, f_rand, c_rand, store_x, store_lam))
+
+
+@njit(cache=True)
 def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                    tgt, idx, std, did, per_step, f_rand, c_rand, dep, crows, xi, wn, vn,
                    kk, members, off, tol, rank_tol,
@@ -1773,17 +1922,20 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
 
     Every sample is computed with exactly the scalar operations of the LCP kernels above; the
     lanes only change the order in which samples are visited (and of the partial sums).
+
+    The switches ``per_step``, ``f_rand``, ``c_rand``, ``store_x`` and ``store_lam`` are
+    ``True`` or ``None``, and ``vn`` is ``None`` without measurement noise (``Lv`` with no
+    columns): a ``None`` is known from the types, so numba drops its branches before it
+    types the body, and a run compiles only the variant it uses (the first run of a system
+    whose F is not sampled never compiles :func:`factor_lanes`; see :func:`rollout_switches`).
     """
     V = LANES
     S = wn.shape[1]
     N = shift.shape[0]
     nx = A.shape[0]
     nc = F0.shape[0]
-    rw = Lw.shape[1]
-    rv = Lv.shape[1]
     nb = kk.shape[0]
     ninv = off[nb]
-    has_c = not c_rand
     inf = np.inf
     # ---- scalar structure scratch (one sample at a time)
     inv1 = np.empty(ninv)
@@ -1894,18 +2046,18 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
             wmin_s[v] = inf
             comp_s[v] = 0.0
         for k in range(N):
-            if per_step or k == 0:  # this step's (per_step_params) or the samples' parameters
+            if per_step is not None or k == 0:  # this step's (per_step_params) or the samples' parameters
                 for v in range(nv):
-                    _set_params(F0, h0, C0, Fs1, hs1, Cs1, tgt, idx, std, did, xi, c0 + v, k if per_step else 0)
+                    _set_params(F0, h0, C0, Fs1, hs1, Cs1, tgt, idx, std, did, xi, c0 + v, k if per_step is not None else 0)
                     for i in range(nc):
                         hS[i, v] = hs1[i]
                         for j in range(nc):
                             FS[i * nc + j, v] = Fs1[i, j]
-                    if c_rand:
+                    if c_rand is not None:
                         for i in range(nx):
                             for j in range(nc):
                                 CS[i * nc + j, v] = Cs1[i, j]
-                if f_rand:
+                if f_rand is not None:
                     factor_lanes(FS, nv, kk, members, off, rank_tol, dep, invS, condS, regS, nnullS, posS, ispS,
                                   fmaxS, WL, XL, lw, li, cpl, Fs1, inv1, reg1, nnull1, cond1, pos1, W, X, cperm,
                                   todo1)
@@ -1925,7 +2077,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                 sh = shift[k, i]
                 for v in range(nv):
                     xa[v] = ((xa[v] + eu) + hS[i, v]) - sh
-                if rv:
+                if vn is not None:
                     for v in range(nv):
                         xw[v] = 0.0
                     for t in range(pat_p[4, i], pat_p[4, i + 1]):
@@ -2074,7 +2226,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                         csum[ncand] = tot
                         cact[ncand] = act
                         cbas[ncand] = b
-                        if has_c:
+                        if c_rand is None:
                             for t in range(crows.shape[0]):
                                 r = crows[t]
                                 sc = 0.0
@@ -2121,7 +2273,7 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                             warm[v] = -1
                         continue
                     ns = ncand
-                    if has_c:
+                    if c_rand is None:
                         am = _c_spread(clo, chi, crows.shape[0], cscale, tol)
                     else:
                         am = ncand > 1
@@ -2139,127 +2291,16 @@ def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                     wmin_s[v] = wminB[sel, v]
                 if compB[sel, v] > comp_s[v]:
                     comp_s[v] = compB[sel, v]
-            if store_lam:
+            if store_lam is not None:
                 for v in range(nv):
                     for i in range(nc):
                         lam_out[c0 + v, k, i] = lamS[i, v]
-            # ---- x' = (((A x + B u) + C lam) + g) (+ Lw w), into traj[k + 1]
-            for v in range(nv):
-                fin[v] = finq[v] & (not dead[v])
-            for i in range(nx):
-                for v in range(nv):
-                    xa[v] = 0.0
-                    xc[v] = 0.0
-                for t in range(pat_p[0, i], pat_p[0, i + 1]):
-                    j = pat_j[t]
-                    cf = A[i, j]
-                    for v in range(nv):
-                        xa[v] += cf * traj[k, j, v]
-                for t in range(pat_p[2, i], pat_p[2, i + 1]):
-                    j = pat_j[t]
-                    if c_rand:
-                        for v in range(nv):
-                            xc[v] += CS[i * nc + j, v] * lamS[j, v]
-                    else:
-                        cf = C0[i, j]
-                        for v in range(nv):
-                            xc[v] += cf * lamS[j, v]
-                bu = Bu[k, i]
-                gi = g[i]
-                for v in range(nv):
-                    xa[v] = ((xa[v] + bu) + xc[v]) + gi
-                if rw:
-                    for v in range(nv):
-                        xw[v] = 0.0
-                    for t in range(pat_p[3, i], pat_p[3, i + 1]):
-                        j = pat_j[t]
-                        cf = Lw[i, j]
-                        for v in range(nv):
-                            xw[v] += cf * wn[k, c0 + v, j]
-                    for v in range(nv):
-                        xa[v] = xa[v] + xw[v]
-                for v in range(nv):
-                    a = xa[v]
-                    traj[k + 1, i, v] = a
-                    fin[v] = fin[v] & np.isfinite(a)
-            # a diverged lane is unsolved and not rolled on: its later states are NaN
-            for v in range(nv):
-                f = fin[v]
-                uns[v] = uns[v] | (not f)
-                dead[v] = dead[v] | (not f)
-            for i in range(nx):
-                for v in range(nv):
-                    traj[k + 1, i, v] = traj[k + 1, i, v] if fin[v] else np.nan
-        # ---- per-sample results, trajectories
-        for v in range(nv):
-            s = c0 + v
-            fallback[s] = fbv[v]
-            unsolved[s] = uns[v]
-            choices[s] = nch[v]
-            ambiguous[s] = namb[v]
-            lam_min[s] = lmin_s[v]
-            w_min[s] = wmin_s[v]
-            comp_max[s] = comp_s[v]
-        if store_x:
-            for v in range(nv):
-                for k in range(N + 1):
-                    for i in range(nx):
-                        x_out[c0 + v, k, i] = traj[k, i, v]
-        # fallback samples and the unused lanes add nothing here
-        for v in range(V):
-            live[v] = 1.0
-            if v >= nv or fbv[v]:
-                live[v] = 0.0
-                for k in range(N + 1):
-                    for i in range(nx):
-                        traj[k, i, v] = 0.0
-        # ---- the inequalities (first failure: earliest step, then task order)
-        for v in range(nv):
-            fk[v] = -1
-            fl[v] = -1
-        for k in range(N + 1):
-            for t in range(istart[k], istart[k + 1]):
-                l = ilist[t]
-                for v in range(nv):
-                    xa[v] = 0.0
-                for t2 in range(pat_p[5, l], pat_p[5, l + 1]):
-                    j = pat_j[t2]
-                    cf = ia[l, j]
-                    for v in range(nv):
-                        xa[v] += cf * traj[k, j, v]
-                th = ithr[l]
-                cnt = 0
-                for v in range(nv):
-                    viol = (xa[v] > th) & (not fbv[v])
-                    cnt += 1 if viol else 0
-                    first = viol & (fk[v] < 0)
-                    fk[v] = k if first else fk[v]
-                    fl[v] = l if first else fl[v]
-                per_ineq[l] += cnt
-        for v in range(nv):
-            s = c0 + v
-            if fbv[v]:
-                first_k[s] = -1
-                first_l[s] = -1
-                bad[s] = False
-            else:
-                first_k[s] = fk[v]
-                first_l[s] = fl[v]
-                bad[s] = uns[v] or fk[v] >= 0
-        # ---- partial sums, lane-wise (lane v adds into partial v % _PW)
-        nvp = ((nv + _PW - 1) // _PW) * _PW
-        for k in range(N + 1):
-            for i in range(nx):
-                for v in range(nvp):
-                    dev[i, v] = traj[k, i, v] - cen[k, i] * live[v]  # 0 for a lane that adds nothing
-                for v0 in range(0, nvp, _PW):
-                    for l in range(_PW):
-                        psx[k, i, l] += traj[k, i, v0 + l]
-                        psd[k, i, l] += dev[i, v0 + l]
-                for j in range(i + 1):
-                    for v0 in range(0, nvp, _PW):
-                        for l in range(_PW):
-                            psdd[k, i, j, l] += dev[i, v0 + l] * dev[j, v0 + l]
+            _step_lanes(nv, k, c0, A, Bu, C0, CS, g, Lw, wn, c_rand, pat_p, pat_j, traj, lamS, finq,
+                        dead, uns, fin, xa, xc, xw)
+        _block_results(nv, c0, fbv, uns, nch, namb, lmin_s, wmin_s, comp_s, traj, live, fk, fl, xa, dev,
+                       psx, psd, psdd, cen, ia, ithr, istart, ilist, pat_p, pat_j, store_x, x_out,
+                       fallback, unsolved, choices, ambiguous, lam_min, w_min, comp_max, per_ineq,
+                       first_k, first_l, bad)
     for k in range(N + 1):
         for i in range(nx):
             sum_x[k, i] += ((psx[k, i, 0] + psx[k, i, 1]) + psx[k, i, 2]) + psx[k, i, 3]
@@ -2290,6 +2331,77 @@ try:  # numpy's ziggurat tables, as shipped with numba's own port of numpy's Gen
     _HAVE_TABLES = _ZKI.shape == (256,) and _ZWI.shape == (256,) and _ZFI.shape == (256,)
 except Exception:  # noqa: BLE001 - a numba without them: NumPy generates the numbers
     _HAVE_TABLES = False
+
+
+#: Measured cold compile seconds of the kernels :func:`rollout_kernel` calls (2 cores, the
+#: presets; each includes the kernels it calls): only the split between two processes uses them.
+_CALLEE_COST = {"factor_all": 3.4, "factor_lanes": 2.8, "_vec_basis": 2.1, "_fmax": 0.1,
+                "_step_lanes": 0.7, "_block_results": 1.0, "_sfc64_normals": 0.5, "finish_sums": 0.1}
+
+
+def rollout_callees(args: tuple) -> list[tuple]:
+    """The kernels :func:`rollout_kernel` calls for ``args``, with the numba types of the calls.
+
+    Groups ``(cost, [(dispatcher, argtypes), ...])`` for
+    :func:`sdlcs.evaluation.jitcache.compile_split`, each compiled in order in one process
+    (a kernel after the kernels it calls).  ``factor_lanes`` (only with sampled F) shares
+    ``_factor`` with ``factor_all``: its group names ``_factor`` as a third item, so that it
+    waits for the other process to cache it instead of compiling it a second time.  The
+    types follow the body of :func:`rollout_kernel` (its arguments and its scratch arrays);
+    a test checks that compiling these first leaves the kernel nothing to add.
+    """
+    from numba import typeof, types
+
+    code = rollout_kernel.py_func.__code__
+    names = code.co_varnames[:code.co_argcount]
+    T = dict(zip(names, (typeof(a) for a in args)))
+    f1, f2, f3 = types.float64[::1], types.float64[:, ::1], types.float64[:, :, ::1]
+    i1, i2, b1, b2 = types.int64[::1], types.int64[:, ::1], types.boolean[::1], types.boolean[:, ::1]
+    i8 = types.int64
+    tab = (T["kk"], T["members"], T["off"])
+    factors = [(factor_all, (f2, *tab, T["rank_tol"], f1, b1, i1, f1, b1)), (_fmax, (f2,))]
+    cost = _CALLEE_COST["factor_all"] + _CALLEE_COST["_fmax"]
+    late = []
+    if T["f_rand"] != types.none:  # it shares _factor with factor_all: compiled once, by factor_all's process
+        shared = [(_factor, (f2, *tab, T["rank_tol"], i1, f1, b1, i1, f1, b1, f2, f2, i1))]
+        late = [(_CALLEE_COST["factor_lanes"],
+                 [(factor_lanes, (f2, i8, *tab, T["rank_tol"], T["dep"], f2, f2, b2, i2, b2, b1, f1, f2, f2, f2, i2,
+                                  i1, f2, f1, b1, i1, f1, b1, f2, f2, i1, i1))], shared)]
+    basis = [(_vec_basis, (i8, i8, *tab, f2, f2, f2, f1, f1, f2, T["pat_p"], T["pat_j"], T["tol"], f3, i2, f2, f2, f2,
+                           f2, f2, b1))]
+    f4 = types.float64[:, :, :, ::1]
+    steps = [(_step_lanes, (i8, i8, i8, T["A"], T["Bu"], T["C0"], f2, T["g"], T["Lw"], T["wn"], T["c_rand"], T["pat_p"],
+                            T["pat_j"], f3, f2, b1, b1, b1, b1, f1, f1, f1)),
+             (_block_results, (i8, i8, b1, b1, i1, i1, f1, f1, f1, f3, f1, i1, i1, f1, f2, f3, f3, f4, T["cen"],
+                               *(T[n] for n in ("ia", "ithr", "istart", "ilist", "pat_p", "pat_j", "store_x", "x_out",
+                                                "fallback", "unsolved", "choices", "ambiguous", "lam_min", "w_min",
+                                                "comp_max", "per_ineq", "first_k", "first_l", "bad"))))]
+    return [*late, (cost, factors), (_CALLEE_COST["_vec_basis"], basis),
+            (_CALLEE_COST["_block_results"], steps[1:]), (_CALLEE_COST["_step_lanes"], steps[:1]),
+            (_CALLEE_COST["finish_sums"], [(finish_sums, (T["sum_dd"],))])]  # called after the kernel
+
+
+def prepare_rollout(args: tuple, normals: bool = False) -> int:
+    """Before a cold :func:`rollout_kernel` call: compile the kernels it calls on two cores.
+
+    ``args`` are the kernel's arguments (only their types matter); ``normals`` adds the
+    random-number kernel of :func:`standard_normals` (when it is the one in use).  A no-op
+    (a look-up) once the kernel is compiled or cached for these types.  Returns how many
+    kernels were compiled ahead.
+    """
+    from numba import typeof, types
+
+    from sdlcs.evaluation.jitcache import compile_split, is_cached
+
+    sig = tuple(typeof(a) for a in args)
+    if is_cached(rollout_kernel, sig):
+        return 0
+    groups = rollout_callees(args)
+    if normals and _HAVE_TABLES:
+        groups.append((_CALLEE_COST["_sfc64_normals"],
+                       [(_sfc64_normals, (types.uint64[::1], types.float64[::1],
+                                          *(typeof(t) for t in (_ZKI, _ZWI, _ZFI, _ZR, _ZINVR))))]))
+    return compile_split(groups)
 
 
 @njit(cache=True, inline="always")

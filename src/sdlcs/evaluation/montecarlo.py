@@ -213,6 +213,11 @@ class RolloutModel:
         return {"xi": z[:n1].reshape(pshape), "w": z[n1:n1 + n2].reshape(wshape), "v": z[n1 + n2:].reshape(vshape)}
 
     @functools.cached_property
+    def kernels_prepared(self) -> set[tuple[bool, bool]]:
+        """The ``(store_x, store_lam)`` variants of the kernel prepared for this model (see ``_prepare_kernel``)."""
+        return set()
+
+    @functools.cached_property
     def kernel_data(self) -> dict[str, Any]:
         """The arrays of the compiled kernel (:mod:`sdlcs.evaluation.kernels`), built once per model."""
         from sdlcs.evaluation.kernels import basis_tables, dependent_blocks
@@ -389,12 +394,12 @@ def _rollout_reference(model: RolloutModel, rnd: dict[str, np.ndarray]) -> dict[
             "lam_min": lam_min, "w_min": w_min, "comp_max": comp_max}
 
 
-def _rollout_fused(model: RolloutModel, rnd: dict[str, np.ndarray], store_x: bool,
-                   store_lam: bool) -> dict[str, Any]:
-    """The compiled kernel over one block, the block's partial sums included.
+def _rollout_args(model: RolloutModel, rnd: dict[str, np.ndarray], store_x: bool,
+                  store_lam: bool) -> tuple[tuple, dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """The arguments of :func:`~sdlcs.evaluation.kernels.rollout_kernel` for one block.
 
-    Samples the kernel leaves undecided (``fallback``) are rolled out by the general path
-    and then added to the partial sums, in sample order after all the others.
+    Returns the argument tuple, the per-sample and partial-sum outputs it writes, and the
+    stored states and λ (empty unless asked for).
     """
     from sdlcs.evaluation import kernels
 
@@ -413,14 +418,48 @@ def _rollout_fused(model: RolloutModel, rnd: dict[str, np.ndarray], store_x: boo
          "per_ineq": np.zeros(L, np.int64), "first_k": np.empty(S, np.int64), "first_l": np.empty(S, np.int64),
          "bad": np.empty(S, np.bool_), "sum_x": np.zeros((N + 1, nx)), "sum_d": np.zeros((N + 1, nx)),
          "sum_dd": np.zeros((N + 1, nx, nx))}
-    kernels.rollout_kernel(
+    per_step, f_rand, c_rand, sx, sl = kernels.rollout_switches(model.per_step_params, K["f_rand"], K["c_rand"],
+                                                                store_x, store_lam)
+    args = (
         K["A"], K["Bu"], K["C"], K["g"], K["D"], K["Eu"], K["F"], K["h"], K["x0"], K["shift"], K["prefer"],
-        K["Lw"], K["Lv"], K["tgt"], K["idx"], K["std"], K["did"], model.per_step_params, K["f_rand"], K["c_rand"],
-        K["dep"], K["crows"], xi, wn, vn, K["kk"], K["members"], K["off"], 1e-9, kernels.RANK_TOL,
-        K["ia"], K["ithr"], K["istart"], K["ilist"], K["pat_p"], K["pat_j"], store_x, x, store_lam, lam,
+        K["Lw"], K["Lv"], K["tgt"], K["idx"], K["std"], K["did"], per_step, f_rand, c_rand,
+        K["dep"], K["crows"], xi, wn, vn if K["Lv"].shape[1] else None, K["kk"], K["members"], K["off"], 1e-9,
+        kernels.RANK_TOL, K["ia"], K["ithr"], K["istart"], K["ilist"], K["pat_p"], K["pat_j"], sx, x, sl, lam,
         o["unsolved"], o["choices"], o["ambiguous"], o["lam_min"], o["w_min"], o["comp_max"], o["fallback"],
         o["per_ineq"], o["first_k"], o["first_l"], o["bad"], model.center_or_zero, o["sum_x"], o["sum_d"],
         o["sum_dd"])
+    return args, o, x, lam
+
+
+def _prepare_kernel(model: RolloutModel, store_x: bool, store_lam: bool) -> None:
+    """Before the first block of a cold run: compile the rollout's kernels on two cores.
+
+    Called before the block's random numbers are drawn, so that their generator is
+    compiled beside the rest; a no-op once the kernel is compiled or cached.
+    """
+    from sdlcs.evaluation import kernels
+
+    if (store_x, store_lam) in model.kernels_prepared:  # a model's kernel types never change: asked once
+        return
+    one = {"xi": np.zeros((1, model.N, model.n_draws) if model.per_step_params else (1, model.n_draws)),
+           "w": np.zeros((model.N, 1, model.Lw.shape[1])), "v": np.zeros((model.N, 1, model.Lv.shape[1]))}
+    kernels.prepare_rollout(_rollout_args(model, one, store_x, store_lam)[0], normals=True)
+    model.kernels_prepared.add((store_x, store_lam))
+
+
+def _rollout_fused(model: RolloutModel, rnd: dict[str, np.ndarray], store_x: bool,
+                   store_lam: bool) -> dict[str, Any]:
+    """The compiled kernel over one block, the block's partial sums included.
+
+    Samples the kernel leaves undecided (``fallback``) are rolled out by the general path
+    and then added to the partial sums, in sample order after all the others.
+    """
+    from sdlcs.evaluation import kernels
+
+    K = model.kernel_data
+    _prepare_kernel(model, store_x, store_lam)  # a cold first call: its kernels compiled on two cores
+    args, o, x, lam = _rollout_args(model, rnd, store_x, store_lam)
+    kernels.rollout_kernel(*args)
     fb = np.flatnonzero(o["fallback"])
     if fb.size:
         log.debug("rollout: %d sample(s) of the block left to the general path", fb.size)
@@ -454,6 +493,8 @@ def _violations(model: RolloutModel, x: np.ndarray) -> np.ndarray:
 
 def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bool,
                  engine: str = "auto") -> dict[str, Any]:
+    if _use_kernel(model, engine):
+        _prepare_kernel(model, keep, False)
     rnd = model.draw(seed, block, size)
     L = model.a.shape[0]
     if _use_kernel(model, engine):
