@@ -66,7 +66,12 @@ for name in sorted({n for n, _ in seen}):
         tm = d.get_metadata(sig).get("timers", {})
         rows.append({"kernel": name, "signature": str(sig)[:160], "compile_s": tm.get("compiler_lock"),
                      "llvm_s": tm.get("llvm_lock")})
-print(json.dumps({"evaluate_s": total, "compiles": len(seen), "kernels": rows}))
+from numba.core.registry import CPUDispatcher
+cached = sorted(n for n, d in vars(kernels).items()
+                if isinstance(d, CPUDispatcher) and d._cache._cache_file._load_index())
+here = {n for n, _ in seen}
+print(json.dumps({"evaluate_s": total, "compiles": len(seen), "kernels": rows,
+                  "compiled_by_helper": [n for n in cached if n not in here]}))
 """
 
 
@@ -131,7 +136,7 @@ def measure(systems: list[str], samples: int, repeats: int) -> dict:
                          "excess_cpu_worst_s": max(c - w for c, w in zip(cold_cpu, warm_cpu)),
                          "goal_met": max(c - w for c, w in zip(cold, warm)) <= GOAL_SECONDS,
                          "identical_results": same, "load_average": loads, "compile_events": probe["compiles"],
-                         "kernels": probe["kernels"]})
+                         "kernels": probe["kernels"], "compiled_by_helper": probe.get("compiled_by_helper", [])})
     return {"benchmark": "coldstart", "goal_seconds": GOAL_SECONDS, "rows": rows}
 
 
@@ -152,11 +157,17 @@ def markdown(doc: dict) -> str:
                      f"{r['excess_median_s']:.1f} | {r['excess_worst_s']:.1f} | {'yes' if r['goal_met'] else 'no'} | "
                      f"{_num(r.get('excess_cpu_median_s'))} | {_num(r.get('excess_cpu_worst_s'))} | "
                      f"{min(r['load_average']):.1f}-{max(r['load_average']):.1f} |")
-    lines += ["", "What the cold run compiles (one cold process; a kernel's time includes the kernels it calls):", "",
-              "| kernel | compile s | of which LLVM s | signature |", "|---|---|---|---|"]
-    for k in sorted(doc["rows"][0]["kernels"], key=lambda k: -(k["compile_s"] or 0)):
-        lines.append(f"| {k['kernel']} | {k['compile_s'] or 0:.1f} | {k['llvm_s'] or 0:.1f} | "
-                     f"`{k['signature'][:60]}...` |")
+    for r in doc["rows"]:
+        lines += ["", f"What the cold run of {r['system']} compiles in its own process (one cold process; a kernel's "
+                  "time includes the kernels it calls):", "",
+                  "| kernel | compile s | of which LLVM s | signature |", "|---|---|---|---|"]
+        for k in sorted(r["kernels"], key=lambda k: -(k["compile_s"] or 0)):
+            lines.append(f"| {k['kernel']} | {k['compile_s'] or 0:.1f} | {k['llvm_s'] or 0:.1f} | "
+                         f"`{k['signature'][:60]}...` |")
+        helper = r.get("compiled_by_helper")
+        if helper:
+            lines += ["", "Compiled at the same time by the second process, and loaded from the cache here: "
+                      + ", ".join(f"`{n}`" for n in helper) + "."]
     return "\n".join(lines) + "\n"
 
 
