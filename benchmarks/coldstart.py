@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/coldstart.py [--samples 1000] [--repeats 3] [--systems sliding_box,cartpole]
+    python benchmarks/coldstart.py [--samples 1000] [--repeats 3] [--systems sliding_box,cartpole]   # both by default
     python benchmarks/coldstart.py --docs-only      # rewrite the Markdown table from the JSON
 
 For each system it solves a plan once (at the first Δ of its table), then, ``--repeats``
@@ -173,7 +173,7 @@ def markdown(doc: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--systems", default="sliding_box")
+    ap.add_argument("--systems", default="sliding_box,cartpole")
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=str(RESULTS / "coldstart.json"))

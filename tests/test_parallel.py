@@ -93,3 +93,28 @@ def test_sweep_resumes_and_is_independent_of_workers(tmp_path):
             assert str(a[k]) == str(b[k]), k
     stored = read_table(tmp_path / "s.parquet")
     assert {"sdlcs", "solver_version", "system_hash", "task", "machine", "seed", "samples"} <= set(stored[0])
+
+
+@pytest.mark.parametrize("preset", ["sliding_box", "cartpole", "dual_manipulators"])
+@pytest.mark.parametrize("replay", ["exact", "eps-consistent"])
+def test_a_worker_gets_the_kernel_types_of_this_process(preset, replay, solved):
+    """A --jobs worker receives the model pickled; the rollout kernel must see the same numba types there.
+
+    numba types a read-only array apart from a writeable one, and a pickled array is
+    writeable: a model whose kernel arrays were read-only here made every worker load (or,
+    on a first run, compile) a second specialisation of every kernel.
+    """
+    import pickle
+
+    from numba import typeof
+
+    from sdlcs.evaluation import montecarlo as mc
+
+    from sdlcs.api import plan_from_result
+
+    plan = plan_from_result(*solved(preset, sdlcs.get_preset(preset).table_deltas[0]))
+    here = mc.RolloutModel.from_plan(plan, replay)
+    there = pickle.loads(pickle.dumps(here))
+    types_here = [typeof(a) for a in mc._rollout_args(here, here.draw(0, 0, 10), False, False)[0]]
+    types_there = [typeof(a) for a in mc._rollout_args(there, there.draw(0, 0, 10), False, False)[0]]
+    assert types_here == types_there

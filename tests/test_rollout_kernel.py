@@ -362,3 +362,71 @@ def test_a_cold_first_evaluation_compiles_each_kernel_once_on_two_cores(tmp_path
     if available_cores() >= 2:  # the second process compiled its half: loaded here, never compiled here
         assert out["ahead"] and out["ahead"][0] >= 4, out["ahead"]
         assert set(entries) - {n.removeprefix(kern) for n in names}, (entries, names)
+
+
+class _FakeKernel:
+    """Stands in for a numba dispatcher in :func:`jitcache.compile_split`: compile() runs ``action``."""
+
+    def __init__(self, action):
+        self.action = action
+
+    def compile(self, argtypes):
+        self.action()
+
+
+def test_compile_split_stops_its_helper_when_this_process_is_interrupted(tmp_path, monkeypatch):
+    """Ctrl-C while this process compiles its half: the forked helper is killed, not waited for.
+
+    The helper's half here writes a marker after a pause; the marker must never appear, and
+    the interrupt must reach the caller.  (No timing is asserted: only that the helper did
+    not finish its half.)
+    """
+    import time
+
+    from sdlcs.evaluation import jitcache
+
+    if not jitcache._can_fork():
+        pytest.skip("no second core, not Linux, or another thread runs here: compile_split forks nothing")
+    marker = tmp_path / "helper-finished"
+
+    def helper_half():
+        time.sleep(1.0)
+        marker.write_text("done")
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(jitcache, "is_cached", lambda d, t: False)
+    monkeypatch.setitem(jitcache._state, "location", str(tmp_path))
+    groups = [(5.0, [(_FakeKernel(helper_half), ())]), (1.0, [(_FakeKernel(interrupted), ())])]
+    with pytest.raises(KeyboardInterrupt):
+        jitcache.compile_split(groups)
+    time.sleep(1.5)  # longer than the helper's pause: had it lived, the marker would be there
+    assert not marker.exists()
+
+
+def test_compile_split_compiles_both_halves(tmp_path, monkeypatch):
+    """Each group is compiled exactly once, one half in the forked helper and one here."""
+    import os
+
+    from sdlcs.evaluation import jitcache
+
+    if not jitcache._can_fork():
+        pytest.skip("no second core, not Linux, or another thread runs here: compile_split forks nothing")
+    here: list[str] = []
+
+    def mark(name):
+        def run():
+            (tmp_path / f"{name}-{os.getpid()}").write_text("")
+            here.append(name)
+        return run
+
+    monkeypatch.setattr(jitcache, "is_cached", lambda d, t: False)
+    monkeypatch.setitem(jitcache._state, "location", str(tmp_path))
+    groups = [(3.0, [(_FakeKernel(mark("a")), ())]), (2.0, [(_FakeKernel(mark("b")), ())]),
+              (1.5, [(_FakeKernel(mark("c")), ())])]
+    assert jitcache.compile_split(groups) == 3
+    made = sorted(p.name.split("-")[0] for p in tmp_path.iterdir())
+    assert made == ["a", "b", "c"]  # each once
+    assert sorted(here) == ["b", "c"]  # the longest to the helper, the other two here
+    assert not (tmp_path / f"a-{os.getpid()}").exists()

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
 import tempfile
 import threading
@@ -234,6 +235,13 @@ def compile_split(groups: Sequence[tuple[float, Kernels] | tuple[float, Kernels,
                     time.sleep(0.02)
             for d, t in g:
                 d.compile(t)
+    except BaseException:  # Ctrl-C or an error here: the child's half is only a cache warm-up, stop it now
+        if status is None:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        raise
     finally:
         if status is None:
             _, status = os.waitpid(pid, 0)

@@ -230,7 +230,7 @@ class RolloutModel:
         istart = np.zeros(N + 2, np.int64)
         np.cumsum(np.bincount(self.k, minlength=N + 1)[:N + 1], out=istart[1:])
         bits = (self.prefer.astype(np.int64) << np.arange(nc, dtype=np.int64)).sum(axis=1)
-        return {
+        data = {
             "A": f64(s.A), "Bu": f64(matvec_lr(s.B, self.u)), "C": f64(s.C), "g": f64(s.g), "D": f64(s.D),
             "Eu": f64(matvec_lr(s.E, self.u)), "F": f64(s.F), "h": f64(s.h), "x0": f64(self.x0),
             "shift": f64(self.shift), "prefer": np.ascontiguousarray(bits, np.int64),
@@ -248,6 +248,10 @@ class RolloutModel:
             **_patterns([s.A, s.D, ((s.C != 0) | (self._std_mask(0) != 0)).astype(float), self.Lw, self.Lv,
                          self.a.reshape(-1, s.nx), ((s.F != 0) | (self._std_mask(1) != 0)).astype(float)]),
         }
+        # Every array writeable (the kernel writes none of them): a pickled copy, as a --jobs
+        # worker gets, is writeable, and numba types a read-only array apart, so a worker would
+        # otherwise load (or, on a first run, compile) a second specialisation of every kernel.
+        return {k: v.copy() if isinstance(v, np.ndarray) and not v.flags.writeable else v for k, v in data.items()}
 
     def _std_mask(self, target: int) -> np.ndarray:
         """Indicator (shape of C, F or h) of the sampled entries of one target (0 C, 1 F, 2 h)."""
