@@ -1896,7 +1896,7 @@ def rollout_switches(per_step: bool, f_rand: bool, c_rand: bool, store_x: bool,
     return tuple(True if f else None for f in (per_step, f_rand, c_rand, store_x, store_lam))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the executor threads of --jobs run while this process computes
 def rollout_kernel(A, Bu, C0, g, D, Eu, F0, h0, x0, shift, prefer, Lw, Lv,
                    tgt, idx, std, did, per_step, f_rand, c_rand, dep, crows, xi, wn, vn,
                    kk, members, off, tol, rank_tol,
