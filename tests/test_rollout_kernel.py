@@ -364,9 +364,16 @@ def test_a_cold_first_evaluation_compiles_each_kernel_once_on_two_cores(tmp_path
         assert set(entries) - {n.removeprefix(kern) for n in names}, (entries, names)
 
 
-class _FakeKernel:
-    """Stands in for a numba dispatcher in :func:`jitcache.compile_split`: compile() runs ``action``."""
+_SPLIT_PROBE = """
+import json, os, sys, time
+from pathlib import Path
+from sdlcs.evaluation import jitcache
 
+out = Path(sys.argv[1])
+case = sys.argv[2]
+
+
+class Fake:  # stands in for a numba dispatcher: compile() runs an action
     def __init__(self, action):
         self.action = action
 
@@ -374,59 +381,71 @@ class _FakeKernel:
         self.action()
 
 
-def test_compile_split_stops_its_helper_when_this_process_is_interrupted(tmp_path, monkeypatch):
+def mark(name):
+    def run():
+        (out / f"{name}-{os.getpid()}").write_text("")
+    return run
+
+
+def helper_half():
+    time.sleep(1.0)
+    (out / "helper-finished").write_text("done")
+
+
+def interrupted():
+    raise KeyboardInterrupt
+
+
+if not jitcache._can_fork():
+    print(json.dumps({"skip": True}))
+    sys.exit(0)
+jitcache.is_cached = lambda d, t: False
+jitcache._state["location"] = str(out)
+if case == "halves":
+    n = jitcache.compile_split([(3.0, [(Fake(mark("a")), ())]), (2.0, [(Fake(mark("b")), ())]),
+                                (1.5, [(Fake(mark("c")), ())])])
+    print(json.dumps({"n": n, "made": sorted(p.name for p in out.iterdir()), "pid": os.getpid()}))
+else:
+    try:
+        jitcache.compile_split([(5.0, [(Fake(helper_half), ())]), (1.0, [(Fake(interrupted), ())])])
+        raised = False
+    except KeyboardInterrupt:
+        raised = True
+    time.sleep(1.5)  # longer than the helper's pause: had it lived, its marker would be there
+    print(json.dumps({"raised": raised, "helper_finished": (out / "helper-finished").exists()}))
+"""
+
+
+def _split_probe(tmp_path, case):
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", _SPLIT_PROBE, str(tmp_path), case], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    if out.get("skip"):
+        pytest.skip("no second core or not Linux: compile_split forks nothing")
+    return out
+
+
+def test_compile_split_stops_its_helper_when_this_process_is_interrupted(tmp_path):
     """Ctrl-C while this process compiles its half: the forked helper is killed, not waited for.
 
-    The helper's half here writes a marker after a pause; the marker must never appear, and
-    the interrupt must reach the caller.  (No timing is asserted: only that the helper did
-    not finish its half.)
+    Run in a fresh process (compile_split forks only where no other thread runs).  The
+    helper's half writes a marker after a pause; the marker must never appear, and the
+    interrupt must reach the caller.  (No timing is asserted: only that the helper did not
+    finish its half.)
     """
-    import time
-
-    from sdlcs.evaluation import jitcache
-
-    if not jitcache._can_fork():
-        pytest.skip("no second core, not Linux, or another thread runs here: compile_split forks nothing")
-    marker = tmp_path / "helper-finished"
-
-    def helper_half():
-        time.sleep(1.0)
-        marker.write_text("done")
-
-    def interrupted():
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(jitcache, "is_cached", lambda d, t: False)
-    monkeypatch.setitem(jitcache._state, "location", str(tmp_path))
-    groups = [(5.0, [(_FakeKernel(helper_half), ())]), (1.0, [(_FakeKernel(interrupted), ())])]
-    with pytest.raises(KeyboardInterrupt):
-        jitcache.compile_split(groups)
-    time.sleep(1.5)  # longer than the helper's pause: had it lived, the marker would be there
-    assert not marker.exists()
+    out = _split_probe(tmp_path, "interrupt")
+    assert out == {"raised": True, "helper_finished": False}
 
 
-def test_compile_split_compiles_both_halves(tmp_path, monkeypatch):
-    """Each group is compiled exactly once, one half in the forked helper and one here."""
-    import os
-
-    from sdlcs.evaluation import jitcache
-
-    if not jitcache._can_fork():
-        pytest.skip("no second core, not Linux, or another thread runs here: compile_split forks nothing")
-    here: list[str] = []
-
-    def mark(name):
-        def run():
-            (tmp_path / f"{name}-{os.getpid()}").write_text("")
-            here.append(name)
-        return run
-
-    monkeypatch.setattr(jitcache, "is_cached", lambda d, t: False)
-    monkeypatch.setitem(jitcache._state, "location", str(tmp_path))
-    groups = [(3.0, [(_FakeKernel(mark("a")), ())]), (2.0, [(_FakeKernel(mark("b")), ())]),
-              (1.5, [(_FakeKernel(mark("c")), ())])]
-    assert jitcache.compile_split(groups) == 3
-    made = sorted(p.name.split("-")[0] for p in tmp_path.iterdir())
-    assert made == ["a", "b", "c"]  # each once
-    assert sorted(here) == ["b", "c"]  # the longest to the helper, the other two here
-    assert not (tmp_path / f"a-{os.getpid()}").exists()
+def test_compile_split_compiles_both_halves(tmp_path):
+    """Each group is compiled exactly once: the longest in the forked helper, the other two here."""
+    out = _split_probe(tmp_path, "halves")
+    assert out["n"] == 3
+    made = {name.split("-")[0]: int(name.split("-")[1]) for name in out["made"]}
+    assert sorted(made) == ["a", "b", "c"]  # each once
+    assert made["b"] == made["c"] == out["pid"] != made["a"]
