@@ -51,7 +51,7 @@ class L(event.Listener):
         pass
 event.register("numba:compile", L())
 import sdlcs
-from sdlcs.evaluation import kernels
+from sdlcs.evaluation import jitcache, kernels
 from sdlcs.evaluation.montecarlo import evaluate
 plan = sdlcs.Plan.load(sys.argv[1])
 t = time.perf_counter()
@@ -68,7 +68,7 @@ for name in sorted({n for n, _ in seen}):
                      "llvm_s": tm.get("llvm_lock")})
 from numba.core.registry import CPUDispatcher
 cached = sorted(n for n, d in vars(kernels).items()
-                if isinstance(d, CPUDispatcher) and d._cache._cache_file._load_index())
+                if isinstance(d, CPUDispatcher) and jitcache.cache_entries(d))
 here = {n for n, _ in seen}
 print(json.dumps({"evaluate_s": total, "compiles": len(seen), "kernels": rows,
                   "compiled_by_helper": [n for n in cached if n not in here]}))

@@ -320,7 +320,7 @@ jitcache.compile_split = counted
 p = sdlcs.get_preset(sys.argv[1])
 plan = sdlcs.solve(p.system, p.task, delta=p.table_deltas[0])
 sdlcs.evaluate(plan, 300, seed=0)
-entries = {n: len(d._cache._cache_file._load_index()) for n, d in vars(kernels).items()
+entries = {n: jitcache.cache_entries(d) for n, d in vars(kernels).items()
            if isinstance(d, CPUDispatcher)}
 print(json.dumps({"names": names, "ahead": ahead, "entries": {n: c for n, c in entries.items() if c}}))
 """

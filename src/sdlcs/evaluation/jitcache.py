@@ -1,6 +1,6 @@
 """Where numba caches the compiled kernels, and the one notice of a first-run compile.
 
-The kernels of :mod:`sdlcs.evaluation.kernels` are compiled once per machine (some 10-15 s
+The kernels of :mod:`sdlcs.evaluation.kernels` are compiled once per machine (some 10-30 s
 on 2 cores) and then loaded from numba's cache in a fraction of a second.  This
 module, which :mod:`~sdlcs.evaluation.kernels` imports before it defines any kernel,
 makes sure that
@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["ensure_cache_location", "cache_location", "announce_compiles", "compiles_seen", "is_cached",
-           "compile_split"]
+           "cache_entries", "compile_split"]
 
 log = logging.getLogger("sdlcs.evaluation.kernels")
 
@@ -154,6 +154,14 @@ def is_cached(dispatcher: Any, argtypes: tuple) -> bool:
         return name is not None and os.path.exists(cache._cache_file._data_path(name))
     except Exception:  # noqa: BLE001 - only a speed-up: never in the way of the run
         return True
+
+
+def cache_entries(dispatcher: Any) -> int:
+    """How many specialisations of ``dispatcher`` numba's cache holds (0 where it cannot be asked)."""
+    try:
+        return len(dispatcher._cache._cache_file._load_index())  # no public query, as in is_cached
+    except Exception:  # noqa: BLE001
+        return 0
 
 
 def _can_fork() -> bool:

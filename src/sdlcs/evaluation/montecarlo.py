@@ -333,6 +333,7 @@ def rollout_block(model: RolloutModel, rnd: dict[str, np.ndarray], keep_lcp: boo
         raise TaskError(f"engine must be one of {ENGINES}, got {engine!r}")
     if not _use_kernel(model, engine):
         return _rollout_reference(model, rnd)
+    _prepare_kernel(model, True, True)
     out = _rollout_fused(model, rnd, store_x=True, store_lam=True)
     return {k: out[k] for k in ("x", "lam", "unsolved", "choices", "ambiguous", "lam_min", "w_min", "comp_max",
                                 "fallback")}
@@ -461,8 +462,7 @@ def _rollout_fused(model: RolloutModel, rnd: dict[str, np.ndarray], store_x: boo
     from sdlcs.evaluation import kernels
 
     K = model.kernel_data
-    _prepare_kernel(model, store_x, store_lam)  # a cold first call: its kernels compiled on two cores
-    args, o, x, lam = _rollout_args(model, rnd, store_x, store_lam)
+    args, o, x, lam = _rollout_args(model, rnd, store_x, store_lam)  # the callers ran _prepare_kernel
     kernels.rollout_kernel(*args)
     fb = np.flatnonzero(o["fallback"])
     if fb.size:
@@ -497,11 +497,12 @@ def _violations(model: RolloutModel, x: np.ndarray) -> np.ndarray:
 
 def _block_stats(model: RolloutModel, seed: Any, block: int, size: int, keep: bool,
                  engine: str = "auto") -> dict[str, Any]:
-    if _use_kernel(model, engine):
-        _prepare_kernel(model, keep, False)
+    fused = _use_kernel(model, engine)
+    if fused:
+        _prepare_kernel(model, keep, False)  # before the draw: the generator compiles beside the rest
     rnd = model.draw(seed, block, size)
     L = model.a.shape[0]
-    if _use_kernel(model, engine):
+    if fused:
         # the kernel checks the inequalities and adds the partial sums itself
         o = _rollout_fused(model, rnd, store_x=keep, store_lam=False)
         fk, fl = o["first_k"], o["first_l"]
