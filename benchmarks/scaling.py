@@ -2,15 +2,19 @@
 
 Usage::
 
-    python benchmarks/scaling.py [--system dual_manipulators] [--sizes 20000,100000,400000,1600000] [--repeats 3]
-                                 [--dask]
+    python benchmarks/scaling.py [--system dual_manipulators] [--sizes 20000,100000,400000,1600000] [--repeats 5]
+                                 [--min-seconds 1.0] [--dask]
     python benchmarks/scaling.py --docs-only     # rewrite the Markdown table from the JSON
 
 Two conditions, each measured in this run: ``quiet`` (nothing else started by the script)
 and ``busy`` (one other process spins on a core for the whole measurement, as a
 ``pip install`` or a second user would).  For each size it times ``evaluate(plan, S,
 seed=1, jobs=J)`` for J = 1 and 2, alternating, ``--repeats`` times, and reports the
-median and the worst ratio t(1 job) / t(2 jobs) (above 1: 2 jobs are faster).  The plan
+median and the worst ratio t(1 job) / t(2 jobs) (above 1: 2 jobs are faster).  A size
+whose run is shorter than ``--min-seconds`` is timed as that many runs back to back
+(the count is fixed per size by an untimed run first, the same for both job counts), and
+the time per run is reported: one run of 0.2 s on a shared machine is mostly scheduler
+jitter, and a single descheduling then decides the "worst" ratio.  The plan
 is solved once; the kernels are loaded in this process first.  Every run is checked to
 give the same numbers for both job counts (violations, mean, covariance, bit for bit).
 
@@ -25,6 +29,7 @@ With ``--dask`` a 2-worker Dask LocalCluster is timed too (quiet condition only)
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import subprocess
@@ -47,7 +52,7 @@ def _same(a, b) -> bool:
     return (a.violations == b.violations and np.array_equal(a.mean, b.mean) and np.array_equal(a.cov, b.cov))
 
 
-def measure(system: str, sizes: list[int], repeats: int, dask: bool) -> dict:
+def measure(system: str, sizes: list[int], repeats: int, dask: bool, min_seconds: float = 1.0) -> dict:
     import sdlcs
     from sdlcs.evaluation.montecarlo import evaluate
 
@@ -65,17 +70,21 @@ def measure(system: str, sizes: list[int], repeats: int, dask: bool) -> dict:
             for S in sizes:
                 t = {1: [], 2: []}
                 same, loads = True, []
+                t0 = time.perf_counter()
+                evaluate(plan, S, seed=1, jobs=1)  # untimed: how many runs make one timing
+                calls = max(1, math.ceil(min_seconds / (time.perf_counter() - t0)))
                 for _ in range(repeats):
                     out = {}
                     for j in (1, 2):
                         loads.append(_load())
                         t0 = time.perf_counter()
-                        out[j] = evaluate(plan, S, seed=1, jobs=j)
-                        t[j].append(time.perf_counter() - t0)
+                        for _ in range(calls):
+                            out[j] = evaluate(plan, S, seed=1, jobs=j)
+                        t[j].append((time.perf_counter() - t0) / calls)
                     same &= _same(out[1], out[2])
                 ratios = [a / b for a, b in zip(t[1], t[2])]
                 row = {"condition": condition, "samples": S, "seconds_1_job": t[1], "seconds_2_jobs": t[2],
-                       "speedup_median": statistics.median(ratios), "speedup_worst": min(ratios),
+                       "runs_per_timing": calls, "speedup_median": statistics.median(ratios), "speedup_worst": min(ratios),
                        "identical": same, "load_average": [min(loads), max(loads)]}
                 rows.append(row)
                 print(f"{condition:<5} {S:>9} samples: 1 job {statistics.median(t[1]):7.2f} s, 2 jobs "
@@ -105,19 +114,22 @@ def measure(system: str, sizes: list[int], repeats: int, dask: bool) -> dict:
     goals = {"quiet_speedup_at_least_1.5_from_4e5": bool(quiet) and all(r["speedup_median"] >= GOAL_SPEEDUP
                                                                           for r in quiet),
              "busy_never_more_than_1.2x_slower": all(r["speedup_worst"] >= 1 / GOAL_SLOWDOWN for r in busy)}
-    return {"benchmark": "scaling", "system": system, "delta": delta, "repeats": repeats, "rows": rows,
+    return {"benchmark": "scaling", "system": system, "delta": delta, "repeats": repeats,
+            "min_seconds": min_seconds, "rows": rows,
             "dask": dask_row, "goals": goals, "identical": all(r["identical"] for r in rows)}
 
 
 def markdown(doc: dict) -> str:
     m = doc.get("machine", {})
     lines = [f"`--jobs 2` against `--jobs 1`, {doc['system']} plan (Δ = {doc['delta']:g}), {m.get('cpu', '?')}, "
-             f"{m.get('cores', '?')} cores, {doc['repeats']} runs per cell (`python benchmarks/scaling.py`). "
+             f"{m.get('cores', '?')} cores, {doc['repeats']} timings per cell (`python benchmarks/scaling.py`); a timing "
+             f"of a size that runs under {doc.get('min_seconds', 0):g} s is several runs back to back (*runs*), per run. "
              "Speed-up = time with 1 job / time with 2 jobs; *busy*: one other process spins on a core.", "",
-             "| condition | samples | 1 job s | 2 jobs s | speed-up, median | worst | load |",
-             "|---|---|---|---|---|---|---|"]
+             "| condition | samples | runs | 1 job s | 2 jobs s | speed-up, median | worst | load |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in doc["rows"]:
-        lines.append(f"| {r['condition']} | {r['samples']:,} | {statistics.median(r['seconds_1_job']):.2f} | "
+        lines.append(f"| {r['condition']} | {r['samples']:,} | {r.get('runs_per_timing', 1)} | "
+                     f"{statistics.median(r['seconds_1_job']):.2f} | "
                      f"{statistics.median(r['seconds_2_jobs']):.2f} | {r['speedup_median']:.2f} | "
                      f"{r['speedup_worst']:.2f} | {r['load_average'][0]:.1f}-{r['load_average'][1]:.1f} |")
     g = doc["goals"]
@@ -132,7 +144,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--system", default="dual_manipulators")
     ap.add_argument("--sizes", default="20000,100000,400000,1600000")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--min-seconds", type=float, default=1.0,
+                    help="time a shorter run as that many runs back to back (per run)")
     ap.add_argument("--dask", action="store_true", help="time a 2-worker Dask LocalCluster too")
     ap.add_argument("--out", default=str(RESULTS / "scaling.json"))
     ap.add_argument("--docs-only", action="store_true", help="only rewrite the .md from the JSON")
@@ -140,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     from sdlcs.io.machine import write_results
 
     doc = None if args.docs_only else measure(args.system, [int(float(s)) for s in args.sizes.split(",")],
-                                              args.repeats, args.dask)
+                                              args.repeats, args.dask, args.min_seconds)
     print(write_results(args.out, doc, markdown))
     return 0
 

@@ -118,3 +118,37 @@ def test_a_worker_gets_the_kernel_types_of_this_process(preset, replay, solved):
     types_here = [typeof(a) for a in mc._rollout_args(here, here.draw(0, 0, 10), False, False)[0]]
     types_there = [typeof(a) for a in mc._rollout_args(there, there.draw(0, 0, 10), False, False)[0]]
     assert types_here == types_there
+
+
+def _starve_probe(arg):
+    """A unit of the feeder test: workers log each unit they end; this process waits for three.
+
+    Run in this process (from the back of the queue), a unit blocks until the workers have
+    ended three units, or 30 s pass (a guard against a hang; the result says which).  Fed
+    only between this process's own units, the worker ends its two queued units and then
+    idles, so the wait runs out: the unit returns "starved".
+    """
+    i, parent_pid, log_path = arg
+    if os.getpid() != parent_pid:
+        with open(log_path, "a") as f:
+            f.write(f"{i}\n")
+        return "worker"
+    if i == 0:  # the first unit, before the pool: long enough that the rest goes to workers
+        time.sleep(0.3)
+        return "first"
+    end = time.monotonic() + 30.0
+    while time.monotonic() < end:
+        if Path(log_path).exists() and len(Path(log_path).read_text().split()) >= 3:
+            return "fed"
+        time.sleep(0.01)
+    return "starved"
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores for a worker")
+def test_workers_are_fed_while_this_process_computes(tmp_path):
+    log_path = str(tmp_path / "worker-units")
+    res = run_units(_starve_probe, [(i, os.getpid(), log_path) for i in range(12)], jobs=2)
+    here = [r for r in res if r in ("fed", "starved")]
+    assert here, "this process took no unit of its own"
+    assert "starved" not in here, res
+    assert len(Path(log_path).read_text().split()) == res.count("worker")

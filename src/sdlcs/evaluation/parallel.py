@@ -21,7 +21,9 @@ so where a unit runs never changes what it computes.
 ``jobs`` never makes a run slower (``benchmarks/scaling.py`` measures it):
 
 - ``jobs`` processes compute: ``jobs - 1`` workers and this process, which takes units
-  itself between collecting results instead of waiting;
+  itself between collecting results instead of waiting.  A worker is handed its next unit
+  when its last one ends (a callback on the pool's thread), not only when this process is
+  between two units of its own;
 - each local worker runs one thread: BLAS (OpenBLAS, MKL, BLIS through ``threadpoolctl``)
   and OpenMP are limited to one thread in it, and the ``*_NUM_THREADS`` variables are set
   for whatever it loads later.  Several BLAS threads per worker on a machine whose cores
@@ -42,6 +44,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import threading
 import time
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -160,8 +163,12 @@ def _run_local(fn: Callable[[Any], Any], units: Sequence[Any], jobs: int, retrie
     """``jobs - 1`` worker processes and this process share the units.
 
     Workers take units from the front (each with one in hand, and one queued while many are
-    left), this process takes them from the back between harvests, so ``jobs`` processes compute and none
-    waits idle; a worker that dies loses only the units it held, which are run again.
+    left), this process takes them from the back between harvests, so ``jobs`` processes
+    compute and none waits idle.  A worker is fed when its unit ends, by a callback on the
+    pool's own thread (the kernels release the GIL), not only when this process is between
+    two of its units: fed from here alone, a worker idled up to a quarter of a second each
+    time it finished while this process computed.  A worker that dies loses only the units
+    it held, which are run again.
     """
     results = {} if results is None else results
     pending = deque(i for i in range(len(units)) if i not in results)
@@ -176,30 +183,59 @@ def _run_local(fn: Callable[[Any], Any], units: Sequence[Any], jobs: int, retrie
     while pending:
         ex = ProcessPoolExecutor(max_workers=jobs - 1, initializer=worker_init)
         inflight: dict[Any, int] = {}
+        lock = threading.RLock()  # a future that is already done runs its callback at once, in top_up
+        feeding = [True]  # off once the pool is broken, interrupted or failed: submit nothing more
+
+        def top_up() -> None:
+            """Submit from the front up to the cap; the caller holds ``lock``."""
+            # one unit in hand per worker, and one queued while enough are left for this process too
+            cap = (jobs - 1) * (2 if len(pending) >= 2 * jobs else 1)
+            while feeding[0] and pending and sum(not f.done() for f in inflight) < cap:
+                i = pending.popleft()
+                try:
+                    f = ex.submit(fn, units[i])
+                except BaseException:  # a broken or shut-down pool: the unit stays to be run
+                    pending.appendleft(i)
+                    feeding[0] = False
+                    return
+                inflight[f] = i
+                f.add_done_callback(fed)
+
+        def fed(_f: Any) -> None:  # on the pool's thread, as a worker's unit ends
+            with lock:
+                top_up()
+
         try:
-            while pending or inflight:
-                # one unit in hand per worker, and one queued while enough are left for this process too
-                cap = (jobs - 1) * (2 if len(pending) >= 2 * jobs else 1)
-                while pending and len(inflight) < cap:
-                    i = pending.popleft()
-                    inflight[ex.submit(fn, units[i])] = i
-                for f in [f for f in inflight if f.done()]:
+            while True:
+                with lock:
+                    top_up()
+                    done = [f for f in inflight if f.done()]
+                for f in done:
                     r = f.result()  # raises BrokenProcessPool while f is still counted as in flight
-                    record(inflight.pop(f), r)
-                if pending:
-                    i = pending.pop()
+                    with lock:
+                        i = inflight.pop(f)
+                    record(i, r)
+                with lock:
+                    i = pending.pop() if pending else None
+                    waiting = list(inflight)
+                if i is not None:
                     record(i, fn(units[i]))
-                elif inflight:
-                    wait(list(inflight), return_when=FIRST_COMPLETED)
+                elif waiting:
+                    wait(waiting, return_when=FIRST_COMPLETED)
+                else:
+                    break
             ex.shutdown(wait=True)
         except KeyboardInterrupt:
+            with lock:
+                feeding[0] = False
             _stop(ex)
             raise
         except BrokenProcessPool:
+            with lock:
+                feeding[0] = False
+                lost_units = [i for i in inflight.values() if i not in results]
             ex.shutdown(wait=False, cancel_futures=True)
-            for f, i in inflight.items():
-                if i not in results:
-                    pending.appendleft(i)
+            pending.extendleft(reversed(lost_units))
             broken += 1
             lost = len(units) - len(results)
             log.warning("a worker process died; %d unit(s) without a result are resubmitted (attempt %d of %d)",
@@ -208,6 +244,8 @@ def _run_local(fn: Callable[[Any], Any], units: Sequence[Any], jobs: int, retrie
                 raise ParallelError(f"worker processes died {broken} times; {lost} unit(s) could not be run. "
                                     "Check memory (each worker holds one chunk) or lower --jobs") from None
         except BaseException:  # an error inside a unit: let the running units end, start no others
+            with lock:
+                feeding[0] = False
             ex.shutdown(wait=True, cancel_futures=True)
             raise
     return [results[i] for i in range(len(units))]
