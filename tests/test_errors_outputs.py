@@ -498,3 +498,18 @@ def test_a_read_only_installation_imports_and_caches_its_kernels_elsewhere(tmp_p
         assert r2.returncode != 0 and "cannot cache function" in r2.stderr, r2.stderr[-500:]
     finally:
         subprocess.run(["umount", str(ro)], capture_output=True)
+
+
+def test_no_chatter_from_the_restart_paths_either(capfd, caplog):
+    """The restart rule's extra SCIP runs (the search until a first incumbent, racing roots)
+    are kept quiet like the main one: the dual manipulators at Δ = 0.3, seed 1, run the
+    search until its first incumbent, where SoPlex says "... without GMP"."""
+    import logging
+
+    p = sdlcs.get_preset("dual_manipulators")
+    with caplog.at_level(logging.DEBUG, logger="sdlcs.solvers.base"):
+        plan = sdlcs.solve(p.system, p.task, delta=0.3, settings=sdlcs.SolverSettings(seed=1))
+    cap = capfd.readouterr()
+    assert plan.status == "optimal"
+    assert "GMP" not in cap.err and "GMP" not in cap.out
+    assert any("without GMP" in r.getMessage() for r in caplog.records)

@@ -505,7 +505,7 @@ class ScipBackend:
             other.setParam("limits/nodes", 1)
             if settings.time_limit is not None:
                 other.setParam("limits/time", max(settings.time_limit - (time.perf_counter() - t1), 1e-3))
-            other.optimize()
+            _optimize(other, settings)
             if other.getNSols() > 0:
                 x = _best_point(other, w, prob)
                 other.freeProb()
@@ -589,7 +589,7 @@ class ScipBackend:
         if settings.time_limit is not None:
             left = max(settings.time_limit - (time.perf_counter() - t1), 1e-3)
             model.setParam("limits/time", float(model.getSolvingTime()) + left)
-        model.optimize()
+        _optimize(model, settings)
 
     @staticmethod
     def _continue(model: Any, settings: SolverSettings, t1: float) -> None:
