@@ -2334,9 +2334,12 @@ except Exception:  # noqa: BLE001 - a numba without them: NumPy generates the nu
 
 
 #: Measured cold compile seconds of the kernels :func:`rollout_kernel` calls (2 cores, the
-#: presets; each includes the kernels it calls): only the split between two processes uses them.
-_CALLEE_COST = {"factor_all": 3.4, "factor_lanes": 2.8, "_vec_basis": 2.1, "_fmax": 0.1,
-                "_step_lanes": 0.7, "_block_results": 1.0, "_sfc64_normals": 0.5, "finish_sums": 0.1}
+#: presets, from the timeline of a cold ``sdlcs evaluate``; each includes the kernels it calls,
+#: ``factor_lanes`` without the ``_factor`` it loads from the other process): only the split
+#: between two processes uses them.  With the earlier estimates (factor_all 3.4, factor_lanes
+#: 2.8, _vec_basis 2.1) the cartpole's half here took 6.1 s and the other 4.8 s.
+_CALLEE_COST = {"factor_all": 3.0, "factor_lanes": 3.0, "_vec_basis": 2.2, "_fmax": 0.1,
+                "_step_lanes": 0.7, "_block_results": 0.9, "_sfc64_normals": 0.5, "finish_sums": 0.1}
 
 
 def rollout_callees(args: tuple) -> list[tuple]:
