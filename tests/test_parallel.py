@@ -152,3 +152,28 @@ def test_workers_are_fed_while_this_process_computes(tmp_path):
     assert here, "this process took no unit of its own"
     assert "starved" not in here, res
     assert len(Path(log_path).read_text().split()) == res.count("worker")
+
+
+def _nap(i):
+    time.sleep(0.05)
+    return i
+
+
+def test_ctrl_c_inside_a_submit_is_not_swallowed(monkeypatch):
+    """A Ctrl-C that lands while this process submits a unit (the first submit forks the
+    workers, the widest window) ends the run; it must not turn into "run the rest here"."""
+    import sdlcs.evaluation.parallel as par
+
+    class Interrupted(par.ProcessPoolExecutor):
+        calls = 0
+
+        def submit(self, *a, **k):
+            Interrupted.calls += 1
+            if Interrupted.calls == 2:
+                raise KeyboardInterrupt
+            return super().submit(*a, **k)
+
+    monkeypatch.setattr(par, "ProcessPoolExecutor", Interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        par._run_local(_nap, list(range(40)), 2, 3, None)
+    assert Interrupted.calls == 2

@@ -158,6 +158,55 @@ def _stop(ex: ProcessPoolExecutor) -> None:
             pass
 
 
+class _Feeder:
+    """One pool's submissions: keeps ``jobs - 1`` workers fed from the front of ``pending``.
+
+    :meth:`top_up` is called by this process between its units and, through :meth:`fed`, by
+    the pool's own thread as each unit ends (a future that is already done runs its callback
+    at once, inside ``submit``: hence the re-entrant lock).  Each pool has its own feeder, so
+    a late callback of a pool that broke acts on that pool only, whose feeding is off.
+    """
+
+    def __init__(self, ex: ProcessPoolExecutor, fn: Callable[[Any], Any], units: Sequence[Any],
+                 pending: deque, jobs: int) -> None:
+        self.ex, self.fn, self.units, self.pending, self.jobs = ex, fn, units, pending, jobs
+        self.inflight: dict[Any, int] = {}
+        self.lock = threading.RLock()
+        self.feeding = True  # off once the pool is broken, interrupted or failed: submit nothing more
+
+    def top_up(self, here: bool) -> None:
+        """Submit from the front up to the cap: one unit in hand per worker, and one queued
+        while enough are left for this process too.  ``here``: called by this process, which
+        sees a broken pool's error (the pool's thread only stops feeding)."""
+        with self.lock:
+            cap = (self.jobs - 1) * (2 if len(self.pending) >= 2 * self.jobs else 1)
+            while self.feeding and self.pending and sum(not f.done() for f in self.inflight) < cap:
+                i = self.pending.popleft()
+                try:
+                    f = self.ex.submit(self.fn, self.units[i])
+                except (BrokenProcessPool, RuntimeError):  # broken or shut down: the unit stays to be run
+                    self.pending.appendleft(i)
+                    self.feeding = False
+                    if here:
+                        raise
+                    return
+                except BaseException:  # Ctrl-C inside submit (it forks the workers): the unit stays
+                    self.pending.appendleft(i)
+                    raise
+                self.inflight[f] = i
+                f.add_done_callback(self.fed)
+
+    def fed(self, f: Any) -> None:  # on the pool's thread, as a worker's unit ends
+        if f.cancelled() or f.exception() is not None:  # an error: this process raises it, feed no more
+            self.stop()
+            return
+        self.top_up(here=False)
+
+    def stop(self) -> None:
+        with self.lock:
+            self.feeding = False
+
+
 def _run_local(fn: Callable[[Any], Any], units: Sequence[Any], jobs: int, retries: int,
                on_result: Callable[[int, Any], None] | None, results: dict[int, Any] | None = None) -> list[Any]:
     """``jobs - 1`` worker processes and this process share the units.
@@ -165,10 +214,10 @@ def _run_local(fn: Callable[[Any], Any], units: Sequence[Any], jobs: int, retrie
     Workers take units from the front (each with one in hand, and one queued while many are
     left), this process takes them from the back between harvests, so ``jobs`` processes
     compute and none waits idle.  A worker is fed when its unit ends, by a callback on the
-    pool's own thread (the kernels release the GIL), not only when this process is between
-    two of its units: fed from here alone, a worker idled up to a quarter of a second each
-    time it finished while this process computed.  A worker that dies loses only the units
-    it held, which are run again.
+    pool's own thread (:class:`_Feeder`; the kernels release the GIL), not only when this
+    process is between two of its units: fed from here alone, a worker idled up to a quarter
+    of a second each time it finished while this process computed.  A worker that dies loses
+    only the units it held without a result, which are run again.
     """
     results = {} if results is None else results
     pending = deque(i for i in range(len(units)) if i not in results)
@@ -182,42 +231,20 @@ def _run_local(fn: Callable[[Any], Any], units: Sequence[Any], jobs: int, retrie
 
     while pending:
         ex = ProcessPoolExecutor(max_workers=jobs - 1, initializer=worker_init)
-        inflight: dict[Any, int] = {}
-        lock = threading.RLock()  # a future that is already done runs its callback at once, in top_up
-        feeding = [True]  # off once the pool is broken, interrupted or failed: submit nothing more
-
-        def top_up() -> None:
-            """Submit from the front up to the cap; the caller holds ``lock``."""
-            # one unit in hand per worker, and one queued while enough are left for this process too
-            cap = (jobs - 1) * (2 if len(pending) >= 2 * jobs else 1)
-            while feeding[0] and pending and sum(not f.done() for f in inflight) < cap:
-                i = pending.popleft()
-                try:
-                    f = ex.submit(fn, units[i])
-                except BaseException:  # a broken or shut-down pool: the unit stays to be run
-                    pending.appendleft(i)
-                    feeding[0] = False
-                    return
-                inflight[f] = i
-                f.add_done_callback(fed)
-
-        def fed(_f: Any) -> None:  # on the pool's thread, as a worker's unit ends
-            with lock:
-                top_up()
-
+        feed = _Feeder(ex, fn, units, pending, jobs)
         try:
             while True:
-                with lock:
-                    top_up()
-                    done = [f for f in inflight if f.done()]
+                feed.top_up(here=True)
+                with feed.lock:
+                    done = [f for f in feed.inflight if f.done()]
                 for f in done:
                     r = f.result()  # raises BrokenProcessPool while f is still counted as in flight
-                    with lock:
-                        i = inflight.pop(f)
+                    with feed.lock:
+                        i = feed.inflight.pop(f)
                     record(i, r)
-                with lock:
+                with feed.lock:
                     i = pending.pop() if pending else None
-                    waiting = list(inflight)
+                    waiting = list(feed.inflight)
                 if i is not None:
                     record(i, fn(units[i]))
                 elif waiting:
@@ -226,16 +253,18 @@ def _run_local(fn: Callable[[Any], Any], units: Sequence[Any], jobs: int, retrie
                     break
             ex.shutdown(wait=True)
         except KeyboardInterrupt:
-            with lock:
-                feeding[0] = False
+            feed.stop()
             _stop(ex)
             raise
         except BrokenProcessPool:
-            with lock:
-                feeding[0] = False
-                lost_units = [i for i in inflight.values() if i not in results]
+            feed.stop()
+            with feed.lock:
+                held = list(feed.inflight.items())
+            for f, i in held:  # a unit that ended before the break keeps its result
+                if f.done() and not f.cancelled() and f.exception() is None:
+                    record(i, f.result())
             ex.shutdown(wait=False, cancel_futures=True)
-            pending.extendleft(reversed(lost_units))
+            pending.extendleft(reversed([i for _, i in held if i not in results]))
             broken += 1
             lost = len(units) - len(results)
             log.warning("a worker process died; %d unit(s) without a result are resubmitted (attempt %d of %d)",
@@ -244,8 +273,7 @@ def _run_local(fn: Callable[[Any], Any], units: Sequence[Any], jobs: int, retrie
                 raise ParallelError(f"worker processes died {broken} times; {lost} unit(s) could not be run. "
                                     "Check memory (each worker holds one chunk) or lower --jobs") from None
         except BaseException:  # an error inside a unit: let the running units end, start no others
-            with lock:
-                feeding[0] = False
+            feed.stop()
             ex.shutdown(wait=True, cancel_futures=True)
             raise
     return [results[i] for i in range(len(units))]
