@@ -279,8 +279,11 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
     say = progress or (lambda line: None)
     settings = settings or SolverSettings()
 
-    def own_model(p: Plan) -> Compiled:
-        return compile_problem(system, task, method, propagation="mode-aware", reference=p, **options)
+    def own_model(p: Plan, check_only: bool = False) -> Compiled:
+        # a model built only for the own-mode check needs its margins and rows, not its big-M
+        # bounds: the bound LPs (most of a compile) are left out; the margins are the same
+        extra = {"bound_rounds": 0} if check_only else {}
+        return compile_problem(system, task, method, propagation="mode-aware", reference=p, **{**options, **extra})
 
     # iterate 0 has the paper's propagation: the closure is an option of the mode-aware margins only
     paper_options = {k: v for k, v in options.items() if k != "closure"}
@@ -313,8 +316,11 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
             say(f"  iterate {it} (mode-aware): no plan")
             break
         changed = int(np.sum((p.z > 0.5) != (ref.z > 0.5)))
+        # ref meets its own modes' margins and this re-solve on them found nothing cheaper: the
+        # iteration ends here whatever p's check says (below), so p's model is built for the check only
+        tie = bool(recs[it - 1].own_ok and p.objective >= ref.objective - _tie_tol(ref.objective, settings))
         try:
-            nxt: Compiled | None = own_model(p)
+            nxt: Compiled | None = own_model(p, check_only=tie)
         except InfeasibleTaskError as exc:  # its own modes' margins close a mode window: it cannot meet them
             nxt, chk = None, (False, float("inf"), f"precheck of its own modes' margins: {exc}")
         else:
@@ -327,12 +333,13 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
         if changed == 0 and chk[0]:
             converged, reason = True, f"iterate {it} keeps the modes its margins were computed from and meets them"
             break
-        if chk[0] and nxt is not None and same_model(nxt.problem, compiled.problem):
+        if chk[0] and nxt is not None and same_model(nxt.problem, (own_model(ref, check_only=True) if tie
+                                                                   else compiled).problem):
             # its own modes give the very model it was solved on: it is optimal for its own margins
             converged, reason = True, (f"iterate {it} meets the margins of its own modes, which give the model it "
                                        f"was solved on ({changed} mode(s) changed without changing a margin)")
             break
-        if recs[it - 1].own_ok and p.objective >= ref.objective - _tie_tol(ref.objective, settings):
+        if tie:
             # ref meets its own modes' margins and no cheaper plan exists for them: ref is the fixed point
             # (the modes changed only among plans of equal cost)
             converged, fixed = True, it - 1

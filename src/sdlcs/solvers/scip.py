@@ -56,6 +56,7 @@ and the refined one.  Measured in ``docs/solve_speed.md``.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import tempfile
@@ -246,6 +247,16 @@ def _rows_text(A: sp.csr_matrix, names: list[str], prefix: str, sense: str, rhs:
     return out
 
 
+@functools.lru_cache(maxsize=1)
+def _scip_version() -> str:
+    """SCIP and PySCIPOpt versions, read once per process (an empty ``Model`` costs about 1.5 ms,
+    and every solve records the version)."""
+    import pyscipopt
+
+    m = pyscipopt.Model()
+    return f"SCIP {m.version()} (PySCIPOpt {pyscipopt.__version__})"
+
+
 class ScipBackend:
     """MIQP backend on SCIP (PySCIPOpt)."""
 
@@ -263,10 +274,7 @@ class ScipBackend:
 
     def version(self) -> str:
         """SCIP and PySCIPOpt versions."""
-        import pyscipopt
-
-        m = pyscipopt.Model()
-        return f"SCIP {m.version()} (PySCIPOpt {pyscipopt.__version__})"
+        return _scip_version()
 
     def license_state(self) -> str:
         """Always "open source (Apache-2.0)"."""
