@@ -24,7 +24,8 @@ beside the times, so that a tree that grew can be told apart from a slower machi
 
 Runs are interleaved (for each seed, every case, every variant and backend in turn), so that
 load on a shared machine hits them alike; the machine and the load average before and after
-are in the JSON.  ``--docs-only`` rewrites the Markdown next to the JSON and the generated
+are in the JSON.  Each (variant, backend) first solves the first case once, untimed: the
+first solve of a process pays one-time imports and caches that no seed causes.  ``--docs-only`` rewrites the Markdown next to the JSON and the generated
 blocks of ``docs/solve_speed.md`` and ``README.md`` from the JSON alone.
 
 Cases
@@ -291,6 +292,13 @@ def run(case_list: list[Case], seeds: list[int], pairs: list[tuple[str, str]], t
     """Every (case, variant, solver, seed): one record each (module docstring)."""
     out: list[dict[str, Any]] = []
     refused: set[tuple[str, int, str]] = set()
+    # One untimed solve per (variant, solver) first: the first solve of a process also pays
+    # one-time imports and caches (0.33 s more than the next on the cartpole), which no
+    # solver seed causes and a user pays once, not per plan.
+    for v, s in pairs:
+        if case_list:
+            w = run_one(case_list[0], v, s, seeds[0] if seeds else 0, time_limit)
+            print(f"{'(warm-up) ' + case_list[0].label:<38} {v:<12} {s:<7} {w['status']}", file=log, flush=True)
     for seed in seeds:
         prev: dict[tuple[str, str, str], Any] = {}
         for case in case_list:
