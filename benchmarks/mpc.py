@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/mpc.py [--parts closedloop,background] [--systems cartpole,sliding_box,...]
+    python benchmarks/mpc.py [--parts closedloop,nominal,background] [--systems cartpole,sliding_box,...]
                              [--episodes cartpole=1000,sliding_box=1000,dual_manipulators=200,soft_landing=1000]
                              [--controllers mpc,shrinking,deterministic,open-loop,certified] [--jobs 2]
                              [--out benchmarks/results/mpc.json] [--docs docs/mpc.md] [--force]
@@ -14,6 +14,10 @@ MIQP between steps (``background="idle"``: deterministic) and the system's contr
 the deadline.  Points are stored in the JSON as soon as they are done, with the machine and
 the load average; a rerun skips the points already there (``--force`` recomputes).
 
+Part ``nominal`` runs the shrinking and receding MPC against the noise-free nominal plant (the exact
+LCP, no draws), beside the deterministic twin with the task's ε and with ε = 1e-6 (exact contact
+at the mean): what the closed loop costs without any noise.
+
 Part ``background`` measures whether SCIP holds the GIL: while a full MIQP runs in a thread
 (or in a worker process), the main thread runs fixed-mode QPs and records their latencies.
 
@@ -24,6 +28,7 @@ The docs page's tables and figures are regenerated from the JSON (``--docs-only`
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -35,7 +40,7 @@ from typing import Any
 import numpy as np
 
 import sdlcs
-from sdlcs.control.closedloop import closed_loop
+from sdlcs.control.closedloop import LCSPlant, closed_loop
 from sdlcs.io.machine import machine_info, write_json
 
 SYSTEMS = ("cartpole", "sliding_box", "dual_manipulators", "examples/soft_landing.toml")
@@ -115,6 +120,82 @@ def part_closedloop(name: str, di: int, delta: float, ctrl: str, a: argparse.Nam
                traj_sample=np.round(r.trajectories[:30], 6).tolist(),
                violating_sample=[bool(b) for b in _bad(r, task)[:30]])
     return row
+
+
+class NominalPlant(LCSPlant):
+    """The exact LCP with the nominal parameters and no noise: every episode's draws are ignored.
+
+    With this plant the closed loop's extra cost over its first plan is model error alone
+    (the plans' ε-relaxed contact against the exact LCP), not the noise.
+    """
+
+    def reset(self, x0: np.ndarray, sample: Any) -> np.ndarray:
+        quiet = dataclasses.replace(sample, C=None, F=None, h=np.asarray(self.system.h, float).copy(),
+                                    w=np.zeros_like(sample.w), v=None if sample.v is None else np.zeros_like(sample.v))
+        return super().reset(x0, quiet)
+
+
+#: Episodes per controller in part ``nominal`` (all alike: the plant is deterministic, only the
+#: first plan's solve and the background MIQPs could differ).
+NOMINAL_EPISODES = 5
+#: The ε of the deterministic twin that stands for exact contact in part ``nominal``.
+EXACT_EPS = 1e-6
+
+
+def part_nominal(name: str, a: argparse.Namespace) -> dict[str, Any]:
+    """The closed loop against the noise-free nominal plant (:class:`NominalPlant`), at the first goal Δ.
+
+    Rows: the paper's plan and the shrinking and receding MPC on it; and the deterministic
+    twin (margins 0) with the task's ε and with ε = :data:`EXACT_EPS` (exact contact at the
+    mean), each its open-loop plan against its shrinking closed loop.
+    """
+    system, task = load(name)
+    k = key_of(name)
+    d = DELTAS[k][0]
+    task = task.with_delta(d)
+    seed = seed_of(a.seed, name, 0)
+    out: dict[str, Any] = {"delta": d, "episodes": NOMINAL_EPISODES}
+    plan = sdlcs.solve(system, task)
+    out["plan"] = float(plan.objective)
+    for ctrl in ("shrinking", "mpc"):
+        r = closed_loop(system, task, controller=ctrl, samples=NOMINAL_EPISODES, seed=seed, deadline=DT[k],
+                        open_loop=plan, plant=NominalPlant, jobs=1, keep=False)
+        out[ctrl] = {"cost": r.cost_mean, "cost_std": r.cost_std, "violation_rate": r.rate,
+                     "slack_steps": int(np.sum(r.slack > 0))}
+    for label, eps in (("deterministic", float(task.eps)), ("deterministic-exact", EXACT_EPS)):
+        tk = task.replace(eps=eps)
+        try:
+            det = sdlcs.solve(system, tk, method="deterministic")
+            r = closed_loop(system, tk, controller="shrinking", method="deterministic", samples=NOMINAL_EPISODES,
+                            seed=seed, deadline=DT[k], open_loop=det, plant=NominalPlant, jobs=1, keep=False)
+            out[label] = {"eps": eps, "plan": float(det.objective), "shrinking": r.cost_mean,
+                          "violation_rate": r.rate, "slack_steps": int(np.sum(r.slack > 0))}
+        except sdlcs.SdlcsError as exc:
+            out[label] = {"eps": eps, "error": f"{type(exc).__name__}: {exc}"}
+    return out
+
+
+def nominal_table(res: dict[str, Any]) -> list[str]:
+    keys = [k for k in res if k.startswith("nominal/")]
+    if not keys:
+        return ["(not measured: `python benchmarks/mpc.py --parts nominal`)"]
+    rows = ["| system | Δ | paper's plan | shrinking, noise-free | receding, noise-free | certified plan "
+            "| deterministic twin (task's ε): plan / shrinking | deterministic twin, ε = 1e-6: plan / shrinking |",
+            "|---|---|---|---|---|---|---|---|"]
+
+    def det(x: dict[str, Any]) -> str:
+        if "error" in x:
+            return "no plan"
+        return f"{x['plan']:.5g} / {x['shrinking']:.5g}"
+
+    for k in keys:
+        x = res[k]
+        name = k.split("/", 1)[1]
+        cert = res.get(f"closedloop/{name}/{x['delta']}/certified", {}).get("plan_objective")
+        rows.append(f"| {name} | {x['delta']:g} | {x['plan']:.5g} | {x['shrinking']['cost']:.5g} "
+                    f"| {x['mpc']['cost']:.5g} | {'—' if cert is None else f'{cert:.5g}'} "
+                    f"| {det(x['deterministic'])} (ε = {x['deterministic']['eps']:g}) | {det(x['deterministic-exact'])} |")
+    return rows
 
 
 def _bad(r: Any, task: Any) -> np.ndarray:
@@ -309,6 +390,7 @@ def write_docs(res: dict[str, Any], machine: dict[str, Any], docs: Path, qp_json
             .replace("{{VERDICTS}}", "\n".join(verdicts(res)))
             .replace("{{QP}}", "\n".join(qp_table(qp_json)))
             .replace("{{BACKGROUND}}", "\n".join(bg_rows))
+            .replace("{{NOMINAL}}", "\n".join(nominal_table(res)))
             .replace("{{FIGURES}}", "\n".join(figures(res, docs)))
             .replace("{{MACHINE}}", f"{machine.get('cpu', '?')}, {machine.get('cores', '?')} cores, Python "
                                     f"{machine.get('python', '?')}, sdlcs {machine.get('sdlcs', '?')}, "
@@ -319,7 +401,7 @@ def write_docs(res: dict[str, Any], machine: dict[str, Any], docs: Path, qp_json
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="closedloop,background")
+    ap.add_argument("--parts", default="closedloop,nominal,background")
     ap.add_argument("--systems", default=",".join(SYSTEMS))
     ap.add_argument("--deltas", help="comma-separated Δ for every system (default: the goals' Δ per system)")
     ap.add_argument("--episodes", default="", help="per system, e.g. cartpole=1000,dual_manipulators=200")
@@ -358,6 +440,14 @@ def main(argv: list[str] | None = None) -> int:
                           f"{_ms(r['latency_max'])}, misses {r['deadline_misses']}, slack {r['slack_steps']}, "
                           f"{r['wall']:.0f} s, load {r['load_before']:.1f}", file=sys.stderr, flush=True)
                     write_json(out, {"config": {k_: v for k_, v in vars(a).items()}, "results": res})
+        if "nominal" in parts:
+            for name in [s_.strip() for s_ in a.systems.split(",") if s_.strip()]:
+                key = f"nominal/{key_of(name)}"
+                if key in res and not a.force:
+                    continue
+                print(f"{key} ...", file=sys.stderr, flush=True)
+                res[key] = part_nominal(name, a)
+                write_json(out, {"config": vars(a), "results": res})
         if "background" in parts and ("background/dual_manipulators" not in res or a.force):
             res["background/dual_manipulators"] = part_background(a)
             write_json(out, {"config": vars(a), "results": res})
