@@ -162,6 +162,38 @@ def test_fixed_point_end_to_end_on_the_cartpole():
     assert not res.iterations[0].own_ok
 
 
+def test_check_only_models_skip_the_bound_lps_and_change_nothing(monkeypatch):
+    """The model built only for the last own-mode check has no bound LPs (``bound_rounds=0``),
+    and the fixed point is the same as with every model compiled in full (the old behaviour)."""
+    import sdlcs.control.modeaware as ma
+
+    p = sdlcs.get_preset("cartpole")
+    task = p.task.with_delta(0.1)
+    paper = sdlcs.solve(p.system, task)
+    real = ma.compile_problem
+    seen: list[int | None] = []
+
+    def record(*args, **kw):
+        seen.append(kw.get("bound_rounds"))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(ma, "compile_problem", record)
+    lazy = ma.solve_mode_aware(p.system, task, method="miqpcc-consistent", initial=paper)
+    assert 0 in seen and seen[0] is None       # the models that are solved keep their bound LPs
+
+    def full(*args, **kw):
+        kw.pop("bound_rounds", None)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(ma, "compile_problem", full)
+    eager = ma.solve_mode_aware(p.system, task, method="miqpcc-consistent", initial=paper)
+    assert lazy.chosen == eager.chosen and lazy.reason == eager.reason
+    assert [(i.objective, i.modes_changed, i.own_ok, i.nodes) for i in lazy.iterations] == \
+        [(i.objective, i.modes_changed, i.own_ok, i.nodes) for i in eager.iterations]
+    np.testing.assert_array_equal(lazy.plan.z, eager.plan.z)
+    np.testing.assert_allclose(lazy.plan.Sigma_x, eager.plan.Sigma_x)
+
+
 def test_mode_aware_option_errors():
     from sdlcs.errors import TaskError
 
