@@ -866,8 +866,10 @@ def ma_acceptance(data: dict[str, Any]) -> str:
                  + (f"; no mode-aware plan at {', '.join(no_plan)}" if no_plan else "") + ")."
                  + (" The pairs outside are plans that touch a contact without force (contact mode, λ̄ = 0): the "
                     "linear propagation leaves such a contact open, while the samples whose error pushes into it "
-                    "engage it (about half of them under the ε-consistent replay, which shifts the gap to 0); a "
-                    "one-sided closure of touching contacts is the follow-up." if bad else "")
+                    "engage it (about half of them under the ε-consistent replay, which shifts the gap to 0). The "
+                    "one-sided closure (`closure=`, docs/modeaware.md) predicts such a pair's std within 20 % "
+                    "(`tests/test_closure.py`), but no consistent cartpole plan sized with it exists at Δ = 0.1, "
+                    "and the joint allocation with it has no plan at Δ = 0.02." if bad else "")
                  + " For the paper's plans, "
                  "the mode-aware *prediction* of their own modes against the same measurement: "
                  + _pred_summary(res) + ".")
