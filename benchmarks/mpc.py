@@ -160,16 +160,18 @@ def part_nominal(name: str, a: argparse.Namespace) -> dict[str, Any]:
     for ctrl in ("shrinking", "mpc"):
         r = closed_loop(system, task, controller=ctrl, samples=NOMINAL_EPISODES, seed=seed, deadline=DT[k],
                         open_loop=plan, plant=NominalPlant, jobs=1, keep=False)
-        out[ctrl] = {"cost": r.cost_mean, "cost_std": r.cost_std, "violation_rate": r.rate,
-                     "slack_steps": int(np.sum(r.slack > 0))}
+        sm = r.summary()
+        out[ctrl] = {"cost": sm["cost_mean"], "cost_std": sm["cost_std"], "violation_rate": sm["violation_rate"],
+                     "slack_steps": sm["slack_steps"]}
     for label, eps in (("deterministic", float(task.eps)), ("deterministic-exact", EXACT_EPS)):
         tk = task.replace(eps=eps)
         try:
             det = sdlcs.solve(system, tk, method="deterministic")
             r = closed_loop(system, tk, controller="shrinking", method="deterministic", samples=NOMINAL_EPISODES,
                             seed=seed, deadline=DT[k], open_loop=det, plant=NominalPlant, jobs=1, keep=False)
-            out[label] = {"eps": eps, "plan": float(det.objective), "shrinking": r.cost_mean,
-                          "violation_rate": r.rate, "slack_steps": int(np.sum(r.slack > 0))}
+            sm = r.summary()
+            out[label] = {"eps": eps, "plan": float(det.objective), "shrinking": sm["cost_mean"],
+                          "violation_rate": sm["violation_rate"], "slack_steps": sm["slack_steps"]}
         except sdlcs.SdlcsError as exc:
             out[label] = {"eps": eps, "error": f"{type(exc).__name__}: {exc}"}
     return out

@@ -25,8 +25,9 @@ beside the times, so that a tree that grew can be told apart from a slower machi
 Runs are interleaved (for each seed, every case, every variant and backend in turn), so that
 load on a shared machine hits them alike; the machine and the load average before and after
 are in the JSON.  Each (variant, backend) first solves the first case once, untimed: the
-first solve of a process pays one-time imports and caches that no seed causes.  ``--docs-only`` rewrites the Markdown next to the JSON and the generated
-blocks of ``docs/solve_speed.md`` and ``README.md`` from the JSON alone.
+first solve of a process pays one-time imports and caches that no seed causes.
+``--docs-only`` rewrites the Markdown next to the JSON and the generated blocks of
+``docs/solve_speed.md`` and ``README.md`` from the JSON alone.
 
 Cases
 -----
