@@ -11,7 +11,7 @@ import sdlcs
 from sdlcs.api import compile as compile_
 from sdlcs.api import explain_infeasible, solve_compiled
 from sdlcs.cli import build_problem, main
-from sdlcs.control.mpc import MPC, PATHS
+from sdlcs.control.mpc import EXACT_EPS, MPC, PATHS, contact_task
 from sdlcs.errors import NoPlanError, ShapeError, TaskError
 from sdlcs.evaluation.step import lcs_step
 from sdlcs.formulations.miqpcc import x0_free_options
@@ -270,6 +270,11 @@ def test_mpc_validates_its_arguments():
         MPC(s, task, deadline=0)
     with pytest.raises(TaskError):
         MPC(s, task, method="erm")
+    with pytest.raises(TaskError, match="contact"):
+        MPC(s, task, contact="soft")
+    # the defaults chosen by measurement (docs/mpc.md): exact contact in shrinking mode, relaxed in receding
+    assert MPC(s, task, mode="shrinking", background=None).contact == "exact"
+    assert MPC(s, task, background=None).contact == "relaxed"
     ctrl = MPC(s, task, background=None)
     with pytest.raises(TaskError, match="reset"):
         ctrl.step(task.x0)
@@ -358,3 +363,37 @@ def test_same_seed_same_results_for_any_jobs():
     assert np.array_equal(a.trajectories, b.trajectories) and np.array_equal(a.path, b.path)
     assert a.violations == b.violations and a.cost_mean == b.cost_mean
 
+
+
+def _replay_error(system, plan):
+    """Largest gap between a plan's states and the exact LCP's one-step answer to its inputs (an independent oracle)."""
+    X, U = np.asarray(plan["x"]), np.asarray(plan["u"])
+    return max(float(np.abs(lcs_step(system, X[k][None], U[k][None]).x[0] - X[k + 1]).max()) for k in range(len(U)))
+
+
+@pytest.mark.parametrize("name", ["cartpole", "dual_manipulators"])
+def test_exact_contact_windows_plan_the_force_the_exact_lcp_gives(name):
+    # contact="exact" (the default) plans the forces of the exact LCP at the mean; the task's ε-relaxed
+    # complementarity plans phantom forces that the LCP does not give (the cause of the closed loop's premium)
+    p = sdlcs.get_preset(name)
+    err = {}
+    for contact in ("exact", "relaxed"):
+        with MPC(p.system, p.task, mode="shrinking", background=None, contact=contact) as ctrl:
+            ctrl.reset()
+            r = ctrl.step(p.task.x0)
+            assert r.verified
+            err[contact] = _replay_error(p.system, r.plan)
+    assert err["exact"] < 1e-4 < 1e-3 < err["relaxed"]
+
+
+def test_contact_task_keeps_the_state_margins_and_drops_the_complementarity_ones():
+    p = sdlcs.get_preset("cartpole")
+    tk = contact_task(p.task, "exact")
+    assert tk.psi_model == "none" and tk.eps == min(p.task.eps, EXACT_EPS) and contact_task(p.task, "relaxed") is p.task
+    m_exact = compile_(p.system, tk, "miqpcc").margins
+    m_task = compile_(p.system, p.task, "miqpcc").margins
+    assert np.all(m_exact.psi == 0) and np.any(m_task.psi > 0)
+    # the state rows' chance margins (eq. 13) are the task's own
+    assert np.allclose(m_exact.tightening, m_task.tightening) and np.any(m_task.tightening > 0)
+    with pytest.raises(TaskError, match="contact"):
+        contact_task(p.task, "soft")

@@ -942,7 +942,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         res = closed_loop(system, task, controller=c, samples=args.episodes, seed=args.seed, budget=args.budget,
                           horizon=args.horizon, deadline=args.deadline, background=background, jobs=args.jobs,
                           open_loop=open_loop, plant=plant, progress=show,
-                          certify_samples=args.certify_samples, tune_samples=args.tune_samples)
+                          certify_samples=args.certify_samples, tune_samples=args.tune_samples,
+                          contact=args.contact)
         results.append(res)
     main_res = results[0]
     out: dict[str, Any] = {**main_res.summary(), "simulator": args.simulator}
@@ -1161,6 +1162,10 @@ def make_parser() -> argparse.ArgumentParser:
     cl.add_argument("--seed", type=_seed_arg, default=0, help="Monte Carlo seed of parameters and noise (0 to 2e9)")
     cl.add_argument("--budget", choices=("allocated", "full"), default="allocated",
                     help="remaining-budget rule (docs/mpc.md)")
+    cl.add_argument("--contact", choices=("exact", "relaxed"), default=None,
+                    help="contact model of the MPC's re-plans: exact (at the mean) or relaxed (the task's ε-relaxed "
+                         "chance complementarity, as the open-loop plan); default: exact for shrinking, relaxed for "
+                         "mpc and deterministic (docs/mpc.md)")
     cl.add_argument("--background", choices=("idle", "process", "none"), default="idle",
                     help="where the background MIQP runs: idle (between steps, deterministic; default), process "
                          "(a worker process, wall-clock timing), none")

@@ -50,7 +50,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from sdlcs.api import solve
-from sdlcs.control.mpc import MPC, PATHS as MPC_PATHS
+from sdlcs.control.mpc import CONTACTS, MPC, PATHS as MPC_PATHS, default_contact
 from sdlcs.errors import TaskError
 from sdlcs.evaluation.montecarlo import BLOCK, RolloutModel, clopper_pearson
 from sdlcs.evaluation.step import lcs_step, matvec_lr
@@ -299,7 +299,7 @@ class ClosedLoopResult:
                 "slack_steps": int(np.sum(self.slack > 0)), "slack_max": float(self.slack.max(initial=0.0)),
                 "unverified_steps": int(np.sum(~self.verified)), "lcp_unsolved": self.lcp_unsolved,
                 "paths": self.path_counts, **{f"path_{k}": v for k, v in self.path_counts.items()},
-                "elapsed": self.elapsed,
+                "elapsed": self.elapsed, "contact": self.info.get("contact"),
                 **{k: v for k, v in self.info.items() if k.startswith(("background_", "cpu_", "steps_with", "skipped"))}}
 
 
@@ -329,7 +329,8 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
                 open_loop: Plan | None = None, certified: Plan | None = None, certify_samples: int = 10_000,
                 tune_samples: int = 2_000, neighbors: bool = True, jobs: int = 1, chunk: int | None = None,
                 plant: Callable[[SDLCS], Plant] | None = None, keep: bool = True,
-                progress: Callable[[int, int], None] | None = None, **options: Any) -> ClosedLoopResult:
+                progress: Callable[[int, int], None] | None = None, contact: str | None = None,
+                **options: Any) -> ClosedLoopResult:
     """Run ``samples`` closed-loop episodes of ``controller`` against the plant (module docstring).
 
     Parameters
@@ -368,6 +369,9 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
     keep : bool
         Keep the trajectories and inputs (False: empty arrays, less memory).
     progress : callable(done, samples), optional
+    contact : {"exact", "relaxed"}, optional
+        The MPC's contact model (:class:`~sdlcs.control.mpc.MPC`; default
+        :func:`~sdlcs.control.mpc.default_contact` of the controller's mode).
     **options
         Options of the initial and background MIQPs' compiler.
     """
@@ -377,6 +381,8 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
         task = task.with_delta(delta)
     if budget not in BUDGET_RULES:
         raise TaskError(f"budget must be one of {BUDGET_RULES}, got {budget!r}")
+    if contact is not None and contact not in CONTACTS:
+        raise TaskError(f"contact must be one of {CONTACTS}, got {contact!r}")
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
         raise TaskError(f"samples must be a positive integer, got {samples!r}")
     if method is None:
@@ -404,7 +410,8 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
         chunk = max(1, min(25, -(-S // (2 * int(jobs)))))
     cfg = {"controller": controller, "method": method, "budget": budget, "horizon": horizon, "deadline": deadline,
            "background": background, "background_settings": background_settings, "solver": solver,
-           "qp_solver": qp_solver, "neighbors": neighbors, "options": dict(options), "plan": plan, "keep": keep}
+           "qp_solver": qp_solver, "neighbors": neighbors, "options": dict(options), "plan": plan, "keep": keep,
+           "contact": contact}
     bounds = list(range(0, S, int(chunk))) + [S]
     factory = plant or LCSPlant
     units = [(system, task, cfg, factory, eps[i:j]) for i, j in zip(bounds[:-1], bounds[1:])]
@@ -435,6 +442,8 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
             "cpu_max": float(cpu_all.max()), "steps_with_skipped_tries": int(np.sum(skipped > 0)),
             "seed_spawn_key": list(seed.spawn_key) if isinstance(seed, np.random.SeedSequence) else [],
             "horizon": horizon or task.N, "background": background, "qp_solver": qp_solver or "default",
+            "contact": ((contact or default_contact("shrinking" if controller == "shrinking" else "receding"))
+                        if controller in ("mpc", "shrinking", "deterministic") else None),
             "plan_objective": float(plan.objective), "prepare_seconds": float(max(r["prepare"] for r in parts))}
     return ClosedLoopResult(system=system.name, controller=controller, method=method, delta=task.delta,
                             budget=budget, samples=S, seed=seed_rec, confidence=confidence, deadline=deadline,
@@ -455,7 +464,8 @@ def make_controller(system: SDLCS, task: Task, cfg: dict[str, Any]) -> Any:
     return MPC(system, task, mode="shrinking" if name == "shrinking" else "receding", horizon=cfg["horizon"],
                deadline=cfg["deadline"], budget=cfg["budget"], method=cfg["method"], qp_solver=cfg["qp_solver"],
                neighbors=cfg["neighbors"], background=cfg["background"],
-               background_settings=cfg["background_settings"], solver=cfg["solver"], **cfg["options"])
+               background_settings=cfg["background_settings"], solver=cfg["solver"],
+               contact=cfg.get("contact"), **cfg["options"])
 
 
 def run_episodes(args: tuple) -> dict[str, Any]:

@@ -55,10 +55,28 @@ backend solve, reconstruction and verification together).  Each QP also gets the
 time as the backend's own time limit.  The step's ``latency`` is measured around all of it
 (the Python around the solves included); ``deadline_miss`` is ``latency > deadline``.
 
+Contact in the re-plans
+-----------------------
+``contact="exact"`` (the default of mode "shrinking", :func:`default_contact`): the windows are compiled from :func:`contact_task`, the task
+with ψ = 0 and ε = min(ε, 10⁻⁶): in contact mode the planned gap is 0 at the mean, so the
+planned force is the one the exact LCP produces from the planned state.  The state chance
+rows (14e) keep their margins (eq. 13, Σ_0 = 0 from the measured state) and their risks.
+The chance complementarity of eqs. (10)-(12) is what makes an *open-loop* plan's forces
+robust to the gap's spread, at the price of phantom forces: a plan in contact mode may keep
+a gap of up to ε and still count on its force, which the exact contact does not give
+(docs/beyond.md).  In closed loop the plant enforces complementarity itself at every step,
+and the re-plan from the measured state sees the force it actually got; planning the
+phantom force instead makes every step pay its actuator for a force that did not come
+(docs/mpc.md measures it).  ``contact="relaxed"`` (the default of mode "receding") keeps the
+task's own complementarity rows.  The exact windows keep the task's λ_u and M: a measured
+state that commits the next force above λ_u, or a free gap above M, leaves them without a
+plan, and the step falls back to the shifted input (flagged).
+
 Risk in closed loop
 -------------------
 ``budget="allocated"`` (default): every state row and complementarity pair keeps the risk
-the open-loop Boole split gave it.  Under the SDLCS model's Gaussian assumptions the
+the open-loop Boole split gave it (with ``contact="exact"`` the pairs' risks are not spent:
+ψ = 0).  Under the SDLCS model's Gaussian assumptions the
 closed loop then violates with probability at most Σ of those risks <= Δ *if no step used
 slack*: the event "row l fails at step k" needs the first step of the re-plan at k − 1 to
 fail, whose conditional probability that plan bounds by r_l (Σ_1 = W from a measured
@@ -91,7 +109,8 @@ from sdlcs.solvers.condensed import CondensedQP
 from sdlcs.solvers.modesearch import mode_neighbors
 from sdlcs.verify import PointVerifier
 
-__all__ = ["MPC", "MPCStep", "MODES", "PATHS", "BACKGROUND", "window_task", "background_solve"]
+__all__ = ["MPC", "MPCStep", "MODES", "PATHS", "BACKGROUND", "CONTACTS", "EXACT_EPS", "contact_task",
+           "default_contact", "window_task", "background_solve"]
 
 log = logging.getLogger(__name__)
 
@@ -101,8 +120,40 @@ MODES = ("receding", "shrinking")
 PATHS = ("background", "qp", "qp-neighbor", "elastic", "shifted")
 #: Where the background MIQP runs.
 BACKGROUND = ("process", "idle", None)
+#: Contact models of the re-plans (module docstring, "Contact in the re-plans").
+CONTACTS = ("exact", "relaxed")
+#: The ε of the exact-contact windows (at most the task's own): the gap of a contact in
+#: contact mode lies in [0, ε] at the mean, so the planned force is the exact LCP's to
+#: within ε/F_ii.
+EXACT_EPS = 1e-6
 
 _HISTORY = 16
+
+
+def contact_task(task: Task, contact: str) -> Task:
+    """The task the re-plans are compiled from: the task itself (``"relaxed"``) or its exact-contact model.
+
+    ``"exact"``: ψ = 0 (``psi_model="none"``) and ε = min(ε, :data:`EXACT_EPS`), so the
+    complementarity rows (14h)-(14i) hold at the mean with no margin; the state chance rows
+    (14e) keep their margins from eq. (13) and the allocated risks.
+    """
+    if contact not in CONTACTS:
+        raise TaskError(f"contact must be one of {CONTACTS}, got {contact!r}")
+    if contact == "relaxed":
+        return task
+    return task.replace(eps=min(float(task.eps), EXACT_EPS), psi_model="none")
+
+
+def default_contact(mode: str) -> str:
+    """The default contact model of a controller mode, chosen by measurement (docs/mpc.md).
+
+    ``"exact"`` for ``"shrinking"``: on every preset and on the soft-landing file its closed
+    loop costs less than with the relaxed contact, and on the file it stops violating in every
+    episode.  ``"relaxed"`` for ``"receding"``: with exact contact its terminal set past N costs
+    more on the cartpole and the file, and its background MIQPs take about 7x longer on the
+    dual manipulators.
+    """
+    return "exact" if mode == "shrinking" else "relaxed"
 
 
 def window_task(system: SDLCS, task: Task, mode: str, t: int, x: np.ndarray, horizon: int, budget: str,
@@ -397,6 +448,11 @@ class MPC:
         Fraction of the deadline kept free for the return path (default 0.2).
     clock : callable, optional
         Returns seconds (default :func:`time.perf_counter`).
+    contact : {"exact", "relaxed"}, optional
+        Contact model of the re-plans (module docstring): ``"exact"`` plans the forces the exact
+        LCP gives at the mean (:func:`contact_task`); ``"relaxed"`` plans with the task's
+        ε-relaxed chance complementarity, eqs. (10)-(12), as the open-loop plan does.  Default
+        (:func:`default_contact`): "exact" in mode "shrinking", "relaxed" in mode "receding".
     **options
         Options of the background and initial MIQPs' compiler.
     """
@@ -407,7 +463,7 @@ class MPC:
                  background: str | None = "process", background_settings: SolverSettings | None = None,
                  initial_settings: SolverSettings | None = None, solver: str | None = None,
                  penalty: float | None = None, reserve: float = 0.2, clock: Callable[[], float] | None = None,
-                 **options: Any) -> None:
+                 contact: str | None = None, **options: Any) -> None:
         if mode not in MODES:
             raise TaskError(f"mode must be one of {MODES}, got {mode!r}")
         if budget not in BUDGET_RULES:
@@ -416,6 +472,10 @@ class MPC:
             raise TaskError(f"method must be one of {ELASTIC_BASES} (the models with an elastic form), got {method!r}")
         if background not in BACKGROUND:
             raise TaskError(f"background must be one of {BACKGROUND}, got {background!r}")
+        if contact is None:
+            contact = default_contact(mode)
+        if contact not in CONTACTS:
+            raise TaskError(f"contact must be one of {CONTACTS}, got {contact!r}")
         if deadline is not None and (isinstance(deadline, bool) or not np.isfinite(deadline) or deadline <= 0):
             raise TaskError(f"deadline must be a positive number of seconds or None, got {deadline!r}")
         if not 0 <= reserve < 1:
@@ -427,6 +487,8 @@ class MPC:
         if isinstance(H, bool) or not isinstance(H, (int, np.integer)) or H < 1:
             raise TaskError(f"horizon must be a positive integer, got {horizon!r}")
         self.system, self.task = system, task
+        self.contact = contact
+        self.model_task = contact_task(task, contact)
         self.mode, self.budget, self.method = mode, budget, method
         self.horizon = int(H) if mode == "receding" else task.N
         self.deadline = None if deadline is None else float(deadline)
@@ -443,7 +505,7 @@ class MPC:
                                    SolverSettings(time_limit=10.0, mip_gap=1e-4, options={"limits/nodes": 1000}))
         self.background_mode = background
         self.background_settings = background_settings
-        self._spec = {"system": system, "task": task, "mode": mode, "horizon": self.horizon, "budget": budget,
+        self._spec = {"system": system, "task": self.model_task, "mode": mode, "horizon": self.horizon, "budget": budget,
                       "method": method, "options": dict(options), "solver": self.solver,
                       "settings": background_settings, "penalty": penalty}
         self._stages: dict[int, _Stage] = {}
@@ -467,7 +529,7 @@ class MPC:
         key = self._key(t)
         st = self._stages.get(key)
         if st is None:
-            tk = window_task(self.system, self.task, self.mode, key, self.task.x0, self.horizon, self.budget)
+            tk = window_task(self.system, self.model_task, self.mode, key, self.task.x0, self.horizon, self.budget)
             names = tk.inequalities().names
             soft = np.array([TERMINAL_SET in nm for nm in names], bool)
             # the copies of one terminal row past N share one slack (the worst violation is priced)
@@ -521,7 +583,8 @@ class MPC:
         key = np.asarray(x0, float).tobytes()
         init = self._initial.get(key)
         if init is None:
-            tk = window_task(self.system, self.task, self.mode, 0, x0, self.horizon, self.budget, terminal_set=False)
+            tk = window_task(self.system, self.model_task, self.mode, 0, x0, self.horizon, self.budget,
+                             terminal_set=False)
             try:
                 plan = solve_compiled(compile_(self.system, tk, self.method, **self.options), self.solver,
                                       self.initial_settings)

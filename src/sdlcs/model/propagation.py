@@ -10,6 +10,7 @@ import numpy as np
 
 from sdlcs.errors import ModelError, TaskError
 from sdlcs.model.system import SDLCS
+from sdlcs.model.task import PSI_MODELS
 
 __all__ = ["propagate_covariance", "sigma_clambda", "contact_std", "ModeAwareSpread", "propagate_mode_aware",
            "active_response", "active_sets", "effective_columns", "isolated_contacts", "one_sided_moments",
@@ -69,16 +70,17 @@ def contact_std(system: SDLCS, Sigma_x: np.ndarray, lambda_wc: np.ndarray, model
     Sigma_x : ndarray, shape (N + 1, nx, nx)
         From :func:`propagate_covariance`.
     lambda_wc : ndarray, shape (nc,)
-    model : {"state", "param", "full"}
+    model : {"state", "param", "full", "none"}
         "state": ``(D Σ_{x,k} D')_ii``; "param": ``Σ_j σ(F_ij)² λ_wc,j² + σ(h_i)² + V_ii``;
-        "full": both (BENCHMARKS.md, a choice of reading).
+        "full": both (BENCHMARKS.md, a choice of reading); "none": 0 (complementarity at the
+        mean).
 
     Returns
     -------
     ndarray, shape (N, nc)
     """
-    if model not in ("state", "param", "full"):
-        raise TaskError(f"psi_model must be 'state', 'param' or 'full', got {model!r}")
+    if model not in PSI_MODELS:
+        raise TaskError(f"psi_model must be one of {PSI_MODELS}, got {model!r}")
     N = Sigma_x.shape[0] - 1
     var = np.zeros((N, system.nc))
     if model in ("state", "full"):
@@ -313,8 +315,8 @@ def propagate_mode_aware(system: SDLCS, Sigma0: np.ndarray, modes: np.ndarray, l
         (:func:`active_sets`).
     lam : array_like (N, nc)
         The planned forces λ̄_1..λ̄_N.
-    psi_model : {"state", "param", "full"}
-        Which sources enter ψ: the state error (D δx, including the part the parameters
+    psi_model : {"state", "param", "full", "none"}
+        Which sources enter ψ ("none": ψ = 0): the state error (D δx, including the part the parameters
         drove into the state), the direct parameter and contact-noise part at λ̄, or both
         with their correlation.
     per_step_params : bool
@@ -329,8 +331,8 @@ def propagate_mode_aware(system: SDLCS, Sigma0: np.ndarray, modes: np.ndarray, l
     -------
     ModeAwareSpread
     """
-    if psi_model not in ("state", "param", "full"):
-        raise TaskError(f"psi_model must be 'state', 'param' or 'full', got {psi_model!r}")
+    if psi_model not in PSI_MODELS:
+        raise TaskError(f"psi_model must be one of {PSI_MODELS}, got {psi_model!r}")
     if closure not in CLOSURES:
         raise TaskError(f"closure must be one of {CLOSURES}, got {closure!r}")
     lam = np.asarray(lam, dtype=float)
@@ -378,7 +380,7 @@ def propagate_mode_aware(system: SDLCS, Sigma0: np.ndarray, modes: np.ndarray, l
             st = np.einsum("ij,jl,il->i", D, Sig[k], D)
             pa = (gy ** 2).sum(axis=1) + np.diag(V)
             cr = 2.0 * np.einsum("ij,jd,id->i", D, X[k], gy)
-            var[k] = {"state": st, "param": pa, "full": st + pa + cr}[psi_model]
+            var[k] = {"state": st, "param": pa, "full": st + pa + cr, "none": 0.0 * st}[psi_model]
             # the joint Gaussian ζ = (δx_k, ξ, v_k) and the linear map of the held modes
             Sz = np.zeros((nz, nz))
             Sz[sx, sx] = Sig[k]

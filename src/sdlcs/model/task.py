@@ -18,7 +18,7 @@ from sdlcs.model.system import SDLCS
 
 __all__ = ["ChanceConstraint", "StateInequalities", "Task", "PSI_MODELS"]
 
-PSI_MODELS = ("state", "param", "full")
+PSI_MODELS = ("state", "param", "full", "none")
 PsiModel = Literal["state", "param", "full"]
 
 
@@ -164,8 +164,11 @@ class Task:
         The linear state chance constraints, eq. (9).
     Sigma0 : array_like (nx, nx), optional
         Covariance of x0 (default 0).
-    psi_model : {"state", "param", "full"}
-        Which sources make up ψ, the std of y (BENCHMARKS.md).
+    psi_model : {"state", "param", "full", "none"}
+        Which sources make up ψ, the std of y (BENCHMARKS.md).  "none": ψ = 0, the
+        complementarity rows (14h)-(14i) hold at the mean with no margin (with a small ε, exact
+        contact at the mean); the state rows keep their chance margins.  The closed loop's
+        ``contact="exact"`` windows use it (:class:`sdlcs.MPC`).
     comp_share : float, optional
         Risk of each complementarity pair (k, i) as a fraction of Δ.  Default
         ``1/(2 N nc)``: Δ_1 = Δ/2 of eq. (7) split over N·nc pairs, eq. (8a).
