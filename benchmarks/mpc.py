@@ -53,9 +53,20 @@ DT = {"cartpole": 0.033, "sliding_box": 0.033, "dual_manipulators": 0.033, "soft
 GOALS = {"cartpole": (0.5e-3, 2e-3), "sliding_box": (1e-3, 5e-3), "dual_manipulators": (10e-3, 33e-3),
          "soft_landing": None}
 EPISODES = {"cartpole": 1000, "sliding_box": 1000, "dual_manipulators": 200, "soft_landing": 1000}
-CONTROLLERS = ("mpc", "mpc-full", "shrinking", "deterministic", "open-loop", "certified")
-#: Benchmark names that are a harness controller with another budget rule.
-BUDGET = {"mpc-full": ("mpc", "full")}
+CONTROLLERS = ("mpc", "mpc-exact", "mpc-full", "shrinking", "shrinking-relaxed", "deterministic", "open-loop",
+               "certified")
+#: Benchmark names that are a harness controller with another budget rule or contact model:
+#: name -> (controller, budget, contact).  The plain names use the controller's default
+#: contact model (exact for shrinking, relaxed for receding: ``sdlcs.control.mpc.default_contact``).
+VARIANTS = {"mpc-full": ("mpc", "full", None), "mpc-exact": ("mpc", "allocated", "exact"),
+            "shrinking-relaxed": ("shrinking", "allocated", "relaxed")}
+#: The MPC controllers of the harness (the ones with latency goals).
+MPC_FAMILY = ("mpc", "shrinking", "deterministic")
+
+
+def variant(ctrl: str) -> tuple[str, str, str | None]:
+    """(harness controller, budget rule, contact model or None for the default) of a benchmark controller name."""
+    return VARIANTS.get(ctrl, (ctrl, "allocated", None))
 BINS = np.geomspace(1e-5, 10.0, 61)
 
 
@@ -106,9 +117,9 @@ def part_closedloop(name: str, di: int, delta: float, ctrl: str, a: argparse.Nam
                                              initial=cache[ck]["open"], jobs=a.jobs).plan
         kw["certified"] = cache[ck]["certified"]
     load0 = os.getloadavg()[0]
-    controller, budget = BUDGET.get(ctrl, (ctrl, "allocated"))
+    controller, budget, contact = variant(ctrl)
     r = closed_loop(system, task, controller=controller, budget=budget, samples=n, seed=seed_of(a.seed, name, di),
-                    deadline=DT[k], open_loop=cache[ck]["open"], jobs=a.jobs, **kw)
+                    deadline=DT[k], open_loop=cache[ck]["open"], jobs=a.jobs, contact=contact, **kw)
     sm = r.summary()
     lat = r.latency.ravel()
     hist, _ = np.histogram(np.clip(lat, BINS[0], BINS[-1]), bins=BINS)
@@ -157,9 +168,10 @@ def part_nominal(name: str, a: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {"delta": d, "episodes": NOMINAL_EPISODES}
     plan = sdlcs.solve(system, task)
     out["plan"] = float(plan.objective)
-    for ctrl in ("shrinking", "mpc"):
-        r = closed_loop(system, task, controller=ctrl, samples=NOMINAL_EPISODES, seed=seed, deadline=DT[k],
-                        open_loop=plan, plant=NominalPlant, jobs=1, keep=False)
+    for ctrl in ("shrinking", "mpc", "shrinking-relaxed", "mpc-exact"):
+        controller, _, contact = variant(ctrl)
+        r = closed_loop(system, task, controller=controller, samples=NOMINAL_EPISODES, seed=seed, deadline=DT[k],
+                        open_loop=plan, plant=NominalPlant, jobs=1, keep=False, contact=contact)
         sm = r.summary()
         out[ctrl] = {"cost": sm["cost_mean"], "cost_std": sm["cost_std"], "violation_rate": sm["violation_rate"],
                      "slack_steps": sm["slack_steps"]}
@@ -167,8 +179,10 @@ def part_nominal(name: str, a: argparse.Namespace) -> dict[str, Any]:
         tk = task.replace(eps=eps)
         try:
             det = sdlcs.solve(system, tk, method="deterministic")
+            # the twin's own ε in its re-plans too: its plan against its own closed loop
             r = closed_loop(system, tk, controller="shrinking", method="deterministic", samples=NOMINAL_EPISODES,
-                            seed=seed, deadline=DT[k], open_loop=det, plant=NominalPlant, jobs=1, keep=False)
+                            seed=seed, deadline=DT[k], open_loop=det, plant=NominalPlant, jobs=1, keep=False,
+                            contact="relaxed")
             sm = r.summary()
             out[label] = {"eps": eps, "plan": float(det.objective), "shrinking": sm["cost_mean"],
                           "violation_rate": sm["violation_rate"], "slack_steps": sm["slack_steps"]}
@@ -181,9 +195,14 @@ def nominal_table(res: dict[str, Any]) -> list[str]:
     keys = [k for k in res if k.startswith("nominal/")]
     if not keys:
         return ["(not measured: `python benchmarks/mpc.py --parts nominal`)"]
-    rows = ["| system | Δ | paper's plan | shrinking, noise-free | receding, noise-free | certified plan "
+    rows = ["| system | Δ | paper's plan | shrinking (exact contact) | receding (relaxed contact) "
+            "| shrinking, relaxed contact | receding, exact contact | certified plan "
             "| deterministic twin (task's ε): plan / shrinking | deterministic twin, ε = 1e-6: plan / shrinking |",
-            "|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|"]
+
+    def cl(x: dict[str, Any], c: str) -> str:
+        return f"{x[c]['cost']:.5g}" if c in x else "—"
+
 
     def det(x: dict[str, Any]) -> str:
         if "error" in x:
@@ -194,8 +213,8 @@ def nominal_table(res: dict[str, Any]) -> list[str]:
         x = res[k]
         name = k.split("/", 1)[1]
         cert = res.get(f"closedloop/{name}/{x['delta']}/certified", {}).get("plan_objective")
-        rows.append(f"| {name} | {x['delta']:g} | {x['plan']:.5g} | {x['shrinking']['cost']:.5g} "
-                    f"| {x['mpc']['cost']:.5g} | {'—' if cert is None else f'{cert:.5g}'} "
+        rows.append(f"| {name} | {x['delta']:g} | {x['plan']:.5g} | {cl(x, 'shrinking')} | {cl(x, 'mpc')} "
+                    f"| {cl(x, 'shrinking-relaxed')} | {cl(x, 'mpc-exact')} | {'—' if cert is None else f'{cert:.5g}'} "
                     f"| {det(x['deterministic'])} (ε = {x['deterministic']['eps']:g}) | {det(x['deterministic-exact'])} |")
     return rows
 
@@ -262,7 +281,7 @@ def goals_table(res: dict[str, Any]) -> list[str]:
         g50, g99 = GOALS[k] or (np.inf, np.inf)
         lat_note = ""
         label = key.split("/")[3]
-        if r["controller"] in ("mpc", "shrinking", "deterministic"):
+        if r["controller"] in MPC_FAMILY:
             miss50 = "" if r["latency_p50"] <= g50 else " (goal ≤ " + _ms(g50) + ": not met)"
             miss99 = "" if r["latency_p99"] <= g99 else " (goal ≤ " + _ms(g99) + ": not met)"
         else:
@@ -288,8 +307,10 @@ def verdicts(res: dict[str, Any]) -> list[str]:
     for k in [key_of(s) for s in SYSTEMS]:
         for d in DELTAS[k]:
             c = res.get(f"closedloop/{k}/{d}/certified")
-            for ctrl in ("mpc", "shrinking"):
+            for ctrl in ("mpc", "shrinking", "mpc-exact", "shrinking-relaxed"):
                 m = res.get(f"closedloop/{k}/{d}/{ctrl}")
+                if m is None and ctrl not in ("mpc", "shrinking"):
+                    continue
                 if m is None:
                     out.append(f"- {k}, Δ = {d:g}, {ctrl}: not measured.")
                     continue
