@@ -153,8 +153,10 @@ def part_closedloop(name: str, di: int, delta: float, a: argparse.Namespace) -> 
     for key, ctrl in CL_CONTROLLERS:
         t0 = time.perf_counter()
         try:
+            # eq. (14) as it is in every window: the relaxed contact (the shrinking controller's default
+            # plans exact contact at the mean instead; docs/mpc.md compares the two)
             r = closed_loop(p.system, task, controller=ctrl, samples=n, seed=seed_of(a.seed, name, di, key),
-                            jobs=a.jobs, deadline=a.deadline, keep=False)
+                            jobs=a.jobs, deadline=a.deadline, keep=False, contact="relaxed")
         except SdlcsError as exc:
             res[key] = {"error": f"{type(exc).__name__}: {exc}"}
             continue
@@ -580,8 +582,10 @@ point, which stays feasible, so the cost never rises. Σ risks = Δ throughout (
 Every episode runs the deadline controller `sdlcs.MPC` (docs/mpc.md) against the exact LCP
 through the closed-loop harness: at every step t the MIQPCC of the window is re-planned from
 the measured state with Σ_0 = 0 — *shrinking*: the remaining N − t steps; *mpc*: a receding
-window of N steps whose part past the task's horizon holds the terminal set. **Remaining
-budget** (rule "allocated", the default): every remaining inequality and complementarity
+window of N steps whose part past the task's horizon holds the terminal set. Both re-plan
+eq. (14) as it is, with the task's ε-relaxed chance complementarity (`contact="relaxed"`);
+the shrinking controller's default plans exact contact at the mean instead, which
+docs/mpc.md measures against this. **Remaining budget** (rule "allocated", the default): every remaining inequality and complementarity
 pair keeps the risk the open-loop split gave it (rule "full" re-spends Δ). **Re-plan**:
 condensed fixed-mode QPs on DAQP with the shifted modes, their neighbours, the modes of a
 background MIQP (SCIP, between steps) adopted a step later, and the elastic problem when the
@@ -618,7 +622,7 @@ python benchmarks/beyond.py --parts closedloop              # item 4
 python benchmarks/beyond.py --parts modeaware               # issue 17 (presets and examples/soft_landing.toml)
 python benchmarks/beyond.py --docs-only                     # rewrite this page from the JSON
 sdlcs solve cartpole --delta 0.1 --certify --samples 100000 --confidence 0.95 --max-iter 12
-sdlcs closed-loop cartpole --delta 0.1 --controller shrinking,mpc --episodes 200 --deadline 0.033 --jobs 2
+sdlcs closed-loop cartpole --delta 0.1 --controller shrinking,mpc --contact relaxed --episodes 200 --deadline 0.033 --jobs 2
 sdlcs solve cartpole --delta 0.1 --method miqpcc-consistent --propagation mode-aware --out ma.npz
 sdlcs evaluate ma.npz --samples 100000 --spread --spread-plot spread.png
 ```
@@ -1132,10 +1136,11 @@ def main(argv: list[str] | None = None) -> int:
         data["config_modeaware"]["load_end"] = os.getloadavg()[0]
     Path(a.docs).parent.mkdir(parents=True, exist_ok=True)
     figs = pareto(data, Path(a.docs).parent)
-    write_json(out, data)
+    if not a.docs_only:            # --docs-only measures nothing: the JSON keeps its machine and date
+        write_json(out, data)
     data["machine"] = machine_info()
     write_docs(data, Path(a.docs), figs)
-    print(f"wrote {out} and {a.docs}", file=sys.stderr)
+    print(f"wrote {a.docs}" if a.docs_only else f"wrote {out} and {a.docs}", file=sys.stderr)
     return 0
 
 

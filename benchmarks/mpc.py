@@ -213,8 +213,9 @@ def nominal_table(res: dict[str, Any]) -> list[str]:
         x = res[k]
         name = k.split("/", 1)[1]
         cert = res.get(f"closedloop/{name}/{x['delta']}/certified", {}).get("plan_objective")
+        cert_s = "—" if cert is None else f"{cert:.5g}"
         rows.append(f"| {name} | {x['delta']:g} | {x['plan']:.5g} | {cl(x, 'shrinking')} | {cl(x, 'mpc')} "
-                    f"| {cl(x, 'shrinking-relaxed')} | {cl(x, 'mpc-exact')} | {'—' if cert is None else f'{cert:.5g}'} "
+                    f"| {cl(x, 'shrinking-relaxed')} | {cl(x, 'mpc-exact')} | {cert_s} "
                     f"| {det(x['deterministic'])} (ε = {x['deterministic']['eps']:g}) | {det(x['deterministic-exact'])} |")
     return rows
 

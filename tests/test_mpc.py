@@ -329,11 +329,13 @@ def _run(system, task, episodes, **kw):
     return closed_loop(system, task, samples=episodes, seed=4, **kw)
 
 
-@pytest.mark.parametrize("name", ["cartpole", "sliding_box", LANDING])
-def test_mpc_end_to_end_deadline_accounting_and_verification(name):
+@pytest.mark.parametrize("name,controller", [("cartpole", "mpc"), ("sliding_box", "mpc"), (LANDING, "mpc"),
+                                             ("cartpole", "shrinking"), (LANDING, "shrinking")])
+def test_mpc_end_to_end_deadline_accounting_and_verification(name, controller):
     s, task = _problem(name)
     deadline = 5.0        # generous: the test checks the accounting, not the speed
-    res = _run(s, task, 2, controller="mpc", deadline=deadline)
+    res = _run(s, task, 2, controller=controller, deadline=deadline)
+    assert res.info["contact"] == ("exact" if controller == "shrinking" else "relaxed")
     N = task.N
     assert res.latency.shape == (2, N) and np.all(res.latency > 0)
     # every step returns within its deadline or is counted as a miss
@@ -358,11 +360,11 @@ def test_mpc_end_to_end_on_the_dual_manipulators():
 def test_same_seed_same_results_for_any_jobs():
     s, task = _landing()
     plan = sdlcs.solve(s, task)
-    a = _run(s, task, 3, controller="mpc", open_loop=plan, jobs=1)
-    b = _run(s, task, 3, controller="mpc", open_loop=plan, jobs=2, chunk=1)
-    assert np.array_equal(a.trajectories, b.trajectories) and np.array_equal(a.path, b.path)
-    assert a.violations == b.violations and a.cost_mean == b.cost_mean
-
+    for controller in ("mpc", "shrinking"):        # the receding (relaxed) and shrinking (exact contact) defaults
+        a = _run(s, task, 3, controller=controller, open_loop=plan, jobs=1)
+        b = _run(s, task, 3, controller=controller, open_loop=plan, jobs=2, chunk=1)
+        assert np.array_equal(a.trajectories, b.trajectories) and np.array_equal(a.path, b.path)
+        assert a.violations == b.violations and a.cost_mean == b.cost_mean
 
 
 def _replay_error(system, plan):

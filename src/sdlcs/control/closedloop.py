@@ -14,7 +14,8 @@ Controllers
     :class:`~sdlcs.control.mpc.MPC` in receding mode (horizon ``horizon``, default N).
 ``"shrinking"``
     :class:`~sdlcs.control.mpc.MPC` in shrinking mode (the window N − t; the earlier
-    simulation study, now with the anytime controller).
+    simulation study, now with the anytime controller), planning exact contact at the
+    mean by default (``contact``, :func:`~sdlcs.control.mpc.default_contact`).
 ``"deterministic"``
     The receding MPC on the deterministic twin (margins 0): what C3 and Benders-MPC solve.
 ``"open-loop"``

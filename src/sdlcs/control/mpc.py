@@ -9,7 +9,8 @@ The re-plan at step t
 ---------------------
 The window task (:func:`~sdlcs.model.transforms.receding_task` in mode ``"receding"``,
 :func:`~sdlcs.model.transforms.subtask` in mode ``"shrinking"``) is the MIQPCC of eq. (14)
-from the measured state with Σ_0 = 0.  Its model does not depend on the state except
+from the measured state with Σ_0 = 0, of the task itself or of its exact-contact model
+(``contact``, :func:`contact_task`; below).  Its model does not depend on the state except
 through x̄_0, so it is compiled once per window (in :meth:`MPC.reset`, offline) in its
 elastic form (:mod:`sdlcs.formulations.elastic`) and condensed
 (:class:`~sdlcs.solvers.condensed.CondensedQP`: binaries fixed, states eliminated, one QP
@@ -57,9 +58,9 @@ time as the backend's own time limit.  The step's ``latency`` is measured around
 
 Contact in the re-plans
 -----------------------
-``contact="exact"`` (the default of mode "shrinking", :func:`default_contact`): the windows are compiled from :func:`contact_task`, the task
-with ψ = 0 and ε = min(ε, 10⁻⁶): in contact mode the planned gap is 0 at the mean, so the
-planned force is the one the exact LCP produces from the planned state.  The state chance
+``contact="exact"`` (the default of mode "shrinking", :func:`default_contact`): the windows
+are compiled from :func:`contact_task`, the task with ψ = 0 and ε = min(ε, 10⁻⁶): in
+contact mode the planned gap is 0 at the mean (to within 10⁻⁶), so the planned force is the one the exact LCP produces from the planned state.  The state chance
 rows (14e) keep their margins (eq. 13, Σ_0 = 0 from the measured state) and their risks.
 The chance complementarity of eqs. (10)-(12) is what makes an *open-loop* plan's forces
 robust to the gap's spread, at the price of phantom forces: a plan in contact mode may keep
@@ -147,11 +148,11 @@ def contact_task(task: Task, contact: str) -> Task:
 def default_contact(mode: str) -> str:
     """The default contact model of a controller mode, chosen by measurement (docs/mpc.md).
 
-    ``"exact"`` for ``"shrinking"``: on every preset and on the soft-landing file its closed
-    loop costs less than with the relaxed contact, and on the file it stops violating in every
-    episode.  ``"relaxed"`` for ``"receding"``: with exact contact its terminal set past N costs
-    more on the cartpole and the file, and its background MIQPs take about 7x longer on the
-    dual manipulators.
+    ``"exact"`` for ``"shrinking"``: its closed loop costs less than with the relaxed contact
+    on the cartpole, the dual manipulators and the soft-landing file, the same on the box, and
+    on the file it stops violating in every episode.  ``"relaxed"`` for ``"receding"``: with exact contact its terminal set past N costs
+    more on the cartpole and the file, and on the dual manipulators its episodes take six to
+    seven times as long (its background MIQPs).
     """
     return "exact" if mode == "shrinking" else "relaxed"
 
@@ -505,8 +506,8 @@ class MPC:
                                    SolverSettings(time_limit=10.0, mip_gap=1e-4, options={"limits/nodes": 1000}))
         self.background_mode = background
         self.background_settings = background_settings
-        self._spec = {"system": system, "task": self.model_task, "mode": mode, "horizon": self.horizon, "budget": budget,
-                      "method": method, "options": dict(options), "solver": self.solver,
+        self._spec = {"system": system, "task": self.model_task, "mode": mode, "horizon": self.horizon,
+                      "budget": budget, "method": method, "options": dict(options), "solver": self.solver,
                       "settings": background_settings, "penalty": penalty}
         self._stages: dict[int, _Stage] = {}
         self._initial: dict[bytes, Any] = {}

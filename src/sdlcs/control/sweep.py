@@ -155,7 +155,7 @@ def _closed_loop(system: Any, task: Any, point: SweepPoint, ss: np.random.SeedSe
             "closed_loop_samples": n, **{f"time_{k}": v for k, v in tm.items()}, "cost_std": res.cost_std,
             "open_loop_objective": res.open_loop_objective, "slack_steps": sm["slack_steps"],
             "unverified_steps": sm["unverified_steps"], "deadline_misses": sm["deadline_misses"],
-            "budget": res.budget, "controller": res.controller}
+            "budget": res.budget, "controller": res.controller, "contact": res.info.get("contact")}
 
 
 #: Sweep methods that are more than one compile + solve: name -> function(system, task, point,

@@ -19,7 +19,7 @@ from sdlcs.model.system import SDLCS
 __all__ = ["ChanceConstraint", "StateInequalities", "Task", "PSI_MODELS"]
 
 PSI_MODELS = ("state", "param", "full", "none")
-PsiModel = Literal["state", "param", "full"]
+PsiModel = Literal["state", "param", "full", "none"]
 
 
 def _steps(value: Any, where: str) -> tuple[int, ...]:
