@@ -388,14 +388,20 @@ def test_exact_contact_windows_plan_the_force_the_exact_lcp_gives(name):
     assert err["exact"] < 1e-4 < 1e-3 < err["relaxed"]
 
 
-def test_contact_task_keeps_the_state_margins_and_drops_the_complementarity_ones():
+def test_contact_task_gives_the_pairs_risk_to_the_state_rows():
     p = sdlcs.get_preset("cartpole")
-    tk = contact_task(p.task, "exact")
-    assert tk.psi_model == "none" and tk.eps == min(p.task.eps, EXACT_EPS) and contact_task(p.task, "relaxed") is p.task
+    tk = contact_task(p.system, p.task, "exact")
+    assert tk.psi_model == "none" and tk.eps == min(p.task.eps, EXACT_EPS)
+    assert contact_task(p.system, p.task, "relaxed") is p.task
     m_exact = compile_(p.system, tk, "miqpcc").margins
     m_task = compile_(p.system, p.task, "miqpcc").margins
     assert np.all(m_exact.psi == 0) and np.any(m_task.psi > 0)
-    # the state rows' chance margins (eq. 13) are the task's own
-    assert np.allclose(m_exact.tightening, m_task.tightening) and np.any(m_task.tightening > 0)
+    # Boole's split with no risk on the pairs: the state rows alone spend the task's total, in the same proportions
+    s_exact, s_task = tk.inequalities().share, p.task.inequalities().share
+    assert s_exact.sum() == pytest.approx(p.task.total_risk(p.system), rel=1e-9)
+    assert tk.total_risk(p.system) == pytest.approx(p.task.total_risk(p.system), rel=1e-9)
+    assert np.allclose(s_exact / s_exact.sum(), s_task / s_task.sum())
+    # so every state row's margin (eq. 13's kappa, a larger risk) is smaller, and the same Sigma
+    assert np.allclose(m_exact.kappa, m_task.kappa) and np.all(m_exact.alpha < m_task.alpha)
     with pytest.raises(TaskError, match="contact"):
-        contact_task(p.task, "soft")
+        contact_task(p.system, p.task, "soft")

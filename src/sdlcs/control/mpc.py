@@ -92,7 +92,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -131,18 +131,32 @@ EXACT_EPS = 1e-6
 _HISTORY = 16
 
 
-def contact_task(task: Task, contact: str) -> Task:
+#: The risk share left to each complementarity pair of an exact-contact window (ψ = 0 makes
+#: it unused; it must be positive).
+_NO_PAIR_RISK = 1e-12
+
+
+def contact_task(system: SDLCS, task: Task, contact: str) -> Task:
     """The task the re-plans are compiled from: the task itself (``"relaxed"``) or its exact-contact model.
 
     ``"exact"``: ψ = 0 (``psi_model="none"``) and ε = min(ε, :data:`EXACT_EPS`), so the
-    complementarity rows (14h)-(14i) hold at the mean with no margin; the state chance rows
-    (14e) keep their margins from eq. (13) and the allocated risks.
+    complementarity rows (14h)-(14i) hold at the mean with no margin, and the state chance
+    rows (14e) keep their margins from eq. (13).  The pairs then spend no risk (the plant
+    keeps complementarity itself), so Boole's split, eq. (7), gives their part of the budget
+    to the state rows: every state row's share is scaled by the same factor, so that the
+    state rows alone add up to the task's total risk (Δ_1 = 0, Δ_2 = Δ for the default split).
     """
     if contact not in CONTACTS:
         raise TaskError(f"contact must be one of {CONTACTS}, got {contact!r}")
     if contact == "relaxed":
         return task
-    return task.replace(eps=min(float(task.eps), EXACT_EPS), psi_model="none")
+    out = task.replace(eps=min(float(task.eps), EXACT_EPS), psi_model="none")
+    state = float(task.inequalities().share.sum())
+    if state <= 0.0:
+        return out
+    f = task.total_risk(system) / state
+    cons = [replace(c, share=min(float(c.share) * f, 1.0)) for c in task.constraints]
+    return out.replace(constraints=cons, comp_share=_NO_PAIR_RISK)
 
 
 def default_contact(mode: str) -> str:
@@ -489,7 +503,7 @@ class MPC:
             raise TaskError(f"horizon must be a positive integer, got {horizon!r}")
         self.system, self.task = system, task
         self.contact = contact
-        self.model_task = contact_task(task, contact)
+        self.model_task = contact_task(system, task, contact)
         self.mode, self.budget, self.method = mode, budget, method
         self.horizon = int(H) if mode == "receding" else task.N
         self.deadline = None if deadline is None else float(deadline)
