@@ -957,7 +957,9 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     for r in results:
         sm = r.summary()
         dl = "no deadline" if r.deadline is None else f"deadline {1e3 * r.deadline:g} ms"
-        print(f"{r.system}: {r.controller} ({r.method}, budget {r.budget}), Δ = {r.delta:g}, {r.samples} episodes, "
+        contact = f", {r.info['contact']} contact" if r.info.get("contact") else ""
+        print(f"{r.system}: {r.controller} ({r.method}, budget {r.budget}{contact}), Δ = {r.delta:g}, "
+              f"{r.samples} episodes, "
               f"{'Drake' if args.simulator == 'drake' else 'exact LCP'}, seed {r.seed}, {dl}")
         print(f"  violation   {r.rate:.4g} ({r.violations}/{r.samples}), {r.confidence:.0%} CI "
               f"[{r.ci_low:.4g}, {r.ci_high:.4g}]")

@@ -61,7 +61,8 @@ Contact in the re-plans
 ``contact="exact"`` (the default of mode "shrinking", :func:`default_contact`): the windows
 are compiled from :func:`contact_task`, the task with ψ = 0 and ε = min(ε, 10⁻⁶): in
 contact mode the planned gap is 0 at the mean (to within 10⁻⁶), so the planned force is the one the exact LCP produces from the planned state.  The state chance
-rows (14e) keep their margins (eq. 13, Σ_0 = 0 from the measured state) and their risks.
+rows (14e) keep their margins (eq. 13, Σ_0 = 0 from the measured state), with the risk the
+pairs no longer spend added to theirs.
 The chance complementarity of eqs. (10)-(12) is what makes an *open-loop* plan's forces
 robust to the gap's spread, at the price of phantom forces: a plan in contact mode may keep
 a gap of up to ε and still count on its force, which the exact contact does not give
@@ -76,8 +77,8 @@ plan, and the step falls back to the shifted input (flagged).
 Risk in closed loop
 -------------------
 ``budget="allocated"`` (default): every state row and complementarity pair keeps the risk
-the open-loop Boole split gave it (with ``contact="exact"`` the pairs' risks are not spent:
-ψ = 0).  Under the SDLCS model's Gaussian assumptions the
+the open-loop Boole split gave it (with ``contact="exact"`` the pairs spend none, ψ = 0, and
+:func:`contact_task` gives their part to the state rows).  Under the SDLCS model's Gaussian assumptions the
 closed loop then violates with probability at most Σ of those risks <= Δ *if no step used
 slack*: the event "row l fails at step k" needs the first step of the re-plan at k − 1 to
 fail, whose conditional probability that plan bounds by r_l (Σ_1 = W from a measured
@@ -163,8 +164,8 @@ def default_contact(mode: str) -> str:
     """The default contact model of a controller mode, chosen by measurement (docs/mpc.md).
 
     ``"exact"`` for ``"shrinking"``: its closed loop costs less than with the relaxed contact
-    on the cartpole, the dual manipulators and the soft-landing file, the same on the box, and
-    on the file it stops violating in every episode.  ``"relaxed"`` for ``"receding"``: with exact contact its terminal set past N costs
+    on the cartpole, the box and the dual manipulators, and on the soft-landing file it costs
+    0.1 % more but stops violating in every episode.  ``"relaxed"`` for ``"receding"``: with exact contact its terminal set past N costs
     more on the cartpole and the file, and on the dual manipulators its episodes take six to
     seven times as long (its background MIQPs).
     """
