@@ -41,6 +41,7 @@ import numpy as np
 
 import sdlcs
 from sdlcs.control.closedloop import LCSPlant, closed_loop
+from sdlcs.control.mpc import EXACT_EPS     # the twin's ε for exact contact: the exact windows' own
 from sdlcs.io.machine import machine_info, write_json
 
 SYSTEMS = ("cartpole", "sliding_box", "dual_manipulators", "examples/soft_landing.toml")
@@ -149,8 +150,6 @@ class NominalPlant(LCSPlant):
 #: Episodes per controller in part ``nominal`` (all alike: the plant is deterministic, only the
 #: first plan's solve and the background MIQPs could differ).
 NOMINAL_EPISODES = 5
-#: The ε of the deterministic twin that stands for exact contact in part ``nominal``.
-EXACT_EPS = 1e-6
 
 
 def part_nominal(name: str, a: argparse.Namespace) -> dict[str, Any]:

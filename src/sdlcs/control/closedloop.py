@@ -70,6 +70,8 @@ _VIOL_TOL = 1e-9
 
 #: The controllers of :func:`closed_loop`.
 CONTROLLERS = ("mpc", "shrinking", "deterministic", "open-loop", "certified")
+#: The harness controllers that are an :class:`~sdlcs.control.mpc.MPC`.
+_MPC_CONTROLLERS = ("mpc", "shrinking", "deterministic")
 #: Every path a step can take: the MPC's, and "open-loop" for a plan applied as planned.
 PATHS = (*MPC_PATHS, "open-loop")
 #: The paths that mean the re-plan could not meet the tightened rows with the shifted or
@@ -388,7 +390,7 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
         raise TaskError(f"samples must be a positive integer, got {samples!r}")
     if method is None:
         method = "deterministic" if controller == "deterministic" else "miqpcc"
-    if controller in ("mpc", "shrinking", "deterministic") and method not in ("miqpcc", "deterministic"):
+    if controller in _MPC_CONTROLLERS and method not in ("miqpcc", "deterministic"):
         raise TaskError(f"the MPC re-plans 'miqpcc' or 'deterministic' (the models with an elastic form), "
                         f"got method={method!r}")
     if int(jobs) < 1 or (chunk is not None and int(chunk) < 1):
@@ -443,8 +445,7 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
             "cpu_max": float(cpu_all.max()), "steps_with_skipped_tries": int(np.sum(skipped > 0)),
             "seed_spawn_key": list(seed.spawn_key) if isinstance(seed, np.random.SeedSequence) else [],
             "horizon": horizon or task.N, "background": background, "qp_solver": qp_solver or "default",
-            "contact": ((contact or default_contact("shrinking" if controller == "shrinking" else "receding"))
-                        if controller in ("mpc", "shrinking", "deterministic") else None),
+            "contact": (contact or default_contact(_mode(controller))) if controller in _MPC_CONTROLLERS else None,
             "plan_objective": float(plan.objective), "prepare_seconds": float(max(r["prepare"] for r in parts))}
     return ClosedLoopResult(system=system.name, controller=controller, method=method, delta=task.delta,
                             budget=budget, samples=S, seed=seed_rec, confidence=confidence, deadline=deadline,
@@ -457,12 +458,17 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
                             trajectories=cat("x"), inputs=cat("u"), elapsed=time.perf_counter() - t_start, info=info)
 
 
+def _mode(controller: str) -> str:
+    """The MPC mode of a harness controller."""
+    return "shrinking" if controller == "shrinking" else "receding"
+
+
 def make_controller(system: SDLCS, task: Task, cfg: dict[str, Any]) -> Any:
     """The controller of a harness configuration (``cfg`` as built by :func:`closed_loop`)."""
     name = cfg["controller"]
     if name in ("open-loop", "certified"):
         return OpenLoopController(cfg["plan"])
-    return MPC(system, task, mode="shrinking" if name == "shrinking" else "receding", horizon=cfg["horizon"],
+    return MPC(system, task, mode=_mode(name), horizon=cfg["horizon"],
                deadline=cfg["deadline"], budget=cfg["budget"], method=cfg["method"], qp_solver=cfg["qp_solver"],
                neighbors=cfg["neighbors"], background=cfg["background"],
                background_settings=cfg["background_settings"], solver=cfg["solver"],

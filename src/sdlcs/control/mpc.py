@@ -60,9 +60,10 @@ Contact in the re-plans
 -----------------------
 ``contact="exact"`` (the default of mode "shrinking", :func:`default_contact`): the windows
 are compiled from :func:`contact_task`, the task with ψ = 0 and ε = min(ε, 10⁻⁶): in
-contact mode the planned gap is 0 at the mean (to within 10⁻⁶), so the planned force is the one the exact LCP produces from the planned state.  The state chance
-rows (14e) keep their margins (eq. 13, Σ_0 = 0 from the measured state), with the risk the
-pairs no longer spend added to theirs.
+contact mode the planned gap is 0 at the mean (to within 10⁻⁶), so the planned force is the
+one the exact LCP produces from the planned state.  The state chance rows (14e) keep their
+margins (eq. 13, Σ_0 = 0 from the measured state), with the risk the pairs no longer spend
+added to theirs.
 The chance complementarity of eqs. (10)-(12) is what makes an *open-loop* plan's forces
 robust to the gap's spread, at the price of phantom forces: a plan in contact mode may keep
 a gap of up to ε and still count on its force, which the exact contact does not give
@@ -78,8 +79,8 @@ Risk in closed loop
 -------------------
 ``budget="allocated"`` (default): every state row and complementarity pair keeps the risk
 the open-loop Boole split gave it (with ``contact="exact"`` the pairs spend none, ψ = 0, and
-:func:`contact_task` gives their part to the state rows).  Under the SDLCS model's Gaussian assumptions the
-closed loop then violates with probability at most Σ of those risks <= Δ *if no step used
+:func:`contact_task` gives their part to the state rows).  Under the SDLCS model's Gaussian
+assumptions the closed loop then violates with probability at most Σ of those risks <= Δ *if no step used
 slack*: the event "row l fails at step k" needs the first step of the re-plan at k − 1 to
 fail, whose conditional probability that plan bounds by r_l (Σ_1 = W from a measured
 state), and Boole's inequality adds these up over k (the complementarity pairs likewise).
@@ -165,9 +166,9 @@ def default_contact(mode: str) -> str:
 
     ``"exact"`` for ``"shrinking"``: its closed loop costs less than with the relaxed contact
     on the cartpole, the box and the dual manipulators, and on the soft-landing file it costs
-    0.1 % more but stops violating in every episode.  ``"relaxed"`` for ``"receding"``: with exact contact its terminal set past N costs
-    more on the cartpole and the file, and on the dual manipulators its episodes take six to
-    seven times as long (its background MIQPs).
+    0.1 % more but stops violating in every episode.  ``"relaxed"`` for ``"receding"``: with
+    exact contact its terminal set past N costs more on the cartpole and the file, and on the
+    dual manipulators its episodes take six to seven times as long (its background MIQPs).
     """
     return "exact" if mode == "shrinking" else "relaxed"
 
@@ -490,8 +491,6 @@ class MPC:
             raise TaskError(f"background must be one of {BACKGROUND}, got {background!r}")
         if contact is None:
             contact = default_contact(mode)
-        if contact not in CONTACTS:
-            raise TaskError(f"contact must be one of {CONTACTS}, got {contact!r}")
         if deadline is not None and (isinstance(deadline, bool) or not np.isfinite(deadline) or deadline <= 0):
             raise TaskError(f"deadline must be a positive number of seconds or None, got {deadline!r}")
         if not 0 <= reserve < 1:
@@ -503,8 +502,8 @@ class MPC:
         if isinstance(H, bool) or not isinstance(H, (int, np.integer)) or H < 1:
             raise TaskError(f"horizon must be a positive integer, got {horizon!r}")
         self.system, self.task = system, task
+        self.model_task = contact_task(system, task, contact)     # refuses an unknown contact model
         self.contact = contact
-        self.model_task = contact_task(system, task, contact)
         self.mode, self.budget, self.method = mode, budget, method
         self.horizon = int(H) if mode == "receding" else task.N
         self.deadline = None if deadline is None else float(deadline)

@@ -316,8 +316,8 @@ def propagate_mode_aware(system: SDLCS, Sigma0: np.ndarray, modes: np.ndarray, l
     lam : array_like (N, nc)
         The planned forces λ̄_1..λ̄_N.
     psi_model : {"state", "param", "full", "none"}
-        Which sources enter ψ ("none": ψ = 0): the state error (D δx, including the part the parameters
-        drove into the state), the direct parameter and contact-noise part at λ̄, or both
+        Which sources enter ψ ("none": ψ = 0): the state error (D δx, including the part the
+        parameters drove into the state), the direct parameter and contact-noise part at λ̄, or both
         with their correlation.
     per_step_params : bool
         Take C, F, h as drawn afresh at every step (then they act like noise).

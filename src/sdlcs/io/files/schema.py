@@ -210,7 +210,8 @@ class TaskModel(_Model):
     lambda_wc: ArrayLike | None = Field(None, description="worst-case λ for propagation, eq. (13); default lambda_u")
     u_min: ArrayLike = Field(-math.inf, description="input lower bounds (nu or a number), may be -inf")
     u_max: ArrayLike = Field(math.inf, description="input upper bounds (nu or a number), may be inf")
-    psi_model: Literal["state", "param", "full", "none"] = Field("full", description="sources of ψ, the std of y (\"none\": ψ = 0)")
+    psi_model: Literal["state", "param", "full", "none"] = Field("full", description="sources of ψ, the std of y "
+                                                                             "(\"none\": ψ = 0)")
     comp_share: Number | None = Field(None, description="risk of one complementarity pair as a fraction of Δ; "
                                                         "default 1/(2 N nc)")
     constraints: list[ConstraintModel] = Field(default_factory=list)
