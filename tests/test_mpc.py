@@ -6,16 +6,17 @@ import json
 
 import numpy as np
 import pytest
+from scipy.stats import norm
 
 import sdlcs
 from sdlcs.api import compile as compile_
 from sdlcs.api import explain_infeasible, solve_compiled
 from sdlcs.cli import build_problem, main
-from sdlcs.control.mpc import EXACT_EPS, MPC, PATHS, contact_task
+from sdlcs.control.mpc import EXACT_EPS, MPC, PATHS, contact_task, window_task
 from sdlcs.errors import NoPlanError, ShapeError, TaskError
 from sdlcs.evaluation.step import lcs_step
 from sdlcs.formulations.miqpcc import x0_free_options
-from sdlcs.model.transforms import TERMINAL_SET, receding_task, split_task
+from sdlcs.model.transforms import TERMINAL_SET, decided_rows, locked_steps, receding_task, split_task, subtask
 from sdlcs.solvers.condensed import CondensedQP, qp_backend_available
 from sdlcs.solvers.modesearch import FixedModeQP
 
@@ -405,3 +406,99 @@ def test_contact_task_gives_the_pairs_risk_to_the_state_rows():
     assert np.allclose(m_exact.kappa, m_task.kappa) and np.all(m_exact.alpha < m_task.alpha)
     with pytest.raises(TaskError, match="contact"):
         contact_task(p.system, p.task, "soft")
+
+
+# ------------------------------------------------------------------------------------
+# decided rows
+# ------------------------------------------------------------------------------------
+def _unmoved_steps(system, a, H, rng):
+    """Leading window steps at which a' x does not move when the inputs and forces do (simulated: an oracle)."""
+    vals = []
+    for _ in range(4):
+        x = np.zeros(system.nx)
+        row = []
+        for _k in range(H):
+            u, lam = rng.normal(size=system.nu), rng.uniform(0, 3, size=system.nc)
+            x = system.A @ x + system.B @ u + system.C @ lam + system.g
+            row.append(float(a @ x))
+        vals.append(row)
+    moved = np.ptp(np.array(vals), axis=0) > 1e-12
+    return int(np.argmax(moved)) if moved.any() else H
+
+
+def _triple_integrator():
+    """Position, speed, acceleration; the input is the jerk, one contact pushes on the acceleration."""
+    dt, N = 0.1, 8
+    system = sdlcs.SDLCS.from_continuous(Ac=[[0, 1, 0], [0, 0, 1], [0, 0, 0]], Bc=[[0], [0], [1]], Cc=[[0], [0], [1]],
+                                         gc=[0, 0, 0], D=[[1, 0, 0]], E=[[0]], F=[[1.0]], h=[0.5], dt=dt,
+                                         W=np.diag([1e-6, 1e-6, 1e-6]))
+    task = sdlcs.Task(N=N, x0=[0.0, 0.0, 0.0], Q=np.zeros((3, 3)), R=[[1.0]], eps=1e-3, M=100, lambda_u=30,
+                      delta=0.1, constraints=[
+                          sdlcs.ChanceConstraint([1, 0, 0], lo=-1.0, hi=1.0, steps=range(N + 1), share=1 / (4 * (N + 1))),
+                          sdlcs.ChanceConstraint([0, 1, 0], lo=-2.0, steps=range(N + 1), share=1 / (4 * (N + 1)))])
+    return system, task
+
+
+@pytest.mark.parametrize("name", ["cartpole", "sliding_box", "dual_manipulators", LANDING, "triple"])
+def test_decided_rows_are_those_no_input_or_force_reaches_and_an_earlier_replan_held(name):
+    s, task = _triple_integrator() if name == "triple" else _problem(name)
+    rng = np.random.default_rng(3)
+    seen = 0
+    for t in (0, 1, 2, 5):
+        full = subtask(s, task, t, task.x0)
+        ineq = full.inequalities()
+        ell = np.array([_unmoved_steps(s, ineq.a[l], full.N, rng) for l in range(len(ineq))])
+        # decided: the row at window step j does not move (j <= ell), and the re-plan at
+        # t + j - ell - 1 >= 0 reached it (none at t = 0)
+        want = (ineq.k <= ell) & (t + ineq.k >= ell + 1) & (t >= 1)
+        got = decided_rows(s, full, t)
+        assert np.array_equal(got, want), (t, ineq.names)
+        seen += int(got.sum())
+        # the MPC's window leaves exactly those out
+        kept = window_task(s, task, "shrinking", t, task.x0, task.N, "allocated").inequalities()
+        assert list(kept.names) == [nm for nm, d in zip(ineq.names, got) if not d]
+    assert seen > 0                     # every system here has a row that its next input cannot reach
+    if name == "triple":                # the position row: two steps out of reach (a jerk input)
+        assert max(locked_steps(s, np.array([1.0, 0, 0]), 10), 0) == 2
+
+
+def test_a_decided_row_past_its_bound_is_reported_and_is_no_slack():
+    s, task = _landing()
+    N = task.N
+    with MPC(s, task, mode="shrinking", background=None) as ctrl:
+        ctrl.reset()
+        x = task.x0
+        for t in range(N - 1):           # the noise-free landing, up to the last step
+            r = ctrl.step(x)
+            assert r.verified and r.decided == []
+            x = lcs_step(s, x[None], r.u).x[0]
+        assert x[0] < 0                  # on the spring floor
+        # a measured state whose next height lies past the ground-squeeze bound whatever the thrust
+        # (the next height is z + dt v; the thrust moves only the speed)
+        x = np.array([x[0], (-0.051 - x[0]) / s.A[0, 1]])
+        r = ctrl.step(x)
+    assert r.verified and r.path != "elastic" and r.slack == 0.0 and r.relaxed == []
+    assert [nm for nm, _ in r.decided] == [f"ground squeeze <= 0.05 @k={N}"]     # -height <= 0.05
+    # the oracle: the next height's mean against the bound its one-step margin gives (sigma_1 from W alone:
+    # the force enters the speed, not the height)
+    row = [c for c in contact_task(s, task, "exact").constraints if c.name == "ground squeeze"][0]
+    alpha = norm.isf(row.share * task.delta)
+    z_next = x[0] + s.A[0, 1] * x[1]        # A = I + dt Ac (Euler)
+    assert z_next == pytest.approx(-0.051)
+    assert r.decided[0][1] == pytest.approx((-0.05 + alpha * np.sqrt(s.W[0, 0])) - z_next, rel=1e-6)
+    assert r.plan["x"][1][0] == pytest.approx(z_next, abs=1e-9)
+
+
+def test_closed_loop_on_the_landing_file_needs_no_slack():
+    # the soft-landing file's only slack steps were its decided rows (a height the thrust can no longer move)
+    s, task = _landing()
+    res = _run(s, task, 30, controller="shrinking")
+    sm = res.summary()
+    assert sm["slack_steps"] == 0 and sm["unverified_steps"] == 0
+    assert sm["decided_steps"] == int(res.decided.sum()) > 0
+    assert res.violations <= 30 * task.delta
+    # kept in, those rows are the slack steps; the inputs here are the same
+    old = _run(s, task, 30, controller="shrinking", keep_decided=True)
+    assert old.summary()["slack_steps"] == sm["decided_steps"] and not old.decided.any()
+    assert np.array_equal(old.inputs, res.inputs)
+    assert res.info["keep_decided"] is False and old.info["keep_decided"] is True

@@ -967,7 +967,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         print(f"  latency     p50 {1e3 * sm['latency_p50']:.3f} ms, p99 {1e3 * sm['latency_p99']:.3f} ms, "
               f"max {1e3 * sm['latency_max']:.3f} ms; {sm['deadline_misses']} deadline misses of {sm['steps']} steps")
         print(f"  steps       {sm['slack_steps']} with slack (max {sm['slack_max']:.3g}), {sm['unverified_steps']} "
-              f"unverified; paths {dict((k, v) for k, v in r.path_counts.items() if v)}")
+              f"unverified, {sm['decided_steps']} with a decided row past its bound; "
+              f"paths {dict((k, v) for k, v in r.path_counts.items() if v)}")
     if "out" in out:
         print(f"  wrote       {out['out']}")
     return 0

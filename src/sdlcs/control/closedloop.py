@@ -242,6 +242,10 @@ class ClosedLoopResult:
     elapsed : float
     info : dict
         Background statistics, the controller's settings, the solver versions.
+    decided : ndarray of bool (samples, N), optional
+        Steps at which a row left out of the MPC's re-plan as decided had its mean (fixed
+        by the measured state) past its own tightened bound (:class:`~sdlcs.control.mpc.MPCStep`
+        ``decided``); no slack, nothing the input could change.
     """
 
     system: str
@@ -272,6 +276,7 @@ class ClosedLoopResult:
     inputs: np.ndarray
     elapsed: float
     info: dict[str, Any] = field(default_factory=dict)
+    decided: np.ndarray | None = None
 
     @property
     def path_counts(self) -> dict[str, int]:
@@ -300,6 +305,7 @@ class ClosedLoopResult:
                 "latency_mean": tm.get("mean", float("nan")), "steps": tm.get("steps", 0),
                 "deadline_misses": int(self.deadline_miss.sum()),
                 "slack_steps": int(np.sum(self.slack > 0)), "slack_max": float(self.slack.max(initial=0.0)),
+                "decided_steps": int(np.sum(self.decided)) if self.decided is not None else 0,
                 "unverified_steps": int(np.sum(~self.verified)), "lcp_unsolved": self.lcp_unsolved,
                 "paths": self.path_counts, **{f"path_{k}": v for k, v in self.path_counts.items()},
                 "elapsed": self.elapsed, "contact": self.info.get("contact"),
@@ -333,7 +339,7 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
                 tune_samples: int = 2_000, neighbors: bool = True, jobs: int = 1, chunk: int | None = None,
                 plant: Callable[[SDLCS], Plant] | None = None, keep: bool = True,
                 progress: Callable[[int, int], None] | None = None, contact: str | None = None,
-                **options: Any) -> ClosedLoopResult:
+                keep_decided: bool = False, **options: Any) -> ClosedLoopResult:
     """Run ``samples`` closed-loop episodes of ``controller`` against the plant (module docstring).
 
     Parameters
@@ -375,6 +381,8 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
     contact : {"exact", "relaxed"}, optional
         The MPC's contact model (:class:`~sdlcs.control.mpc.MPC`; default
         :func:`~sdlcs.control.mpc.default_contact` of the controller's mode).
+    keep_decided : bool
+        Keep the decided rows in the MPC's re-plans (:class:`~sdlcs.control.mpc.MPC`).
     **options
         Options of the initial and background MIQPs' compiler.
     """
@@ -414,7 +422,7 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
     cfg = {"controller": controller, "method": method, "budget": budget, "horizon": horizon, "deadline": deadline,
            "background": background, "background_settings": background_settings, "solver": solver,
            "qp_solver": qp_solver, "neighbors": neighbors, "options": dict(options), "plan": plan, "keep": keep,
-           "contact": contact}
+           "contact": contact, "keep_decided": bool(keep_decided)}
     bounds = list(range(0, S, int(chunk))) + [S]
     factory = plant or LCSPlant
     units = [(system, task, cfg, factory, eps[i:j]) for i, j in zip(bounds[:-1], bounds[1:])]
@@ -446,6 +454,7 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
             "seed_spawn_key": list(seed.spawn_key) if isinstance(seed, np.random.SeedSequence) else [],
             "horizon": horizon or task.N, "background": background, "qp_solver": qp_solver or "default",
             "contact": (contact or default_contact(_mode(controller))) if controller in _MPC_CONTROLLERS else None,
+            "keep_decided": bool(keep_decided) if controller in _MPC_CONTROLLERS else None,
             "plan_objective": float(plan.objective), "prepare_seconds": float(max(r["prepare"] for r in parts))}
     return ClosedLoopResult(system=system.name, controller=controller, method=method, delta=task.delta,
                             budget=budget, samples=S, seed=seed_rec, confidence=confidence, deadline=deadline,
@@ -455,7 +464,8 @@ def closed_loop(system: SDLCS, task: Task, *, controller: str = "shrinking", del
                             path=cat("path").astype(str), verified=cat("verified"), slack=cat("slack"),
                             deadline_miss=cat("miss"), lcp_unsolved=int(cat("unsolved").sum()),
                             per_inequality=viol.mean(axis=0), inequality_names=task.inequalities().names,
-                            trajectories=cat("x"), inputs=cat("u"), elapsed=time.perf_counter() - t_start, info=info)
+                            trajectories=cat("x"), inputs=cat("u"), elapsed=time.perf_counter() - t_start, info=info,
+                            decided=cat("decided"))
 
 
 def _mode(controller: str) -> str:
@@ -472,7 +482,8 @@ def make_controller(system: SDLCS, task: Task, cfg: dict[str, Any]) -> Any:
                deadline=cfg["deadline"], budget=cfg["budget"], method=cfg["method"], qp_solver=cfg["qp_solver"],
                neighbors=cfg["neighbors"], background=cfg["background"],
                background_settings=cfg["background_settings"], solver=cfg["solver"],
-               contact=cfg.get("contact"), **cfg["options"])
+               contact=cfg.get("contact"), keep_decided=bool(cfg.get("keep_decided", False)),
+               **cfg["options"])
 
 
 def run_episodes(args: tuple) -> dict[str, Any]:
@@ -502,6 +513,7 @@ def _run_episodes(system: SDLCS, task: Task, cfg: dict[str, Any], factory: Calla
     miss = np.zeros((S, N), bool)
     ver = np.zeros((S, N), bool)
     slk = np.zeros((S, N))
+    dec = np.zeros((S, N), bool)
     path = np.empty((S, N), dtype=object)
     unsolved = np.zeros(S, bool)
     ineq = task.inequalities()
@@ -520,6 +532,7 @@ def _run_episodes(system: SDLCS, task: Task, cfg: dict[str, Any], factory: Calla
                 lat[e, t], miss[e, t], ver[e, t], slk[e, t], path[e, t] = (r.latency, r.deadline_miss, r.verified,
                                                                          r.slack, r.path)
                 skip[e, t] = getattr(r, "skipped", 0)
+                dec[e, t] = bool(getattr(r, "decided", None))
                 U[e, t] = r.u
                 ctrl.idle()
                 lam = None if r.plan is None else np.asarray(r.plan["lam"])
@@ -543,7 +556,7 @@ def _run_episodes(system: SDLCS, task: Task, cfg: dict[str, Any], factory: Calla
     adopted = int(np.sum(path == "background"))
     return {"x": X if keep else np.zeros((S, 0, nx)), "u": U if keep else np.zeros((S, 0, nu)), "latency": lat,
             "cpu": cpu, "skipped": skip,
-            "miss": miss, "verified": ver, "slack": slk, "path": path, "unsolved": unsolved, "viol": viol, "bad": bad,
+            "miss": miss, "verified": ver, "slack": slk, "decided": dec, "path": path, "unsolved": unsolved, "viol": viol, "bad": bad,
             "cost": cost, "bg_submitted": stats.get("background_submitted", 0),
             "bg_results": stats.get("background_results", 0), "bg_adopted": adopted,
             "bg_seconds": list(stats.get("background_seconds", [])), "prepare": prep}

@@ -75,15 +75,33 @@ task's own complementarity rows.  The exact windows keep the task's λ_u and M: 
 state that commits the next force above λ_u, or a free gap above M, leaves them without a
 plan, and the step falls back to the shifted input (flagged).
 
+Decided rows
+------------
+A state row whose value at the window's next steps depends on the measured state and the
+noise alone (a position row of a system whose inputs and forces act on accelerations, at
+the next step: :func:`~sdlcs.model.transforms.locked_steps`) is *decided*: nothing the
+re-plan chooses moves it.  Its chance constraint was imposed, with every step's noise in
+its margin, by the last re-plan whose inputs reached it, and the re-plans in between cannot
+change its probability.  So the windows of steps t >= 1 leave these rows out
+(:func:`~sdlcs.model.transforms.decided_rows`); the input is the same as with them, since
+their slack would not depend on it.  Kept in, a decided row whose mean lies past its own
+one-step margin made the fixed-mode QP infeasible, sent the step through the mode
+neighbours to the elastic QP, asked for a background MIQP, and was counted as slack,
+although no input could change it (``docs/mpc.md`` measures it: on the soft-landing file
+this was every slack step).  Such a row is reported instead (``MPCStep.decided``: its name,
+step and how far its mean lies past its bound; the harness's ``decided_steps``).
+
 Risk in closed loop
 -------------------
 ``budget="allocated"`` (default): every state row and complementarity pair keeps the risk
 the open-loop Boole split gave it (with ``contact="exact"`` the pairs spend none, ψ = 0, and
 :func:`contact_task` gives their part to the state rows).  Under the SDLCS model's Gaussian
-assumptions the closed loop then violates with probability at most Σ of those risks <= Δ *if no step used
-slack*: the event "row l fails at step k" needs the first step of the re-plan at k − 1 to
-fail, whose conditional probability that plan bounds by r_l (Σ_1 = W from a measured
-state), and Boole's inequality adds these up over k (the complementarity pairs likewise).
+assumptions the closed loop then violates with probability at most Σ of those risks <= Δ
+*if no step used slack*: the event "row l fails at step k" needs the re-plan at step
+k − 1 − ℓ_l, the last one whose inputs reach the row (ℓ_l = 0 unless the row is decided,
+above), to fail ℓ_l + 1 steps ahead; that plan bounds its conditional probability by r_l
+(Σ from the measured state), and Boole's inequality adds these up over k (the
+complementarity pairs likewise).
 The exact LCP replaces the ε-relaxed contact, so this bound is a model statement that
 ``benchmarks/mpc.py`` measures.  ``budget="full"`` re-spends Δ at every re-plan: no
 guarantee (the first-step risks add up to about N Δ).
@@ -106,7 +124,7 @@ from sdlcs.formulations.elastic import ELASTIC_BASES, SLACK_TOL, explain
 from sdlcs.formulations.miqpcc import x0_free_options
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
-from sdlcs.model.transforms import BUDGET_RULES, TERMINAL_SET, receding_task, subtask
+from sdlcs.model.transforms import BUDGET_RULES, TERMINAL_SET, decided_rows, receding_task, subtask
 from sdlcs.solvers.base import SolverSettings
 from sdlcs.solvers.condensed import CondensedQP
 from sdlcs.solvers.modesearch import mode_neighbors
@@ -174,15 +192,29 @@ def default_contact(mode: str) -> str:
 
 
 def window_task(system: SDLCS, task: Task, mode: str, t: int, x: np.ndarray, horizon: int, budget: str,
-                terminal_set: bool = True) -> Task:
+                terminal_set: bool = True, decided: bool = False) -> Task:
     """The re-plan's task at step ``t`` from ``x`` (receding or shrinking window).
 
     ``terminal_set=False`` leaves out a receding window's terminal-set rows past the task's
     horizon (the background MIQP solves the hard rows alone; the QPs add the terminal cost).
+    ``decided=True`` keeps the rows the re-plan's inputs cannot move
+    (:func:`~sdlcs.model.transforms.decided_rows`); by default they are left out (module
+    docstring, "Decided rows").
     """
     if mode == "receding":
-        return receding_task(system, task, t, x, horizon, budget, terminal_set=terminal_set)
-    return subtask(system, task, t, x, budget)
+        tk = receding_task(system, task, t, x, horizon, budget, terminal_set=terminal_set)
+    else:
+        tk = subtask(system, task, t, x, budget)
+    return tk if decided else _without(tk, decided_rows(system, tk, t))
+
+
+def _without(task: Task, drop: np.ndarray) -> Task:
+    """``task`` (one chance constraint per one-sided row, as a window's) without the rows ``drop``."""
+    if not np.any(drop):
+        return task
+    if len(task.constraints) != drop.size:      # pragma: no cover - the windows are built one row each
+        raise TaskError("internal: a window task must hold one chance constraint per one-sided row")
+    return task.replace(constraints=tuple(c for c, d in zip(task.constraints, drop) if not d))
 
 
 def background_solve(spec: dict[str, Any], t: int, x: np.ndarray) -> dict[str, Any]:
@@ -198,7 +230,8 @@ def background_solve(spec: dict[str, Any], t: int, x: np.ndarray) -> dict[str, A
     """
     t0 = time.perf_counter()
     system, method = spec["system"], spec["method"]
-    tk = window_task(system, spec["task"], spec["mode"], t, x, spec["horizon"], spec["budget"], terminal_set=False)
+    tk = window_task(system, spec["task"], spec["mode"], t, x, spec["horizon"], spec["budget"], terminal_set=False,
+                     decided=spec["keep_decided"])
     out: dict[str, Any] = {"t": int(t), "z": None, "objective": float("nan"), "status": "none", "elastic": False,
                            "nodes": 0}
     try:
@@ -243,6 +276,11 @@ class MPCStep:
         Total L1 slack of the state rows (0 unless path "elastic").
     relaxed : list of Relaxation
         The rows that needed slack, with absolute steps (t + window step).
+    decided : list of (str, float)
+        The rows left out of the re-plan as decided (module docstring, "Decided rows") whose
+        mean, which the measured state fixes, lies past their own tightened bound: name with
+        the absolute step, and by how much.  Nothing the input could change; an earlier
+        re-plan's margin holds their risk.
     plan : dict or None
         The window plan from x_t: ``x``, ``u``, ``lam``, ``z`` (window steps 0..H).
     objective : float
@@ -272,6 +310,7 @@ class MPCStep:
     background: str = ""
     phases: dict[str, float] = field(default_factory=dict)
     skipped: int = 0
+    decided: list[tuple[str, float]] = field(default_factory=list)
 
 
 @dataclass
@@ -289,6 +328,8 @@ class _Stage:
     norm: np.ndarray            # ||a_l|| of the state rows (the slack's unit)
     groups: np.ndarray          # the slack column of each row
     soft_columns: np.ndarray    # per slack column: the terminal set's (free in ``qp``)
+    decided: tuple[np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]] | None = None
+    # the decided rows left out: a (n, nx), window step (n,), tightened bound (n,), names
 
 
 @dataclass
@@ -470,6 +511,11 @@ class MPC:
         LCP gives at the mean (:func:`contact_task`); ``"relaxed"`` plans with the task's
         ε-relaxed chance complementarity, eqs. (10)-(12), as the open-loop plan does.  Default
         (:func:`default_contact`): "exact" in mode "shrinking", "relaxed" in mode "receding".
+    keep_decided : bool
+        Keep the decided rows in the re-plans (module docstring, "Decided rows"; default
+        False: they are left out and reported in ``MPCStep.decided``).  True keeps them, as
+        the controller did before: a decided row past its bound then sends the step to the
+        elastic QP (whose input may come from other modes) and counts as slack.
     **options
         Options of the background and initial MIQPs' compiler.
     """
@@ -480,7 +526,7 @@ class MPC:
                  background: str | None = "process", background_settings: SolverSettings | None = None,
                  initial_settings: SolverSettings | None = None, solver: str | None = None,
                  penalty: float | None = None, reserve: float = 0.2, clock: Callable[[], float] | None = None,
-                 contact: str | None = None, **options: Any) -> None:
+                 contact: str | None = None, keep_decided: bool = False, **options: Any) -> None:
         if mode not in MODES:
             raise TaskError(f"mode must be one of {MODES}, got {mode!r}")
         if budget not in BUDGET_RULES:
@@ -504,6 +550,7 @@ class MPC:
         self.system, self.task = system, task
         self.model_task = contact_task(system, task, contact)     # refuses an unknown contact model
         self.contact = contact
+        self.keep_decided = bool(keep_decided)
         self.mode, self.budget, self.method = mode, budget, method
         self.horizon = int(H) if mode == "receding" else task.N
         self.deadline = None if deadline is None else float(deadline)
@@ -522,7 +569,7 @@ class MPC:
         self.background_settings = background_settings
         self._spec = {"system": system, "task": self.model_task, "mode": mode, "horizon": self.horizon,
                       "budget": budget, "method": method, "options": dict(options), "solver": self.solver,
-                      "settings": background_settings, "penalty": penalty}
+                      "settings": background_settings, "penalty": penalty, "keep_decided": self.keep_decided}
         self._stages: dict[int, _Stage] = {}
         self._initial: dict[bytes, Any] = {}
         self._bg: Any = None
@@ -544,7 +591,11 @@ class MPC:
         key = self._key(t)
         st = self._stages.get(key)
         if st is None:
-            tk = window_task(self.system, self.model_task, self.mode, key, self.task.x0, self.horizon, self.budget)
+            full = window_task(self.system, self.model_task, self.mode, key, self.task.x0, self.horizon, self.budget,
+                               decided=True)
+            dec = (np.zeros(len(full.inequalities()), bool) if self.keep_decided else
+                   decided_rows(self.system, full, key))
+            tk = _without(full, dec)
             names = tk.inequalities().names
             soft = np.array([TERMINAL_SET in nm for nm in names], bool)
             # the copies of one terminal row past N share one slack (the worst violation is priced)
@@ -560,9 +611,23 @@ class MPC:
             rho = {"slack": self._penalty()}
             st = _Stage(key, tk, c, CondensedQP(c.problem, self.qp_solver, fixed={"slack": ~col_soft}, diag=rho),
                         CondensedQP(c.problem, self.qp_solver, diag=rho), tk.N, soft,
-                        PointVerifier(self.system, tk, c.margins), c.finish.norm, groups, col_soft)
+                        PointVerifier(self.system, tk, c.margins), c.finish.norm, groups, col_soft,
+                        self._decided(full, dec, key))
             self._stages[key] = st
         return st
+
+    def _decided(self, full: Task, dec: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                      tuple[str, ...]] | None:
+        """The decided rows of a window, with the bounds its own margins would give them (for the report)."""
+        if not np.any(dec):
+            return None
+        from sdlcs.formulations.common import prepare
+
+        ineq = full.inequalities()
+        tight = prepare(self.system, full, stochastic=self.method == "miqpcc").tightening
+        names = tuple(f"{nm.rsplit(' @k=', 1)[0]} @k={int(k) + t}" for nm, k in zip(np.asarray(ineq.names)[dec],
+                                                                                  ineq.k[dec]))
+        return ineq.a[dec], ineq.k[dec].astype(int), (ineq.b - tight)[dec], names
 
     def prepare(self) -> float:
         """Compile and condense every window of the episode now (offline); returns seconds."""
@@ -705,6 +770,7 @@ class MPC:
         qps = 0
         best: tuple[float, str, dict[str, np.ndarray], float, Any] | None = None
         bg_note = ""
+        decided: list[tuple[str, float]] = []
 
         skipped = 0
 
@@ -795,6 +861,10 @@ class MPC:
                 relaxed = [_at(r, t) for r in explain(stage.task, stage.compiled.margins, s, SLACK_TOL)]
                 slack = float(sum(r.slack for r in relaxed)) if relaxed else 0.0
             plan = {k_: np.asarray(sol[k_]) for k_ in ("x", "u", "lam", "z")}
+            if stage.decided is not None:
+                a_d, k_d, b_d, n_d = stage.decided
+                over = np.einsum("lj,lj->l", a_d, plan["x"][k_d]) - b_d
+                decided = [(n_d[i], float(over[i])) for i in np.nonzero(over > SLACK_TOL * np.maximum(1.0, np.abs(b_d)))[0]]
             obj = float(best[0] - self._penalty() * best[3])
             self._cur = _Current(t, plan["x"], plan["u"], plan["lam"], np.round(plan["z"]))
         if path not in ("qp", "background") and self._bg is not None and self._bg.submit(t, xs):
@@ -805,7 +875,7 @@ class MPC:
         miss = self.deadline is not None and latency > self.deadline
         return MPCStep(u=u, t=t, path=path, latency=latency, deadline_miss=bool(miss), verified=verified,
                        slack=float(slack), relaxed=relaxed, plan=plan, objective=obj, qps=qps, background=bg_note,
-                       phases=phases, skipped=skipped)
+                       phases=phases, skipped=skipped, decided=decided)
 
     def _penalty(self) -> float:
         from sdlcs.formulations.elastic import PENALTY

@@ -5,6 +5,8 @@
 - :func:`subtask`: the shrinking-horizon re-plan at step t from a measured state (closed loop);
 - :func:`receding_task`: the fixed-horizon (receding) re-plan at step t, the task's terminal
   constraints held as a terminal set beyond its horizon (MPC);
+- :func:`decided_rows`: the rows of a re-plan that its inputs cannot move, already held by
+  an earlier re-plan (MPC);
 - :func:`replace_x0`: another initial mean.
 
 Each returns an ordinary :class:`~sdlcs.model.task.Task`, validated like any other.
@@ -20,7 +22,8 @@ from sdlcs.errors import TaskError
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import ChanceConstraint, Task
 
-__all__ = ["split_task", "subtask", "receding_task", "replace_x0", "BUDGET_RULES", "TERMINAL_SET"]
+__all__ = ["split_task", "subtask", "receding_task", "decided_rows", "locked_steps", "replace_x0", "BUDGET_RULES",
+           "TERMINAL_SET"]
 
 #: Remaining-budget rules of a shrinking-horizon re-plan (:func:`subtask`).
 BUDGET_RULES = ("allocated", "full")
@@ -181,6 +184,63 @@ def receding_task(system: SDLCS, task: Task, t: int, x0: np.ndarray, horizon: in
                  for l, j in sorted(rows, key=lambda r: (r[1], r[0])))
     return task.replace(N=H, x0=np.asarray(x0, float), Sigma0=np.zeros((system.nx, system.nx)), constraints=cons,
                         comp_share=min(theta * f / task.delta, 1.0))
+
+
+def locked_steps(system: SDLCS, a: np.ndarray, H: int, tol: float = 1e-12) -> int:
+    """How many steps the row ``a' x`` stays out of reach of the inputs and the forces.
+
+    The largest j (0 <= j <= H) such that ``a' A^m B = 0`` and ``a' A^m C = 0`` for
+    m = 0..j-1 (eq. 3): from a measured x_t, the values a' x_{t+m}, m = 1..j, depend on x_t
+    and the noise alone, not on u_t, u_{t+1}, ... nor on the contact forces.  A position row
+    of a system whose inputs and forces act on accelerations has j = 1.
+    """
+    A, B, C = system.A, system.B, system.C
+    row = np.asarray(a, float)
+    scale = max(float(np.abs(row).max()), 1.0) * max(float(np.abs(np.hstack([B, C])).max(initial=0.0)), 1.0)
+    j = 0
+    while j < H:
+        if np.abs(row @ B).max(initial=0.0) > tol * scale or np.abs(row @ C).max(initial=0.0) > tol * scale:
+            break
+        row = row @ A
+        j += 1
+    return j
+
+
+def decided_rows(system: SDLCS, task: Task, t: int) -> np.ndarray:
+    """The rows of a re-plan at step ``t`` that its inputs cannot move, already held by an earlier re-plan.
+
+    A row a' x at window step j (absolute step s = t + j) of the re-plan from the measured
+    x_t is *decided* when its value depends on x_t and the noise alone
+    (:func:`locked_steps` of ``a`` >= j): no input or force of this re-plan reaches it.  Its
+    chance constraint was imposed, with the spread of every step's noise in its margin, by
+    the last re-plan whose inputs did reach it, the one at step s − (ℓ + 1) with ℓ =
+    :func:`locked_steps` (eq. 14e there: Pr(a' x_s > b | x_{s−ℓ−1}) <= r_l, whatever the
+    re-plans in between do, since they cannot move it).  So this re-plan leaves it out.  A
+    row that no earlier re-plan reached (s <= ℓ: the first steps of the episode, from x_0)
+    stays, as does every row of the first re-plan (t = 0).
+
+    Parameters
+    ----------
+    system, task
+        The re-plan's task (Σ_0 = 0 at the measured state; window steps 1..N).
+    t : int
+        The absolute step of the re-plan.
+
+    Returns
+    -------
+    ndarray of bool (L,), over ``task.inequalities()``.
+    """
+    ineq = task.inequalities()
+    out = np.zeros(len(ineq), bool)
+    if t <= 0:
+        return out
+    for l in range(len(ineq)):
+        j = int(ineq.k[l])
+        if j < 1:
+            continue
+        ell = locked_steps(system, ineq.a[l], t + j)
+        out[l] = j <= ell and t + j >= ell + 1
+    return out
 
 
 def replace_x0(task: Task, x0: np.ndarray) -> Task:
