@@ -154,9 +154,10 @@ def part_closedloop(name: str, di: int, delta: float, a: argparse.Namespace) -> 
         t0 = time.perf_counter()
         try:
             # eq. (14) as it is in every window: the relaxed contact (the shrinking controller's default
-            # plans exact contact at the mean instead; docs/mpc.md compares the two)
+            # plans exact contact at the mean instead; docs/mpc.md compares the two), every row kept
+            # (the controller's default leaves out the rows its inputs cannot move)
             r = closed_loop(p.system, task, controller=ctrl, samples=n, seed=seed_of(a.seed, name, di, key),
-                            jobs=a.jobs, deadline=a.deadline, keep=False, contact="relaxed")
+                            jobs=a.jobs, deadline=a.deadline, keep=False, contact="relaxed", keep_decided=True)
         except SdlcsError as exc:
             res[key] = {"error": f"{type(exc).__name__}: {exc}"}
             continue
@@ -583,8 +584,9 @@ Every episode runs the deadline controller `sdlcs.MPC` (docs/mpc.md) against the
 through the closed-loop harness: at every step t the MIQPCC of the window is re-planned from
 the measured state with Σ_0 = 0 — *shrinking*: the remaining N − t steps; *mpc*: a receding
 window of N steps whose part past the task's horizon holds the terminal set. Both re-plan
-eq. (14) as it is, with the task's ε-relaxed chance complementarity (`contact="relaxed"`);
-the shrinking controller's default plans exact contact at the mean instead, which
+eq. (14) as it is, with the task's ε-relaxed chance complementarity (`contact="relaxed"`)
+and every row of the window (`keep_decided=True`); the shrinking controller's default plans
+exact contact at the mean instead and leaves out the rows its inputs cannot move, which
 docs/mpc.md measures against this. **Remaining budget** (rule "allocated", the default): every remaining inequality and complementarity
 pair keeps the risk the open-loop split gave it (rule "full" re-spends Δ). **Re-plan**:
 condensed fixed-mode QPs on DAQP with the shifted modes, their neighbours, the modes of a

@@ -272,9 +272,9 @@ def _ms(v: float | None) -> str:
 
 def goals_table(res: dict[str, Any]) -> list[str]:
     rows = ["| system | Δ | controller | episodes | latency p50 | p99 | max | CPU p50 / p99 | deadline misses | "
-            "exact violation [95 % CI] | CI upper ≤ Δ | mean cost (plan cost) | slack steps | unverified | paths | "
-            "run time |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "exact violation [95 % CI] | CI upper ≤ Δ | mean cost (plan cost) | slack steps | "
+            "decided rows past their bound | unverified | paths | run time |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for key in sorted((k_ for k_ in res if k_.startswith("closedloop/")), key=_order):
         r = res[key]
         k = key.split("/")[1]
@@ -292,9 +292,14 @@ def goals_table(res: dict[str, Any]) -> list[str]:
                     f"{_ms(r.get('cpu_p50'))} / {_ms(r.get('cpu_p99'))} | {r['deadline_misses']} | "
                     f"{r['violation_rate']:.4g} [{r['ci_low']:.3g}, {r['ci_high']:.3g}] | "
                     f"{'yes' if r['ci_high'] <= r['delta'] else 'not met'} | {r['cost_mean']:.5g} "
-                    f"({r['plan_objective']:.5g}) | {r['slack_steps']} | {r['unverified_steps']} | {paths} | "
+                    f"({r['plan_objective']:.5g}) | {r['slack_steps']} | {_decided(r)} | {r['unverified_steps']} | {paths} | "
                     f"{r['wall']:.0f} s (load {r['load_before']:.1f}) |")
     return rows
+
+
+def _decided(r: dict[str, Any]) -> str:
+    """Steps with a decided row past its bound (rows measured before decided rows were left out: "-")."""
+    return str(r["decided_steps"]) if "decided_steps" in r else "-"
 
 
 def _order(key: str) -> tuple:
@@ -327,7 +332,8 @@ def verdicts(res: dict[str, Any]) -> list[str]:
                     parts.append(f"mean cost {m['cost_mean']:.5g} vs certified plan {c['plan_objective']:.5g} "
                                  f"({ok(m['cost_mean'] <= c['plan_objective'])})")
                 if k == "soft_landing":
-                    parts.append(f"{m['slack_steps']} slack steps ({ok(m['slack_steps'] == 0)})")
+                    parts.append(f"{m['slack_steps']} slack steps ({ok(m['slack_steps'] == 0)}; "
+                                 f"{_decided(m)} steps with a decided row past its bound)")
                 if k == "dual_manipulators":
                     per200 = m["wall"] * EPISODES[k] / max(m["episodes"], 1)
                     parts.append(f"run time {m['wall']:.0f} s for {m['episodes']} episodes, about {per200:.0f} s for "
