@@ -329,7 +329,7 @@ class _Stage:
     groups: np.ndarray          # the slack column of each row
     soft_columns: np.ndarray    # per slack column: the terminal set's (free in ``qp``)
     decided: tuple[np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]] | None = None
-    # the decided rows left out: a (n, nx), window step (n,), tightened bound (n,), names
+    # the decided rows left out: a (n, nx), window step (n,), tightened bound (n,), names without the step
 
 
 @dataclass
@@ -612,12 +612,12 @@ class MPC:
             st = _Stage(key, tk, c, CondensedQP(c.problem, self.qp_solver, fixed={"slack": ~col_soft}, diag=rho),
                         CondensedQP(c.problem, self.qp_solver, diag=rho), tk.N, soft,
                         PointVerifier(self.system, tk, c.margins), c.finish.norm, groups, col_soft,
-                        self._decided(full, dec, key))
+                        self._decided(full, dec))
             self._stages[key] = st
         return st
 
-    def _decided(self, full: Task, dec: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                                      tuple[str, ...]] | None:
+    def _decided(self, full: Task, dec: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                              tuple[str, ...]] | None:
         """The decided rows of a window, with the bounds its own margins would give them (for the report)."""
         if not np.any(dec):
             return None
@@ -625,8 +625,7 @@ class MPC:
 
         ineq = full.inequalities()
         tight = prepare(self.system, full, stochastic=self.method == "miqpcc").tightening
-        names = tuple(f"{nm.rsplit(' @k=', 1)[0]} @k={int(k) + t}" for nm, k in zip(np.asarray(ineq.names)[dec],
-                                                                                  ineq.k[dec]))
+        names = tuple(nm.rsplit(" @k=", 1)[0] for nm in np.asarray(ineq.names)[dec])
         return ineq.a[dec], ineq.k[dec].astype(int), (ineq.b - tight)[dec], names
 
     def prepare(self) -> float:
@@ -864,7 +863,8 @@ class MPC:
             if stage.decided is not None:
                 a_d, k_d, b_d, n_d = stage.decided
                 over = np.einsum("lj,lj->l", a_d, plan["x"][k_d]) - b_d
-                decided = [(n_d[i], float(over[i])) for i in np.nonzero(over > SLACK_TOL * np.maximum(1.0, np.abs(b_d)))[0]]
+                decided = [(f"{n_d[i]} @k={int(k_d[i]) + t}", float(over[i]))
+                           for i in np.nonzero(over > SLACK_TOL * np.maximum(1.0, np.abs(b_d)))[0]]
             obj = float(best[0] - self._penalty() * best[3])
             self._cur = _Current(t, plan["x"], plan["u"], plan["lam"], np.round(plan["z"]))
         if path not in ("qp", "background") and self._bg is not None and self._bg.submit(t, xs):
