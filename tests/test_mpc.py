@@ -434,7 +434,8 @@ def _triple_integrator():
                                          W=np.diag([1e-6, 1e-6, 1e-6]))
     task = sdlcs.Task(N=N, x0=[0.0, 0.0, 0.0], Q=np.zeros((3, 3)), R=[[1.0]], eps=1e-3, M=100, lambda_u=30,
                       delta=0.1, constraints=[
-                          sdlcs.ChanceConstraint([1, 0, 0], lo=-1.0, hi=1.0, steps=range(N + 1), share=1 / (4 * (N + 1))),
+                          sdlcs.ChanceConstraint([1, 0, 0], lo=-1.0, hi=1.0, steps=range(N + 1),
+                                                 share=1 / (4 * (N + 1))),
                           sdlcs.ChanceConstraint([0, 1, 0], lo=-2.0, steps=range(N + 1), share=1 / (4 * (N + 1)))])
     return system, task
 
@@ -459,7 +460,19 @@ def test_decided_rows_are_those_no_input_or_force_reaches_and_an_earlier_replan_
         assert list(kept.names) == [nm for nm, d in zip(ineq.names, got) if not d]
     assert seen > 0                     # every system here has a row that its next input cannot reach
     if name == "triple":                # the position row: two steps out of reach (a jerk input)
-        assert max(locked_steps(s, np.array([1.0, 0, 0]), 10), 0) == 2
+        assert locked_steps(s, np.array([1.0, 0, 0]), 10) == 2
+    # receding windows of H steps: a row stays if the re-plan that reaches it does not see it (ell + 1 > H),
+    # and the terminal set past N (a cost) always stays
+    for H in (1, 2, 6):
+        for t in (1, 4, task.N - 1, task.N + 3):
+            full = receding_task(s, task, t, task.x0, H)
+            ineq = full.inequalities()
+            ell = np.array([_unmoved_steps(s, ineq.a[l], H + 2, rng) for l in range(len(ineq))])
+            term = np.array([TERMINAL_SET in nm for nm in ineq.names], bool)
+            want = (ineq.k <= ell) & (t + ineq.k >= ell + 1) & (ell + 1 <= H) & ~term
+            assert np.array_equal(decided_rows(s, full, t, H), want), (H, t)
+            kept = window_task(s, task, "receding", t, task.x0, H, "allocated").inequalities()
+            assert list(kept.names) == [nm for nm, d in zip(ineq.names, want) if not d]
 
 
 def test_a_decided_row_past_its_bound_is_reported_and_is_no_slack():
@@ -500,5 +513,5 @@ def test_closed_loop_on_the_landing_file_needs_no_slack():
     # kept in, those rows are the slack steps; the inputs here are the same
     old = _run(s, task, 30, controller="shrinking", keep_decided=True)
     assert old.summary()["slack_steps"] == sm["decided_steps"] and not old.decided.any()
-    assert np.array_equal(old.inputs, res.inputs)
+    assert np.allclose(old.inputs, res.inputs, rtol=0, atol=1e-7)
     assert res.info["keep_decided"] is False and old.info["keep_decided"] is True

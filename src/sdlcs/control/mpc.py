@@ -83,11 +83,12 @@ the next step: :func:`~sdlcs.model.transforms.locked_steps`) is *decided*: nothi
 re-plan chooses moves it.  Its chance constraint was imposed, with every step's noise in
 its margin, by the last re-plan whose inputs reached it, and the re-plans in between cannot
 change its probability.  So the windows of steps t >= 1 leave these rows out
-(:func:`~sdlcs.model.transforms.decided_rows`); the input is the same as with them, since
-their slack would not depend on it.  Kept in, a decided row whose mean lies past its own
-one-step margin made the fixed-mode QP infeasible, sent the step through the mode
-neighbours to the elastic QP, asked for a background MIQP, and was counted as slack,
-although no input could change it (``docs/mpc.md`` measures it: on the soft-landing file
+(:func:`~sdlcs.model.transforms.decided_rows`; a receding window keeps a row that the
+re-plan reaching it does not see, and its terminal-set rows, which are a cost); the
+optimum of a window's QP is the same with them, since their slack would not depend on it.
+Kept in, a decided row whose mean lies past its own one-step margin made the fixed-mode QP
+infeasible, sent the step through the mode neighbours to the elastic QP, asked for a
+background MIQP, and was counted as slack, although no input could change it (``docs/mpc.md`` measures it: on the soft-landing file
 this was every slack step).  Such a row is reported instead (``MPCStep.decided``: its name,
 step and how far its mean lies past its bound; the harness's ``decided_steps``).
 
@@ -205,7 +206,7 @@ def window_task(system: SDLCS, task: Task, mode: str, t: int, x: np.ndarray, hor
         tk = receding_task(system, task, t, x, horizon, budget, terminal_set=terminal_set)
     else:
         tk = subtask(system, task, t, x, budget)
-    return tk if decided else _without(tk, decided_rows(system, tk, t))
+    return tk if decided else _without(tk, decided_rows(system, tk, t, horizon if mode == "receding" else None))
 
 
 def _without(task: Task, drop: np.ndarray) -> Task:
@@ -221,7 +222,8 @@ def background_solve(spec: dict[str, Any], t: int, x: np.ndarray) -> dict[str, A
     """The full MIQP of the window at step ``t`` from ``x`` (its elastic form if infeasible).
 
     Module-level, so a worker process can run it.  ``spec`` holds the system, task, mode,
-    horizon, budget, method, options, solver and settings of the controller.
+    horizon, budget, method, options, solver and settings of the controller, and
+    ``keep_decided`` (default False).
 
     Returns
     -------
@@ -231,7 +233,7 @@ def background_solve(spec: dict[str, Any], t: int, x: np.ndarray) -> dict[str, A
     t0 = time.perf_counter()
     system, method = spec["system"], spec["method"]
     tk = window_task(system, spec["task"], spec["mode"], t, x, spec["horizon"], spec["budget"], terminal_set=False,
-                     decided=spec["keep_decided"])
+                     decided=spec.get("keep_decided", False))
     out: dict[str, Any] = {"t": int(t), "z": None, "objective": float("nan"), "status": "none", "elastic": False,
                            "nodes": 0}
     try:
@@ -594,7 +596,7 @@ class MPC:
             full = window_task(self.system, self.model_task, self.mode, key, self.task.x0, self.horizon, self.budget,
                                decided=True)
             dec = (np.zeros(len(full.inequalities()), bool) if self.keep_decided else
-                   decided_rows(self.system, full, key))
+                   decided_rows(self.system, full, key, self.horizon if self.mode == "receding" else None))
             tk = _without(full, dec)
             names = tk.inequalities().names
             soft = np.array([TERMINAL_SET in nm for nm in names], bool)
@@ -860,13 +862,10 @@ class MPC:
                 relaxed = [_at(r, t) for r in explain(stage.task, stage.compiled.margins, s, SLACK_TOL)]
                 slack = float(sum(r.slack for r in relaxed)) if relaxed else 0.0
             plan = {k_: np.asarray(sol[k_]) for k_ in ("x", "u", "lam", "z")}
-            if stage.decided is not None:
-                a_d, k_d, b_d, n_d = stage.decided
-                over = np.einsum("lj,lj->l", a_d, plan["x"][k_d]) - b_d
-                decided = [(f"{n_d[i]} @k={int(k_d[i]) + t}", float(over[i]))
-                           for i in np.nonzero(over > SLACK_TOL * np.maximum(1.0, np.abs(b_d)))[0]]
             obj = float(best[0] - self._penalty() * best[3])
             self._cur = _Current(t, plan["x"], plan["u"], plan["lam"], np.round(plan["z"]))
+        if stage.decided is not None:
+            decided = self._report_decided(stage, xs, t)
         if path not in ("qp", "background") and self._bg is not None and self._bg.submit(t, xs):
             self.stats["background_submitted"] += 1
             bg_note = bg_note or "submitted"
@@ -876,6 +875,19 @@ class MPC:
         return MPCStep(u=u, t=t, path=path, latency=latency, deadline_miss=bool(miss), verified=verified,
                        slack=float(slack), relaxed=relaxed, plan=plan, objective=obj, qps=qps, background=bg_note,
                        phases=phases, skipped=skipped, decided=decided)
+
+    def _report_decided(self, stage: _Stage, xs: np.ndarray, t: int) -> list[tuple[str, float]]:
+        """The decided rows whose mean, fixed by the measured state, lies past their tightened bound."""
+        a_d, k_d, b_d, n_d = stage.decided
+        # no input or force reaches these rows within their step, so the free motion gives their mean
+        xk, means = np.asarray(xs, float), np.empty(len(k_d))
+        for k in range(1, int(k_d.max()) + 1):
+            xk = self.system.A @ xk + self.system.g
+            at = k_d == k
+            means[at] = a_d[at] @ xk
+        over = means - b_d
+        return [(f"{n_d[i]} @k={int(k_d[i]) + t}", float(over[i]))
+                for i in np.nonzero(over > SLACK_TOL * np.maximum(1.0, np.abs(b_d)))[0]]
 
     def _penalty(self) -> float:
         from sdlcs.formulations.elastic import PENALTY

@@ -206,7 +206,7 @@ def locked_steps(system: SDLCS, a: np.ndarray, H: int, tol: float = 1e-12) -> in
     return j
 
 
-def decided_rows(system: SDLCS, task: Task, t: int) -> np.ndarray:
+def decided_rows(system: SDLCS, task: Task, t: int, horizon: int | None = None) -> np.ndarray:
     """The rows of a re-plan at step ``t`` that its inputs cannot move, already held by an earlier re-plan.
 
     A row a' x at window step j (absolute step s = t + j) of the re-plan from the measured
@@ -216,8 +216,13 @@ def decided_rows(system: SDLCS, task: Task, t: int) -> np.ndarray:
     the last re-plan whose inputs did reach it, the one at step s − (ℓ + 1) with ℓ =
     :func:`locked_steps` (eq. 14e there: Pr(a' x_s > b | x_{s−ℓ−1}) <= r_l, whatever the
     re-plans in between do, since they cannot move it).  So this re-plan leaves it out.  A
-    row that no earlier re-plan reached (s <= ℓ: the first steps of the episode, from x_0)
-    stays, as does every row of the first re-plan (t = 0).
+    row that no earlier re-plan reached stays: every row of the first re-plan (t = 0), a row
+    at s <= ℓ (the first steps of the episode, from x_0), and, for re-plans of a fixed
+    length ``horizon`` (receding windows), a row with ℓ + 1 > ``horizon`` (the re-plan that
+    reaches it does not see that far).  A terminal-set row of a receding window
+    (:data:`TERMINAL_SET`, past the task's horizon) is a cost, not a chance constraint, and
+    always stays.  With ``budget="full"`` the windows' shares were scaled before the rows are
+    left out, so such a window spends a little less than Δ (that rule has no guarantee).
 
     Parameters
     ----------
@@ -225,6 +230,9 @@ def decided_rows(system: SDLCS, task: Task, t: int) -> np.ndarray:
         The re-plan's task (Σ_0 = 0 at the measured state; window steps 1..N).
     t : int
         The absolute step of the re-plan.
+    horizon : int, optional
+        The length of every re-plan (receding windows); None for shrinking windows, which
+        cover the rest of the episode (an earlier one always reaches as far).
 
     Returns
     -------
@@ -236,10 +244,10 @@ def decided_rows(system: SDLCS, task: Task, t: int) -> np.ndarray:
         return out
     for l in range(len(ineq)):
         j = int(ineq.k[l])
-        if j < 1:
+        if j < 1 or TERMINAL_SET in ineq.names[l]:
             continue
         ell = locked_steps(system, ineq.a[l], t + j)
-        out[l] = j <= ell and t + j >= ell + 1
+        out[l] = j <= ell and t + j >= ell + 1 and (horizon is None or ell + 1 <= horizon)
     return out
 
 
