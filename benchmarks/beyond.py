@@ -585,9 +585,9 @@ through the closed-loop harness: at every step t the MIQPCC of the window is re-
 the measured state with Σ_0 = 0 — *shrinking*: the remaining N − t steps; *mpc*: a receding
 window of N steps whose part past the task's horizon holds the terminal set. Both re-plan
 eq. (14) as it is, with the task's ε-relaxed chance complementarity (`contact="relaxed"`)
-and every row of the window (`keep_decided=True`); the shrinking controller's default plans
-exact contact at the mean instead and leaves out the rows its inputs cannot move, which
-docs/mpc.md measures against this. **Remaining budget** (rule "allocated", the default): every remaining inequality and complementarity
+and every row of the window (`keep_decided=True`); the controller's defaults plan exact
+contact at the mean instead (shrinking) and leave out the rows its inputs cannot move (both
+modes), which docs/mpc.md measures against this. **Remaining budget** (rule "allocated", the default): every remaining inequality and complementarity
 pair keeps the risk the open-loop split gave it (rule "full" re-spends Δ). **Re-plan**:
 condensed fixed-mode QPs on DAQP with the shifted modes, their neighbours, the modes of a
 background MIQP (SCIP, between steps) adopted a step later, and the elastic problem when the
