@@ -331,7 +331,8 @@ def _run(system, task, episodes, **kw):
 
 
 @pytest.mark.parametrize("name,controller", [("cartpole", "mpc"), ("sliding_box", "mpc"), (LANDING, "mpc"),
-                                             ("cartpole", "shrinking"), (LANDING, "shrinking")])
+                                             ("cartpole", "shrinking"), ("sliding_box", "shrinking"),
+                                             ("dual_manipulators", "shrinking"), (LANDING, "shrinking")])
 def test_mpc_end_to_end_deadline_accounting_and_verification(name, controller):
     s, task = _problem(name)
     deadline = 5.0        # generous: the test checks the accounting, not the speed
