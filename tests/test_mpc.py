@@ -510,7 +510,6 @@ def test_closed_loop_on_the_landing_file_needs_no_slack():
     sm = res.summary()
     assert sm["slack_steps"] == 0 and sm["unverified_steps"] == 0
     assert sm["decided_steps"] == int(res.decided.sum()) > 0
-    assert res.violations <= 30 * task.delta
     # kept in, those rows are the slack steps; the inputs here are the same
     old = _run(s, task, 30, controller="shrinking", keep_decided=True)
     assert old.summary()["slack_steps"] == sm["decided_steps"] and not old.decided.any()

@@ -556,7 +556,8 @@ def _run_episodes(system: SDLCS, task: Task, cfg: dict[str, Any], factory: Calla
     adopted = int(np.sum(path == "background"))
     return {"x": X if keep else np.zeros((S, 0, nx)), "u": U if keep else np.zeros((S, 0, nu)), "latency": lat,
             "cpu": cpu, "skipped": skip,
-            "miss": miss, "verified": ver, "slack": slk, "decided": dec, "path": path, "unsolved": unsolved, "viol": viol, "bad": bad,
+            "miss": miss, "verified": ver, "slack": slk, "decided": dec, "path": path, "unsolved": unsolved,
+            "viol": viol, "bad": bad,
             "cost": cost, "bg_submitted": stats.get("background_submitted", 0),
             "bg_results": stats.get("background_results", 0), "bg_adopted": adopted,
             "bg_seconds": list(stats.get("background_seconds", [])), "prepare": prep}

@@ -88,9 +88,10 @@ re-plan reaching it does not see, and its terminal-set rows, which are a cost); 
 optimum of a window's QP is the same with them, since their slack would not depend on it.
 Kept in, a decided row whose mean lies past its own one-step margin made the fixed-mode QP
 infeasible, sent the step through the mode neighbours to the elastic QP, asked for a
-background MIQP, and was counted as slack, although no input could change it (``docs/mpc.md`` measures it: on the soft-landing file
-this was every slack step).  Such a row is reported instead (``MPCStep.decided``: its name,
-step and how far its mean lies past its bound; the harness's ``decided_steps``).
+background MIQP, and was counted as slack, although no input could change it
+(``docs/mpc.md`` measures it: on the soft-landing file this was every slack step).  Such a
+row is reported instead (``MPCStep.decided``: its name, step and how far its mean lies past
+its bound; the harness's ``decided_steps``).
 
 Risk in closed loop
 -------------------
@@ -206,7 +207,12 @@ def window_task(system: SDLCS, task: Task, mode: str, t: int, x: np.ndarray, hor
         tk = receding_task(system, task, t, x, horizon, budget, terminal_set=terminal_set)
     else:
         tk = subtask(system, task, t, x, budget)
-    return tk if decided else _without(tk, decided_rows(system, tk, t, horizon if mode == "receding" else None))
+    return tk if decided else _without(tk, _decided(system, tk, mode, t, horizon))
+
+
+def _decided(system: SDLCS, window: Task, mode: str, t: int, horizon: int) -> np.ndarray:
+    """The decided rows of a window (:func:`~sdlcs.model.transforms.decided_rows`; receding: a fixed length)."""
+    return decided_rows(system, window, t, horizon if mode == "receding" else None)
 
 
 def _without(task: Task, drop: np.ndarray) -> Task:
@@ -596,7 +602,7 @@ class MPC:
             full = window_task(self.system, self.model_task, self.mode, key, self.task.x0, self.horizon, self.budget,
                                decided=True)
             dec = (np.zeros(len(full.inequalities()), bool) if self.keep_decided else
-                   decided_rows(self.system, full, key, self.horizon if self.mode == "receding" else None))
+                   _decided(self.system, full, self.mode, key, self.horizon))
             tk = _without(full, dec)
             names = tk.inequalities().names
             soft = np.array([TERMINAL_SET in nm for nm in names], bool)
@@ -614,12 +620,12 @@ class MPC:
             st = _Stage(key, tk, c, CondensedQP(c.problem, self.qp_solver, fixed={"slack": ~col_soft}, diag=rho),
                         CondensedQP(c.problem, self.qp_solver, diag=rho), tk.N, soft,
                         PointVerifier(self.system, tk, c.margins), c.finish.norm, groups, col_soft,
-                        self._decided(full, dec))
+                        self._decided_rows(full, dec))
             self._stages[key] = st
         return st
 
-    def _decided(self, full: Task, dec: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                              tuple[str, ...]] | None:
+    def _decided_rows(self, full: Task, dec: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                   tuple[str, ...]] | None:
         """The decided rows of a window, with the bounds its own margins would give them (for the report)."""
         if not np.any(dec):
             return None
