@@ -44,6 +44,7 @@ MA_SYSTEMS = SYSTEMS + (SOFT,)
 PART_SEED = {"open": 0, "consistent": 1, "certified": 2, "certified-noswitch": 3, "riskalloc": 4,
              "riskalloc-consistent": 5, "closedloop-miqpcc": 6, "closedloop-consistent": 7, "certified-switch": 8,
              "ma-open": 9, "ma-miqpcc": 10, "ma-consistent": 11, "certified-rows": 12, "certified-margin": 13,
+             "ma-joint": 14,
              # 9 again: the closed-loop MPC's episodes were drawn from it before the mode-aware parts took it (the
              # stored results stay reproducible; the two parts are separate experiments)
              "closedloop-mpc": 9}
@@ -189,12 +190,19 @@ def _ev_full(plan: Any, n: int, ss: np.random.SeedSequence, jobs: int) -> tuple[
     return out, evs
 
 
-MA_SUBS = ("open", "ma-miqpcc", "ma-consistent", "floor", "certified-rows", "certified-margin")
+MA_SUBS = ("open", "ma-miqpcc", "ma-consistent", "ma-joint", "floor", "certified-rows", "certified-margin")
+
+#: The mode-aware fixed points of part "modeaware": (sub-result, method, options of ``solve_mode_aware``).
+#: "ma-joint" is round 2 of issue 17: the joint risk allocation with the exact replay's one-sided closure
+#: (docs/modeaware.md, MA-7 to MA-9), the configuration that gives the dual manipulators mode-aware plans.
+MA_FIXED_POINTS = (("ma-miqpcc", "miqpcc", {}), ("ma-consistent", "miqpcc-consistent", {}),
+                   ("ma-joint", "miqpcc", {"allocation": "joint", "closure": "exact"}))
 
 
 def part_modeaware(name: str, di: int, delta: float, a: argparse.Namespace,
                    prev: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Issue 17: the spread, mode-aware plans (miqpcc and consistent), their time, the exact-contact floor,
+    """Issue 17: the spread, mode-aware plans (miqpcc, consistent, and miqpcc with the joint allocation and the
+    exact closure), their time, the exact-contact floor,
     and certification with rule "rows" beside rule "margin".  With ``prev`` only the sub-results named by
     ``--redo`` are recomputed (the paper's plan is solved again in any case: it is every timing's reference).
 
@@ -217,12 +225,12 @@ def part_modeaware(name: str, di: int, delta: float, a: argparse.Namespace,
         res["open"] = {**_plan_row(paper), "build_time": float(paper.build_time), "nodes": int(paper.nodes), **ev,
                        "spread": _terminal_spread(paper, evs)}
     res["open"]["wall"] = open_wall
-    for key, method in (("ma-miqpcc", "miqpcc"), ("ma-consistent", "miqpcc-consistent")):
+    for key, method, opts in MA_FIXED_POINTS:
         if key not in redo:
             continue
         w = time.perf_counter()
         try:
-            r = solve_mode_aware(system, task, method=method, initial=paper)
+            r = solve_mode_aware(system, task, method=method, initial=paper, **opts)
         except SdlcsError as exc:
             res[key] = {"error": f"{type(exc).__name__}: {exc}", "wall": open_wall + time.perf_counter() - w}
             continue
@@ -765,10 +773,13 @@ def ma_tables(data: dict[str, Any]) -> str:
                 continue
             r = res[key]
             for sub, label in (("open", "paper (eq. 13)"), ("ma-miqpcc", "mode-aware miqpcc"),
-                               ("ma-consistent", "mode-aware consistent")):
+                               ("ma-consistent", "mode-aware consistent"),
+                               ("ma-joint", "mode-aware joint, exact closure")):
                 x = r.get(sub, {})
                 if "error" in x:
                     out.append(f"| {name} | {d:g} | {label} | — | no plan: {x['error'][:70]} |  |  |  |  |")
+                    continue
+                if not x:
                     continue
                 for row in x.get("spread", []):
                     me, mx = row.get("measured_eps-consistent"), row.get("measured_exact")
@@ -784,11 +795,15 @@ def ma_tables(data: dict[str, Any]) -> str:
             "under the exact replay keeps its median trajectory inside the bounds, so its premium cannot be much "
             "below the floor's. Time = wall-clock seconds of the default solve and of the fixed point started "
             "from that plan (the default solve included, every compile and own-mode check too), nodes beside "
-            "(summed over the iterations); ratio = mode-aware consistent / default (same run).", "",
+            "(summed over the iterations); ratio = mode-aware consistent / default (same run). *joint, exact closure*: "
+            "the `miqpcc` fixed point with the joint risk allocation and the exact replay's one-sided closure "
+            "(docs/modeaware.md, round 2), its premium, exact / ε-consistent rate and time ratio to the default "
+            "solve of the same run.", "",
             "| system | Δ | paper cost | paper exact viol. | consistent (eq. 13): premium, exact viol. "
             "| mode-aware miqpcc: premium, exact / ε-cons. viol. | mode-aware consistent: premium | exact viol. "
-            "| ≤ Δ | iterations (fixed point?) | time paper / mode-aware cons. (ratio), nodes | floor premium |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            "| ≤ Δ | iterations (fixed point?) | time paper / mode-aware cons. (ratio), nodes | floor premium "
+            "| joint, exact closure: premium, exact / ε-cons. viol., time ratio |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name in MA_NAMES:
         for key in _ma_keys(res, name):
             d = float(key.split("/")[2])
@@ -812,13 +827,13 @@ def ma_tables(data: dict[str, Any]) -> str:
                            f"({'yes' if it['converged'] else 'no'}, iterate {it['chosen']}) "
                            f"| {t_open:.2f} / {mc['time']:.2f} s ({mc['time'] / max(t_open, 1e-9):.1f}x), "
                            f"{op.get('nodes', '—')} / {mc.get('nodes', '—')} "
-                           f"| {_pct(fl['objective'] / base - 1) if 'objective' in fl else '—'} |")
+                           f"| {_pct(fl['objective'] / base - 1) if 'objective' in fl else '—'} | {_joint_cell(r)} |")
             else:
                 err = mc.get("error", "—")
                 why = "no plan: the margins of the reference modes close a window" if "infeasible" in err else err[:60]
                 out.append(f"| {name} | {d:g} | {_f(base, '.6g')} | {_f(op.get('exact', {}).get('rate'))} "
                            f"| {cons_txt} | {mm_txt} | {why} | — | NO | — | — "
-                           f"| {_pct(fl['objective'] / base - 1) if 'objective' in fl else '—'} |")
+                           f"| {_pct(fl['objective'] / base - 1) if 'objective' in fl else '—'} | {_joint_cell(r)} |")
     out += ["", "#### Certification: per-row tightening (rule \"rows\") beside every margin (rule \"margin\")", "",
             "Rule \"margin\" is the certified column of the first table (the earlier run); rule \"rows\" is the "
             "new default, same search otherwise (portfolio of both families, 12 solves, tuned on "
@@ -846,6 +861,53 @@ def ma_tables(data: dict[str, Any]) -> str:
                        f"{'all' if rows == 'all' else ', '.join(rows)} | {_f(new['rate'])} [{_f(new['bound'])}] "
                        f"| {'yes' if new['certified'] else 'NO'} | {'yes' if new['rate'] >= d / 3 else 'NO'} |")
     return "\n".join(out) + "\n"
+
+
+def _joint_cell(r: dict[str, Any]) -> str:
+    """The table cell of the joint-allocation fixed point (sub-result "ma-joint") of one point."""
+    j, base = r.get("ma-joint"), r.get("open", {}).get("objective")
+    if not j:
+        return "not run"
+    if "objective" not in j:
+        return "no plan" + (" (no iterate meets its own modes' margins)" if "own modes" in j.get("error", "") else "")
+    t0 = j.get("open_wall") or 0.0
+    return (f"{_pct(j['objective'] / base - 1)}, {_f(j['exact']['rate'])} / {_f(j['eps-consistent']['rate'])}, "
+            f"{j['time'] / max(t0, 1e-9):.1f}x ({j.get('nodes', '—')} nodes)")
+
+
+def _joint_summary(res: dict[str, Any], pts: list[str]) -> dict[str, Any]:
+    """Counts of the joint-allocation fixed point over the table points: plans, Δ met (exact, both), cheap ones,
+    spread pairs within 20 % (ε-consistent, exact), time ratios."""
+    out: dict[str, Any] = {"points": 0, "plans": [], "meet": [], "meet_both": [], "cheap": [], "pairs": 0,
+                           "within_eps": 0, "within_exact": 0, "ratios": [], "outside": []}
+    for k in pts:
+        j = res[k].get("ma-joint")
+        if j is None:
+            continue
+        out["points"] += 1
+        if "objective" not in j:
+            continue
+        d = float(k.split("/")[2])
+        out["plans"].append(k)
+        if j["exact"]["rate"] <= d:
+            out["meet"].append(k)
+            if j["objective"] / res[k]["open"]["objective"] - 1 <= 0.15:
+                out["cheap"].append(k)
+            if j["eps-consistent"]["rate"] <= d:
+                out["meet_both"].append(k)
+        if j.get("open_wall"):
+            out["ratios"].append(j["time"] / j["open_wall"])
+        for row in j.get("spread", []):
+            me, mx = row.get("measured_eps-consistent"), row.get("measured_exact")
+            if not me:
+                continue
+            out["pairs"] += 1
+            e = row["planned"] / me - 1
+            out["within_eps"] += abs(e) <= 0.2
+            out["within_exact"] += bool(mx) and abs(row["planned"] / mx - 1) <= 0.2
+            if abs(e) > 0.2:
+                out["outside"].append(f"{k.split('/', 1)[1]} {row['state']} ({100 * e:+.0f} %)")
+    return out
 
 
 def ma_acceptance(data: dict[str, Any]) -> str:
@@ -878,7 +940,7 @@ def ma_acceptance(data: dict[str, Any]) -> str:
                     "and the joint allocation with it has no plan at Δ = 0.02." if bad else "")
                  + " For the paper's plans, "
                  "the mode-aware *prediction* of their own modes against the same measurement: "
-                 + _pred_summary(res) + ".")
+                 + _pred_summary(res) + "." + _joint_g1(res))
     # G2 consistent + mode-aware meets Δ at >= 10 of 12, premium <= 15 % at each
     pts = _table_points(res)
     meet, cheap = [], []
@@ -894,7 +956,7 @@ def ma_acceptance(data: dict[str, Any]) -> str:
     lines.append(f"- Consistent + mode-aware meets Δ under the exact replay, with no certification, at ≥ 10 of 12 "
                  f"points at a premium ≤ +15 % at each: **{'met' if ok2 else 'NOT met'}** (meets Δ at {len(meet)}/"
                  f"{len(pts)}; of those, premium ≤ +15 % at {len(cheap)}: "
-                 f"{', '.join(k.split('/', 1)[1] for k in cheap) or 'none'}). " + _why_g2(res))
+                 f"{', '.join(k.split('/', 1)[1] for k in cheap) or 'none'}). " + _why_g2(res) + _joint_g2(res, pts))
     # G3 certified premium on the cartpole
     cp = [(k, res[k].get("certified-rows", {}).get("certificate")) for k in _ma_keys(res, "cartpole")]
     prem = [c["cost_premium"] for _, c in cp if c]
@@ -928,8 +990,44 @@ def ma_acceptance(data: dict[str, Any]) -> str:
     lines.append(f"- Mode-aware solve ≤ 3x the default solve's time, median over the table points: "
                  f"**{'met' if ratios and med <= 3 else 'NOT met'}** (consistent + mode-aware: median {med:.2f}x, "
                  f"worst {max(ratios, default=float('nan')):.2f}x over {len(ratios)} points with a plan; miqpcc + "
-                 f"mode-aware: median {medm:.2f}x; one run, so the ratios share the load).")
+                 f"mode-aware: median {medm:.2f}x; one run, so the ratios share the load)." + _joint_g5(res, pts))
     return "\n".join(lines) + "\n"
+
+
+def _joint_g1(res: dict[str, Any]) -> str:
+    js = _joint_summary(res, [k for n in MA_NAMES for k in _ma_keys(res, n)])
+    if not js["points"]:
+        return ""
+    none = [k.split("/", 1)[1] for k in [k for n in MA_NAMES for k in _ma_keys(res, n)]
+            if "error" in res[k].get("ma-joint", {})]
+    return (f" With the joint allocation and the exact closure (round 2, column *joint* of the plans table): plans at "
+            f"{len(js['plans'])} of {js['points']} points" + (f" (none at {', '.join(none)})" if none else "")
+            + f"; {js['within_eps']}/{js['pairs']} state-plan pairs within 20 % of the ε-consistent measurement"
+            + (f" (outside: {', '.join(js['outside'])})" if js["outside"] else "")
+            + f", {js['within_exact']}/{js['pairs']} within 20 % of the exact replay's, the replay its closure models"
+            + ("; so the goal is NOT met with it either" if js["outside"] or none else "") + ".")
+
+
+def _joint_g2(res: dict[str, Any], pts: list[str]) -> str:
+    js = _joint_summary(res, pts)
+    if not js["points"]:
+        return ""
+    return (f" The joint allocation with the exact closure (on `miqpcc`, not the consistent formulation) meets Δ "
+            f"under the exact replay at {len(js['meet'])}/{len(pts)} points ({len(js['meet_both'])} under both "
+            f"replays), premium ≤ +15 % at {len(js['cheap'])} of them: NOT met with it either"
+            if len(js["meet"]) < 10 or len(js["cheap"]) < len(js["meet"]) else
+            f" The joint allocation with the exact closure meets Δ at {len(js['meet'])}/{len(pts)} points at a "
+            "premium ≤ +15 % at each") + "."
+
+
+def _joint_g5(res: dict[str, Any], pts: list[str]) -> str:
+    js = _joint_summary(res, pts)
+    if not js["ratios"]:
+        return ""
+    med = float(np.median(js["ratios"]))
+    return (f" The opt-in joint allocation with the exact closure: median {med:.2f}x, worst "
+            f"{max(js['ratios']):.1f}x over {len(js['ratios'])} points with a plan"
+            + (" (NOT within 3x)" if med > 3 else "") + ".")
 
 
 def _pred_summary(res: dict[str, Any]) -> str:
@@ -996,6 +1094,16 @@ def ma_findings(data: dict[str, Any]) -> list[str]:
             line += f" No mode-aware plan at Δ = {', '.join(none)}."
         if fl:
             line += f" Exact-contact floor {_rng(fl, pct=True)}."
+        jt = [(k, float(k.split("/")[2]), res[k]["ma-joint"]) for k in ks
+              if "objective" in res[k].get("ma-joint", {})]
+        jnone = [k.split("/")[2] for k in ks if "error" in res[k].get("ma-joint", {})]
+        if jt:
+            line += (f" Joint allocation + exact closure: premium "
+                     f"{_rng([x['objective'] / base[k] - 1 for k, _, x in jt], pct=True)}, "
+                     f"exact rate/Δ {_rng([x['exact']['rate'] / d for _, d, x in jt])}, ε-consistent rate/Δ "
+                     f"{_rng([x['eps-consistent']['rate'] / d for _, d, x in jt])}.")
+        if jnone:
+            line += f" No joint plan at Δ = {', '.join(jnone)}."
         out.append(line)
     out.append("")
     out += ma_meaning(res)

@@ -191,3 +191,30 @@ def test_certify_and_iterative_allocation_refuse_the_joint_allocation():
         certify(p.system, p.task, allocation="joint")
     with pytest.raises(TaskError, match="do not combine"):
         iterative_risk_allocation(p.system, p.task, allocation="joint")
+
+
+def test_joint_fixed_point_starts_from_a_feasible_point_at_the_reference_modes():
+    """Iterate 1 of a joint allocation has no point of its own model to start from (the default plan has no
+    allocation columns).  The start built at the default plan's modes must be a feasible point of the model
+    (checked row by row, not by the solver), no cheaper than the model's optimum, and not above the plan the
+    solve returns from it."""
+    from sdlcs.control.modeaware import _start_at_modes
+
+    p = get_preset("cartpole")
+    task = p.task.with_delta(0.5)
+    paper = sdlcs.solve(p.system, task)
+    c = sdlcs.compile(p.system, task, "miqpcc", propagation="mode-aware", reference=paper, allocation="joint",
+                      closure="exact")
+    prob = c.problem
+    assert paper.point.shape != (prob.n,)
+    v = _start_at_modes(c, paper.z)
+    assert v is not None and v.shape == (prob.n,)
+    scale = np.maximum(1.0, np.abs(prob.b_in))
+    assert np.all(prob.A_in @ v - prob.b_in <= 1e-6 * scale)
+    assert np.allclose(prob.A_eq @ v, prob.b_eq, atol=1e-6)
+    assert np.all(v >= prob.lb - 1e-9) and np.all(v <= prob.ub + 1e-9)
+    assert np.array_equal(v[prob.integer], np.round(v[prob.integer]))
+    best = solve_compiled(c, None, sdlcs.SolverSettings(), start=v)
+    assert best.objective <= prob.objective(v) * (1 + 1e-9) + 1e-9
+    cold = solve_compiled(c, None, sdlcs.SolverSettings())
+    assert np.isclose(best.objective, cold.objective, rtol=1e-5)

@@ -232,6 +232,31 @@ def _key(z: np.ndarray) -> bytes:
     return np.packbits(np.asarray(z) > 0.5).tobytes()
 
 
+def _start_at_modes(compiled: Compiled, z: np.ndarray) -> np.ndarray | None:
+    """A MIP start for ``compiled`` from the reference's modes, when the reference has no point of this model.
+
+    The reference's point belongs to another model when its layout differs (iterate 1 of a joint
+    allocation, whose model has the allocation's columns, started from a uniform-share plan).  The
+    fixed-mode QP of ``compiled`` at the reference's modes, improved by moving mode switches
+    (:func:`sdlcs.solvers.modesearch.polish_modes`), is a feasible point of ``compiled`` near the
+    fixed point sought.  None when those modes have no feasible point (the solve then starts cold).
+    """
+    from sdlcs.solvers.modesearch import polish_modes
+
+    prob = compiled.problem
+    if z is None or np.size(z) != prob.n_integer:
+        return None
+    t0 = time.perf_counter()
+    try:
+        v, cost, n_qp = polish_modes(prob, np.asarray(z, float).reshape(prob.layout["z"].shape))
+    except Exception as exc:  # noqa: BLE001 - a start is optional: the solve runs cold without it
+        log.info("mode-aware: no start at the reference's modes (%s)", exc)
+        return None
+    log.info("mode-aware: start at the reference's modes, cost %.6g after %d fixed-mode QPs (%.2f s)", cost, n_qp,
+             time.perf_counter() - t0)
+    return v
+
+
 def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, method: str = "miqpcc",
                      solver: str | None = None, settings: SolverSettings | None = None, max_iter: int = 6,
                      initial: Plan | None = None, progress: Callable[[str], None] | None = None,
@@ -308,6 +333,8 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
     reason = f"max_iter = {max_iter} mode-aware solves made"
     for it in range(1, int(max_iter) + 1):
         start = ref.point if ref.point is not None and ref.point.shape == (compiled.problem.n,) else None
+        if start is None:
+            start = _start_at_modes(compiled, ref.z)
         try:
             p = solve_compiled(compiled, solver, settings, start=start)
         except (NoPlanError, InfeasibleTaskError) as exc:
