@@ -994,6 +994,20 @@ def ma_acceptance(data: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _joint_dual(res: dict[str, Any]) -> str:
+    ks = _ma_keys(res, "dual_manipulators")
+    ok = [(k, res[k]["ma-joint"]) for k in ks if "objective" in res[k].get("ma-joint", {})]
+    if not ok:
+        return " Mode-aware margins with risk allocation are the follow-up (docs/modeaware.md)."
+    prem = [x["objective"] / res[k]["open"]["objective"] - 1 for k, x in ok]
+    rx = [x["exact"]["rate"] / float(k.split("/")[2]) for k, x in ok]
+    re_ = [x["eps-consistent"]["rate"] / float(k.split("/")[2]) for k, x in ok]
+    return (f" The joint allocation with the exact closure (round 2, docs/modeaware.md) gives plans at Δ = "
+            f"{', '.join(k.split('/')[2] for k, _ in ok)}: premium {_rng(prem, pct=True)}, exact rate/Δ {_rng(rx)}, "
+            f"ε-consistent rate/Δ {_rng(re_)}. They are cheaper than the paper's plan because the closure lets the "
+            "isolated contacts' complementarity rows hold for the mean (MA-9), a change of what the plan promises.")
+
+
 def _joint_g1(res: dict[str, Any]) -> str:
     js = _joint_summary(res, [k for n in MA_NAMES for k in _ma_keys(res, n)])
     if not js["points"]:
@@ -1160,8 +1174,18 @@ def ma_meaning(res: dict[str, Any]) -> list[str]:
         lines.append("- **The dual manipulators' window is closed by the split, not by the spread.** With the spread "
                      "sized right (about six times eq. (13)'s) the terminal row's Boole share Δ/(2N) cannot be met "
                      f"at Δ = {', '.join(k.split('/')[2] for k in du)}, so there is no mode-aware plan; the "
-                     "paper's plan meets Δ under the ε-consistent replay only because its other rows are slack. "
-                     "Mode-aware margins with risk allocation are the follow-up (docs/modeaware.md).")
+                     "paper's plan meets Δ under the ε-consistent replay only because its other rows are slack."
+                     + _joint_dual(res))
+    js = _joint_summary(res, [k for n in MA_NAMES for k in _ma_keys(res, n)])
+    if js["pairs"]:
+        ex = [row["planned"] / row["measured_exact"] - 1 for n in MA_NAMES for k in _ma_keys(res, n)
+              for row in res[k].get("ma-joint", {}).get("spread", []) if row.get("measured_exact")]
+        ep = [row["planned"] / row["measured_eps-consistent"] - 1 for n in MA_NAMES for k in _ma_keys(res, n)
+              for row in res[k].get("ma-joint", {}).get("spread", []) if row.get("measured_eps-consistent")]
+        lines.append(f"- **The exact closure sizes the spread of the exact replay.** The joint plans' planned terminal "
+                     f"std is {_rng(ex, pct=True)} off the exact replay's measurement, the replay the closure models, "
+                     f"and {_rng(ep, pct=True)} off the ε-consistent replay's: where a plan touches a contact without "
+                     "force, the two replays engage it differently, and no single spread fits both.")
     old = [(k, res.get(f"certify/{n}/{k.split('/')[2]}", {}).get("certified", {}).get("certificate"),
             res[k].get("certified-rows", {}).get("certificate")) for n in SYSTEMS for k in _ma_keys(res, n)]
     dp = [b["cost_premium"] - a["cost_premium"] for _, a, b in old if a and b]

@@ -39,7 +39,7 @@ import numpy as np
 
 from sdlcs.api import compile as compile_problem
 from sdlcs.api import solve, solve_compiled
-from sdlcs.errors import InfeasibleTaskError, NoPlanError, TaskError, VerificationError
+from sdlcs.errors import InfeasibleTaskError, NoPlanError, SdlcsError, TaskError, VerificationError
 from sdlcs.formulations.allocation import ALLOCATION_ROWS, JointAllocation
 from sdlcs.formulations.base import Compiled
 from sdlcs.model.system import SDLCS
@@ -257,6 +257,36 @@ def _start_at_modes(compiled: Compiled, z: np.ndarray) -> np.ndarray | None:
     return v
 
 
+def _joint_start(compiled: Compiled, ref: Plan, start: np.ndarray | None,
+                 recompile: Callable[[np.ndarray], Compiled]) -> tuple[Compiled, np.ndarray | None]:
+    """The model to solve and its start, for an iterate of a joint allocation.
+
+    A joint model is built on the loosest margins (every row with the whole budget), so its
+    bound LPs are weak, and cold its tree is large (18,525 nodes on the dual manipulators at
+    Δ = 0.5).  Here the start is the feasible point at the reference's modes
+    (:func:`_start_at_modes`), and the model is compiled again with that point's cost as the
+    objective cutoff of its bound LPs.  The joint plans are plans of the loosest model, so
+    bounds valid for its plans cheaper than the cutoff hold for every joint plan that could
+    beat the start: the optimum is unchanged.  Without a feasible point at those modes, the
+    model and start are returned as they are.
+    """
+    v = _start_at_modes(compiled, ref.z)
+    if v is None:
+        return compiled, start
+    n0 = compiled.problem.layout["alpha"].offset if "alpha" in compiled.problem.layout else compiled.problem.n
+    try:
+        tight = recompile(v[:n0])
+    except SdlcsError as exc:   # the start is optional help: without it the model is solved as compiled
+        log.info("mode-aware: no cutoff from the start (%s)", exc)
+        return compiled, v
+    st = tight.info.get("start")
+    if tight.problem.n != compiled.problem.n or not (isinstance(st, dict) and "cutoff" in st):
+        return compiled, v
+    log.info("mode-aware: joint iterate compiled again with the start's cost %.6g as the bound LPs' cutoff",
+             compiled.problem.objective(v))
+    return tight, v
+
+
 def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, method: str = "miqpcc",
                      solver: str | None = None, settings: SolverSettings | None = None, max_iter: int = 6,
                      initial: Plan | None = None, progress: Callable[[str], None] | None = None,
@@ -333,10 +363,12 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
     reason = f"max_iter = {max_iter} mode-aware solves made"
     for it in range(1, int(max_iter) + 1):
         start = ref.point if ref.point is not None and ref.point.shape == (compiled.problem.n,) else None
-        if start is None:
-            start = _start_at_modes(compiled, ref.z)
+        model = compiled
+        if isinstance(compiled.finish, JointAllocation):
+            model, start = _joint_start(compiled, ref, start, lambda v: compile_problem(
+                system, task, method, propagation="mode-aware", reference=ref, **{**options, "start": v}))
         try:
-            p = solve_compiled(compiled, solver, settings, start=start)
+            p = solve_compiled(model, solver, settings, start=start)
         except (NoPlanError, InfeasibleTaskError) as exc:
             recs.append(ModeAwareIterate(iteration=it, propagation="mode-aware", error=f"{type(exc).__name__}: {exc}"))
             reason = f"iterate {it} has no plan"

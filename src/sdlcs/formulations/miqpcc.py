@@ -509,7 +509,11 @@ def compile_miqpcc(system: SDLCS, task: Task, *, propagation: str = "paper", ref
     t0 = time.perf_counter()
     m = margins if margins is not None else prepare(system, task)
     loose = loosest_margins(m, joint_budget(task, m).state)
-    c = _build(system, task, True, "miqpcc", margins=loose, **{**options, "polish": False, "cutoff": False})
+    # a start (a point of the loosest model whose cost a joint plan attains) may give its cost as the cutoff of
+    # the bound LPs: the joint plans are plans of the loosest model, so bounds valid below it stay valid; it is
+    # not polished here, since a point of the loosest model may be cheaper than any joint plan
+    c = _build(system, task, True, "miqpcc", margins=loose,
+               **{**options, "polish": False, "cutoff": options.get("start") is not None and options.get("cutoff", True)})
     c = add_joint_allocation(c, m)
     return _with_propagation(replace(c, build_time=time.perf_counter() - t0), propagation, reference)
 
