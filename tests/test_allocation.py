@@ -207,13 +207,18 @@ def test_joint_fixed_point_starts_from_a_feasible_point_at_the_reference_modes()
                       closure="exact")
     prob = c.problem
     assert paper.point.shape != (prob.n,)
-    v = _start_at_modes(c, paper.z)
+    v = _start_at_modes(c, [paper.z])
     assert v is not None and v.shape == (prob.n,)
     scale = np.maximum(1.0, np.abs(prob.b_in))
     assert np.all(prob.A_in @ v - prob.b_in <= 1e-6 * scale)
     assert np.allclose(prob.A_eq @ v, prob.b_eq, atol=1e-6)
     assert np.all(v >= prob.lb - 1e-9) and np.all(v <= prob.ub + 1e-9)
     assert np.array_equal(v[prob.integer], np.round(v[prob.integer]))
+    # modes without a feasible point (every contact held in contact mode throughout) are passed over
+    ones = np.ones_like(paper.z)
+    assert _start_at_modes(c, [ones]) is None
+    w = _start_at_modes(c, [ones, paper.z])
+    assert w is not None and np.allclose(w, v)
     best = solve_compiled(c, None, sdlcs.SolverSettings(), start=v)
     assert best.objective <= prob.objective(v) * (1 + 1e-9) + 1e-9
     cold = solve_compiled(c, None, sdlcs.SolverSettings())

@@ -232,45 +232,50 @@ def _key(z: np.ndarray) -> bytes:
     return np.packbits(np.asarray(z) > 0.5).tobytes()
 
 
-def _start_at_modes(compiled: Compiled, z: np.ndarray) -> np.ndarray | None:
-    """A MIP start for ``compiled`` from the reference's modes, when the reference has no point of this model.
+def _start_at_modes(compiled: Compiled, modes: list[np.ndarray]) -> np.ndarray | None:
+    """A feasible point of ``compiled`` near the fixed point sought, or None.
 
-    The reference's point belongs to another model when its layout differs (iterate 1 of a joint
-    allocation, whose model has the allocation's columns, started from a uniform-share plan).  The
-    fixed-mode QP of ``compiled`` at the reference's modes, improved by moving mode switches
-    (:func:`sdlcs.solvers.modesearch.polish_modes`), is a feasible point of ``compiled`` near the
-    fixed point sought.  None when those modes have no feasible point (the solve then starts cold).
+    The fixed-mode QP of ``compiled`` at the first of ``modes`` (the reference's, then earlier
+    iterates') that has a feasible point, improved by moving mode switches
+    (:func:`sdlcs.solvers.modesearch.polish_modes`).  The reference's own modes can be
+    infeasible for the margins they give (an iterate that fails its own-mode check): then an
+    earlier iterate's modes serve.
     """
-    from sdlcs.solvers.modesearch import polish_modes
+    from sdlcs.solvers.modesearch import FixedModeQP, polish_modes
 
     prob = compiled.problem
-    if z is None or np.size(z) != prob.n_integer:
-        return None
     t0 = time.perf_counter()
     try:
-        v, cost, n_qp = polish_modes(prob, np.asarray(z, float).reshape(prob.layout["z"].shape))
+        qp = FixedModeQP(prob)
+        for i, z in enumerate(modes):
+            if z is None or np.size(z) != prob.n_integer:
+                continue
+            v, cost, n_qp = polish_modes(prob, np.asarray(z, float).reshape(prob.layout["z"].shape), qp=qp)
+            if v is not None:
+                log.info("mode-aware: start from mode candidate %d, cost %.6g after %d fixed-mode QPs (%.2f s)", i,
+                         cost, n_qp, time.perf_counter() - t0)
+                return v
     except Exception as exc:  # noqa: BLE001 - a start is optional: the solve runs cold without it
-        log.info("mode-aware: no start at the reference's modes (%s)", exc)
+        log.info("mode-aware: no start from the modes (%s)", exc)
         return None
-    log.info("mode-aware: start at the reference's modes, cost %.6g after %d fixed-mode QPs (%.2f s)", cost, n_qp,
-             time.perf_counter() - t0)
-    return v
+    log.info("mode-aware: no mode candidate has a feasible point (%.2f s)", time.perf_counter() - t0)
+    return None
 
 
-def _joint_start(compiled: Compiled, ref: Plan, start: np.ndarray | None,
+def _joint_start(compiled: Compiled, modes: list[np.ndarray], start: np.ndarray | None,
                  recompile: Callable[[np.ndarray], Compiled]) -> tuple[Compiled, np.ndarray | None]:
     """The model to solve and its start, for an iterate of a joint allocation.
 
     A joint model is built on the loosest margins (every row with the whole budget), so its
     bound LPs are weak, and cold its tree is large (18,525 nodes on the dual manipulators at
-    Δ = 0.5).  Here the start is the feasible point at the reference's modes
+    Δ = 0.5).  Here the start is a feasible point near the reference's modes
     (:func:`_start_at_modes`), and the model is compiled again with that point's cost as the
     objective cutoff of its bound LPs.  The joint plans are plans of the loosest model, so
     bounds valid for its plans cheaper than the cutoff hold for every joint plan that could
-    beat the start: the optimum is unchanged.  Without a feasible point at those modes, the
+    beat the start: the optimum is unchanged.  Without a feasible point at any of ``modes``, the
     model and start are returned as they are.
     """
-    v = _start_at_modes(compiled, ref.z)
+    v = _start_at_modes(compiled, modes)
     if v is None:
         return compiled, start
     n0 = compiled.problem.layout["alpha"].offset if "alpha" in compiled.problem.layout else compiled.problem.n
@@ -365,7 +370,9 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
         start = ref.point if ref.point is not None and ref.point.shape == (compiled.problem.n,) else None
         model = compiled
         if isinstance(compiled.finish, JointAllocation):
-            model, start = _joint_start(compiled, ref, start, lambda v: compile_problem(
+            # the reference's modes first, then the earlier iterates' (newest first)
+            cands = [ref.z] + [q.z for q in reversed(plans) if q is not ref]
+            model, start = _joint_start(compiled, cands, start, lambda v: compile_problem(
                 system, task, method, propagation="mode-aware", reference=ref, **{**options, "start": v}))
         try:
             p = solve_compiled(model, solver, settings, start=start)
