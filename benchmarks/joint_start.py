@@ -1,0 +1,115 @@
+"""How iterate 1 of a joint mode-aware fixed point is started: cold, from a start, or from a start and its cutoff.
+
+Usage::
+
+    python benchmarks/joint_start.py [--cases dual_manipulators=0.5,0.4,0.3,0.2;sliding_box=0.5,0.1;cartpole=0.5]
+                                     [--seeds 0,1,2] [--time-limit 60] [--out benchmarks/results/joint_start.json]
+
+For every (system, Δ): the default plan, then the model of iterate 1 of
+``solve_mode_aware(method="miqpcc", allocation="joint", closure="exact")`` (margins from the
+default plan's modes) solved three ways under each SCIP seed:
+
+- ``cold``: as compiled (the fixed point before this start existed);
+- ``start``: with the feasible point at the reference's modes as the MIP start
+  (``sdlcs.control.modeaware._start_at_modes``);
+- ``cut``: that start, and the model compiled again with its cost as the cutoff of the bound LPs
+  (``_joint_start``, what ``solve_mode_aware`` does).
+
+Each run records nodes, seconds, status and objective (the three must agree to the gap where
+they are optimal).  The JSON holds the machine and the load; the docs quote node counts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import sdlcs
+from sdlcs.api import solve_compiled
+from sdlcs.control.modeaware import _joint_start, _start_at_modes
+from sdlcs.errors import SdlcsError
+from sdlcs.io.machine import machine_info, write_json
+
+MODES = ("cold", "start", "cut")
+
+
+def case(name: str, delta: float, seeds: list[int], time_limit: float) -> dict[str, Any]:
+    p = sdlcs.get_preset(name)
+    task = p.task.with_delta(delta)
+    paper = sdlcs.solve(p.system, task)
+
+    def build(**extra: Any) -> Any:
+        return sdlcs.compile(p.system, task, "miqpcc", propagation="mode-aware", reference=paper, allocation="joint",
+                             closure="exact", **extra)
+
+    c = build()
+    t0 = time.perf_counter()
+    start = _start_at_modes(c, [paper.z])
+    t_start = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    cut, _ = _joint_start(c, [paper.z], None, lambda v: build(start=v))
+    t_cut = time.perf_counter() - t0
+    out: dict[str, Any] = {"default_objective": float(paper.objective), "start_cost":
+                           None if start is None else float(c.problem.objective(start)),
+                           "start_seconds": t_start, "start_and_recompile_seconds": t_cut,
+                           "cutoff_applied": cut is not c, "runs": {m: [] for m in MODES}}
+    for seed in seeds:
+        for mode in MODES:
+            model = {"cold": c, "start": c, "cut": cut}[mode]
+            st = None if mode == "cold" else start
+            settings = sdlcs.SolverSettings(time_limit=time_limit, seed=seed)
+            w = time.perf_counter()
+            try:
+                plan = solve_compiled(model, None, settings, start=st)
+            except SdlcsError as exc:   # no point within the limit: recorded, not a plan
+                rec = {"seed": seed, "nodes": -1, "seconds": time.perf_counter() - w, "status": type(exc).__name__,
+                       "objective": float("nan"), "gap": float("nan"), "error": str(exc)[:300]}
+            else:
+                rec = {"seed": seed, "nodes": int(plan.nodes), "seconds": time.perf_counter() - w,
+                       "status": plan.status, "objective": float(plan.objective), "gap": float(plan.gap)}
+            out["runs"][mode].append(rec)
+            print(f"  {name} Δ={delta:g} seed {seed} {mode}: {rec['nodes']} nodes, {rec['seconds']:.2f} s, "
+                  f"{rec['status']}", file=sys.stderr, flush=True)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", default="dual_manipulators=0.5,0.4,0.3,0.2;sliding_box=0.5,0.1;cartpole=0.5")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--time-limit", type=float, default=60.0)
+    ap.add_argument("--out", default="benchmarks/results/joint_start.json")
+    a = ap.parse_args(argv)
+    seeds = [int(s) for s in a.seeds.split(",")]
+    data: dict[str, Any] = {"machine": machine_info(), "load_start": os.getloadavg()[0], "seeds": seeds,
+                            "time_limit": a.time_limit, "results": {}}
+    for item in a.cases.split(";"):
+        name, ds = item.split("=")
+        for d in ds.split(","):
+            data["results"][f"{name}/{float(d):g}"] = case(name, float(d), seeds, a.time_limit)
+            data["load_end"] = os.getloadavg()[0]
+            write_json(Path(a.out), data)
+    print(table(data))
+    return 0
+
+
+def table(data: dict[str, Any]) -> str:
+    """Markdown: nodes per seed for each way of starting, and whether every optimal run agrees."""
+    lines = ["| system, Δ | cold: nodes per seed | start | start + cutoff | objectives agree |", "|---|---|---|---|---|"]
+    for key, r in data["results"].items():
+        cells = []
+        for m in MODES:
+            cells.append(", ".join(f"{x['nodes']}" + ("" if x["status"] == "optimal" else f" ({x['status']})")
+                                   for x in r["runs"][m]))
+        objs = [x["objective"] for m in MODES for x in r["runs"][m] if x["status"] == "optimal"]
+        agree = bool(objs) and (max(objs) - min(objs)) <= 1e-5 * max(1.0, abs(min(objs)))
+        lines.append(f"| {key.replace('/', ', Δ = ')} | {cells[0]} | {cells[1]} | {cells[2]} | {'yes' if agree else 'NO'} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
