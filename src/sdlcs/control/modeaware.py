@@ -8,7 +8,9 @@ loop:
    ``initial`` plan given (of another method, it gives the first modes only).
 2. **Iterate i >= 1** solves the model whose margins are propagated through the modes and
    forces of iterate i − 1, warm started from that iterate's point
-   (:func:`sdlcs.api.solve_compiled` with ``start=``).
+   (:func:`sdlcs.api.solve_compiled` with ``start=``).  A joint allocation's iterate starts
+   instead from the feasible point of its own model at those modes, and is compiled again
+   with that point's cost as the cutoff of its bound LPs (:func:`_joint_start`).
 3. **Own-mode check.** Every iterate is checked against the model built from *its own* modes
    and forces (the model of the next iterate): eq. (14) with those margins by
    :func:`sdlcs.verify.verify_point`, and the method's own rows (the consistent variant's
