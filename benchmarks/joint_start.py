@@ -55,7 +55,7 @@ def case(name: str, delta: float, seeds: list[int], time_limit: float) -> dict[s
     start = _start_at_modes(c, [paper.z])
     t_start = time.perf_counter() - t0
     t0 = time.perf_counter()
-    cut, _ = _joint_start(c, [paper.z], None, lambda v: build(start=v))
+    cut, _ = _joint_start(c, [paper.z], None, lambda v: build(start=v, start_is_joint_plan=True))
     t_cut = time.perf_counter() - t0
     out: dict[str, Any] = {"default_objective": float(paper.objective), "start_cost":
                            None if start is None else float(c.problem.objective(start)),
@@ -123,22 +123,43 @@ def write_docs(data: dict[str, Any], path: Path) -> None:
     print(f"wrote {path}", file=sys.stderr)
 
 
+def _limited(x: dict[str, Any]) -> bool:
+    """A run that raised because the time limit came before any feasible point."""
+    return "time limit" in x.get("error", "")
+
+
 def _cell(x: dict[str, Any]) -> str:
     if x["nodes"] < 0:
-        return "no point within the limit"
+        return "no point within the limit" if _limited(x) else f"{x['status']}: {x.get('error', '')[:60]}"
     return f"{x['nodes']}" + ("" if x["status"] == "optimal" else f" (limit: {x['status']}, gap {x['gap']:.2g})")
 
 
+def _agree(r: dict[str, Any]) -> str:
+    """yes: every optimal run has one objective, no incumbent lies below it and no run ended otherwise than
+    optimal, at the limit, or without a point at the limit; "—": no run proved optimality."""
+    runs = [x for m in MODES for x in r["runs"][m]]
+    opt = [x["objective"] for x in runs if x["status"] == "optimal"]
+    if any(x["nodes"] < 0 and not _limited(x) for x in runs):
+        return "NO (a run ended without a plan before its limit)"
+    if not opt:
+        return "—"
+    lo, tol = min(opt), 1e-5 * max(1.0, abs(min(opt)))
+    if max(opt) - lo > tol:
+        return "NO (optimal objectives differ)"
+    if any(x["nodes"] >= 0 and x["status"] != "optimal" and x["objective"] < lo - tol for x in runs):
+        return "NO (an incumbent lies below the optimum)"
+    return "yes"
+
+
 def table(data: dict[str, Any]) -> str:
-    """Markdown: nodes per seed for each way of starting, and whether every optimal run agrees."""
-    lines = ["| system, Δ | cold: nodes per seed | start | start + cutoff | objectives agree |", "|---|---|---|---|---|"]
+    """Markdown: nodes per seed for each way of starting, and whether the runs agree."""
+    lines = ["| system, Δ | cold: nodes per seed | start | start + cutoff | start found, cutoff applied "
+             "| objectives agree |", "|---|---|---|---|---|---|"]
     for key, r in data["results"].items():
-        cells = []
-        for m in MODES:
-            cells.append(", ".join(_cell(x) for x in r["runs"][m]))
-        objs = [x["objective"] for m in MODES for x in r["runs"][m] if x["status"] == "optimal"]
-        agree = bool(objs) and (max(objs) - min(objs)) <= 1e-5 * max(1.0, abs(min(objs)))
-        lines.append(f"| {key.replace('/', ', Δ = ')} | {cells[0]} | {cells[1]} | {cells[2]} | {'yes' if agree else 'NO'} |")
+        cells = [", ".join(_cell(x) for x in r["runs"][m]) for m in MODES]
+        flags = (f"{'yes' if r.get('start_cost') is not None else 'NO'}, "
+                 f"{'yes' if r.get('cutoff_applied') else 'NO (the column is the start alone)'}")
+        lines.append(f"| {key.replace('/', ', Δ = ')} | {cells[0]} | {cells[1]} | {cells[2]} | {flags} | {_agree(r)} |")
     return "\n".join(lines)
 
 

@@ -223,3 +223,19 @@ def test_joint_fixed_point_starts_from_a_feasible_point_at_the_reference_modes()
     assert best.objective <= prob.objective(v) * (1 + 1e-9) + 1e-9
     cold = solve_compiled(c, None, sdlcs.SolverSettings())
     assert np.isclose(best.objective, cold.objective, rtol=1e-5)
+    # the model compiled again with the start's cost as the bound LPs' cutoff keeps the cold optimum
+    from sdlcs.control.modeaware import _joint_start
+
+    def again(w: np.ndarray, **kw) -> sdlcs.Compiled:
+        return sdlcs.compile(p.system, task, "miqpcc", propagation="mode-aware", reference=paper, allocation="joint",
+                             closure="exact", start=w, **kw)
+
+    tight, w = _joint_start(c, [paper.z], None, lambda u: again(u, start_is_joint_plan=True))
+    assert tight is not c and "cutoff" in tight.info["start"]
+    assert tight.info["start"]["cutoff"] >= prob.objective(v) * (1 - 1e-12)
+    assert np.isclose(solve_compiled(tight, None, sdlcs.SolverSettings(), start=w).objective, cold.objective,
+                      rtol=1e-5)
+    # a start the caller does not vouch for as a joint plan gives no cutoff (a point of the loosest model alone
+    # may be cheaper than every joint plan)
+    n0 = prob.layout["alpha"].offset
+    assert "cutoff" not in again(v[:n0]).info["start"]

@@ -9,8 +9,9 @@ loop:
 2. **Iterate i >= 1** solves the model whose margins are propagated through the modes and
    forces of iterate i − 1, warm started from that iterate's point
    (:func:`sdlcs.api.solve_compiled` with ``start=``).  A joint allocation's iterate starts
-   instead from the feasible point of its own model at those modes, and is compiled again
-   with that point's cost as the cutoff of its bound LPs (:func:`_joint_start`).
+   instead from the feasible point of its own model at those modes; with ``method="miqpcc"``
+   it is also compiled again with that point's cost as the cutoff of its bound LPs
+   (:func:`_joint_start`).
 3. **Own-mode check.** Every iterate is checked against the model built from *its own* modes
    and forces (the model of the next iterate): eq. (14) with those margins by
    :func:`sdlcs.verify.verify_point`, and the method's own rows (the consistent variant's
@@ -280,6 +281,8 @@ def _joint_start(compiled: Compiled, modes: list[np.ndarray], start: np.ndarray 
     v = _start_at_modes(compiled, modes)
     if v is None:
         return compiled, start
+    if compiled.method != "miqpcc":   # the consistent variant checks a start against fewer rows: no cutoff there
+        return compiled, v
     n0 = compiled.problem.layout["alpha"].offset if "alpha" in compiled.problem.layout else compiled.problem.n
     try:
         tight = recompile(v[:n0])
@@ -375,7 +378,8 @@ def solve_mode_aware(system: SDLCS, task: Task, *, delta: float | None = None, m
             # the reference's modes first, then the earlier iterates' (newest first)
             cands = [ref.z] + [q.z for q in reversed(plans) if q is not ref]
             model, start = _joint_start(compiled, cands, start, lambda v: compile_problem(
-                system, task, method, propagation="mode-aware", reference=ref, **{**options, "start": v}))
+                system, task, method, propagation="mode-aware", reference=ref,
+                **{**options, "start": v, "start_is_joint_plan": True}))
         try:
             p = solve_compiled(model, solver, settings, start=start)
         except (NoPlanError, InfeasibleTaskError) as exc:

@@ -443,7 +443,8 @@ def _with_propagation(compiled: Compiled, propagation: str, reference: Any) -> C
 
 
 def compile_miqpcc(system: SDLCS, task: Task, *, propagation: str = "paper", reference: Any = None,
-                   closure: str = "linear", allocation: str = "uniform", **options: Any) -> Compiled:
+                   closure: str = "linear", allocation: str = "uniform", start_is_joint_plan: bool = False,
+                   **options: Any) -> Compiled:
     """Compile the chance-constrained MIQP of eq. (14).
 
     Parameters
@@ -485,8 +486,13 @@ def compile_miqpcc(system: SDLCS, task: Task, *, propagation: str = "paper", ref
     allocation : {"uniform", "joint"}
         How the state budget is split: the task's shares (the paper's uniform split), or
         jointly with the plan, each row's risk a decision (:mod:`~.allocation`; the model is
-        built on the loosest margins, so its strengthening stays valid, and polish and cutoff
-        are off).
+        built on the loosest margins, so its strengthening stays valid, and the start is never
+        polished).
+    start_is_joint_plan : bool
+        With ``allocation="joint"``: ``start`` is the part before the allocation's columns of a
+        feasible point of this joint model (as :func:`sdlcs.control.modeaware.solve_mode_aware`
+        builds it), so its cost may serve as the cutoff of the bound LPs.  Otherwise a start
+        gives no cutoff: a point of the loosest model alone may be cheaper than every joint plan.
 
     Every option but ``propagation`` and ``allocation`` keeps the feasible set and the optimal objective of the
     paper's model.
@@ -509,11 +515,11 @@ def compile_miqpcc(system: SDLCS, task: Task, *, propagation: str = "paper", ref
     t0 = time.perf_counter()
     m = margins if margins is not None else prepare(system, task)
     loose = loosest_margins(m, joint_budget(task, m).state)
-    # a start (a point of the loosest model whose cost a joint plan attains) may give its cost as the cutoff of
-    # the bound LPs: the joint plans are plans of the loosest model, so bounds valid below it stay valid; it is
-    # not polished here, since a point of the loosest model may be cheaper than any joint plan
-    c = _build(system, task, True, "miqpcc", margins=loose,
-               **{**options, "polish": False, "cutoff": options.get("start") is not None and options.get("cutoff", True)})
+    # a start that is a joint plan may give its cost as the cutoff of the bound LPs: the joint plans are plans of
+    # the loosest model, so bounds valid for its plans below that cost stay valid for every joint plan that could
+    # beat it.  It is not polished here, since a point of the loosest model may be cheaper than any joint plan.
+    cut = bool(start_is_joint_plan) and options.get("start") is not None and options.get("cutoff", True)
+    c = _build(system, task, True, "miqpcc", margins=loose, **{**options, "polish": False, "cutoff": cut})
     c = add_joint_allocation(c, m)
     return _with_propagation(replace(c, build_time=time.perf_counter() - t0), propagation, reference)
 
