@@ -876,16 +876,18 @@ def _joint_cell(r: dict[str, Any]) -> str:
 
 
 def _joint_summary(res: dict[str, Any], pts: list[str]) -> dict[str, Any]:
-    """Counts of the joint-allocation fixed point over the table points: plans, Δ met (exact, both), cheap ones,
-    spread pairs within 20 % (ε-consistent, exact), time ratios."""
-    out: dict[str, Any] = {"points": 0, "plans": [], "meet": [], "meet_both": [], "cheap": [], "pairs": 0,
-                           "within_eps": 0, "within_exact": 0, "ratios": [], "outside": []}
+    """The joint-allocation fixed point over the points ``pts``: points run, those with a plan and without,
+    those that meet Δ (exact; both replays) and those of them within +15 %, the planned / measured − 1 of every
+    constrained state per replay, and the time ratios."""
+    out: dict[str, Any] = {"points": 0, "plans": [], "no_plan": [], "meet": [], "meet_both": [], "cheap": [],
+                           "err_eps": [], "err_exact": [], "ratios": [], "outside": []}
     for k in pts:
         j = res[k].get("ma-joint")
         if j is None:
             continue
         out["points"] += 1
         if "objective" not in j:
+            out["no_plan"].append(k.split("/", 1)[1])
             continue
         d = float(k.split("/")[2])
         out["plans"].append(k)
@@ -899,12 +901,11 @@ def _joint_summary(res: dict[str, Any], pts: list[str]) -> dict[str, Any]:
             out["ratios"].append(j["time"] / j["open_wall"])
         for row in j.get("spread", []):
             me, mx = row.get("measured_eps-consistent"), row.get("measured_exact")
-            if not me:
+            if not (me and mx):
                 continue
-            out["pairs"] += 1
             e = row["planned"] / me - 1
-            out["within_eps"] += abs(e) <= 0.2
-            out["within_exact"] += bool(mx) and abs(row["planned"] / mx - 1) <= 0.2
+            out["err_eps"].append(e)
+            out["err_exact"].append(row["planned"] / mx - 1)
             if abs(e) > 0.2:
                 out["outside"].append(f"{k.split('/', 1)[1]} {row['state']} ({100 * e:+.0f} %)")
     return out
@@ -1012,14 +1013,15 @@ def _joint_g1(res: dict[str, Any]) -> str:
     js = _joint_summary(res, [k for n in MA_NAMES for k in _ma_keys(res, n)])
     if not js["points"]:
         return ""
-    none = [k.split("/", 1)[1] for k in [k for n in MA_NAMES for k in _ma_keys(res, n)]
-            if "error" in res[k].get("ma-joint", {})]
+    n = len(js["err_eps"])
+    within = lambda errs: sum(abs(e) <= 0.2 for e in errs)  # noqa: E731
     return (f" With the joint allocation and the exact closure (round 2, column *joint* of the plans table): plans at "
-            f"{len(js['plans'])} of {js['points']} points" + (f" (none at {', '.join(none)})" if none else "")
-            + f"; {js['within_eps']}/{js['pairs']} state-plan pairs within 20 % of the ε-consistent measurement"
+            f"{len(js['plans'])} of {js['points']} points"
+            + (f" (none at {', '.join(js['no_plan'])})" if js["no_plan"] else "")
+            + f"; {within(js['err_eps'])}/{n} state-plan pairs within 20 % of the ε-consistent measurement"
             + (f" (outside: {', '.join(js['outside'])})" if js["outside"] else "")
-            + f", {js['within_exact']}/{js['pairs']} within 20 % of the exact replay's, the replay its closure models"
-            + ("; so the goal is NOT met with it either" if js["outside"] or none else "") + ".")
+            + f", {within(js['err_exact'])}/{n} within 20 % of the exact replay's, the replay its closure models"
+            + ("; so the goal is NOT met with it either" if js["outside"] or js["no_plan"] else "") + ".")
 
 
 def _joint_g2(res: dict[str, Any], pts: list[str]) -> str:
@@ -1177,14 +1179,11 @@ def ma_meaning(res: dict[str, Any]) -> list[str]:
                      "paper's plan meets Δ under the ε-consistent replay only because its other rows are slack."
                      + _joint_dual(res))
     js = _joint_summary(res, [k for n in MA_NAMES for k in _ma_keys(res, n)])
-    if js["pairs"]:
-        ex = [row["planned"] / row["measured_exact"] - 1 for n in MA_NAMES for k in _ma_keys(res, n)
-              for row in res[k].get("ma-joint", {}).get("spread", []) if row.get("measured_exact")]
-        ep = [row["planned"] / row["measured_eps-consistent"] - 1 for n in MA_NAMES for k in _ma_keys(res, n)
-              for row in res[k].get("ma-joint", {}).get("spread", []) if row.get("measured_eps-consistent")]
+    if js["err_eps"]:
         lines.append(f"- **The exact closure sizes the spread of the exact replay.** The joint plans' planned terminal "
-                     f"std is {_rng(ex, pct=True)} off the exact replay's measurement, the replay the closure models, "
-                     f"and {_rng(ep, pct=True)} off the ε-consistent replay's: where a plan touches a contact without "
+                     f"std is {_rng(js['err_exact'], pct=True)} off the exact replay's measurement, the replay the "
+                     f"closure models, and {_rng(js['err_eps'], pct=True)} off the ε-consistent replay's: where a plan "
+                     "touches a contact without "
                      "force, the two replays engage it differently, and no single spread fits both.")
     old = [(k, res.get(f"certify/{n}/{k.split('/')[2]}", {}).get("certified", {}).get("certificate"),
             res[k].get("certified-rows", {}).get("certificate")) for n in SYSTEMS for k in _ma_keys(res, n)]

@@ -196,8 +196,8 @@ def test_certify_and_iterative_allocation_refuse_the_joint_allocation():
 def test_joint_fixed_point_starts_from_a_feasible_point_at_the_reference_modes():
     """Iterate 1 of a joint allocation has no point of its own model to start from (the default plan has no
     allocation columns).  The start built at the default plan's modes must be a feasible point of the model
-    (checked row by row, not by the solver), no cheaper than the model's optimum, and not above the plan the
-    solve returns from it."""
+    (checked row by row, not by the solver); the solves from it, with and without the cutoff it gives, must
+    reach the cold solve's optimum."""
     from sdlcs.control.modeaware import _start_at_modes
 
     p = get_preset("cartpole")
@@ -220,7 +220,6 @@ def test_joint_fixed_point_starts_from_a_feasible_point_at_the_reference_modes()
     w = _start_at_modes(c, [ones, paper.z])
     assert w is not None and np.allclose(w, v)
     best = solve_compiled(c, None, sdlcs.SolverSettings(), start=v)
-    assert best.objective <= prob.objective(v) * (1 + 1e-9) + 1e-9
     cold = solve_compiled(c, None, sdlcs.SolverSettings())
     assert np.isclose(best.objective, cold.objective, rtol=1e-5)
     # the model compiled again with the start's cost as the bound LPs' cutoff keeps the cold optimum

@@ -248,11 +248,13 @@ def _start_at_modes(compiled: Compiled, modes: list[np.ndarray]) -> np.ndarray |
 
     prob = compiled.problem
     t0 = time.perf_counter()
+    tried: set[bytes] = set()
     try:
         qp = FixedModeQP(prob)
         for i, z in enumerate(modes):
-            if z is None or np.size(z) != prob.n_integer:
+            if z is None or np.size(z) != prob.n_integer or _key(z) in tried:
                 continue
+            tried.add(_key(z))
             v, cost, n_qp = polish_modes(prob, np.asarray(z, float).reshape(prob.layout["z"].shape), qp=qp)
             if v is not None:
                 log.info("mode-aware: start from mode candidate %d, cost %.6g after %d fixed-mode QPs (%.2f s)", i,
@@ -283,9 +285,8 @@ def _joint_start(compiled: Compiled, modes: list[np.ndarray], start: np.ndarray 
         return compiled, start
     if compiled.method != "miqpcc":   # the consistent variant checks a start against fewer rows: no cutoff there
         return compiled, v
-    n0 = compiled.problem.layout["alpha"].offset if "alpha" in compiled.problem.layout else compiled.problem.n
-    try:
-        tight = recompile(v[:n0])
+    try:   # the part of the start before the allocation's columns is a point of the loosest model
+        tight = recompile(v[:compiled.problem.layout["alpha"].offset])
     except SdlcsError as exc:   # the start is optional help: without it the model is solved as compiled
         log.info("mode-aware: no cutoff from the start (%s)", exc)
         return compiled, v
