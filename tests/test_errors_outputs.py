@@ -372,15 +372,23 @@ def test_solver_settings_refuse_what_the_solver_would_crash_on():
     assert plan.status == "optimal"
 
 
+#: SCIP options under which SoPlex prints "Cannot set feasibility tolerance to small value ...
+#: without GMP" at every LP solve, on any machine: SCIP asks for an LP feasibility tolerance
+#: (feastol x lpfeastolfactor = 1e-11) below what SoPlex can give without GMP.  A seed that
+#: happened to reach such a tolerance did so on one machine and not on another.
+CHATTY = {"numerics/lpfeastolfactor": 1e-3}
+
+
 def test_soplex_chatter_stays_out_unless_verbose(capfd, caplog):
-    """A seed that makes SoPlex print "Cannot set feasibility tolerance ... without GMP"."""
+    """SoPlex's direct print of "... without GMP" goes to the log, not to the output."""
     import logging
 
     p = sdlcs.get_preset("sliding_box")
-    settings = sdlcs.SolverSettings(options={"randomization/randomseedshift": 2147483647})
+    settings = sdlcs.SolverSettings(options=CHATTY)
     with caplog.at_level(logging.DEBUG, logger="sdlcs.solvers.base"):
-        sdlcs.solve(p.system, p.task, delta=0.1, settings=settings)
+        plan = sdlcs.solve(p.system, p.task, delta=0.1, settings=settings)
     cap = capfd.readouterr()
+    assert plan.status == "optimal"
     assert "GMP" not in cap.err and "GMP" not in cap.out
     # the case does produce the chatter (else this test could not fail): it went to the log
     assert any("without GMP" in r.getMessage() for r in caplog.records)
@@ -500,16 +508,30 @@ def test_a_read_only_installation_imports_and_caches_its_kernels_elsewhere(tmp_p
         subprocess.run(["umount", str(ro)], capture_output=True)
 
 
-def test_no_chatter_from_the_restart_paths_either(capfd, caplog):
-    """The restart rule's extra SCIP runs (the search until a first incumbent, racing roots)
-    are kept quiet like the main one: the dual manipulators at Δ = 0.3, seed 1, run the
-    search until its first incumbent, where SoPlex says "... without GMP"."""
+def test_no_chatter_from_the_restart_paths_either(capfd, caplog, monkeypatch):
+    """The restart rule's extra SCIP runs are kept quiet like the main one.
+
+    ``sdlcs/restart_gap = 0`` makes the rule restart from the root's incumbent on any machine,
+    so the solve runs SCIP twice (the root probe, then the refined problem).  A spy counts the
+    runs (it calls the real one) and checks that each put its chatter in the log."""
     import logging
 
-    p = sdlcs.get_preset("dual_manipulators")
+    import sdlcs.solvers.scip as scip_backend
+
+    real, runs = scip_backend._optimize, []
+
+    def counted(model, settings):
+        before = sum("without GMP" in r.getMessage() for r in caplog.records)
+        real(model, settings)
+        runs.append(sum("without GMP" in r.getMessage() for r in caplog.records) - before)
+
+    monkeypatch.setattr(scip_backend, "_optimize", counted)
+    p = sdlcs.get_preset("sliding_box")
+    settings = sdlcs.SolverSettings(options={**CHATTY, "sdlcs/restart_gap": 0.0})
     with caplog.at_level(logging.DEBUG, logger="sdlcs.solvers.base"):
-        plan = sdlcs.solve(p.system, p.task, delta=0.3, settings=sdlcs.SolverSettings(seed=1))
+        plan = sdlcs.solve(p.system, p.task, delta=0.1, settings=settings)
     cap = capfd.readouterr()
     assert plan.status == "optimal"
+    assert "restart" in plan.info, "the rule did not restart; this case no longer checks the restart path"
+    assert len(runs) >= 2 and all(k >= 1 for k in runs), runs
     assert "GMP" not in cap.err and "GMP" not in cap.out
-    assert any("without GMP" in r.getMessage() for r in caplog.records)
