@@ -448,3 +448,45 @@ def test_warm_started_sweep_keeps_every_optimum(name):
         prev = plan_from_result(c, r)
         ref = REFERENCE[(name, d)]
         assert abs(r.objective - ref) <= 1e-6 * abs(ref), (d, r.objective, ref)
+
+
+def test_polish_moves_a_far_switch_at_about_one_qp_per_step():
+    """A synthetic fixed-mode "QP" (isolates the search order): contact 1 switches off at step
+    s and pays |s - 25|; contact 0 alternates, and any flip of it costs more.  The search must
+    walk contact 1's switch from step 3 to 25.  Scanned in plain order, each of the 22 moves
+    first re-solves contact 0's 30 flips; scanned near the last move first, about one QP per
+    move, and both end at the same modes."""
+    from types import SimpleNamespace
+
+    from sdlcs.solvers.modesearch import mode_neighbors, polish_modes
+
+    N = 30
+    alt = np.arange(N) % 2
+
+    def cost(z):
+        if not np.array_equal(z[:, 0], alt):
+            return 100.0 + np.abs(z[:, 0] - alt).sum()
+        col = z[:, 1]
+        s = int(col.sum())
+        if not np.array_equal(col, (np.arange(N) < s).astype(float)):
+            return None                                   # a second switch: infeasible here
+        return float(abs(s - 25))
+
+    class FakeQP:
+        _x0idx = np.array([0])
+
+        def solve(self, x0, z):
+            c = cost(np.round(np.asarray(z, float)).reshape(N, 2))
+            return (None if c is None else np.array([c])), 0.0
+
+    prob = SimpleNamespace(lb=np.zeros(1), objective=lambda v: float(v[0]))
+    z0 = np.stack([alt, (np.arange(N) < 3).astype(float)], axis=1)
+    results = {}
+    for near in (False, True):
+        v, c, n_qp = polish_modes(prob, z0, qp=FakeQP(), near_first=near)
+        results[near] = (c, n_qp)
+        assert c == 0.0
+    moves = 22
+    assert results[False][1] >= moves * N                       # the plain order re-scans contact 0
+    # a first scan, then one QP a step, then one last scan
+    assert results[True][1] <= 1 + 2 * len(mode_neighbors(z0)) + moves

@@ -114,17 +114,46 @@ def mode_neighbors(z: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100,
-                 qp: FixedModeQP | None = None) -> tuple[np.ndarray | None, float, int]:
+def _near_first(neighbors: list[np.ndarray], z: np.ndarray, last: tuple[int, int] | None) -> list[np.ndarray]:
+    """``neighbors`` of ``z`` in the order a search that just moved at ``last`` should try them.
+
+    After the move at step j of contact i (``last``), the flip that carries the same switch
+    one step further comes first, then the other flips of contact i, nearest step first,
+    then the rest in their order.  The flip that undoes the move is left out: it returns to
+    the point the move improved on.  A switch that pays to move by many steps so moves at
+    one QP per step, not at a scan of the neighbourhood per step.
+    """
+    if last is None:
+        return neighbors
+    j0, i0 = last
+    N = z.shape[0]
+    b = z[j0, i0]
+    ahead = j0 + 1 if j0 > 0 and z[j0 - 1, i0] == b else j0 - 1 if j0 + 1 < N and z[j0 + 1, i0] == b else None
+    keyed = []
+    for k, zz in enumerate(neighbors):
+        j, i = (int(t) for t in np.argwhere(zz != z)[0])
+        if (j, i) == (j0, i0):
+            continue
+        if i != i0:
+            keyed.append(((2, 0, k), zz))
+        else:
+            keyed.append(((0 if j == ahead else 1, abs(j - j0), k), zz))
+    keyed.sort(key=lambda t: t[0])
+    return [zz for _, zz in keyed]
+
+
+def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100, qp: FixedModeQP | None = None,
+                 near_first: bool = True) -> tuple[np.ndarray | None, float, int]:
     """First-improvement local search over the modes of a feasible point.
 
     From the modes ``z`` (N, nc), solve the fixed-mode QPs of the sequences in
     :func:`mode_neighbors` in turn and move to the first one that lowers the cost, then scan
-    the new neighbourhood, until no neighbour improves or after ``max_steps`` moves.  Every
-    point visited is feasible for ``prob``, so the result is a MIP start whose cost bounds
-    the optimum of eq. (14) from above.  On the dual manipulators' root incumbents it ends at
-    the same cost as a best-improvement search (which solves the whole neighbourhood before
-    each move) with about 40 % fewer QPs (121-128 against 193-223; docs/solve_speed.md).
+    the new neighbourhood, until no neighbour improves or after ``max_steps`` moves.  After
+    a move, the flip that moves the same switch on comes first, then the moved contact's
+    other flips (:func:`_near_first`), so a switch that pays to move by many steps costs
+    about one QP per step.  Every point visited is feasible for ``prob``, so the result is a MIP start
+    whose cost bounds the optimum of eq. (14) from above; it ends at a point that no single
+    move improves.  docs/solve_speed.md has the QP counts.
 
     Parameters
     ----------
@@ -136,6 +165,10 @@ def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100,
         Most descent moves.
     qp : FixedModeQP, optional
         A QP of ``prob`` to reuse.
+    near_first : bool
+        Scan the moved contact's flips first after a move (the default); False scans every
+        neighbourhood in the order of :func:`mode_neighbors` (``benchmarks/polish.py``
+        compares the two).
 
     Returns
     -------
@@ -154,16 +187,18 @@ def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100,
     if v is None:
         return None, float("inf"), n_qp
     best = prob.objective(v)
+    last: tuple[int, int] | None = None
     for _ in range(max(int(max_steps), 0)):
         moved = False
-        for zz in mode_neighbors(z):
+        for zz in _near_first(mode_neighbors(z), z, last if near_first else None):
             vv, _ = qp.solve(x0, zz)
             n_qp += 1
             if vv is None:
                 continue
             cost = prob.objective(vv)
             if cost < best - 1e-9 * max(1.0, abs(best)):
-                best, z, v, moved = cost, zz, vv, True
+                j, i = np.argwhere(zz != z)[0]
+                best, z, v, moved, last = cost, zz, vv, True, (int(j), int(i))
                 break
         if not moved:
             break
