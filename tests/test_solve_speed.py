@@ -253,3 +253,67 @@ def test_horizon_cases_reach_their_reference(key):
         assert r.termination is Termination.OPTIMAL, (seed, r.message)
         plan_from_result(c, r)
         assert abs(r.objective - HORIZON_REFERENCE[key]) <= 1e-6 * HORIZON_REFERENCE[key], (seed, r.objective)
+
+
+# ------------------------------------------------------------------ negligible terms
+
+
+def test_dropping_negligible_terms_is_a_relaxation_bounded_by_its_report():
+    """Property, derandomized: over points in the bounds (corners and samples), the cleaned
+    rows are never tighter than the old ones and never looser by more than the reported
+    relaxation; terms on unbounded columns and terms above the tolerance stay."""
+    import numpy as np
+    import scipy.sparse as sp
+
+    from sdlcs.solvers.miqp import drop_negligible_terms
+
+    rng = np.random.default_rng(20261224)
+    m, n = 40, 8
+    lb = np.array([0, 0, -1, 0, -np.inf, 0, 2, 0], float)
+    ub = np.array([1, 0, 1, 1e-12, 1, 50, 2, 1], float)        # col 1: fixed at 0; col 3: hair-thin
+    dense = rng.normal(size=(m, n)) * rng.choice([1.0, 1e-11, 1e-9, 3e-9, 0.0], size=(m, n))
+    dense[:, 4] = 1e-12                                           # unbounded below: must stay
+    b = rng.normal(size=m)
+    A2, b2, info = drop_negligible_terms(sp.csr_matrix(dense), b, lb, ub)
+    D2 = A2.toarray()
+    assert np.all(D2[:, 4] == dense[:, 4])
+    big = np.abs(dense) * np.maximum(np.abs(np.where(np.isfinite(lb), lb, 0)), np.abs(ub)) > 1e-9
+    assert np.all(D2[big] == dense[big])
+    assert info["dropped"] > 0 and 0 < info["max_relaxation"] <= n * 1e-9
+    box_lo, box_hi = np.where(np.isfinite(lb), lb, -3.0), ub
+    corners = np.array([[box_lo[j] if (k >> j) & 1 else box_hi[j] for j in range(n)] for k in range(2 ** n)])
+    pts = np.vstack([corners, box_lo + rng.random((500, n)) * (box_hi - box_lo)])
+    old = pts @ dense.T - b
+    new = pts @ D2.T - b2
+    assert np.all(new <= old + 1e-12)                           # rounding of the sums only
+    assert np.all(old - new <= info["max_relaxation"] + 1e-12)
+
+
+def test_compiled_rows_carry_no_negligible_term():
+    """The compile cleans its rows (every preset, both formulations): what SCIP reads has no
+    coefficient that the variable's range makes smaller than the tolerance."""
+    import numpy as np
+    import scipy.sparse as sp
+
+    from sdlcs.solvers.miqp import NEGLIGIBLE_TERM
+
+    for name in ("cartpole", "sliding_box", "dual_manipulators"):
+        p = sdlcs.get_preset(name)
+        for formulation in ("default", "paper"):
+            prob = compile_(p.system, p.task, formulation=formulation).problem
+            A = sp.csr_matrix(prob.A_in)
+            span = np.maximum(np.abs(prob.lb), np.abs(prob.ub))[A.indices]
+            assert not np.any(np.abs(A.data) * span <= NEGLIGIBLE_TERM), (name, formulation)
+
+
+@pytest.mark.slow
+def test_dual_at_40_steps_seed_1_is_solved():
+    """The case that found the negligible terms: on one machine the restart's refined model
+    (its LP bounds tightened by the cutoff, big-M coefficients down to 7e-11) left SoPlex
+    with unresolved numerical trouble at the root, and SCIP ran into the 60 s limit with a
+    bound of 0 at the root and a gap of 0.63.  Whether it fails without the cleaning depends on
+    the machine; that it solves with it must not."""
+    p = sdlcs.get_preset("dual_manipulators", N=40)
+    plan = sdlcs.solve(p.system, p.task.with_delta(0.3), settings=SolverSettings(seed=1, time_limit=120))
+    assert plan.status == "optimal"
+    assert abs(plan.objective - HORIZON_REFERENCE[("dual_manipulators", 0.3, 40)]) <= 1e-6 * plan.objective

@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["MIQP", "Block", "Indicators"]
+__all__ = ["MIQP", "Block", "Indicators", "drop_negligible_terms"]
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,63 @@ def is_diagonal(P: sp.spmatrix) -> bool:
     """Whether the sparse matrix ``P`` has no off-diagonal nonzero (a separable cost)."""
     P = sp.csc_matrix(P)
     return (P - sp.diags(P.diagonal())).count_nonzero() == 0
+
+
+#: A term a_j v_j of an inequality row is negligible when |a_j| max(|lb_j|, |ub_j|) is at most
+#: this: a tenth of SCIP's feasibility tolerance (1e-8), so dropping it moves no point that a
+#: solver would judge differently.
+NEGLIGIBLE_TERM = 1e-9
+
+
+def drop_negligible_terms(A: sp.spmatrix, b: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                          tol: float = NEGLIGIBLE_TERM) -> tuple[sp.csr_matrix, np.ndarray, dict[str, float]]:
+    """Remove the terms of ``A v <= b`` that no point within the bounds can make count.
+
+    A term a_j v_j with |a_j| max(|lb_j|, |ub_j|) <= ``tol`` is dropped and its least value over
+    [lb_j, ub_j] is moved to the right-hand side, so the new rows are a relaxation of the old
+    ones that a point violates by at most the sum of the dropped terms' ranges.  Such terms
+    arise as big-M coefficients of eq. (14g)-(14i) and of the hull cuts when the LP bounds
+    prove a force or a gap to be (numerically) zero: a coefficient of 1e-10 on a binary
+    beside coefficients of order one leaves the LP ill-conditioned, and SoPlex then reports
+    unresolved numerical trouble and SCIP branches on pseudo-solutions with a bound of 0 (the
+    dual manipulators at N = 40, docs/solve_speed.md).  Terms on variables fixed to 0 are
+    dropped exactly.
+
+    Parameters
+    ----------
+    A : sparse matrix (m, n)
+    b : ndarray (m,)
+    lb, ub : ndarray (n,)
+        Variable bounds (may be infinite: such a term is kept).
+    tol : float
+
+    Returns
+    -------
+    A, b : the cleaned rows (same shape; a row may become empty)
+    info : dict
+        ``dropped`` (terms) and ``max_relaxation`` (the largest sum, over one row, of the
+        dropped terms' ranges).
+    """
+    A = sp.csr_matrix(A, copy=True)
+    b = np.array(b, dtype=float, copy=True)
+    cols = A.indices
+    lo, hi = np.asarray(lb, float)[cols], np.asarray(ub, float)[cols]
+    with np.errstate(invalid="ignore"):
+        size = np.abs(A.data) * np.maximum(np.abs(lo), np.abs(hi))
+    kill = np.isfinite(size) & (size <= tol)
+    info = {"dropped": int(kill.sum()), "max_relaxation": 0.0}
+    if not kill.any():
+        return A, b, info
+    rows = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
+    a = A.data[kill]
+    least = np.minimum(a * lo[kill], a * hi[kill])
+    np.add.at(b, rows[kill], -least)
+    span = np.zeros(A.shape[0])
+    np.add.at(span, rows[kill], np.abs(a) * (hi[kill] - lo[kill]))
+    info["max_relaxation"] = float(span.max())
+    A.data[kill] = 0.0
+    A.eliminate_zeros()
+    return A, b, info
 
 
 @dataclass(frozen=True, eq=False)
