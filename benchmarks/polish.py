@@ -34,6 +34,7 @@ from typing import Any
 
 import sdlcs
 import sdlcs.formulations.miqpcc as miqpcc
+from sdlcs.errors import SdlcsError
 from sdlcs.io.machine import machine_info, write_json
 from sdlcs.solvers.modesearch import polish_modes
 
@@ -71,14 +72,16 @@ def run(name: str, overrides: dict[str, Any], delta: float, seed: int, variant: 
         return out
 
     miqpcc.polish_modes = forced
+    t0 = time.perf_counter()
     try:
-        t0 = time.perf_counter()
         plan = sdlcs.solve(p.system, p.task.with_delta(delta), settings=sdlcs.SolverSettings(seed=seed, time_limit=60))
-        wait = time.perf_counter() - t0
+    except SdlcsError as exc:   # no point within the limit: recorded, not a plan
+        return {"seed": seed, "variant": variant, "wait": time.perf_counter() - t0, "nodes": -1,
+                "status": type(exc).__name__, "objective": float("nan"), "polish": seen, "error": str(exc)[:300]}
     finally:
         miqpcc.polish_modes = polish_modes
-    return {"seed": seed, "variant": variant, "wait": wait, "nodes": int(plan.nodes), "status": plan.status,
-            "objective": float(plan.objective), "polish": seen}
+    return {"seed": seed, "variant": variant, "wait": time.perf_counter() - t0, "nodes": int(plan.nodes),
+            "status": plan.status, "objective": float(plan.objective), "polish": seen}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -119,8 +122,9 @@ def _med(xs: list[float]) -> float:
 
 def table(data: dict[str, Any]) -> str:
     lines = ["| case | restarts | polish QPs, plain → near (median; range) | polish s, plain → near (median) "
-             "| same polished cost | wait s, plain → near (median; worst) | nodes, plain → near (median) |",
-             "|---|---|---|---|---|---|---|"]
+             "| same polished cost | wait s, plain → near (median; worst) | nodes, plain → near (median) "
+             "| runs not optimal, plain → near |",
+             "|---|---|---|---|---|---|---|---|"]
     for key, rows in data["results"].items():
         by = {v: [r for r in rows if r["variant"] == v] for v in VARIANTS}
         pol = {v: [x for r in by[v] for x in r["polish"]] for v in VARIANTS}
@@ -130,13 +134,15 @@ def table(data: dict[str, Any]) -> str:
         q = {v: [x["qps"] for x in pol[v]] for v in VARIANTS}
         s = {v: [x["seconds"] for x in pol[v]] for v in VARIANTS}
         w = {v: [r["wait"] for r in by[v]] for v in VARIANTS}
-        n = {v: [r["nodes"] for r in by[v]] for v in VARIANTS}
+        n = {v: [r["nodes"] for r in by[v] if r["nodes"] >= 0] for v in VARIANTS}
+        bad = {v: sum(1 for r in by[v] if r["status"] != "optimal") for v in VARIANTS}
         rng = lambda xs: f"{min(xs)}-{max(xs)}" if xs else "—"  # noqa: E731
         lines.append(
             f"| {key} | {n_restart}/{len(by['near'])} | {_med(q['plain']):.0f} ({rng(q['plain'])}) → "
             f"{_med(q['near']):.0f} ({rng(q['near'])}) | {_med(s['plain']):.2f} → {_med(s['near']):.2f} | "
             f"{same}/{min(len(pol['plain']), len(pol['near']))} | {_med(w['plain']):.2f} ({max(w['plain']):.2f}) → "
-            f"{_med(w['near']):.2f} ({max(w['near']):.2f}) | {_med(n['plain']):.0f} → {_med(n['near']):.0f} |")
+            f"{_med(w['near']):.2f} ({max(w['near']):.2f}) | {_med(n['plain']):.0f} → {_med(n['near']):.0f} | "
+            f"{bad['plain']} → {bad['near']} |")
     return "\n".join(lines)
 
 

@@ -161,8 +161,13 @@ def seed_params(seed: int) -> dict[str, Any]:
             "randomization/permuteconss": True, "randomization/permutevars": True}
 
 
-#: Roots of other seeds tried when the root finds no feasible point (module docstring).
-RACE_ROOTS = 2
+#: Roots of other seeds tried when the root finds no feasible point (module docstring).  A
+#: root that finds none mostly ends early (0.1 s on the dual manipulators, against 0.4-0.8 s
+#: for one that finds a point), so trying more costs little.  On the dual's seven cases over
+#: seeds 0-9, 3 of 70 had no point after the first root and two others, and each found one
+#: at the fourth or fifth root (docs/solve_speed.md); without one, the search that follows ran
+#: 12 000-15 000 nodes into the 60 s limit.
+RACE_ROOTS = 5
 
 #: Restart when the root node's relative gap exceeds this (module docstring).
 RESTART_GAP = 0.9
