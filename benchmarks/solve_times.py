@@ -73,8 +73,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 import sdlcs
 from sdlcs.api import compile as compile_
 from sdlcs.api import plan_from_result
@@ -577,7 +575,8 @@ BEFORE = ROOT / "benchmarks" / "results" / "solve_times_before.json"
 
 
 def compare_table(before: list[dict[str, Any]], rows: list[dict[str, Any]]) -> str:
-    """Nodes and LP iterations of default / scip per case, before against now (machine-independent)."""
+    """Nodes and LP iterations of default / scip per case, before against now (load-independent; the
+    machine still moves them)."""
     pair = DEFAULT_PAIRS[0]
 
     def by_case(rs: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
@@ -640,7 +639,8 @@ def markdown(payload: dict[str, Any]) -> str:
     for pair in others:
         lines += ["", f"## Per case: {pair[0]} / {pair[1]}", "", cases_table(summary, pair)]
     if any(r.get("branchings") for r in payload["rows"]):
-        lines += ["", "## Branchings of SCIP (machine-independent)", "", branchings_table(payload["rows"])]
+        lines += ["", "## Branchings of SCIP (independent of the load, not of the machine)", "",
+                  branchings_table(payload["rows"])]
     lines += ["", "## Objective per case (relative spread over seeds; error against the stored reference)", "",
               "| case | variant | solver | spread | error |", "|---|---|---|---|---|"]
     for c in summary["cells"]:
