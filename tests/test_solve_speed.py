@@ -289,9 +289,10 @@ def test_dropping_negligible_terms_is_a_relaxation_bounded_by_its_report():
     assert np.all(old - new <= info["max_relaxation"] + 1e-12)
 
 
-def test_compiled_rows_carry_no_negligible_term():
-    """The compile cleans its rows (every preset, both formulations): what SCIP reads has no
-    coefficient that the variable's range makes smaller than the tolerance."""
+def test_scip_reads_no_negligible_term_and_the_compiled_model_keeps_them():
+    """The SCIP backend drops the negligible terms from the rows it writes (every preset, both
+    formulations, checked on the model SCIP read back); the compiled problem keeps them, since
+    it is reused with other bounds on x̄_0 and z."""
     import numpy as np
     import scipy.sparse as sp
 
@@ -301,9 +302,46 @@ def test_compiled_rows_carry_no_negligible_term():
         p = sdlcs.get_preset(name)
         for formulation in ("default", "paper"):
             prob = compile_(p.system, p.task, formulation=formulation).problem
+            span = np.maximum(np.abs(prob.lb), np.abs(prob.ub))
             A = sp.csr_matrix(prob.A_in)
-            span = np.maximum(np.abs(prob.lb), np.abs(prob.ub))[A.indices]
-            assert not np.any(np.abs(A.data) * span <= NEGLIGIBLE_TERM), (name, formulation)
+            A.eliminate_zeros()
+            small = np.abs(A.data) * span[A.indices] <= NEGLIGIBLE_TERM
+            model, _ = ScipBackend().build(prob, SolverSettings())
+            assert model.data["negligible_terms"]["dropped"] == int(small.sum()), (name, formulation)
+            n_rows = 0
+            for cons in model.getConss():
+                if cons.getConshdlrName() != "linear" or not cons.name.startswith("in"):
+                    continue                                    # the dynamics' equalities are kept as they are
+                n_rows += 1
+                for var, coef in model.getValsLinear(cons).items():
+                    if var.startswith("v"):
+                        assert abs(coef) * span[int(var[1:])] > NEGLIGIBLE_TERM, (name, formulation, cons.name, var)
+            assert n_rows > 0
+            model.freeProb()
+
+
+def test_a_compiled_model_reused_at_another_initial_state_matches_a_fresh_compile():
+    """The closed loop and the risk allocation re-solve one compiled model (the x0-free
+    options) at other initial states.  A term on a column of x̄_0 that is 0 at the compile's x0
+    must still be there: the reused fixed-mode QP at a moved x0 equals the one compiled there."""
+    import numpy as np
+
+    from sdlcs.formulations.miqpcc import x0_free_options
+    from sdlcs.solvers.modesearch import FixedModeQP
+
+    p = sdlcs.get_preset("cartpole")
+    task = p.task.with_delta(0.1)
+    x0 = np.asarray(task.x0, float)
+    assert np.any(x0 == 0.0)                                      # else the test checks nothing
+    c = compile_(p.system, task, **x0_free_options())
+    plan = sdlcs.solve(p.system, task)
+    moved = x0 + 1e-3 * (x0 == 0.0)
+    fresh = compile_(p.system, task.replace(x0=moved), **x0_free_options())
+    v_reused, _ = FixedModeQP(c.problem).solve(moved, plan.z)
+    v_fresh, _ = FixedModeQP(fresh.problem).solve(moved, plan.z)
+    assert v_fresh is not None and v_reused is not None
+    assert abs(c.problem.objective(v_reused) - fresh.problem.objective(v_fresh)) <= 1e-7 * max(
+        1.0, abs(fresh.problem.objective(v_fresh)))
 
 
 @pytest.mark.slow
@@ -316,4 +354,5 @@ def test_dual_at_40_steps_seed_1_is_solved():
     p = sdlcs.get_preset("dual_manipulators", N=40)
     plan = sdlcs.solve(p.system, p.task.with_delta(0.3), settings=SolverSettings(seed=1, time_limit=120))
     assert plan.status == "optimal"
+    assert "restart" in plan.info and plan.info["negligible_terms"]["dropped"] > 0   # the refined model's
     assert abs(plan.objective - HORIZON_REFERENCE[("dual_manipulators", 0.3, 40)]) <= 1e-6 * plan.objective

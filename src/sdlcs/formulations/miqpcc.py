@@ -57,7 +57,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from sdlcs.errors import TaskError
-from sdlcs.solvers.miqp import MIQP, Indicators, drop_negligible_terms, is_diagonal
+from sdlcs.solvers.miqp import MIQP, Indicators, is_diagonal
 from sdlcs.solvers.modesearch import polish_modes
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
@@ -243,9 +243,8 @@ def _assemble(system: SDLCS, task: Task, m: Any, blk: dict[str, Any], lay: dict[
         zl[fixed == 1] = 1.0
         zu[fixed == 0] = 0.0
         lb[sz], ub[sz] = zl, zu
-    A_in, b_in, dropped = drop_negligible_terms(A_in, b_in, lb, ub)
     return {"A_in": A_in, "b_in": b_in, "names": names, "lb": lb, "ub": ub, "Mi": Mi, "lo_c": lo_c, "hi_c": hi_c,
-            "lo_f": lo_f, "cut_info": cut_info, "negligible_terms": dropped}
+            "lo_f": lo_f, "cut_info": cut_info}
 
 
 def _violation(prob: MIQP, v: np.ndarray) -> float:
@@ -403,7 +402,7 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, *, margins:
     recorded["start"] = start_label
     recorded["formulation"] = options.get("formulation") or "default"
     info = {"precheck": pre, "bounds": bnd.summary(), "cuts": {k: v for k, v in cut_info.items()},
-            "start": start_info, "negligible_terms": asm["negligible_terms"],
+            "start": start_info,
             "build_breakdown": {"margins": t_fixed - t0, "start": t_polish - t_fixed, "bounds": t_bounds - t_polish,
                                 "assembly": build - (t_bounds - t0)}}
     log.info("%s: %d variables (%d binary, %d fixed), %d equalities, %d inequalities, built in %.3f s",

@@ -92,6 +92,11 @@ def drop_negligible_terms(A: sp.spmatrix, b: np.ndarray, lb: np.ndarray, ub: np.
     dual manipulators at N = 40, docs/solve_speed.md).  Terms on variables fixed to 0 are
     dropped exactly.
 
+    The result is only valid for these bounds: a compiled model is reused with other bounds
+    on x̄_0 and z (fixed-mode QPs, the closed loop), where a term on a column fixed to 0 here
+    counts.  So it is applied by the SCIP backend to the model it is about to read
+    (:meth:`sdlcs.solvers.scip.ScipBackend.build`), never to the compiled problem.
+
     Parameters
     ----------
     A : sparse matrix (m, n)
@@ -108,6 +113,7 @@ def drop_negligible_terms(A: sp.spmatrix, b: np.ndarray, lb: np.ndarray, ub: np.
         dropped terms' ranges).
     """
     A = sp.csr_matrix(A, copy=True)
+    A.eliminate_zeros()
     b = np.array(b, dtype=float, copy=True)
     cols = A.indices
     lo, hi = np.asarray(lb, float)[cols], np.asarray(ub, float)[cols]

@@ -128,7 +128,11 @@ def _near_first(neighbors: list[np.ndarray], z: np.ndarray, last: tuple[int, int
     j0, i0 = last
     N = z.shape[0]
     b = z[j0, i0]
-    ahead = j0 + 1 if j0 > 0 and z[j0 - 1, i0] == b else j0 - 1 if j0 + 1 < N and z[j0 + 1, i0] == b else None
+    before = j0 > 0 and z[j0 - 1, i0] == b
+    after = j0 + 1 < N and z[j0 + 1, i0] == b
+    # the switch moved later (the flipped step joined the phase before it): carry on at j + 1;
+    # earlier: at j - 1; a flip that merged two phases has no switch to carry on
+    ahead = j0 + 1 if before and not after else j0 - 1 if after and not before else None
     keyed = []
     for k, zz in enumerate(neighbors):
         j, i = (int(t) for t in np.argwhere(zz != z)[0])
@@ -152,8 +156,8 @@ def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100, qp: FixedMo
     a move, the flip that moves the same switch on comes first, then the moved contact's
     other flips (:func:`_near_first`), so a switch that pays to move by many steps costs
     about one QP per step.  Every point visited is feasible for ``prob``, so the result is a MIP start
-    whose cost bounds the optimum of eq. (14) from above; it ends at a point that no single
-    move improves.  docs/solve_speed.md has the QP counts.
+    whose cost bounds the optimum of eq. (14) from above; unless ``max_steps`` stops it, it
+    ends at a point that no single move improves.  docs/solve_speed.md has the QP counts.
 
     Parameters
     ----------

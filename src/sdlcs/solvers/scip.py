@@ -56,6 +56,7 @@ and the refined one.  Measured in ``docs/solve_speed.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import os
@@ -67,7 +68,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from sdlcs.errors import SolverError
-from sdlcs.solvers.miqp import MIQP, is_diagonal
+from sdlcs.solvers.miqp import MIQP, drop_negligible_terms, is_diagonal
 from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap, solver_output
 
 __all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "CONVEX_PARAMS", "RESTART_GAP", "seed_params",
@@ -162,8 +163,8 @@ def seed_params(seed: int) -> dict[str, Any]:
 
 
 #: Roots of other seeds tried when the root finds no feasible point (module docstring).  A
-#: root that finds none mostly ends early (0.1 s on the dual manipulators, against 0.4-0.8 s
-#: for one that finds a point), so trying more costs little.  On the dual's seven cases over
+#: root that finds none mostly ends early (medians 0.05-0.5 s by case on the dual
+#: manipulators, against 0.4-0.8 s for one that finds a point), so trying more costs little.  On the dual's seven cases over
 #: seeds 0-9, 3 of 70 had no point after the first root and two others, and each found one
 #: at the fourth or fifth root (docs/solve_speed.md); without one, the search that follows ran
 #: 12 000-15 000 nodes into the 60 s limit.
@@ -372,6 +373,14 @@ class ScipBackend:
         model = scip.Model("sdlcs")
         if not settings.verbose:
             model.hideOutput()
+        # terms that no point within this solve's bounds can make count (7e-11 big-M's beside
+        # coefficients of order one) leave SoPlex's LP ill-conditioned: dropped, as a relaxation
+        A_in, b_in, dropped = drop_negligible_terms(prob.A_in, prob.b_in, prob.lb, prob.ub)
+        if dropped["dropped"]:
+            log.debug("SCIP model: %d negligible terms dropped (rows relaxed by at most %.2g)",
+                      dropped["dropped"], dropped["max_relaxation"])
+            prob = dataclasses.replace(prob, A_in=A_in, b_in=b_in)
+        model.data = {"negligible_terms": dropped}
         text = self.lp_text(prob, use_indicators=use_ind)
         fd, path = tempfile.mkstemp(suffix=".lp", prefix="sdlcs_")
         try:
@@ -496,6 +505,7 @@ class ScipBackend:
         return SolverResult(term, x, obj, bound, gap, nodes, build, solve, self.name, version,
                             message=f"SCIP status {status}",
                             info={"n_solutions": int(nsols), "lp_iterations": int(model.getNLPIterations()),
+                                  "negligible_terms": dict(model.data.get("negligible_terms", {})),
                                   **({"probe": probe_info} if probe_info else {}), **stats})
 
     # ------------------------------------------------------------------ restart
