@@ -375,7 +375,9 @@ def test_solver_settings_refuse_what_the_solver_would_crash_on():
 #: SCIP options under which SoPlex prints "Cannot set feasibility tolerance to small value ...
 #: without GMP" at every LP solve, on any machine: SCIP asks for an LP feasibility tolerance
 #: (feastol x lpfeastolfactor = 1e-11) below what SoPlex can give without GMP.  A seed that
-#: happened to reach such a tolerance did so on one machine and not on another.
+#: happened to reach such a tolerance did so on one machine and not on another.  (The SoPlex
+#: of the PySCIPOpt wheels has no GMP; one built with GMP would not print, and the guards of
+#: the two tests below would say so.)
 CHATTY = {"numerics/lpfeastolfactor": 1e-3}
 
 
