@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["machine_info", "write_json", "write_results"]
+__all__ = ["machine_info", "write_json", "write_results", "write_between_markers"]
 
 
 def machine_info() -> dict[str, Any]:
@@ -66,3 +66,25 @@ def write_results(path: str | Path, payload: dict[str, Any] | None, markdown: An
     path.with_suffix(".md").write_text(text, encoding="utf-8")
     return text
 
+
+
+def write_between_markers(path: str | Path, begin: str, end: str, body: str) -> Path:
+    """Replace what stands between the lines ``begin`` and ``end`` of the text file ``path``
+    by ``body`` (a generated table of a page under docs/); the markers stay.
+
+    Raises
+    ------
+    OutputError
+        If either marker is missing: the page says where its table goes by the markers.
+    """
+    from sdlcs.errors import OutputError
+
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    if begin not in text or end not in text:
+        raise OutputError(f"{path}: the markers {begin} and {end} are missing; add both lines where the table "
+                          "should go")
+    pre, rest = text.split(begin, 1)
+    _, post = rest.split(end, 1)
+    path.write_text(f"{pre}{begin}\n\n{body}\n\n{end}{post}", encoding="utf-8")
+    return path
