@@ -52,7 +52,10 @@ Variants
 ``default-convex`` the defaults with SCIP *not* told that the objective is convex (SCIP only):
                the before of ``sdlcs.solvers.scip.CONVEX_PARAMS``, whose effect the
                branchings table shows (branchings on binaries against spatial branchings on
-               the continuous variables of the objective's epigraph rows).
+               the continuous variables of the objective's epigraph rows);
+``default-search`` the defaults with the racing roots before the first short search of a
+               root that found no feasible point (SCIP only): the before of
+               ``sdlcs.solvers.scip.SEARCH_NODES``.
 
 Baselines (issue 4): ``--baselines on`` also solves ERM [13] at β ∈ {1e3, 1e4, 1e5} and the
 chance complementarity of [14] at Δ_z = 0.5 on IPOPT, per preset, from the deterministic MIQP
@@ -103,13 +106,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default+prio": {"priorities": True},
     "default+ind": {"indicators": True},
     "default-convex": {},
+    "default-search": {},
 }
 #: variants that differ in the backend's parameters, not the formulation (SCIP only):
 #: ``default-convex`` is the defaults without ``sdlcs.solvers.scip.CONVEX_PARAMS`` (SCIP not
 #: told that the objective's epigraph rows are convex, RENS at SCIP's default node limit),
-#: the run before that fix
+#: the run before that fix; ``default-search`` is the defaults without the first short search
+#: (``sdlcs.solvers.scip.SEARCH_NODES``), the racing roots first as before round 4
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
+    "default-search": {"sdlcs/search_nodes": 0},
 }
 CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)

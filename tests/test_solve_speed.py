@@ -98,7 +98,7 @@ def test_racing_roots_give_the_restart_its_incumbent(monkeypatch):
     the optimum is the reference one (real SCIP end to end)."""
     _heuristics_off_for(monkeypatch, {0})
     c = _compiled("dual_manipulators", 0.5)
-    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=0))
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=0, options={"sdlcs/search_nodes": 0}))
     assert r.termination is Termination.OPTIMAL, r.message
     info = r.info["restart"]
     assert info["incumbent_from"].startswith("root of race seed")
@@ -119,17 +119,85 @@ def test_without_racing_roots_the_search_runs_on_to_its_first_incumbent(monkeypa
     assert abs(r.objective - ref) <= 1e-6 * ref
 
 
-@pytest.mark.parametrize("bad", [-1, "two", True, 1.5])
-def test_bad_race_roots_is_a_clear_error(bad):
+def _spy_optimize(monkeypatch):
+    """Record, for every SCIP run of a solve: the model, its node and solution limits, and
+    the nodes and solutions after it (the real ``_optimize`` runs)."""
+    from sdlcs.solvers import scip as scip_backend
+
+    calls = []
+    real = scip_backend._optimize
+
+    def spy(model, settings):
+        real(model, settings)
+        calls.append({"model": id(model), "nodes_limit": model.getParam("limits/nodes"),
+                      "sols_limit": model.getParam("limits/solutions"), "nodes": model.getNNodes(),
+                      "sols": model.getNSols()})
+
+    monkeypatch.setattr(scip_backend, "_optimize", spy)
+    return calls
+
+
+def test_the_search_gets_its_first_nodes_before_any_racing_root(monkeypatch):
+    """The seed's own root finds nothing: the same search runs on for SEARCH_NODES nodes
+    (stopping at a first incumbent) before any racing root is built; here it finds none
+    (no heuristics in it), so a racing root follows, and the optimum is the reference."""
+    from sdlcs.solvers.scip import SEARCH_NODES
+
+    _heuristics_off_for(monkeypatch, {0})
+    calls = _spy_optimize(monkeypatch)
+    c = _compiled("sliding_box", 0.5)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=0))
+    assert r.termination is Termination.OPTIMAL, r.message
+    root, short = calls[0], calls[1]
+    assert root["nodes_limit"] == 1 and root["sols"] == 0
+    assert short["model"] == root["model"] and short["nodes_limit"] == SEARCH_NODES and short["sols_limit"] == 1
+    assert short["sols"] == 0 and short["nodes"] == SEARCH_NODES
+    assert calls[2]["model"] != root["model"] and calls[2]["nodes_limit"] == 1     # a racing root
+    assert r.info["probe"]["incumbent_from"].startswith("root of race seed")
+    ref = REFERENCE[("sliding_box", 0.5)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+
+
+def test_a_first_incumbent_of_the_short_search_spares_the_racing_roots(monkeypatch):
+    """The cartpole's search without heuristics finds an incumbent within its first nodes:
+    it is the one the restart rule judges, no other model is built, and the optimum is the
+    reference (real SCIP end to end)."""
+    _heuristics_off_for(monkeypatch, {0})
+    calls = _spy_optimize(monkeypatch)
     c = _compiled("cartpole", 0.1)
-    with pytest.raises(SolverError, match="sdlcs/race_roots"):
-        get_backend("scip").solve(c.problem, SolverSettings(options={"sdlcs/race_roots": bad}))
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=0))
+    assert r.termination is Termination.OPTIMAL, r.message
+    assert calls[0]["sols"] == 0 and calls[1]["sols"] >= 1 and calls[1]["nodes"] <= calls[1]["nodes_limit"]
+    assert r.info["probe"]["incumbent_from"] == "first incumbent of the search"
+    assert {k["model"] for k in calls} == {calls[0]["model"]}
+    ref = REFERENCE[("cartpole", 0.1)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+
+
+def test_no_short_search_means_the_racing_roots_come_first(monkeypatch):
+    _heuristics_off_for(monkeypatch, {0})
+    calls = _spy_optimize(monkeypatch)
+    c = _compiled("cartpole", 0.1)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=0, options={"sdlcs/search_nodes": 0}))
+    assert r.termination is Termination.OPTIMAL, r.message
+    assert calls[1]["model"] != calls[0]["model"] and calls[1]["nodes_limit"] == 1
+    ref = REFERENCE[("cartpole", 0.1)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+
+
+@pytest.mark.parametrize("option", ["sdlcs/race_roots", "sdlcs/search_nodes"])
+@pytest.mark.parametrize("bad", [-1, "two", True, 1.5])
+def test_bad_race_roots_or_search_nodes_is_a_clear_error(option, bad):
+    c = _compiled("cartpole", 0.1)
+    with pytest.raises(SolverError, match=option):
+        get_backend("scip").solve(c.problem, SolverSettings(options={option: bad}))
 
 
 def test_gurobi_ignores_the_scip_only_options():
     pytest.importorskip("gurobipy")
     c = _compiled("cartpole", 0.1)
     r = get_backend("gurobi").solve(c.problem, SolverSettings(options={"sdlcs/race_roots": 0,
+                                                                       "sdlcs/search_nodes": 0,
                                                                        "sdlcs/restart_gap": None}))
     assert r.termination is Termination.OPTIMAL
     assert r.info["lp_iterations"] >= 0

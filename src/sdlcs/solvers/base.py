@@ -21,7 +21,7 @@ import numpy as np
 from sdlcs.errors import ModelTypeError, SolverNotAvailableError, TaskError
 from sdlcs.model.validate import check_seed
 
-__all__ = ["solver_output", "MAX_THREADS", "MAX_TIME_LIMIT", "Termination", "SolverSettings", "SolverResult", "Backend", "BACKENDS", "get_backend",
+__all__ = ["solver_output", "SEARCH_OPTIONS", "solver_parameters", "MAX_THREADS", "MAX_TIME_LIMIT", "Termination", "SolverSettings", "SolverResult", "Backend", "BACKENDS", "get_backend",
            "available_backends", "load_backend", "relative_gap"]
 
 
@@ -215,6 +215,17 @@ def available_backends(kind: str | None = None) -> list[str]:
         if (kind is None or kind in b.kinds) and b.available():
             out.append(n)
     return out
+
+
+#: Options of sdlcs's own search rules around the MIQP solver (the SCIP backend's restart,
+#: racing roots and first short search; the harness's statistics flag), not parameters of
+#: any solver: every backend drops them before it passes ``settings.options`` on.
+SEARCH_OPTIONS = ("sdlcs/restart_gap", "sdlcs/race_roots", "sdlcs/search_nodes", "sdlcs/statistics")
+
+
+def solver_parameters(options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` without :data:`SEARCH_OPTIONS` (a new dict)."""
+    return {k: v for k, v in options.items() if k not in SEARCH_OPTIONS}
 
 
 @contextlib.contextmanager

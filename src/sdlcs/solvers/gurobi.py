@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from sdlcs.errors import SolverError, SolverLicenseError
 from sdlcs.solvers.miqp import MIQP
-from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap
+from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap, solver_parameters
 
 __all__ = ["GurobiBackend"]
 
@@ -83,11 +82,8 @@ class GurobiBackend:
                           ub=np.where(np.isfinite(prob.ub), prob.ub, GRB.INFINITY), vtype=vtype)
             if prob.A_eq.shape[0]:
                 m.addMConstr(sp.csr_matrix(prob.A_eq), x, "=", prob.b_eq)
-            options = dict(settings.options)
+            options = solver_parameters(settings.options)    # SCIP's search rules do not apply here
             use_ind = bool(options.pop("sdlcs/indicators", True)) and prob.indicators is not None
-            options.pop("sdlcs/restart_gap", None)             # SCIP's restart rule (no restart here)
-            options.pop("sdlcs/race_roots", None)
-            options.pop("sdlcs/statistics", None)
             A_in, b_in = sp.csr_matrix(prob.A_in), prob.b_in
             if use_ind:
                 ind = prob.indicators.padded(prob.n)

@@ -38,9 +38,10 @@ Restart
 -------
 When the problem offers :attr:`~sdlcs.solvers.miqp.MIQP.refine` (the default MIQPCC and
 deterministic formulations without a MIP start do), the solve first stops after the root node.
-If the root found no feasible point, the roots of :data:`RACE_ROOTS` other seeds are tried
-for one (racing ramp-up: their heuristics start from other LP solutions), and last the search
-is run on until its first incumbent.  If the relative gap between that point's cost and the
+If the root found no feasible point, the search itself runs on for at most
+:data:`SEARCH_NODES` nodes until its first incumbent; if it finds none there, the roots of
+:data:`RACE_ROOTS` other seeds are tried for one (racing ramp-up: their heuristics start from
+other LP solutions), and last the search is run on until its first incumbent.  If the relative gap between that point's cost and the
 root's bound is above :data:`RESTART_GAP` (the bound proves less than a tenth of the cost:
 the relaxation is weak), the point is polished by mode moves and the
 problem re-compiled with it as the start and its cost as an objective cutoff of the bound
@@ -48,8 +49,9 @@ LPs (:mod:`sdlcs.formulations.miqpcc`), and that problem is solved.  Otherwise t
 SCIP run simply continues, so a problem that the root nearly closes pays nothing.  The
 restart keeps the optimum: the cutoff removes only plans worse than a known one, so the
 refined problem's bound is valid for the original.  ``settings.options["sdlcs/restart_gap"]``
-sets the threshold (None: never restart), ``settings.options["sdlcs/race_roots"]`` the number
-of racing roots (0: none).  If the refined solve returns no point, or no
+sets the threshold (None: never restart), ``settings.options["sdlcs/search_nodes"]`` the
+nodes of the first short search (0: none, the racing roots come first) and
+``settings.options["sdlcs/race_roots"]`` the number of racing roots (0: none).  If the refined solve returns no point, or no
 time is left, the original search continues; the reported bound is the better of the root's
 and the refined one.  Measured in ``docs/solve_speed.md``.
 """
@@ -69,7 +71,8 @@ import scipy.sparse as sp
 
 from sdlcs.errors import SolverError
 from sdlcs.solvers.miqp import MIQP, drop_negligible_terms, is_diagonal
-from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap, solver_output
+from sdlcs.solvers.base import (SolverResult, SolverSettings, Termination, relative_gap, solver_output,
+                                solver_parameters)
 
 __all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "CONVEX_PARAMS", "RESTART_GAP", "seed_params",
            "convex_objective", "branching_counts"]
@@ -170,6 +173,15 @@ def seed_params(seed: int) -> dict[str, Any]:
 #: 12 000-15 000 nodes into the 60 s limit.
 RACE_ROOTS = 5
 
+#: Nodes the search itself gets for its first incumbent, when the root found none, before the
+#: racing roots (module docstring).  Where the search finds one it does so early: on the
+#: sliding box at node 2 (1 ms), on the dual manipulators at nodes 7-17 (0.05-0.2 s); where
+#: it does not, it runs thousands of nodes without one (the dual: about 3 ms a node, so 30
+#: nodes cost about 0.1 s).  A racing root costs 0.2-0.6 s on the box and finds nothing
+#: that the restart rule uses there (the box's gap is below :data:`RESTART_GAP`), so racing
+#: first spent 0.5-1.5 s of the box's worst waits on nothing (``benchmarks/first_incumbent.py``).
+SEARCH_NODES = 30
+
 #: Restart when the root node's relative gap exceeds this (module docstring).
 RESTART_GAP = 0.9
 
@@ -189,12 +201,22 @@ def _restart_threshold(settings: SolverSettings) -> float | None:
     return value
 
 
+def _count_option(settings: SolverSettings, name: str, default: int, zero: str) -> int:
+    """The integer option ``sdlcs/<name>`` of ``settings.options`` (default ``default``), checked."""
+    raw = settings.options.get(f"sdlcs/{name}", default)
+    if isinstance(raw, bool) or not isinstance(raw, (int, np.integer)) or raw < 0:
+        raise SolverError(f"option sdlcs/{name} must be an integer >= 0 (0: {zero}), got {raw!r}")
+    return int(raw)
+
+
 def _race_roots(settings: SolverSettings) -> int:
     """``settings.options["sdlcs/race_roots"]`` (default :data:`RACE_ROOTS`), checked."""
-    raw = settings.options.get("sdlcs/race_roots", RACE_ROOTS)
-    if isinstance(raw, bool) or not isinstance(raw, (int, np.integer)) or raw < 0:
-        raise SolverError(f"option sdlcs/race_roots must be an integer >= 0 (0: no racing roots), got {raw!r}")
-    return int(raw)
+    return _count_option(settings, "race_roots", RACE_ROOTS, "no racing roots")
+
+
+def _search_nodes(settings: SolverSettings) -> int:
+    """``settings.options["sdlcs/search_nodes"]`` (default :data:`SEARCH_NODES`), checked."""
+    return _count_option(settings, "search_nodes", SEARCH_NODES, "the racing roots come first")
 
 
 def branching_counts(model: Any) -> dict[str, int]:
@@ -365,11 +387,8 @@ class ScipBackend:
         """Translate ``prob`` into a ``pyscipopt.Model``; returns the model and its variables."""
         import pyscipopt as scip
 
-        options = dict(settings.options)
+        options = solver_parameters(settings.options)
         use_ind = bool(options.pop("sdlcs/indicators", True))
-        options.pop("sdlcs/restart_gap", None)
-        options.pop("sdlcs/race_roots", None)
-        options.pop("sdlcs/statistics", None)
         model = scip.Model("sdlcs")
         if not settings.verbose:
             model.hideOutput()
@@ -447,6 +466,7 @@ class ScipBackend:
         version = self.version()
         threshold = _restart_threshold(settings)
         _race_roots(settings)                         # checked before any work
+        _search_nodes(settings)
         t0 = time.perf_counter()
         try:
             model, v = self.build(prob, settings)
@@ -513,7 +533,8 @@ class ScipBackend:
                         t1: float) -> tuple[np.ndarray | None, str]:
         """A feasible point after the root for the restart rule, and where it came from.
 
-        The root's incumbent if it has one.  Otherwise the roots of :data:`RACE_ROOTS` other
+        The root's incumbent if it has one.  Otherwise the first incumbent of the original
+        search within :data:`SEARCH_NODES` nodes, then the roots of :data:`RACE_ROOTS` other
         seeds (their heuristics start from other LP solutions; a root costs a fraction of a
         tree that finds nothing), and last the original search run on until its first
         incumbent.  Deterministic for a given ``settings.seed``.  A racing root's point serves
@@ -521,6 +542,13 @@ class ScipBackend:
         without it."""
         if model.getNSols() > 0:
             return _best_point(model, v, prob), "root"
+        short = _search_nodes(settings)
+        if short:
+            self._until_first_incumbent(model, settings, t1, nodes=short)
+            if model.getNSols() > 0:
+                return _best_point(model, v, prob), "first incumbent of the search"
+            if model.getStatus() != "nodelimit":     # solved (infeasible) or out of time
+                return None, "none"
         for j in range(1, _race_roots(settings) + 1):
             if settings.time_limit is not None and time.perf_counter() - t1 >= settings.time_limit:
                 return None, "none"
@@ -603,11 +631,12 @@ class ScipBackend:
                                   "lp_iterations": r.info.get("lp_iterations", 0) + info["root_lp_iterations"]})
 
     @staticmethod
-    def _until_first_incumbent(model: Any, settings: SolverSettings, t1: float) -> None:
+    def _until_first_incumbent(model: Any, settings: SolverSettings, t1: float, nodes: int | None = None) -> None:
         """The root found no incumbent: search on until the first one (``limits/solutions``),
-        so that the restart rule can judge the gap.  The search is the one that would run
-        anyway; it stops early only to let the rule act."""
-        model.setParam("limits/nodes", -1)
+        so that the restart rule can judge the gap, or until ``nodes`` nodes in all (None: no
+        limit).  The search is the one that would run anyway; it stops early only to let the
+        rule act."""
+        model.setParam("limits/nodes", -1 if nodes is None else max(int(nodes), int(model.getNNodes()) + 1))
         model.setParam("limits/solutions", 1)
         if settings.time_limit is not None:
             left = max(settings.time_limit - (time.perf_counter() - t1), 1e-3)
