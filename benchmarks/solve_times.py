@@ -630,6 +630,25 @@ def branchings_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def variants_table(summary: dict[str, Any], before: str, after: str = "default") -> str:
+    """Per case, the SCIP variant ``before`` against ``after`` in the same run: wait and
+    nodes, median (worst) over seeds, and the change of the median and of the worst wait.
+    Cases where either has no proved run are left out; empty if the run lacks ``before``."""
+    cells = {(c["label"], c["variant"]): c for c in summary["cells"] if c["solver"] == "scip" and c.get("ok")}
+    labels = [lab for lab, v in cells if v == after and (lab, before) in cells]
+    if not labels:
+        return ""
+    lines = [f"| case | wait s, {before} → {after}: median | worst | nodes, median (max) | "
+             "median, after / before | worst, after / before |", "|---|---|---|---|---|---|"]
+    for lab in labels:
+        b, a = cells[(lab, before)], cells[(lab, after)]
+        lines.append(f"| {lab} | {b['wait_median']:.2f} → {a['wait_median']:.2f} | {b['wait_worst']:.2f} → "
+                     f"{a['wait_worst']:.2f} | {b['nodes_median']:.0f} ({b['nodes_max']}) → {a['nodes_median']:.0f} "
+                     f"({a['nodes_max']}) | {a['wait_median'] / b['wait_median']:.2f} | "
+                     f"{a['wait_worst'] / b['wait_worst']:.2f} |")
+    return "\n".join(lines)
+
+
 def markdown(payload: dict[str, Any]) -> str:
     meta, summary = payload["machine"], payload["summary"]
     load = payload.get("load", {})
@@ -676,6 +695,8 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
     d = replace_block(d, "goals", stamp + "\n\n" + goals_table(summary))
     d = replace_block(d, "presets", readme_table(summary))
     d = replace_block(d, "cases", cases_table(summary))
+    if "<!-- solve_times:search -->" in d and variants_table(summary, "default-search"):
+        d = replace_block(d, "search", variants_table(summary, "default-search"))
     if "<!-- solve_times:branchings -->" in d:
         d = replace_block(d, "branchings", branchings_table(payload["rows"]))
     if BEFORE.is_file() and "<!-- solve_times:before -->" in d:

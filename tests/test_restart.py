@@ -112,9 +112,11 @@ def test_bad_restart_gap_is_a_clear_error(bad):
 
 def test_limited_restart_is_not_passed_off_as_optimal():
     # a node limit, not a clock: the same stop on any machine (SCIP's "limits/totalnodes"
-    # leaves the root probe alone and stops the refined search after 5 nodes)
+    # leaves the root probe alone and stops the refined search after 5 nodes; without the
+    # short search, which the limit would stop first when the root has no incumbent)
     c = _compiled("dual_manipulators", None)
-    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options={"limits/totalnodes": 5}))
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options={"limits/totalnodes": 5,
+                                                                                "sdlcs/search_nodes": 0}))
     assert "restart" in r.info and "totalnodelimit" in r.message   # stopped in the refined search
     assert r.termination is Termination.FEASIBLE and r.gap > 1e-6
     plan = plan_from_result(c, r)                               # what is returned is still feasible

@@ -174,6 +174,22 @@ def test_a_first_incumbent_of_the_short_search_spares_the_racing_roots(monkeypat
     assert abs(r.objective - ref) <= 1e-6 * ref
 
 
+def test_a_user_node_limit_that_stops_the_short_search_is_respected(monkeypatch):
+    """A node limit of the user's that ends the short search before any incumbent ends the
+    solve there: no racing root is built past it, and no plan is passed off."""
+    from sdlcs.errors import NoPlanError
+
+    _heuristics_off_for(monkeypatch, None)
+    calls = _spy_optimize(monkeypatch)
+    c = _compiled("sliding_box", 0.5)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options={"limits/totalnodes": 5}))
+    assert r.termination is Termination.TIME_LIMIT_NO_INCUMBENT and r.x is None
+    assert "totalnodelimit" in r.message and r.nodes <= 5
+    assert {k["model"] for k in calls} == {calls[0]["model"]}
+    with pytest.raises(NoPlanError):
+        plan_from_result(c, r)
+
+
 def test_no_short_search_means_the_racing_roots_come_first(monkeypatch):
     _heuristics_off_for(monkeypatch, {0})
     calls = _spy_optimize(monkeypatch)
