@@ -55,7 +55,9 @@ Variants
                the continuous variables of the objective's epigraph rows);
 ``default-search`` the defaults with the racing roots before the first short search of a
                root that found no feasible point (SCIP only): the before of
-               ``sdlcs.solvers.scip.SEARCH_NODES``.
+               ``sdlcs.solvers.scip.SEARCH_NODES``;
+``default-refined`` the defaults with the restart's refined solve at the parameters of the
+               first solve (SCIP only): the before of ``sdlcs.solvers.scip.REFINED_PARAMS``.
 
 Baselines (issue 4): ``--baselines on`` also solves ERM [13] at β ∈ {1e3, 1e4, 1e5} and the
 chance complementarity of [14] at Δ_z = 0.5 on IPOPT, per preset, from the deterministic MIQP
@@ -107,15 +109,19 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default+ind": {"indicators": True},
     "default-convex": {},
     "default-search": {},
+    "default-refined": {},
 }
 #: variants that differ in the backend's parameters, not the formulation (SCIP only):
 #: ``default-convex`` is the defaults without ``sdlcs.solvers.scip.CONVEX_PARAMS`` (SCIP not
 #: told that the objective's epigraph rows are convex, RENS at SCIP's default node limit),
 #: the run before that fix; ``default-search`` is the defaults without the first short search
-#: (``sdlcs.solvers.scip.SEARCH_NODES``), the racing roots first as before round 4
+#: (``sdlcs.solvers.scip.SEARCH_NODES``), the racing roots first as before round 4;
+#: ``default-refined`` the defaults with the refined solve at the first solve's parameters
+#: (no ``sdlcs.solvers.scip.REFINED_PARAMS``), as before round 4
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
     "default-search": {"sdlcs/search_nodes": 0},
+    "default-refined": {"sdlcs/refined_params": {}},
 }
 CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)
@@ -630,6 +636,11 @@ def branchings_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+#: Generated blocks of docs/solve_speed.md that compare a "before" variant with the defaults
+#: in the same run (:func:`variants_table`), by block name.
+VARIANT_BLOCKS = {"search": "default-search", "refined": "default-refined"}
+
+
 def variants_table(summary: dict[str, Any], before: str, after: str = "default") -> str:
     """Per case, the SCIP variant ``before`` against ``after`` in the same run: wait and
     nodes, median (worst) over seeds, and the change of the median and of the worst wait.
@@ -695,8 +706,10 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
     d = replace_block(d, "goals", stamp + "\n\n" + goals_table(summary))
     d = replace_block(d, "presets", readme_table(summary))
     d = replace_block(d, "cases", cases_table(summary))
-    if "<!-- solve_times:search -->" in d and variants_table(summary, "default-search"):
-        d = replace_block(d, "search", variants_table(summary, "default-search"))
+    for block, before in VARIANT_BLOCKS.items():
+        table = variants_table(summary, before)
+        if f"<!-- solve_times:{block} -->" in d and table:
+            d = replace_block(d, block, table)
     if "<!-- solve_times:branchings -->" in d:
         d = replace_block(d, "branchings", branchings_table(payload["rows"]))
     if BEFORE.is_file() and "<!-- solve_times:before -->" in d:

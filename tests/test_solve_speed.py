@@ -201,6 +201,47 @@ def test_no_short_search_means_the_racing_roots_come_first(monkeypatch):
     assert abs(r.objective - ref) <= 1e-6 * ref
 
 
+def _refined_aggregation(monkeypatch, options):
+    """The aggregation separator's frequency in the first and in the restart's refined SCIP
+    model of the dual manipulators at Δ = 0.3 (real SCIP end to end), and the result."""
+    from sdlcs.solvers import scip as scip_backend
+
+    seen = []
+    real = scip_backend._optimize
+
+    def spy(model, settings):
+        seen.append((model.getProbName(), model.getParam("separating/aggregation/freq")))
+        real(model, settings)
+
+    monkeypatch.setattr(scip_backend, "_optimize", spy)
+    c = _compiled("dual_manipulators", 0.3)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options=options))
+    assert r.termination is Termination.OPTIMAL and "restart" in r.info, r.message
+    ref = REFERENCE[("dual_manipulators", 0.3)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+    return seen[0][1], seen[-1][1]
+
+
+def test_the_refined_solve_runs_without_the_aggregation_separator(monkeypatch):
+    from sdlcs.solvers.scip import REFINED_PARAMS
+
+    first, refined = _refined_aggregation(monkeypatch, {})
+    assert first == 10                                   # SCIP's default on the first model
+    assert refined == REFINED_PARAMS["separating/aggregation/freq"] == -1
+
+
+def test_the_refined_params_can_be_replaced_and_the_users_options_win(monkeypatch):
+    assert _refined_aggregation(monkeypatch, {"sdlcs/refined_params": {}}) == (10, 10)
+    assert _refined_aggregation(monkeypatch, {"separating/aggregation/freq": 5}) == (5, 5)
+
+
+@pytest.mark.parametrize("bad", [[], "off", {1: 2}])
+def test_bad_refined_params_is_a_clear_error(bad):
+    c = _compiled("cartpole", 0.1)
+    with pytest.raises(SolverError, match="sdlcs/refined_params"):
+        get_backend("scip").solve(c.problem, SolverSettings(options={"sdlcs/refined_params": bad}))
+
+
 @pytest.mark.parametrize("option", ["sdlcs/race_roots", "sdlcs/search_nodes"])
 @pytest.mark.parametrize("bad", [-1, "two", True, 1.5])
 def test_bad_race_roots_or_search_nodes_is_a_clear_error(option, bad):
@@ -214,6 +255,7 @@ def test_gurobi_ignores_the_scip_only_options():
     c = _compiled("cartpole", 0.1)
     r = get_backend("gurobi").solve(c.problem, SolverSettings(options={"sdlcs/race_roots": 0,
                                                                        "sdlcs/search_nodes": 0,
+                                                                       "sdlcs/refined_params": {},
                                                                        "sdlcs/restart_gap": None}))
     assert r.termination is Termination.OPTIMAL
     assert r.info["lp_iterations"] >= 0

@@ -48,7 +48,9 @@ problem re-compiled with it as the start and its cost as an objective cutoff of 
 LPs (:mod:`sdlcs.formulations.miqpcc`), and that problem is solved.  Otherwise the same
 SCIP run simply continues, so a problem that the root nearly closes pays nothing.  The
 restart keeps the optimum: the cutoff removes only plans worse than a known one, so the
-refined problem's bound is valid for the original.  ``settings.options["sdlcs/restart_gap"]``
+refined problem's bound is valid for the original.  The refined solve runs with
+:data:`REFINED_PARAMS` on top of the other parameters (``settings.options`` still wins;
+``settings.options["sdlcs/refined_params"]`` replaces them).  ``settings.options["sdlcs/restart_gap"]``
 sets the threshold (None: never restart), ``settings.options["sdlcs/search_nodes"]`` the
 nodes of the first short search (0: none, the racing roots come first) and
 ``settings.options["sdlcs/race_roots"]`` the number of racing roots (0: none).  If the refined solve returns no point, or no
@@ -74,7 +76,8 @@ from sdlcs.solvers.miqp import MIQP, drop_negligible_terms, is_diagonal
 from sdlcs.solvers.base import (SolverResult, SolverSettings, Termination, relative_gap, solver_output,
                                 solver_parameters)
 
-__all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "CONVEX_PARAMS", "RESTART_GAP", "seed_params",
+__all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "CONVEX_PARAMS", "REFINED_PARAMS", "RESTART_GAP",
+           "SEARCH_NODES", "RACE_ROOTS", "seed_params",
            "convex_objective", "branching_counts"]
 
 log = logging.getLogger(__name__)
@@ -182,6 +185,19 @@ RACE_ROOTS = 5
 #: first spent 0.5-1.5 s of the box's worst waits on nothing (``benchmarks/first_incumbent.py``).
 SEARCH_NODES = 30
 
+#: SCIP parameters of the restart's refined solve, on top of the others (module docstring):
+#: SCIP's aggregation separator (c-MIR, flow cover and knapsack cover cuts from aggregated
+#: rows) is off there.  The refined model's big-M and bounds come from bound LPs under the
+#: cutoff of a known plan's cost, and on it the separator spent most of the solve for cuts
+#: that did not shrink the tree: 0.85 of 1.52 s on the dual manipulators at Δ = 0.5, seed 0.
+#: Over the dual's seven cases and seeds 0-9 the refined solves without it took 1.78 s
+#: against 2.13 s in the median and 5.0 s against 13.2 s at worst (``docs/solve_speed.md``,
+#: round 4).  The unrefined models keep it: without separation the sliding box takes 16 s
+#: instead of 0.6 s (``benchmarks/scip_params.py``).
+REFINED_PARAMS: dict[str, Any] = {
+    "separating/aggregation/freq": -1,
+}
+
 #: Restart when the root node's relative gap exceeds this (module docstring).
 RESTART_GAP = 0.9
 
@@ -212,6 +228,15 @@ def _count_option(settings: SolverSettings, name: str, default: int, zero: str) 
 def _race_roots(settings: SolverSettings) -> int:
     """``settings.options["sdlcs/race_roots"]`` (default :data:`RACE_ROOTS`), checked."""
     return _count_option(settings, "race_roots", RACE_ROOTS, "no racing roots")
+
+
+def _refined_params(settings: SolverSettings) -> dict[str, Any]:
+    """``settings.options["sdlcs/refined_params"]`` (default :data:`REFINED_PARAMS`), checked."""
+    raw = settings.options.get("sdlcs/refined_params", REFINED_PARAMS)
+    if not isinstance(raw, dict) or not all(isinstance(k, str) for k in raw):
+        raise SolverError(f"option sdlcs/refined_params must be a dict of SCIP parameter names to values "
+                          f"(the refined solve's parameters; {{}}: none), got {raw!r}")
+    return dict(raw)
 
 
 def _search_nodes(settings: SolverSettings) -> int:
@@ -467,6 +492,7 @@ class ScipBackend:
         threshold = _restart_threshold(settings)
         _race_roots(settings)                         # checked before any work
         _search_nodes(settings)
+        _refined_params(settings)
         t0 = time.perf_counter()
         try:
             model, v = self.build(prob, settings)
@@ -611,6 +637,7 @@ class ScipBackend:
             if left <= 0:
                 return None
             sub = settings.replace(time_limit=left)
+        sub = sub.replace(options={**_refined_params(settings), **settings.options})
         r = self.solve(new, sub)
         if r.x is None or r.termination not in (Termination.OPTIMAL, Termination.FEASIBLE):
             log.warning("SCIP restart: the refined problem returned %s (%s); continuing the original search",
