@@ -352,6 +352,39 @@ def test_harness_branchings_table_and_solver_option_variants():
     assert obj["met"] is True and "over 3 runs" in obj["measured"]
 
 
+def test_harness_compares_a_before_variant_with_the_defaults(tmp_path):
+    st = _harness()
+    rows = [_row("dual_manipulators/Δ=0.3", v, "scip", seed, w, w, system="dual_manipulators")
+            for v, waits in (("default-refined", (2.0, 4.0)), ("default", (1.0, 3.0))) for seed, w in enumerate(waits)]
+    s = st.summarize(rows, {})
+    table = st.variants_table(s, "default-refined")
+    assert "| dual_manipulators Δ=0.3 | 3.00 → 2.00 | 4.00 → 3.00 | 15 (20) → 15 (20) | 0.67 | 0.75 |" in table
+    assert st.variants_table(s, "default-search") == ""                   # not in this run
+    docs = tmp_path / "d.md"
+    docs.write_text("".join(f"<!-- solve_times:{b} -->\n<!-- /solve_times:{b} -->\n" for b in
+                            ("goals", "presets", "cases", "search", "refined")))
+    readme = tmp_path / "r.md"
+    readme.write_text("<!-- solve_times:readme -->\n<!-- /solve_times:readme -->\n")
+    st.write_docs({"machine": {"date": "d", "cpu": "c", "cores": 2}, "seeds": [0, 1], "rows": rows, "summary": s},
+                  docs=docs, readme=readme)
+    d = docs.read_text()
+    assert d.count("3.00 → 2.00") == 1                                     # the refined block only
+    assert "<!-- solve_times:search -->\n<!-- /solve_times:search -->" in d
+
+
+def test_refined_params_benchmark_table_from_its_json():
+    spec = importlib.util.spec_from_file_location("refined_params_bench", ROOT / "benchmarks" / "refined_params.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    runs = lambda ts: [{"seed": i, "solve_time": t, "nodes": 10 + i, "termination": "optimal",  # noqa: E731
+                        "objective": 1.0, "restart": True} for i, t in enumerate(ts)]
+    data = {"machine": {"cpu": "c", "cores": 2}, "seeds": [0, 1, 2],
+            "results": {"Δ=0.3 N=20": {"without": runs((2.0, 3.0, 13.0)), "default": runs((1.0, 2.0, 5.0))}}}
+    table = mod.table(data)
+    assert "| dual Δ=0.3 N=20 | 3 | 3.00 → 2.00 | 13.00 → 5.00 | 11 (12) → 11 (12) | 3/3 → 3/3 |" in table
+    assert "| **all** | 3 |" in table
+
+
 def test_harness_cases_cover_the_issue():
     st = _harness()
     cs = st.cases(["cartpole", "sliding_box", "dual_manipulators"], ["table", "horizon", "own"])
