@@ -644,7 +644,8 @@ VARIANT_BLOCKS = {"search": "default-search", "refined": "default-refined"}
 def variants_table(summary: dict[str, Any], before: str, after: str = "default") -> str:
     """Per case, the SCIP variant ``before`` against ``after`` in the same run: wait and
     nodes, median (worst) over seeds, and the change of the median and of the worst wait.
-    Cases where either has no proved run are left out; empty if the run lacks ``before``."""
+    Cases where either variant has no run with a plan are left out; empty if the run lacks
+    ``before``."""
     cells = {(c["label"], c["variant"]): c for c in summary["cells"] if c["solver"] == "scip" and c.get("ok")}
     labels = [lab for lab, v in cells if v == after and (lab, before) in cells]
     if not labels:

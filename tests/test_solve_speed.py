@@ -111,7 +111,8 @@ def test_racing_roots_give_the_restart_its_incumbent(monkeypatch):
 def test_without_racing_roots_the_search_runs_on_to_its_first_incumbent(monkeypatch):
     _heuristics_off_for(monkeypatch, None)
     c = _compiled("sliding_box", 0.5)
-    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options={"sdlcs/race_roots": 0}))
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options={"sdlcs/race_roots": 0,
+                                                                                "sdlcs/search_nodes": 0}))
     assert r.termination is Termination.OPTIMAL, r.message
     assert r.info["probe"]["incumbent_from"] == "first incumbent of the search"
     assert "restart" not in r.info                        # the box's root gap is far below 0.9
@@ -131,7 +132,7 @@ def _spy_optimize(monkeypatch):
         real(model, settings)
         calls.append({"model": id(model), "nodes_limit": model.getParam("limits/nodes"),
                       "sols_limit": model.getParam("limits/solutions"), "nodes": model.getNNodes(),
-                      "sols": model.getNSols()})
+                      "sols": model.getNSols(), "aggregation": model.getParam("separating/aggregation/freq")})
 
     monkeypatch.setattr(scip_backend, "_optimize", spy)
     return calls
@@ -139,8 +140,10 @@ def _spy_optimize(monkeypatch):
 
 def test_the_search_gets_its_first_nodes_before_any_racing_root(monkeypatch):
     """The seed's own root finds nothing: the same search runs on for SEARCH_NODES nodes
-    (stopping at a first incumbent) before any racing root is built; here it finds none
-    (no heuristics in it), so a racing root follows, and the optimum is the reference."""
+    (stopping at a first incumbent) before any racing root is built.  Without heuristics the
+    box's search finds none there (its first incumbent came at node 82 when this was
+    written), so a racing root follows; should a SCIP build find one early, no racing root
+    may follow.  The optimum is the reference either way."""
     from sdlcs.solvers.scip import SEARCH_NODES
 
     _heuristics_off_for(monkeypatch, {0})
@@ -151,9 +154,12 @@ def test_the_search_gets_its_first_nodes_before_any_racing_root(monkeypatch):
     root, short = calls[0], calls[1]
     assert root["nodes_limit"] == 1 and root["sols"] == 0
     assert short["model"] == root["model"] and short["nodes_limit"] == SEARCH_NODES and short["sols_limit"] == 1
-    assert short["sols"] == 0 and short["nodes"] == SEARCH_NODES
-    assert calls[2]["model"] != root["model"] and calls[2]["nodes_limit"] == 1     # a racing root
-    assert r.info["probe"]["incumbent_from"].startswith("root of race seed")
+    if short["sols"] == 0:
+        assert short["nodes"] == SEARCH_NODES
+        assert calls[2]["model"] != root["model"] and calls[2]["nodes_limit"] == 1     # a racing root
+        assert r.info["probe"]["incumbent_from"].startswith("root of race seed")
+    else:
+        assert {k["model"] for k in calls} == {root["model"]}
     ref = REFERENCE[("sliding_box", 0.5)]
     assert abs(r.objective - ref) <= 1e-6 * ref
 
@@ -168,7 +174,7 @@ def test_a_first_incumbent_of_the_short_search_spares_the_racing_roots(monkeypat
     r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=0))
     assert r.termination is Termination.OPTIMAL, r.message
     assert calls[0]["sols"] == 0 and calls[1]["sols"] >= 1 and calls[1]["nodes"] <= calls[1]["nodes_limit"]
-    assert r.info["probe"]["incumbent_from"] == "first incumbent of the search"
+    assert r.info["probe"]["incumbent_from"] == "first incumbent within the search's first nodes"
     assert {k["model"] for k in calls} == {calls[0]["model"]}
     ref = REFERENCE[("cartpole", 0.1)]
     assert abs(r.objective - ref) <= 1e-6 * ref
@@ -204,22 +210,14 @@ def test_no_short_search_means_the_racing_roots_come_first(monkeypatch):
 def _refined_aggregation(monkeypatch, options):
     """The aggregation separator's frequency in the first and in the restart's refined SCIP
     model of the dual manipulators at Δ = 0.3 (real SCIP end to end), and the result."""
-    from sdlcs.solvers import scip as scip_backend
-
-    seen = []
-    real = scip_backend._optimize
-
-    def spy(model, settings):
-        seen.append((model.getProbName(), model.getParam("separating/aggregation/freq")))
-        real(model, settings)
-
-    monkeypatch.setattr(scip_backend, "_optimize", spy)
+    calls = _spy_optimize(monkeypatch)
     c = _compiled("dual_manipulators", 0.3)
     r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options=options))
     assert r.termination is Termination.OPTIMAL and "restart" in r.info, r.message
+    assert calls[-1]["model"] != calls[0]["model"]                    # the refined model
     ref = REFERENCE[("dual_manipulators", 0.3)]
     assert abs(r.objective - ref) <= 1e-6 * ref
-    return seen[0][1], seen[-1][1]
+    return calls[0]["aggregation"], calls[-1]["aggregation"]
 
 
 def test_the_refined_solve_runs_without_the_aggregation_separator(monkeypatch):
@@ -235,8 +233,11 @@ def test_the_refined_params_can_be_replaced_and_the_users_options_win(monkeypatc
     assert _refined_aggregation(monkeypatch, {"separating/aggregation/freq": 5}) == (5, 5)
 
 
-@pytest.mark.parametrize("bad", [[], "off", {1: 2}])
+@pytest.mark.parametrize("bad", [[], "off", {1: 2}, {"separating/aggregaton/freq": -1},
+                                 {"separating/aggregation/freq": -5}])
 def test_bad_refined_params_is_a_clear_error(bad):
+    """Also a name or a value SCIP rejects, before any solve (the refined solve comes only after
+    a root, and a cartpole never restarts)."""
     c = _compiled("cartpole", 0.1)
     with pytest.raises(SolverError, match="sdlcs/refined_params"):
         get_backend("scip").solve(c.problem, SolverSettings(options={"sdlcs/refined_params": bad}))

@@ -52,7 +52,7 @@ import scipy.sparse as sp
 
 from sdlcs.errors import SolverError
 from sdlcs.solvers.nlp import NLP
-from sdlcs.solvers.base import SolverResult, SolverSettings, Termination
+from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, solver_parameters
 
 __all__ = ["IpoptBackend", "IPOPT_DEFAULTS"]
 
@@ -230,7 +230,7 @@ class IpoptBackend:
             ip.update(_WARM)
         if wall is not None:
             ip["max_wall_time"] = max(float(wall), 1e-3)
-        ip.update(settings.options)
+        ip.update(solver_parameters(settings.options))
         opts = {"ipopt": ip, "print_time": bool(settings.verbose), "error_on_fail": False, "verbose": False}
         try:
             return ca.nlpsol("sdlcs_ipopt", "ipopt", model["nlp"], opts)

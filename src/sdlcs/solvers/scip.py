@@ -38,8 +38,8 @@ Restart
 -------
 When the problem offers :attr:`~sdlcs.solvers.miqp.MIQP.refine` (the default MIQPCC and
 deterministic formulations without a MIP start do), the solve first stops after the root node.
-If the root found no feasible point, the search itself runs on for at most
-:data:`SEARCH_NODES` nodes until its first incumbent; if it finds none there, the roots of
+If the root found no feasible point, the search itself runs on until its first incumbent,
+for at most :data:`SEARCH_NODES` nodes in all (the root included); if it finds none there, the roots of
 :data:`RACE_ROOTS` other seeds are tried for one (racing ramp-up: their heuristics start from
 other LP solutions), and last the search is run on until its first incumbent.  If the relative gap between that point's cost and the
 root's bound is above :data:`RESTART_GAP` (the bound proves less than a tenth of the cost:
@@ -52,7 +52,8 @@ refined problem's bound is valid for the original.  The refined solve runs with
 :data:`REFINED_PARAMS` on top of the other parameters (``settings.options`` still wins;
 ``settings.options["sdlcs/refined_params"]`` replaces them).  ``settings.options["sdlcs/restart_gap"]``
 sets the threshold (None: never restart), ``settings.options["sdlcs/search_nodes"]`` the
-nodes of the first short search (0: none, the racing roots come first) and
+nodes of the first short search, the root included (0: none, the racing roots come first;
+a user's node limit below it can end the solve there without a plan) and
 ``settings.options["sdlcs/race_roots"]`` the number of racing roots (0: none).  If the refined solve returns no point, or no
 time is left, the original search continues; the reported bound is the better of the root's
 and the refined one.  Measured in ``docs/solve_speed.md``.
@@ -176,13 +177,14 @@ def seed_params(seed: int) -> dict[str, Any]:
 #: 12 000-15 000 nodes into the 60 s limit.
 RACE_ROOTS = 5
 
-#: Nodes the search itself gets for its first incumbent, when the root found none, before the
-#: racing roots (module docstring).  Where the search finds one it does so early: on the
-#: sliding box at node 2 (1 ms), on the dual manipulators at nodes 7-17 (0.05-0.2 s); where
-#: it does not, it runs thousands of nodes without one (the dual: about 3 ms a node, so 30
-#: nodes cost about 0.1 s).  A racing root costs 0.2-0.6 s on the box and finds nothing
-#: that the restart rule uses there (the box's gap is below :data:`RESTART_GAP`), so racing
-#: first spent 0.5-1.5 s of the box's worst waits on nothing (``benchmarks/first_incumbent.py``).
+#: Nodes in all (the root included) that the search itself gets for its first incumbent,
+#: when the root found none, before the racing roots (module docstring).  Where the search
+#: finds one it does so early: on the sliding box at node 2 (1 ms), on the dual manipulators
+#: at nodes 7-17 (0.05-0.2 s); where it does not, it runs thousands of nodes without one (the
+#: dual's twin: 0.10-0.12 s for these 30 nodes).  A racing root costs 0.2-0.6 s on the box
+#: and finds nothing that the restart rule uses there (the box's gap is below
+#: :data:`RESTART_GAP`), so racing first spent 0.5-1.5 s of the box's worst waits on nothing
+#: (``python benchmarks/solve_times.py --variants default,default-search``, docs/solve_speed.md).
 SEARCH_NODES = 30
 
 #: SCIP parameters of the restart's refined solve, on top of the others (module docstring):
@@ -190,9 +192,9 @@ SEARCH_NODES = 30
 #: rows) is off there.  The refined model's big-M and bounds come from bound LPs under the
 #: cutoff of a known plan's cost, and on it the separator spent most of the solve for cuts
 #: that did not shrink the tree: 0.85 of 1.52 s on the dual manipulators at Δ = 0.5, seed 0.
-#: Over the dual's seven cases and seeds 0-9 the refined solves without it took 1.78 s
-#: against 2.13 s in the median and 5.0 s against 13.2 s at worst (``docs/solve_speed.md``,
-#: round 4).  The unrefined models keep it: without separation the sliding box takes 16 s
+#: Over the dual's seven cases and seeds 0-9 the backend's solves took 1.83 s against 2.51 s
+#: in the median and 4.4 s against 10.5 s at worst without it (``benchmarks/refined_params.py``,
+#: docs/solve_speed.md, round 4).  The unrefined models keep it: without separation the sliding box takes 16 s
 #: instead of 0.6 s (``benchmarks/scip_params.py``).
 REFINED_PARAMS: dict[str, Any] = {
     "separating/aggregation/freq": -1,
@@ -237,6 +239,24 @@ def _refined_params(settings: SolverSettings) -> dict[str, Any]:
         raise SolverError(f"option sdlcs/refined_params must be a dict of SCIP parameter names to values "
                           f"(the refined solve's parameters; {{}}: none), got {raw!r}")
     return dict(raw)
+
+
+def _check_refined_params(model: Any, settings: SolverSettings) -> None:
+    """Raise a clear :class:`SolverError` now, before any solve, if SCIP rejects a name or a
+    value of the refined solve's parameters (they are first set after the root otherwise).
+    Each is set on ``model`` and set back; the user's own options are checked by the build."""
+    for k, val in _refined_params(settings).items():
+        if k in settings.options:
+            continue
+        try:
+            with solver_output(settings.verbose, "SCIP"):
+                old = model.getParam(k)
+                model.setParam(k, val)
+                model.setParam(k, old)
+        except Exception as exc:  # PySCIPOpt raises KeyError / ValueError / plain Exceptions
+            raise SolverError(f"option sdlcs/refined_params: SCIP rejected {k!r} = {val!r} "
+                              f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
+                              "check the names and ranges against SCIP's parameter list") from None
 
 
 def _search_nodes(settings: SolverSettings) -> int:
@@ -498,6 +518,7 @@ class ScipBackend:
             model, v = self.build(prob, settings)
         except KeyError as exc:
             raise SolverError(f"SCIP rejected a parameter: {exc}; check --option names against SCIP's parameter list") from None
+        _check_refined_params(model, settings)
         build = time.perf_counter() - t0
         t1 = time.perf_counter()
         probe = (prob.refine is not None and prob.start is None and threshold is not None
@@ -560,7 +581,7 @@ class ScipBackend:
         """A feasible point after the root for the restart rule, and where it came from.
 
         The root's incumbent if it has one.  Otherwise the first incumbent of the original
-        search within :data:`SEARCH_NODES` nodes, then the roots of :data:`RACE_ROOTS` other
+        search within :data:`SEARCH_NODES` nodes in all, then the roots of :data:`RACE_ROOTS` other
         seeds (their heuristics start from other LP solutions; a root costs a fraction of a
         tree that finds nothing), and last the original search run on until its first
         incumbent.  Deterministic for a given ``settings.seed``.  A racing root's point serves
@@ -572,7 +593,7 @@ class ScipBackend:
         if short:
             self._until_first_incumbent(model, settings, t1, nodes=short)
             if model.getNSols() > 0:
-                return _best_point(model, v, prob), "first incumbent of the search"
+                return _best_point(model, v, prob), "first incumbent within the search's first nodes"
             if model.getStatus() != "nodelimit":     # solved (infeasible) or out of time
                 return None, "none"
         for j in range(1, _race_roots(settings) + 1):
