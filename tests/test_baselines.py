@@ -353,6 +353,17 @@ def box_compiled():
     return compile_(p.system, p.task, "erm", beta=1e4, init="rollout")
 
 
+def test_ipopt_drops_the_miqp_search_options(box_compiled) -> None:
+    """Options of sdlcs's MIQP search rules (one settings object may serve every method) are
+    not IPOPT options: dropped, while IPOPT's own still apply."""
+    from sdlcs.solvers.base import SEARCH_OPTIONS
+
+    opts = {"sdlcs/race_roots": 0, "sdlcs/search_nodes": 0, "sdlcs/refined_params": {}, "max_iter": 3}
+    assert set(opts) - {"max_iter"} <= set(SEARCH_OPTIONS)
+    r = get_backend("ipopt", kind="nlp").solve(box_compiled.problem, SolverSettings(options=opts))
+    assert "Maximum_Iterations_Exceeded" in r.message              # max_iter reached IPOPT
+
+
 def test_non_convergence_is_reported(box_compiled) -> None:
     r = get_backend("ipopt", kind="nlp").solve(box_compiled.problem, SolverSettings(options={"max_iter": 3}))
     assert r.termination is Termination.ERROR and r.x is None
