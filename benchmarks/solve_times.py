@@ -283,11 +283,42 @@ def run_one(case: Case, variant: str, solver: str, seed: int, time_limit: float,
     return {"status": status, "termination": res.termination.value, "objective": res.objective,
             "bound": res.bound, "gap": res.gap, "nodes": int(res.nodes),
             "lp_iterations": int(res.info.get("lp_iterations", 0)), "restart": "restart" in res.info,
+            "incumbent_from": _incumbent_from(res.info),
             "branchings": res.info.get("branchings"),
             "solver_version": res.solver_version, "compile_time": compile_time,
             "bounds_time": bd.get("bounds", 0.0), "start_time": bd.get("start", 0.0),
             "backend_build_time": res.build_time, "solve_time": res.solve_time, "verify_time": verify_time,
             "wait": compile_time + res.build_time + res.solve_time + verify_time, "x": x}
+
+
+def _incumbent_from(info: dict[str, Any]) -> str | None:
+    """Where SCIP's restart rule found the point it judged the root by: "root", "first nodes"
+    (the short search), "race" (a racing root), "search" (the search run on to its first
+    incumbent), "none"; None when the rule did not run (another backend, a MIP start)."""
+    how = (info.get("restart") or info.get("probe") or {}).get("incumbent_from")
+    if how is None:
+        return None
+    for key, short in (("root of race", "race"), ("first nodes", "first nodes"), ("of the search", "search")):
+        if key in how:
+            return short
+    return how
+
+
+def incumbents_table(rows: list[dict[str, Any]], variant: str = "default") -> str:
+    """Per case, on SCIP with ``variant``: at how many seeds the restart rule's point came from
+    the root, the short search's first nodes, a racing root or the search run on, and at how
+    many the rule restarted.  Empty if the rows carry no such record (older runs)."""
+    rs = [r for r in rows if r["solver"] == "scip" and r["variant"] == variant and "incumbent_from" in r]
+    if not rs:
+        return ""
+    kinds = ("root", "first nodes", "race", "search", "none")
+    lines = ["| case | seeds | " + " | ".join(kinds) + " | restarted |", "|---|---|" + "---|" * (len(kinds) + 1)]
+    for label in dict.fromkeys(r["label"] for r in rs):
+        mine = [r for r in rs if r["label"] == label]
+        cnt = [sum(r["incumbent_from"] == k for r in mine) for k in kinds]
+        lines.append(f"| {label} | {len(mine)} | " + " | ".join(map(str, cnt)) +
+                     f" | {sum(bool(r.get('restart')) for r in mine)} |")
+    return "\n".join(lines)
 
 
 def _pairs(variants: list[str], solvers: list[str]) -> list[tuple[str, str]]:
@@ -675,6 +706,9 @@ def markdown(payload: dict[str, Any]) -> str:
                                 if (c["variant"], c["solver"]) not in (DEFAULT_PAIRS[0], REFERENCE_PAIR)))
     for pair in others:
         lines += ["", f"## Per case: {pair[0]} / {pair[1]}", "", cases_table(summary, pair)]
+    if incumbents_table(payload["rows"]):
+        lines += ["", "## Where the restart rule found its point (default / scip)", "",
+                  incumbents_table(payload["rows"])]
     if any(r.get("branchings") for r in payload["rows"]):
         lines += ["", "## Branchings of SCIP (independent of the load, not of the machine)", "",
                   branchings_table(payload["rows"])]
@@ -707,6 +741,8 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
     d = replace_block(d, "goals", stamp + "\n\n" + goals_table(summary))
     d = replace_block(d, "presets", readme_table(summary))
     d = replace_block(d, "cases", cases_table(summary))
+    if "<!-- solve_times:incumbents -->" in d and incumbents_table(payload["rows"]):
+        d = replace_block(d, "incumbents", incumbents_table(payload["rows"]))
     for block, before in VARIANT_BLOCKS.items():
         table = variants_table(summary, before)
         if f"<!-- solve_times:{block} -->" in d and table:

@@ -373,6 +373,21 @@ def test_harness_compares_a_before_variant_with_the_defaults(tmp_path):
     assert "<!-- solve_times:search -->\n<!-- /solve_times:search -->" in d
 
 
+def test_harness_records_where_the_restart_rule_found_its_point():
+    st = _harness()
+    assert st._incumbent_from({"probe": {"incumbent_from": "root"}}) == "root"
+    assert st._incumbent_from({"probe": {"incumbent_from": "first incumbent within the search's first nodes"}}) \
+        == "first nodes"
+    assert st._incumbent_from({"restart": {"incumbent_from": "root of race seed 3"}}) == "race"
+    assert st._incumbent_from({"probe": {"incumbent_from": "first incumbent of the search"}}) == "search"
+    assert st._incumbent_from({}) is None
+    rows = [{**_row("sliding_box/Δ=0.5", "default", "scip", seed, 1.0, 1.0, system="sliding_box"),
+             "incumbent_from": how, "restart": how == "race"} for seed, how in enumerate(("first nodes", "race", "root"))]
+    table = st.incumbents_table(rows)
+    assert "| sliding_box Δ=0.5 | 3 | 1 | 1 | 1 | 0 | 0 | 1 |" in table
+    assert st.incumbents_table([_row("x/Δ=0.1", "default", "scip", 0, 1.0, 1.0)]) == ""   # an older run
+
+
 def test_refined_params_benchmark_table_from_its_json():
     spec = importlib.util.spec_from_file_location("refined_params_bench", ROOT / "benchmarks" / "refined_params.py")
     mod = importlib.util.module_from_spec(spec)
