@@ -306,18 +306,20 @@ def _incumbent_from(info: dict[str, Any]) -> str | None:
 
 def incumbents_table(rows: list[dict[str, Any]], variant: str = "default") -> str:
     """Per case, on SCIP with ``variant``: at how many seeds the restart rule's point came from
-    the root, the short search's first nodes, a racing root or the search run on, and at how
-    many the rule restarted.  Empty if the rows carry no such record (older runs)."""
+    the root, the short search's first nodes, a racing root or the search run on, at how many
+    the root solved the problem so that the rule did not run, and at how many the rule
+    restarted.  Empty if the rows carry no such record (older runs)."""
     rs = [r for r in rows if r["solver"] == "scip" and r["variant"] == variant and "incumbent_from" in r]
     if not rs:
         return ""
     kinds = ("root", "first nodes", "race", "search", "none")
-    lines = ["| case | seeds | " + " | ".join(kinds) + " | restarted |", "|---|---|" + "---|" * (len(kinds) + 1)]
+    lines = ["| case | seeds | " + " | ".join(kinds) + " | solved at the root | restarted |",
+             "|---|---|" + "---|" * (len(kinds) + 2)]
     for label in dict.fromkeys(r["label"] for r in rs):
         mine = [r for r in rs if r["label"] == label]
         cnt = [sum(r["incumbent_from"] == k for r in mine) for k in kinds]
         lines.append(f"| {label} | {len(mine)} | " + " | ".join(map(str, cnt)) +
-                     f" | {sum(bool(r.get('restart')) for r in mine)} |")
+                     f" | {sum(r['incumbent_from'] is None for r in mine)} | {sum(bool(r.get('restart')) for r in mine)} |")
     return "\n".join(lines)
 
 

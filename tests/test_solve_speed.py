@@ -382,9 +382,10 @@ def test_harness_records_where_the_restart_rule_found_its_point():
     assert st._incumbent_from({"probe": {"incumbent_from": "first incumbent of the search"}}) == "search"
     assert st._incumbent_from({}) is None
     rows = [{**_row("sliding_box/Δ=0.5", "default", "scip", seed, 1.0, 1.0, system="sliding_box"),
-             "incumbent_from": how, "restart": how == "race"} for seed, how in enumerate(("first nodes", "race", "root"))]
+             "incumbent_from": how, "restart": how == "race"}
+            for seed, how in enumerate(("first nodes", "race", "root", None))]
     table = st.incumbents_table(rows)
-    assert "| sliding_box Δ=0.5 | 3 | 1 | 1 | 1 | 0 | 0 | 1 |" in table
+    assert "| sliding_box Δ=0.5 | 4 | 1 | 1 | 1 | 0 | 0 | 1 | 1 |" in table
     assert st.incumbents_table([_row("x/Δ=0.1", "default", "scip", 0, 1.0, 1.0)]) == ""   # an older run
 
 
