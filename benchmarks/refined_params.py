@@ -1,4 +1,4 @@
-"""The restart's refined solve with and without ``REFINED_PARAMS``, over many seeds.
+"""The restart's refined solve with and without SCIP's aggregation separator (round 4), over many seeds.
 
 Usage::
 
@@ -7,12 +7,16 @@ Usage::
 
 For every case of the dual manipulators in ``benchmarks/solve_times.py`` (the table Δ, the
 deterministic twin, N = 30 and 40; every one restarts) and every SCIP seed, the compiled
-default model is solved twice, interleaved: with the defaults, and with
-``options["sdlcs/refined_params"] = {}`` (the refined solve at the first solve's parameters,
-as before round 4 of issue 18).  Each run records the backend's solve time (root, restart,
-refined solve), the nodes, the termination and the objective.  The JSON holds the machine
-and the load; the table between the ``refined-params`` markers of docs/solve_speed.md is
-rewritten from it (``--docs-only``: without computing).
+default model is solved twice, interleaved, both with the aggregation separator in the first
+solve (SCIP's default frequency, 10): ``without``, with it in the refined solve too (the
+round-3 behaviour), and ``default``, with it off in the refined solve
+(``options["sdlcs/refined_params"]``; the round-4 default, the change this script measured).
+Since round 5 the separator is off in every solve of a default model
+(``sdlcs.solvers.scip.STRENGTHENED_PARAMS``); ``benchmarks/solve_times.py --variants
+default,default-aggregation`` measures that.  Each run records the backend's solve time
+(root, restart, refined solve), the nodes, the termination and the objective.  The JSON holds
+the machine and the load; the table between the ``refined-params`` markers of
+docs/solve_speed.md is rewritten from it (``--docs-only``: without computing).
 """
 
 from __future__ import annotations
@@ -31,7 +35,9 @@ from sdlcs.io.machine import machine_info, write_generated_table, write_json
 
 BEGIN, END = "<!-- refined-params:begin -->", "<!-- refined-params:end -->"
 CASES = [(d, 20) for d in (0.2, 0.3, 0.4, 0.5, None)] + [(0.3, 30), (0.3, 40)]
-VARIANTS = {"without": {"sdlcs/refined_params": {}}, "default": {}}
+#: the JSON's keys; ``default`` is round 4's default (the JSON of round 4 holds the options it ran with)
+VARIANTS = {"without": {"separating/aggregation/freq": 10},
+            "default": {"separating/aggregation/freq": 10, "sdlcs/refined_params": {"separating/aggregation/freq": -1}}}
 
 
 def run(delta: float | None, N: int, seed: int, options: dict[str, Any]) -> dict[str, Any]:
@@ -104,7 +110,7 @@ def write_docs(data: dict[str, Any], path: Path) -> None:
                           source="benchmarks/results/refined_params.json", data=data, table=table(data),
                           detail="both interleaved in one run",
                           after="The backend's solve time (root, restart and refined solve; not the compile) "
-                                "without and with `REFINED_PARAMS`.")
+                                "without and with the aggregation separator off in the refined solve (round 4).")
     print(f"wrote {path}", file=sys.stderr)
 
 

@@ -56,8 +56,12 @@ Variants
 ``default-search`` the defaults with the racing roots before the first short search of a
                root that found no feasible point (SCIP only): the before of
                ``sdlcs.solvers.scip.SEARCH_NODES``;
-``default-refined`` the defaults with the restart's refined solve at the parameters of the
-               first solve (SCIP only): the before of ``sdlcs.solvers.scip.REFINED_PARAMS``.
+``default-refined`` the defaults with SCIP's aggregation separator in every solve (SCIP
+               only): the round-3 behaviour, the before of round 4 (the separator off in
+               the restart's refined solve);
+``default-aggregation`` the separator in the first solve and off in the refined one (SCIP
+               only): the round-4 behaviour, the before of round 5 (off in every solve of a
+               default model, ``sdlcs.solvers.scip.STRENGTHENED_PARAMS``).
 
 Baselines (issue 4): ``--baselines on`` also solves ERM [13] at β ∈ {1e3, 1e4, 1e5} and the
 chance complementarity of [14] at Δ_z = 0.5 on IPOPT, per preset, from the deterministic MIQP
@@ -110,18 +114,23 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default-convex": {},
     "default-search": {},
     "default-refined": {},
+    "default-aggregation": {},
 }
 #: variants that differ in the backend's parameters, not the formulation (SCIP only):
 #: ``default-convex`` is the defaults without ``sdlcs.solvers.scip.CONVEX_PARAMS`` (SCIP not
 #: told that the objective's epigraph rows are convex, RENS at SCIP's default node limit),
 #: the run before that fix; ``default-search`` is the defaults without the first short search
 #: (``sdlcs.solvers.scip.SEARCH_NODES``), the racing roots first as before round 4;
-#: ``default-refined`` the defaults with the refined solve at the first solve's parameters
-#: (no ``sdlcs.solvers.scip.REFINED_PARAMS``), as before round 4
+#: ``default-refined`` the defaults with SCIP's aggregation separator in every solve (its
+#: default frequency, 10), as before round 4; ``default-aggregation`` the separator in the
+#: first solve and off in the restart's refined solve, as in round 4 (the before of round 5,
+#: which turned it off in every solve, ``sdlcs.solvers.scip.STRENGTHENED_PARAMS``)
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
     "default-search": {"sdlcs/search_nodes": 0},
-    "default-refined": {"sdlcs/refined_params": {}},
+    "default-refined": {"separating/aggregation/freq": 10},
+    "default-aggregation": {"separating/aggregation/freq": 10,
+                            "sdlcs/refined_params": {"separating/aggregation/freq": -1}},
 }
 CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)
@@ -669,9 +678,11 @@ def branchings_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-#: Generated blocks of docs/solve_speed.md that compare a "before" variant with the defaults
-#: in the same run (:func:`variants_table`), by block name.
-VARIANT_BLOCKS = {"search": "default-search", "refined": "default-refined"}
+#: Generated blocks of docs/solve_speed.md that compare a "before" variant with an "after"
+#: one in the same run (:func:`variants_table`), by block name: round 4's two changes and
+#: round 5's.
+VARIANT_BLOCKS = {"search": ("default-search", "default"), "refined": ("default-refined", "default-aggregation"),
+                  "aggregation": ("default-aggregation", "default")}
 
 
 def variants_table(summary: dict[str, Any], before: str, after: str = "default") -> str:
@@ -745,8 +756,8 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
     d = replace_block(d, "cases", cases_table(summary))
     if "<!-- solve_times:incumbents -->" in d and incumbents_table(payload["rows"]):
         d = replace_block(d, "incumbents", incumbents_table(payload["rows"]))
-    for block, before in VARIANT_BLOCKS.items():
-        table = variants_table(summary, before)
+    for block, (before, after) in VARIANT_BLOCKS.items():
+        table = variants_table(summary, before, after)
         if f"<!-- solve_times:{block} -->" in d and table:
             d = replace_block(d, block, table)
     if "<!-- solve_times:branchings -->" in d:

@@ -220,17 +220,30 @@ def _refined_aggregation(monkeypatch, options):
     return calls[0]["aggregation"], calls[-1]["aggregation"]
 
 
-def test_the_refined_solve_runs_without_the_aggregation_separator(monkeypatch):
-    from sdlcs.solvers.scip import REFINED_PARAMS
+def test_every_solve_of_a_default_model_runs_without_the_aggregation_separator(monkeypatch):
+    from sdlcs.solvers.scip import REFINED_PARAMS, STRENGTHENED_PARAMS
 
-    first, refined = _refined_aggregation(monkeypatch, {})
-    assert first == 10                                   # SCIP's default on the first model
-    assert refined == REFINED_PARAMS["separating/aggregation/freq"] == -1
+    assert STRENGTHENED_PARAMS["separating/aggregation/freq"] == -1 and REFINED_PARAMS == {}
+    assert _refined_aggregation(monkeypatch, {}) == (-1, -1)          # the first and the refined model
 
 
-def test_the_refined_params_can_be_replaced_and_the_users_options_win(monkeypatch):
-    assert _refined_aggregation(monkeypatch, {"sdlcs/refined_params": {}}) == (10, 10)
+def test_the_refined_params_win_over_the_users_other_options(monkeypatch):
+    """Round 4's behaviour (the separator in the first solve only) is still one option set
+    away, and a user's plain option applies to both solves."""
+    round4 = {"separating/aggregation/freq": 10, "sdlcs/refined_params": {"separating/aggregation/freq": -1}}
+    assert _refined_aggregation(monkeypatch, round4) == (10, -1)
     assert _refined_aggregation(monkeypatch, {"separating/aggregation/freq": 5}) == (5, 5)
+
+
+def test_the_papers_formulation_keeps_the_aggregation_separator():
+    from sdlcs.solvers.scip import ScipBackend
+
+    p = sdlcs.get_preset("cartpole")
+    for formulation, freq in (("paper", 10), ("default", -1)):
+        c = compile_(p.system, p.task.with_delta(0.1), "miqpcc", formulation=formulation)
+        model, _ = ScipBackend().build(c.problem, SolverSettings())
+        assert model.getParam("separating/aggregation/freq") == freq, formulation
+        model.freeProb()
 
 
 @pytest.mark.parametrize("bad", [[], "off", {1: 2}, {"separating/aggregaton/freq": -1},
@@ -361,16 +374,27 @@ def test_harness_compares_a_before_variant_with_the_defaults(tmp_path):
     table = st.variants_table(s, "default-refined")
     assert "| dual_manipulators Δ=0.3 | 3.00 → 2.00 | 4.00 → 3.00 | 15 (20) → 15 (20) | 0.67 | 0.75 |" in table
     assert st.variants_table(s, "default-search") == ""                   # not in this run
+    assert st.variants_table(s, "default", "default-refined").startswith(
+        "| case | wait s, default → default-refined")                    # any pair of the run
     docs = tmp_path / "d.md"
     docs.write_text("".join(f"<!-- solve_times:{b} -->\n<!-- /solve_times:{b} -->\n" for b in
-                            ("goals", "presets", "cases", "search", "refined")))
+                            ("goals", "presets", "cases", "search", "refined", "aggregation")))
     readme = tmp_path / "r.md"
     readme.write_text("<!-- solve_times:readme -->\n<!-- /solve_times:readme -->\n")
     st.write_docs({"machine": {"date": "d", "cpu": "c", "cores": 2}, "seeds": [0, 1], "rows": rows, "summary": s},
                   docs=docs, readme=readme)
     d = docs.read_text()
-    assert d.count("3.00 → 2.00") == 1                                     # the refined block only
-    assert "<!-- solve_times:search -->\n<!-- /solve_times:search -->" in d
+    assert d.count("3.00 → 2.00") == 0             # no block compares default-refined with default now
+    for block in ("search", "refined", "aggregation"):                     # none has both of its variants
+        assert f"<!-- solve_times:{block} -->\n<!-- /solve_times:{block} -->" in d
+    rows += [{**r, "variant": "default-aggregation"} for r in rows if r["variant"] == "default"]
+    st.write_docs({"machine": {"date": "d", "cpu": "c", "cores": 2}, "seeds": [0, 1], "rows": rows,
+                   "summary": st.summarize(rows, {})}, docs=docs, readme=readme)
+    d = docs.read_text()
+    refined = d[d.index("<!-- solve_times:refined -->"):d.index("<!-- /solve_times:refined -->")]
+    assert "default-refined → default-aggregation" in refined and "3.00 → 2.00" in refined
+    aggregation = d[d.index("<!-- solve_times:aggregation -->"):d.index("<!-- /solve_times:aggregation -->")]
+    assert "| dual_manipulators Δ=0.3 | 2.00 → 2.00 |" in aggregation
 
 
 def test_harness_records_where_the_restart_rule_found_its_point():

@@ -22,10 +22,10 @@ the NLP-based primal heuristics (subnlp, mpec, nlpdiving) and undercover (which 
 nonconvex constraints by fixing variables) cost more than they find on these convex MIQPs,
 and SCIP's own restarts repeat the root work.  On a problem with the strengthened rows
 (:data:`STRENGTHENED_PARAMS`) the root's separation also stops after 3 rounds without
-progress in the bound instead of 10: faster on all three presets, since the model already
-has the cuts that SCIP would search for; on the paper's formulation the same setting makes
-the dual manipulators at Δ = 0.2 time out (2.7 s -> > 60 s), so it is not applied there
-(``benchmarks/scip_params.py``).  ``settings.options`` overrides any of them.
+progress in the bound instead of 10, and SCIP's aggregation separator is off: the model
+already has the cuts that SCIP would search for; on the paper's formulation the stall
+setting makes the dual manipulators at Δ = 0.2 time out (2.7 s -> > 60 s), so neither is
+applied there (``benchmarks/scip_params.py``).  ``settings.options`` overrides any of them.
 
 Seeds
 -----
@@ -48,9 +48,9 @@ problem re-compiled with it as the start and its cost as an objective cutoff of 
 LPs (:mod:`sdlcs.formulations.miqpcc`), and that problem is solved.  Otherwise the same
 SCIP run simply continues, so a problem that the root nearly closes pays nothing.  The
 restart keeps the optimum: the cutoff removes only plans worse than a known one, so the
-refined problem's bound is valid for the original.  The refined solve runs with
-:data:`REFINED_PARAMS` on top of the other parameters (``settings.options`` still wins;
-``settings.options["sdlcs/refined_params"]`` replaces them).  ``settings.options["sdlcs/restart_gap"]``
+refined problem's bound is valid for the original.  The refined solve runs with the same
+parameters as the first, and ``settings.options["sdlcs/refined_params"]`` (a dict, default
+:data:`REFINED_PARAMS`: none) on top of all of them, the user's other options included.  ``settings.options["sdlcs/restart_gap"]``
 sets the threshold (None: never restart), ``settings.options["sdlcs/search_nodes"]`` the
 nodes of the first short search, the root included (0: none, the racing roots come first;
 a user's node limit below it can end the solve there without a plan) and
@@ -94,9 +94,21 @@ DEFAULT_PARAMS: dict[str, Any] = {
 
 #: Set on top of :data:`DEFAULT_PARAMS` for a problem that carries the strengthened rows
 #: (``MIQP.meta["strengthened"]``: LP-derived big-M, bounds and hull cuts): fewer stalled root
-#: separation rounds.  The paper's formulation needs SCIP's own cuts and keeps SCIP's 10.
+#: separation rounds, and no aggregation separator.  The paper's formulation needs SCIP's own
+#: cuts and keeps SCIP's 10 rounds and the separator.
+#:
+#: The aggregation separator (c-MIR, flow cover and knapsack cover cuts from aggregated rows)
+#: spent most of the root and of the restart's refined solve for cuts that the strengthened
+#: rows already imply: on the sliding box its root takes 0.13-0.20 s without it against
+#: 0.33-0.63 s with it, for a bound of 24.89 against 25.02 (Δ = 0.5, seed 0), and on the dual
+#: manipulators at Δ = 0.5, seed 0, it took 0.85 of the refined solve's 1.52 s.  Off in every
+#: solve since round 5 of issue 18 (off in the refined solve alone in round 4); the trees grow
+#: on some cases, the waits fall on the box, the cartpole and the own systems
+#: (``python benchmarks/solve_times.py --variants default,default-aggregation``,
+#: docs/solve_speed.md).
 STRENGTHENED_PARAMS: dict[str, Any] = {
     "separating/maxstallroundsroot": 3,
+    "separating/aggregation/freq": -1,
 }
 
 #: Set whenever the objective's Hessian is positive semidefinite (every MIQP of
@@ -187,18 +199,14 @@ RACE_ROOTS = 5
 #: (``python benchmarks/solve_times.py --variants default,default-search``, docs/solve_speed.md).
 SEARCH_NODES = 30
 
-#: SCIP parameters of the restart's refined solve, on top of the others (module docstring):
-#: SCIP's aggregation separator (c-MIR, flow cover and knapsack cover cuts from aggregated
-#: rows) is off there.  The refined model's big-M and bounds come from bound LPs under the
-#: cutoff of a known plan's cost, and on it the separator spent most of the solve for cuts
-#: that did not shrink the tree: 0.85 of 1.52 s on the dual manipulators at Δ = 0.5, seed 0.
-#: Over the dual's seven cases and seeds 0-9 the backend's solves took 1.83 s against 2.51 s
-#: in the median and 4.4 s against 10.5 s at worst without it (``benchmarks/refined_params.py``,
-#: docs/solve_speed.md, round 4).  The unrefined models keep it: without separation the sliding box takes 16 s
-#: instead of 0.6 s (``benchmarks/scip_params.py``).
-REFINED_PARAMS: dict[str, Any] = {
-    "separating/aggregation/freq": -1,
-}
+#: SCIP parameters of the restart's refined solve alone (module docstring): none by default.
+#: ``settings.options["sdlcs/refined_params"]`` sets them, on top of every other parameter,
+#: the user's options included (the more specific setting wins).  Round 4 of issue 18 turned
+#: the aggregation separator off here; round 5 turned it off in every solve of a strengthened
+#: model (:data:`STRENGTHENED_PARAMS`).  The round-4 behaviour is
+#: ``options={"separating/aggregation/freq": 10, "sdlcs/refined_params":
+#: {"separating/aggregation/freq": -1}}`` (the harness's ``default-aggregation`` variant).
+REFINED_PARAMS: dict[str, Any] = {}
 
 #: Restart when the root node's relative gap exceeds this (module docstring).
 RESTART_GAP = 0.9
@@ -244,10 +252,8 @@ def _refined_params(settings: SolverSettings) -> dict[str, Any]:
 def _check_refined_params(model: Any, settings: SolverSettings) -> None:
     """Raise a clear :class:`SolverError` now, before any solve, if SCIP rejects a name or a
     value of the refined solve's parameters (they are first set after the root otherwise).
-    Each is set on ``model`` and set back; the user's own options are checked by the build."""
+    Each is set on ``model`` and set back."""
     for k, val in _refined_params(settings).items():
-        if k in settings.options:
-            continue
         try:
             with solver_output(settings.verbose, "SCIP"):
                 old = model.getParam(k)
@@ -658,7 +664,7 @@ class ScipBackend:
             if left <= 0:
                 return None
             sub = settings.replace(time_limit=left)
-        sub = sub.replace(options={**_refined_params(settings), **settings.options})
+        sub = sub.replace(options={**settings.options, **_refined_params(settings)})
         r = self.solve(new, sub)
         if r.x is None or r.termination not in (Termination.OPTIMAL, Termination.FEASIBLE):
             log.warning("SCIP restart: the refined problem returned %s (%s); continuing the original search",
