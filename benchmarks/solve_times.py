@@ -678,11 +678,24 @@ def branchings_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+#: The committed run of round 4 of issue 18: the page's round-4 section is generated from it,
+#: so that its text and its tables stay one run.
+ROUND4 = ROOT / "benchmarks" / "results" / "solve_times_round4.json"
+
 #: Generated blocks of docs/solve_speed.md that compare a "before" variant with an "after"
-#: one in the same run (:func:`variants_table`), by block name: round 4's two changes and
-#: round 5's.
-VARIANT_BLOCKS = {"search": ("default-search", "default"), "refined": ("default-refined", "default-aggregation"),
-                  "aggregation": ("default-aggregation", "default")}
+#: one in the same run (:func:`variants_table`), by block name: (before, after, the run's
+#: JSON, None for the run being written).  Round 4's two changes come from its own run.
+VARIANT_BLOCKS: dict[str, tuple[str, str, Path | None]] = {
+    "search": ("default-search", "default", ROUND4), "refined": ("default-refined", "default", ROUND4),
+    "aggregation": ("default-aggregation", "default", None)}
+#: The run of the ``incumbents`` block (where the restart rule found its point), part of the
+#: round-4 section (None: the run being written).
+INCUMBENTS_SOURCE: Path | None = ROUND4
+
+
+def _rows_of(path: Path | None, payload: dict[str, Any]) -> list[dict[str, Any]]:
+    """The rows of the run in ``path`` (None: ``payload``'s)."""
+    return payload["rows"] if path is None else json.loads(path.read_text())["rows"]
 
 
 def variants_table(summary: dict[str, Any], before: str, after: str = "default") -> str:
@@ -754,11 +767,19 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
     d = replace_block(d, "goals", stamp + "\n\n" + goals_table(summary))
     d = replace_block(d, "presets", readme_table(summary))
     d = replace_block(d, "cases", cases_table(summary))
-    if "<!-- solve_times:incumbents -->" in d and incumbents_table(payload["rows"]):
-        d = replace_block(d, "incumbents", incumbents_table(payload["rows"]))
-    for block, (before, after) in VARIANT_BLOCKS.items():
-        table = variants_table(summary, before, after)
-        if f"<!-- solve_times:{block} -->" in d and table:
+    inc = INCUMBENTS_SOURCE
+    if "<!-- solve_times:incumbents -->" in d and (inc is None or inc.is_file()):
+        table = incumbents_table(_rows_of(inc, payload))
+        if table:
+            d = replace_block(d, "incumbents", table)
+    summaries: dict[Path | None, dict[str, Any]] = {None: summary}
+    for block, (before, after, source) in VARIANT_BLOCKS.items():
+        if f"<!-- solve_times:{block} -->" not in d or (source is not None and not source.is_file()):
+            continue
+        if source not in summaries:
+            summaries[source] = summarize(_rows_of(source, payload), reference_optima())
+        table = variants_table(summaries[source], before, after)
+        if table:
             d = replace_block(d, block, table)
     if "<!-- solve_times:branchings -->" in d:
         d = replace_block(d, "branchings", branchings_table(payload["rows"]))

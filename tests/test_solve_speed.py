@@ -366,8 +366,12 @@ def test_harness_branchings_table_and_solver_option_variants():
     assert obj["met"] is True and "over 3 runs" in obj["measured"]
 
 
-def test_harness_compares_a_before_variant_with_the_defaults(tmp_path):
+def test_harness_compares_a_before_variant_with_the_defaults(tmp_path, monkeypatch):
     st = _harness()
+    # every block from the run being written (the page takes round 4's from its own JSON)
+    monkeypatch.setattr(st, "VARIANT_BLOCKS", {b: (before, after, None) for b, (before, after, _)
+                                               in st.VARIANT_BLOCKS.items()})
+    monkeypatch.setattr(st, "INCUMBENTS_SOURCE", None)
     rows = [_row("dual_manipulators/Δ=0.3", v, "scip", seed, w, w, system="dual_manipulators")
             for v, waits in (("default-refined", (2.0, 4.0)), ("default", (1.0, 3.0))) for seed, w in enumerate(waits)]
     s = st.summarize(rows, {})
@@ -384,17 +388,38 @@ def test_harness_compares_a_before_variant_with_the_defaults(tmp_path):
     st.write_docs({"machine": {"date": "d", "cpu": "c", "cores": 2}, "seeds": [0, 1], "rows": rows, "summary": s},
                   docs=docs, readme=readme)
     d = docs.read_text()
-    assert d.count("3.00 → 2.00") == 0             # no block compares default-refined with default now
-    for block in ("search", "refined", "aggregation"):                     # none has both of its variants
+    assert d.count("3.00 → 2.00") == 1                                     # the refined block only
+    for block in ("search", "aggregation"):                                # neither has both of its variants
         assert f"<!-- solve_times:{block} -->\n<!-- /solve_times:{block} -->" in d
-    rows += [{**r, "variant": "default-aggregation"} for r in rows if r["variant"] == "default"]
+    rows += [{**r, "variant": "default-aggregation", "wait": 2 * r["wait"]} for r in rows if r["variant"] == "default"]
     st.write_docs({"machine": {"date": "d", "cpu": "c", "cores": 2}, "seeds": [0, 1], "rows": rows,
                    "summary": st.summarize(rows, {})}, docs=docs, readme=readme)
     d = docs.read_text()
-    refined = d[d.index("<!-- solve_times:refined -->"):d.index("<!-- /solve_times:refined -->")]
-    assert "default-refined → default-aggregation" in refined and "3.00 → 2.00" in refined
     aggregation = d[d.index("<!-- solve_times:aggregation -->"):d.index("<!-- /solve_times:aggregation -->")]
-    assert "| dual_manipulators Δ=0.3 | 2.00 → 2.00 |" in aggregation
+    assert "default-aggregation → default" in aggregation
+    assert "| dual_manipulators Δ=0.3 | 4.00 → 2.00 | 6.00 → 3.00 |" in aggregation
+
+
+def test_the_round4_blocks_come_from_the_round4_run(tmp_path, monkeypatch):
+    """A block whose source is an earlier run's JSON is built from that run, not from the one
+    being written."""
+    st = _harness()
+    old = [{**_row("sliding_box/Δ=0.5", v, "scip", seed, w, w, system="sliding_box"), "incumbent_from": "root"}
+           for v, waits in (("default-search", (4.0, 6.0)), ("default", (2.0, 3.0))) for seed, w in enumerate(waits)]
+    src = tmp_path / "round4.json"
+    src.write_text(json.dumps({"rows": old}))
+    monkeypatch.setattr(st, "VARIANT_BLOCKS", {"search": ("default-search", "default", src)})
+    monkeypatch.setattr(st, "INCUMBENTS_SOURCE", src)
+    rows = [_row("sliding_box/Δ=0.5", v, "scip", 0, 1.0, 1.0, system="sliding_box") for v in ("default-search", "default")]
+    docs = tmp_path / "d.md"
+    docs.write_text("".join(f"<!-- solve_times:{b} -->\n<!-- /solve_times:{b} -->\n" for b in
+                            ("goals", "presets", "cases", "search")))
+    readme = tmp_path / "r.md"
+    readme.write_text("<!-- solve_times:readme -->\n<!-- /solve_times:readme -->\n")
+    st.write_docs({"machine": {"date": "d", "cpu": "c", "cores": 2}, "seeds": [0], "rows": rows,
+                   "summary": st.summarize(rows, {})}, docs=docs, readme=readme)
+    search = docs.read_text().split("<!-- solve_times:search -->")[1]
+    assert "| sliding_box Δ=0.5 | 5.00 → 2.50 | 6.00 → 3.00 |" in search
 
 
 def test_harness_records_where_the_restart_rule_found_its_point():
