@@ -77,7 +77,8 @@ from sdlcs.solvers.miqp import MIQP, drop_negligible_terms, is_diagonal
 from sdlcs.solvers.base import (SolverResult, SolverSettings, Termination, relative_gap, solver_output,
                                 solver_parameters)
 
-__all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "CONVEX_PARAMS", "REFINED_PARAMS", "RESTART_GAP",
+__all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "CONVEX_PARAMS", "REFINED_PARAMS", "RACE_PARAMS",
+           "RESTART_GAP",
            "SEARCH_NODES", "RACE_ROOTS", "seed_params",
            "convex_objective", "branching_counts"]
 
@@ -207,6 +208,15 @@ SEARCH_NODES = 30
 #: ``options={"separating/aggregation/freq": 10, "sdlcs/refined_params":
 #: {"separating/aggregation/freq": -1}}`` (the harness's ``default-aggregation`` variant).
 REFINED_PARAMS: dict[str, Any] = {}
+
+#: SCIP parameters of the racing roots, on top of the others (the user's options win): SCIP's
+#: aggregation separator at its default frequency.  A racing root is there to find a feasible
+#: point where the seed's own root and first nodes found none, and its cuts move the LP
+#: solutions that the heuristics start from: on the dual manipulators with exact contact
+#: (the shrinking-horizon controller's first window, Δ = 0.1, seed 0) no root and no node of
+#: 60 s found a point without the separator, and the root of the second racing seed with it
+#: did (docs/solve_speed.md, round 5).
+RACE_PARAMS: dict[str, Any] = {"separating/aggregation/freq": 10}
 
 #: Restart when the root node's relative gap exceeds this (module docstring).
 RESTART_GAP = 0.9
@@ -605,7 +615,8 @@ class ScipBackend:
         for j in range(1, _race_roots(settings) + 1):
             if settings.time_limit is not None and time.perf_counter() - t1 >= settings.time_limit:
                 return None, "none"
-            other, w = self.build(prob, settings.replace(seed=_race_seed(settings.seed, j)))
+            other, w = self.build(prob, settings.replace(seed=_race_seed(settings.seed, j),
+                                                         options={**RACE_PARAMS, **settings.options}))
             other.setParam("limits/nodes", 1)
             if settings.time_limit is not None:
                 other.setParam("limits/time", max(settings.time_limit - (time.perf_counter() - t1), 1e-3))
