@@ -41,7 +41,7 @@ deterministic formulations without a MIP start do), the solve first stops after 
 If the root found no feasible point, the search itself runs on until its first incumbent,
 for at most :data:`SEARCH_NODES` nodes in all (the root included); if it finds none there, the roots of
 :data:`RACE_ROOTS` other seeds are tried for one (racing ramp-up: their heuristics start from
-other LP solutions), and last the search is run on until its first incumbent.  If the relative gap between that point's cost and the
+other LP solutions; they keep SCIP's aggregation separator, :data:`RACE_PARAMS`), and last the search is run on until its first incumbent.  If the relative gap between that point's cost and the
 root's bound is above :data:`RESTART_GAP` (the bound proves less than a tenth of the cost:
 the relaxation is weak), the point is polished by mode moves and the
 problem re-compiled with it as the start and its cost as an objective cutoff of the bound
@@ -100,11 +100,12 @@ DEFAULT_PARAMS: dict[str, Any] = {
 #:
 #: The aggregation separator (c-MIR, flow cover and knapsack cover cuts from aggregated rows)
 #: spent most of the root and of the restart's refined solve for cuts that the strengthened
-#: rows already imply: on the sliding box its root takes 0.13-0.20 s without it against
-#: 0.33-0.63 s with it, for a bound of 24.89 against 25.02 (Δ = 0.5, seed 0), and on the dual
-#: manipulators at Δ = 0.5, seed 0, it took 0.85 of the refined solve's 1.52 s.  Off in every
-#: solve since round 5 of issue 18 (off in the refined solve alone in round 4); the trees grow
-#: on some cases, the waits fall on the box, the cartpole and the own systems
+#: rows already imply: on the sliding box its root took 0.13-0.20 s without it against
+#: 0.33-0.63 s with it, for a bound of 24.89 against 25.02 (Δ = 0.5, seeds 0-1, scratch runs of
+#: one root node), and on the dual manipulators at Δ = 0.5, seed 0, it took 0.85 of the
+#: refined solve's 1.52 s.  Off in the first and the refined solve since round 5 of issue 18
+#: (off in the refined solve alone in round 4); the racing roots keep it (:data:`RACE_PARAMS`).
+#: Some trees grow, but the waits fall on the box and the cartpole, and the dual is unchanged
 #: (``python benchmarks/solve_times.py --variants default,default-aggregation``,
 #: docs/solve_speed.md).
 STRENGTHENED_PARAMS: dict[str, Any] = {
