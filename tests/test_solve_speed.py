@@ -246,6 +246,28 @@ def test_the_papers_formulation_keeps_the_aggregation_separator():
         model.freeProb()
 
 
+@pytest.mark.parametrize("options,race", [({}, 10), ({"separating/aggregation/freq": -1}, -1)])
+def test_the_racing_roots_keep_the_separator_unless_the_user_sets_it(monkeypatch, options, race):
+    """The seed's own root finds nothing (its heuristics off): the racing roots are built with
+    RACE_PARAMS on top of the defaults, and the user's options win over both."""
+    _heuristics_off_for(monkeypatch, {0})
+    built = []
+    inner = ScipBackend.build
+
+    def spy(self, prob, settings):
+        model, v = inner(self, prob, settings)
+        built.append(model.getParam("separating/aggregation/freq"))
+        return model, v
+
+    monkeypatch.setattr(ScipBackend, "build", spy)
+    c = _compiled("cartpole", 0.1)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=0,
+                                                            options={"sdlcs/search_nodes": 0, **options}))
+    assert r.termination is Termination.OPTIMAL, r.message
+    assert built[0] == -1 and len(built) >= 2                  # the seed's own model, then racing roots
+    assert all(a == race for a in built[1:])
+
+
 def test_the_racing_roots_find_the_exact_contact_windows_plan(monkeypatch):
     """The dual manipulators' exact-contact window at Δ = 0.1, x0 of the task (the
     shrinking-horizon controller's first plan; real SCIP end to end).  With the aggregation
@@ -284,6 +306,17 @@ def test_bad_refined_params_is_a_clear_error(bad):
     c = _compiled("cartpole", 0.1)
     with pytest.raises(SolverError, match="sdlcs/refined_params"):
         get_backend("scip").solve(c.problem, SolverSettings(options={"sdlcs/refined_params": bad}))
+
+
+@pytest.mark.parametrize("options", [{"separating/aggregation/freq": 5,
+                                      "sdlcs/refined_params": {"separating/aggregation/freq": -5}},
+                                     {"sdlcs/refined_params": {"limits/time": 5.0}}])
+def test_the_refined_params_are_checked_even_beside_a_users_option(options):
+    """A bad refined value is refused although the user's own option of that name is good
+    (the refined one wins in the refined solve), and limits cannot be set for it alone."""
+    c = _compiled("cartpole", 0.1)
+    with pytest.raises(SolverError, match="sdlcs/refined_params"):
+        get_backend("scip").solve(c.problem, SolverSettings(options=options))
 
 
 @pytest.mark.parametrize("option", ["sdlcs/race_roots", "sdlcs/search_nodes"])
@@ -441,15 +474,18 @@ def test_the_round4_blocks_come_from_the_round4_run(tmp_path, monkeypatch):
     monkeypatch.setattr(st, "VARIANT_BLOCKS", {"search": ("default-search", "default", src)})
     monkeypatch.setattr(st, "INCUMBENTS_SOURCE", src)
     rows = [_row("sliding_box/Δ=0.5", v, "scip", 0, 1.0, 1.0, system="sliding_box") for v in ("default-search", "default")]
+    rows = [{**r, "incumbent_from": "race"} for r in rows]
     docs = tmp_path / "d.md"
     docs.write_text("".join(f"<!-- solve_times:{b} -->\n<!-- /solve_times:{b} -->\n" for b in
-                            ("goals", "presets", "cases", "search")))
+                            ("goals", "presets", "cases", "search", "incumbents")))
     readme = tmp_path / "r.md"
     readme.write_text("<!-- solve_times:readme -->\n<!-- /solve_times:readme -->\n")
     st.write_docs({"machine": {"date": "d", "cpu": "c", "cores": 2}, "seeds": [0], "rows": rows,
                    "summary": st.summarize(rows, {})}, docs=docs, readme=readme)
     search = docs.read_text().split("<!-- solve_times:search -->")[1]
     assert "| sliding_box Δ=0.5 | 5.00 → 2.50 | 6.00 → 3.00 |" in search
+    incumbents = docs.read_text().split("<!-- solve_times:incumbents -->")[1]
+    assert "| sliding_box Δ=0.5 | 2 | 2 | 0 | 0 |" in incumbents       # the old run's: two seeds, both at the root
 
 
 def test_harness_records_where_the_restart_rule_found_its_point():

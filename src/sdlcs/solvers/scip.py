@@ -204,14 +204,14 @@ SEARCH_NODES = 30
 #: SCIP parameters of the restart's refined solve alone (module docstring): none by default.
 #: ``settings.options["sdlcs/refined_params"]`` sets them, on top of every other parameter,
 #: the user's options included (the more specific setting wins).  Round 4 of issue 18 turned
-#: the aggregation separator off here; round 5 turned it off in every solve of a strengthened
-#: model (:data:`STRENGTHENED_PARAMS`).  The round-4 behaviour is
+#: the aggregation separator off here; round 5 turned it off in the first and the refined solve
+#: of a strengthened model (:data:`STRENGTHENED_PARAMS`; the racing roots keep it).  The round-4 behaviour is
 #: ``options={"separating/aggregation/freq": 10, "sdlcs/refined_params":
 #: {"separating/aggregation/freq": -1}}`` (the harness's ``default-aggregation`` variant).
 REFINED_PARAMS: dict[str, Any] = {}
 
 #: SCIP parameters of the racing roots, on top of the others (the user's options win): SCIP's
-#: aggregation separator at its default frequency.  A racing root is there to find a feasible
+#: aggregation separator at SCIP 10's default frequency, 10.  A racing root is there to find a feasible
 #: point where the seed's own root and first nodes found none, and its cuts move the LP
 #: solutions that the heuristics start from: on the dual manipulators with exact contact
 #: (the shrinking-horizon controller's first window, Δ = 0.1, seed 0) no root and no node of
@@ -257,6 +257,11 @@ def _refined_params(settings: SolverSettings) -> dict[str, Any]:
     if not isinstance(raw, dict) or not all(isinstance(k, str) for k in raw):
         raise SolverError(f"option sdlcs/refined_params must be a dict of SCIP parameter names to values "
                           f"(the refined solve's parameters; {{}}: none), got {raw!r}")
+    limits = sorted(k for k in raw if k.startswith("limits/"))
+    if limits:
+        raise SolverError(f"option sdlcs/refined_params: {', '.join(limits)} cannot be set for the refined solve "
+                          "alone (it would replace the time left of the whole solve); set limits with "
+                          "SolverSettings.time_limit or the options of the whole solve")
     return dict(raw)
 
 
