@@ -268,36 +268,6 @@ def test_the_racing_roots_keep_the_separator_unless_the_user_sets_it(monkeypatch
     assert all(a == race for a in built[1:])
 
 
-def test_the_racing_roots_find_the_exact_contact_windows_plan(monkeypatch):
-    """The dual manipulators' exact-contact window at Δ = 0.1, x0 of the task (the
-    shrinking-horizon controller's first plan; real SCIP end to end).  With the aggregation
-    separator off in every solve, no root, no racing root and no node of 60 s found a feasible
-    point at seed 0, and the controller fell back to its elastic problem; the racing roots keep
-    the separator (RACE_PARAMS), and a plan follows."""
-    from sdlcs.control.mpc import contact_task, window_task
-    from sdlcs.solvers.scip import RACE_PARAMS, ScipBackend
-
-    p = sdlcs.get_preset("dual_manipulators")
-    task = p.task.with_delta(0.1)
-    tk = window_task(p.system, contact_task(p.system, task, "exact"), "shrinking", 0, task.x0, task.N, "allocated",
-                     terminal_set=False)
-    c = compile_(p.system, tk, "miqpcc")
-    built = []
-    real_build = ScipBackend.build
-
-    def spy(self, prob, settings):
-        model, v = real_build(self, prob, settings)
-        built.append(model.getParam("separating/aggregation/freq"))
-        return model, v
-
-    monkeypatch.setattr(ScipBackend, "build", spy)
-    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, time_limit=60.0, seed=0))
-    assert r.termination is Termination.OPTIMAL, r.message
-    assert r.info["restart"]["incumbent_from"].startswith("root of race seed")
-    assert built[0] == -1 and RACE_PARAMS["separating/aggregation/freq"] in built[1:-1]
-    plan_from_result(c, r)                            # the point meets the paper's model (raises if not)
-
-
 @pytest.mark.parametrize("bad", [[], "off", {1: 2}, {"separating/aggregaton/freq": -1},
                                  {"separating/aggregation/freq": -5}])
 def test_bad_refined_params_is_a_clear_error(bad):

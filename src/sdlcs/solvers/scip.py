@@ -216,7 +216,8 @@ REFINED_PARAMS: dict[str, Any] = {}
 #: solutions that the heuristics start from: on the dual manipulators with exact contact
 #: (the shrinking-horizon controller's first window, Δ = 0.1, seed 0) no root and no node of
 #: 60 s found a point without the separator, and the root of the second racing seed with it
-#: did (docs/solve_speed.md, round 5).
+#: did (docs/solve_speed.md, round 5; with other last bits of the compile neither finds one at
+#: that seed, so this restores round 4's diversity, it does not cure that case).
 RACE_PARAMS: dict[str, Any] = {"separating/aggregation/freq": 10}
 
 #: Restart when the root node's relative gap exceeds this (module docstring).
