@@ -11,8 +11,8 @@ default model is solved twice, interleaved, both with the aggregation separator 
 solve (SCIP's default frequency, 10): ``without``, with it in the refined solve too (the
 round-3 behaviour), and ``default``, with it off in the refined solve
 (``options["sdlcs/refined_params"]``; the round-4 default, the change this script measured).
-Since round 5 the separator is off in every solve of a default model
-(``sdlcs.solvers.scip.STRENGTHENED_PARAMS``); ``benchmarks/solve_times.py --variants
+Since round 5 the separator is off in the first and the refined solve of a default model
+(``sdlcs.solvers.scip.STRENGTHENED_PARAMS``; the racing roots keep it); ``benchmarks/solve_times.py --variants
 default,default-aggregation`` measures that.  Each run records the backend's solve time
 (root, restart, refined solve), the nodes, the termination and the objective.  The JSON holds
 the machine and the load; the table between the ``refined-params`` markers of

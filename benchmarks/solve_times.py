@@ -60,8 +60,9 @@ Variants
                only): the round-3 behaviour, the before of round 4 (the separator off in
                the restart's refined solve);
 ``default-aggregation`` the separator in the first solve and off in the refined one (SCIP
-               only): the round-4 behaviour, the before of round 5 (off in every solve of a
-               default model, ``sdlcs.solvers.scip.STRENGTHENED_PARAMS``).
+               only): the round-4 behaviour, the before of round 5 (off in the first and the
+               refined solve of a default model, ``sdlcs.solvers.scip.STRENGTHENED_PARAMS``;
+               the racing roots keep it).
 
 Baselines (issue 4): ``--baselines on`` also solves ERM [13] at β ∈ {1e3, 1e4, 1e5} and the
 chance complementarity of [14] at Δ_z = 0.5 on IPOPT, per preset, from the deterministic MIQP
@@ -124,7 +125,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
 #: ``default-refined`` the defaults with SCIP's aggregation separator in every solve (its
 #: default frequency, 10), as before round 4; ``default-aggregation`` the separator in the
 #: first solve and off in the restart's refined solve, as in round 4 (the before of round 5,
-#: which turned it off in every solve, ``sdlcs.solvers.scip.STRENGTHENED_PARAMS``)
+#: which turned it off in the first solve too, ``sdlcs.solvers.scip.STRENGTHENED_PARAMS``)
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
     "default-search": {"sdlcs/search_nodes": 0},
@@ -767,9 +768,8 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
     d = replace_block(d, "goals", stamp + "\n\n" + goals_table(summary))
     d = replace_block(d, "presets", readme_table(summary))
     d = replace_block(d, "cases", cases_table(summary))
-    inc = INCUMBENTS_SOURCE
-    if "<!-- solve_times:incumbents -->" in d and (inc is None or inc.is_file()):
-        table = incumbents_table(_rows_of(inc, payload))
+    if "<!-- solve_times:incumbents -->" in d and (INCUMBENTS_SOURCE is None or INCUMBENTS_SOURCE.is_file()):
+        table = incumbents_table(_rows_of(INCUMBENTS_SOURCE, payload))
         if table:
             d = replace_block(d, "incumbents", table)
     summaries: dict[Path | None, dict[str, Any]] = {None: summary}
