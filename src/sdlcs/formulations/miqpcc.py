@@ -35,6 +35,10 @@ the paper's (see ``docs/solve_speed.md`` for what each option measured):
     A MIP start: a previous :class:`~sdlcs.plan.Plan`, a flat vector, or z alone (N, nc);
     a point that is infeasible for this model is passed as its modes only (a partial start
     that the backend completes).  Used to warm start a Δ sweep.
+``rollout=True``
+    Offer the backend a primal heuristic (:attr:`~sdlcs.solvers.miqp.MIQP.guess`,
+    :mod:`~.rollout`): roll the mean LCS out under a relaxation's inputs, read the modes off
+    the gaps and solve that mode sequence's QP.  It adds no row; the feasible set is unchanged.
 ``polish=True``
     With a feasible full start: first improve it by moving its mode switches
     (:func:`~sdlcs.solvers.modesearch.polish_modes`, fixed-mode QPs on HiGHS).
@@ -63,6 +67,7 @@ from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.formulations.base import Compiled
 from sdlcs.formulations.allocation import ALLOCATIONS, add_joint_allocation, joint_budget, loosest_margins
+from sdlcs.formulations.rollout import RolloutGuess
 from sdlcs.formulations.common import Margins, layout, linear_blocks, mode_aware_spread, precheck, prepare
 from sdlcs.formulations.strengthen import (Cutoff, ModeBounds, hull_cuts, lp_bounds, reachability_bounds,
                                            trivial_bounds)
@@ -75,12 +80,12 @@ log = logging.getLogger(__name__)
 #: The options of the paper's formulation (one M, nothing added).
 PAPER_OPTIONS: dict[str, Any] = {"big_m": "paper", "bounds": None, "bound_rounds": 0, "fix_modes": False,
                                  "cuts": None, "indicators": False, "priorities": False, "start": None,
-                                 "polish": False, "cutoff": False}
+                                 "polish": False, "cutoff": False, "rollout": False}
 
 #: The strengthened combination that measured fastest (docs/solve_speed.md).
 STRENGTHENED_OPTIONS: dict[str, Any] = {"big_m": "tight", "bounds": "lp", "bound_rounds": 2, "fix_modes": True,
                                         "cuts": "hull", "indicators": False, "priorities": False, "start": None,
-                                        "polish": True, "cutoff": True}
+                                        "polish": True, "cutoff": True, "rollout": True}
 
 #: The default: the strengthened formulation.  Its bounds were checked against the exact
 #: maxima over the paper's MIQP (tests/test_formulation_options.py and docs/solve_speed.md).
@@ -123,7 +128,7 @@ def resolve_options(formulation: str | None = None, **options: Any) -> dict[str,
     for k, allowed in _CHOICES.items():
         if out[k] not in allowed:
             raise TaskError(f"{k} must be one of {allowed}, got {out[k]!r}")
-    for k in ("fix_modes", "indicators", "priorities", "polish", "cutoff"):
+    for k in ("fix_modes", "indicators", "priorities", "polish", "cutoff", "rollout"):
         if not isinstance(out[k], (bool, np.bool_)):
             raise TaskError(f"{k} must be True or False, got {out[k]!r}")
         out[k] = bool(out[k])
@@ -392,9 +397,14 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, *, margins:
     if opts["start"] is None and _cutoff_applies(opts):
         refine = functools.partial(_refine, system, task, stochastic, method,
                                    {k: v for k, v in options.items() if k != "start"}, margins=margins)
+    guess = None
+    if opts["rollout"]:
+        open_band = hi_c >= lo_c                   # contact is possible at all
+        guess = RolloutGuess(system, np.where(open_band, (hi_c + lo_f) / 2.0, -np.inf).reshape(N, nc),
+                             np.where(open_band, np.maximum((lo_c + hi_c) / 2.0, 0.0), 0.0).reshape(N, nc))
     prob = MIQP(P=P, q=np.zeros(n), c=0.0, A_eq=blk["dyn"], b_eq=blk["dyn_rhs"], A_in=A_in, b_in=b_in,
                 lb=lb, ub=ub, integer=integer, layout=lay, row_names_in=names, priority=priority, start=start,
-                indicators=indicators, refine=refine,
+                indicators=indicators, refine=refine, guess=guess,
                 meta={"method": method, "big_m": opts["big_m"],
                       "strengthened": opts["big_m"] == "tight" and opts["bounds"] == "lp" and opts["cuts"] == "hull"})
     build = time.perf_counter() - t0

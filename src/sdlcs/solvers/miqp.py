@@ -168,6 +168,14 @@ class MIQP:
         (:mod:`sdlcs.solvers.scip`).  Set by the MIQPCC and deterministic compilers when the
         cutoff applies; a compiler that adds rows to their model must drop it.  Picklable
         (a ``functools.partial``).
+    guess : callable, optional
+        ``guess(prob, v)`` returns ``(point, source)``: a feasible point of ``prob`` (or None)
+        built from the relaxation point ``v`` (flat, or None) by a model-aware heuristic, and
+        a label of where it came from.  A backend may call it while it has no incumbent
+        (:mod:`sdlcs.solvers.scip`: SCIP's LP at a node).  Set by the MIQPCC and
+        deterministic compilers (:class:`~sdlcs.formulations.rollout.RolloutGuess`: a
+        rollout of the mean LCS, then a fixed-mode QP); it is solved on the problem it is
+        given, so a compiler that adds rows or continuous columns may keep it.  Picklable.
     """
 
     P: sp.csc_matrix
@@ -187,6 +195,7 @@ class MIQP:
     meta: dict[str, Any] = field(default_factory=dict)
     indicators: Indicators | None = None
     refine: Callable[[np.ndarray], "MIQP | None"] | None = None
+    guess: Callable[["MIQP", np.ndarray | None], tuple[np.ndarray | None, str]] | None = None
 
     @property
     def n(self) -> int:

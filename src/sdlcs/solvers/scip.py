@@ -27,6 +27,20 @@ already has the cuts that SCIP would search for; on the paper's formulation the 
 setting makes the dual manipulators at Δ = 0.2 time out (2.7 s -> > 60 s), so neither is
 applied there (``benchmarks/scip_params.py``).  ``settings.options`` overrides any of them.
 
+Rollout heuristic
+-----------------
+A problem that offers :attr:`~sdlcs.solvers.miqp.MIQP.guess` (the default MIQPCC and
+deterministic models: :class:`~sdlcs.formulations.rollout.RolloutGuess`) gets a SCIP primal
+heuristic, ``sdlcs_rollout``: after the LP loop of a node, while the model has no feasible
+point, the LP solution goes to ``prob.guess``, which rolls the mean LCS out under its inputs
+(then under none), fixes the modes it reads off the gaps and solves that mode sequence's QP;
+SCIP tries the point.  It runs before enforcement because on the narrow models where it
+matters (exact-contact windows) SCIP's LP points violate the objective's epigraph rows by a
+hair, enforcement branches on a continuous variable, and the heuristics after a node never
+run.  At most :data:`ROLLOUT_TRIES` calls per model (``settings.options["sdlcs/rollout_tries"]``;
+0: off); the result's ``info["rollout"]`` gives the calls, the points SCIP rejected and which
+input's point it took.
+
 Seeds
 -----
 ``settings.seed`` selects one of SCIP's runs (:func:`seed_params`): seed 0 is SCIP's own
@@ -78,6 +92,7 @@ from sdlcs.solvers.base import (SolverResult, SolverSettings, Termination, relat
                                 solver_parameters)
 
 __all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "CONVEX_PARAMS", "REFINED_PARAMS", "RACE_PARAMS",
+           "ROLLOUT_TRIES",
            "RESTART_GAP",
            "SEARCH_NODES", "RACE_ROOTS", "seed_params",
            "convex_objective", "branching_counts"]
@@ -222,6 +237,12 @@ RACE_PARAMS: dict[str, Any] = {"separating/aggregation/freq": 10}
 
 #: Restart when the root node's relative gap exceeds this (module docstring).
 RESTART_GAP = 0.9
+
+
+#: Most calls of the rollout heuristic (:attr:`~sdlcs.solvers.miqp.MIQP.guess`) per SCIP
+#: model, at the nodes (root first) whose LP is solved while the model has no incumbent.
+#: ``settings.options["sdlcs/rollout_tries"]``; 0 turns the heuristic off.
+ROLLOUT_TRIES = 10
 
 
 def _restart_threshold(settings: SolverSettings) -> float | None:
@@ -504,21 +525,25 @@ class ScipBackend:
             extra.update(CONVEX_PARAMS)
         for k, val in {**DEFAULT_PARAMS, **extra, **options}.items():
             model.setParam(k, val)
+        # (not with indicator constraints: the LP reader gives them columns of their own, which
+        # the original-space point would leave at 0)
+        if (prob.guess is not None and _rollout_tries(settings) > 0
+                and not (use_ind and prob.indicators is not None)):
+            # after the LP loop, before enforcement: on the narrow models where it matters,
+            # SCIP's LP points violate the epigraph rows by a hair and enforcement branches on
+            # a continuous variable, so the heuristics after the node never run
+            heur = _rollout_heuristic(prob, v, byname, _rollout_tries(settings))
+            model.includeHeur(heur, "sdlcs_rollout",
+                              "fixed-mode QP of the modes of a rollout of the mean LCS from the LP's inputs", "R",
+                              priority=-2_000_000, freq=1, freqofs=0, maxdepth=-1,   # after SCIP's own
+                              timingmask=scip.SCIP_HEURTIMING.AFTERLPLOOP)
+            model.data["rollout"] = heur
         if prob.start is not None:
             st = np.asarray(prob.start, float)
             given = np.isfinite(st)
             if given.all():
                 sol = model.createSol()
-                for j in range(prob.n):
-                    model.setSolVal(sol, v[j], float(st[j]))
-                # the epigraph variables carry the objective: set them too, or SCIP rejects the start
-                P = sp.csc_matrix(prob.P)
-                d = P.diagonal()
-                if P.nnz and is_diagonal(P):
-                    for j in np.nonzero(d)[0]:
-                        model.setSolVal(sol, byname[f"t{j}"], 0.5 * float(d[j]) * float(st[j]) ** 2)
-                elif P.nnz:
-                    model.setSolVal(sol, byname["t"], 0.5 * float(st @ (P @ st)))
+                _set_point(model, sol, v, byname, prob, st)
                 accepted = model.addSol(sol, free=True)
                 if not accepted:
                     log.info("SCIP rejected the MIP start (infeasible at its tolerances)")
@@ -534,6 +559,7 @@ class ScipBackend:
         version = self.version()
         threshold = _restart_threshold(settings)
         _race_roots(settings)                         # checked before any work
+        _rollout_tries(settings)
         _search_nodes(settings)
         _refined_params(settings)
         t0 = time.perf_counter()
@@ -596,7 +622,7 @@ class ScipBackend:
                             message=f"SCIP status {status}",
                             info={"n_solutions": int(nsols), "lp_iterations": int(model.getNLPIterations()),
                                   "negligible_terms": dict(model.data.get("negligible_terms", {})),
-                                  **({"probe": probe_info} if probe_info else {}), **stats})
+                                  **({"probe": probe_info} if probe_info else {}), **_rollout_info(model), **stats})
 
     # ------------------------------------------------------------------ restart
     def _root_incumbent(self, model: Any, v: list[Any], prob: MIQP, settings: SolverSettings,
@@ -661,7 +687,7 @@ class ScipBackend:
         info = {"root_gap": gap, "root_bound": dual, "root_incumbent": primal, "incumbent_from": how,
                 "root_time": t2 - t1, "root_nodes": int(model.getNNodes()),
                 "root_lp_iterations": int(model.getNLPIterations()), "refine_time": time.perf_counter() - t2,
-                **new.meta.get("refined", {})}
+                **_rollout_info(model), **new.meta.get("refined", {})}
         if settings.options.get("sdlcs/statistics"):
             info["root_branchings"] = branching_counts(model)
         log.info("SCIP: root gap %.3g > %.3g; restarting from the polished incumbent (%.6g -> %.6g)", gap,
@@ -726,6 +752,79 @@ class ScipBackend:
             left = max(settings.time_limit - (time.perf_counter() - t1), 1e-3)
             model.setParam("limits/time", float(model.getSolvingTime()) + left)
         _optimize(model, settings)
+
+
+def _set_point(model: Any, sol: Any, v: list[Any], byname: dict[str, Any], prob: MIQP, point: np.ndarray) -> None:
+    """Write ``point`` into the SCIP solution ``sol``, the epigraph variables included (they
+    carry the objective; SCIP rejects a point without them)."""
+    for j in range(prob.n):
+        model.setSolVal(sol, v[j], float(point[j]))
+    P = sp.csc_matrix(prob.P)
+    d = P.diagonal()
+    if P.nnz and is_diagonal(P):
+        for j in np.nonzero(d)[0]:
+            model.setSolVal(sol, byname[f"t{j}"], 0.5 * float(d[j]) * float(point[j]) ** 2)
+    elif P.nnz:
+        model.setSolVal(sol, byname["t"], 0.5 * float(point @ (P @ point)))
+
+
+def _rollout_info(model: Any) -> dict[str, Any]:
+    """``{"rollout": {"calls": ..., "found": ...}}`` of a model with the rollout heuristic, else {}."""
+    heur = model.data.get("rollout")
+    return {"rollout": heur.info()} if heur is not None else {}
+
+
+def _rollout_tries(settings: SolverSettings) -> int:
+    """``settings.options["sdlcs/rollout_tries"]`` (default :data:`ROLLOUT_TRIES`), checked."""
+    return _count_option(settings, "rollout_tries", ROLLOUT_TRIES, "no rollout heuristic")
+
+
+def _rollout_heuristic(prob: MIQP, v: list[Any], byname: dict[str, Any], tries: int) -> Any:
+    """The SCIP primal heuristic of :attr:`MIQP.guess`: after the LP loop of a node, while
+    the model has no feasible point, hand the LP solution (None if the LP is not solved to
+    optimality) to ``prob.guess`` and try the point it returns.  At most ``tries`` calls per
+    model.  An exception inside it is logged and turns it off; it never ends the search."""
+    import pyscipopt as scip
+
+    class RolloutHeuristic(scip.Heur):
+        def __init__(self) -> None:
+            super().__init__()
+            self.left = int(tries)
+            self.calls = 0
+            self.rejected = 0
+            self.found = ""
+
+        def info(self) -> dict[str, Any]:
+            """Calls made, points SCIP rejected, and which candidate's point it took ("" if none)."""
+            return {"calls": self.calls, "rejected": self.rejected, "found": self.found}
+
+        def heurexec(self, heurtiming: Any, nodeinfeasible: bool) -> dict[str, Any]:
+            m = self.model
+            if self.left <= 0 or m.getNSols() > 0:
+                return {"result": scip.SCIP_RESULT.DIDNOTRUN}
+            self.left -= 1
+            self.calls += 1
+            # PySCIPOpt's callback cannot raise: an exception there would end the solve as an error
+            try:
+                lp = (np.array([m.getSolVal(None, x) for x in v])
+                      if m.getLPSolstat() == scip.SCIP_LPSOLSTAT.OPTIMAL else None)
+                point, source = prob.guess(prob, lp)
+                if point is None:
+                    return {"result": scip.SCIP_RESULT.DIDNOTFIND}
+                sol = m.createOrigSol(self)          # in the original space: presolve may have aggregated v
+                _set_point(m, sol, v, byname, prob, point)
+                if m.trySol(sol, printreason=False, free=True):
+                    self.found = source
+                    return {"result": scip.SCIP_RESULT.FOUNDSOL}
+            except Exception as exc:  # noqa: BLE001 - a failed heuristic must not end the search
+                log.warning("rollout heuristic failed (%s: %s); SCIP goes on without it", type(exc).__name__, exc)
+                self.left = 0
+                return {"result": scip.SCIP_RESULT.DIDNOTFIND}
+            self.rejected += 1
+            log.debug("SCIP rejected the rollout heuristic's point (infeasible at its tolerances)")
+            return {"result": scip.SCIP_RESULT.DIDNOTFIND}
+
+    return RolloutHeuristic()
 
 
 def _optimize(model: Any, settings: SolverSettings) -> None:
