@@ -49,6 +49,8 @@ def test_mode_neighbors_move_one_switch():
     flips = {tuple(np.argwhere(n != z)[0]) for n in nb}
     assert (1, 0) in flips and (2, 0) in flips and (0, 0) in flips and (3, 1) in flips and (2, 1) in flips
     assert (1, 1) not in flips
+    ends = {tuple(np.argwhere(n != z)[0]) for n in mode_neighbors(z, ends=True)}
+    assert ends == flips | {(3, 0)}                     # the last step of the phase that lasts to the end
 
 
 def test_fixed_mode_qp_reproduces_the_miqp_optimum():

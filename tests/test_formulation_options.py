@@ -389,7 +389,7 @@ def test_polish_reaches_a_local_optimum_of_mode_moves():
     v0, _ = qp.solve(task.x0, start.z)
     assert cost < c.problem.objective(v0)                             # the Δ = 0.5 modes are not optimal here
     z = v[c.problem.layout["z"].slice].reshape(task.N, p.system.nc)
-    for zz in mode_neighbors(z):                                      # no single move improves
+    for zz in mode_neighbors(z, ends=True):                           # no single move improves
         vv, _ = qp.solve(task.x0, zz)
         if vv is not None:
             assert c.problem.objective(vv) >= cost - 1e-9 * cost
@@ -489,4 +489,4 @@ def test_polish_moves_a_far_switch_at_about_one_qp_per_step():
     moves = 22
     assert results[False][1] >= moves * N                       # the plain order re-scans contact 0
     # a first scan, then one QP a step, then one last scan
-    assert results[True][1] <= 1 + 2 * len(mode_neighbors(z0)) + moves
+    assert results[True][1] <= 1 + 2 * len(mode_neighbors(z0, ends=True)) + moves

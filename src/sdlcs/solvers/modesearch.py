@@ -90,11 +90,21 @@ def solve_fixed_modes(prob: MIQP, z: np.ndarray, x0: np.ndarray | None = None) -
 
 
 
-def mode_neighbors(z: np.ndarray) -> list[np.ndarray]:
+def _edge(col: np.ndarray, j: int, ends: bool) -> bool:
+    """Whether step j of one contact's modes ``col`` is at a switch (or at the first step, or
+    with ``ends`` at the last)."""
+    N = col.shape[0]
+    return (j == 0 or (ends and j == N - 1) or (j > 0 and col[j] != col[j - 1])
+            or (j + 1 < N and col[j] != col[j + 1]))
+
+
+def mode_neighbors(z: np.ndarray, ends: bool = False) -> list[np.ndarray]:
     """Mode sequences one flip away from ``z`` (N, nc) at a mode switch or at the first step.
 
     Flipping z[j, i] where the mode of contact i changes between j−1, j and j+1 moves that
-    switch by one step (a contact phase starts or ends one step earlier or later).
+    switch by one step (a contact phase starts or ends one step earlier or later).  With
+    ``ends`` the last step counts as well: a phase that lasts to the end of the horizon may
+    end one step before it.
     """
     z = np.round(np.asarray(z, float))
     N, nc = z.shape
@@ -102,8 +112,7 @@ def mode_neighbors(z: np.ndarray) -> list[np.ndarray]:
     for i in range(nc):
         col = z[:, i]
         for j in range(N):
-            edge = j == 0 or (j > 0 and col[j] != col[j - 1]) or (j + 1 < N and col[j] != col[j + 1])
-            if not edge:
+            if not _edge(col, j, ends):
                 continue
             zz = z.copy()
             zz[j, i] = 1.0 - zz[j, i]
@@ -147,12 +156,13 @@ def _near_first(neighbors: list[np.ndarray], z: np.ndarray, last: tuple[int, int
 
 
 def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100, qp: FixedModeQP | None = None,
-                 near_first: bool = True) -> tuple[np.ndarray | None, float, int]:
+                 near_first: bool = True, ends: bool = True) -> tuple[np.ndarray | None, float, int]:
     """First-improvement local search over the modes of a feasible point.
 
     From the modes ``z`` (N, nc), solve the fixed-mode QPs of the sequences in
-    :func:`mode_neighbors` in turn and move to the first one that lowers the cost, then scan
-    the new neighbourhood, until no neighbour improves or after ``max_steps`` moves.  After
+    :func:`mode_neighbors` (the last step included with ``ends``) in turn and move to the
+    first one that lowers the cost, then scan the new neighbourhood, until no neighbour
+    improves or after ``max_steps`` moves.  After
     a move, the flip that moves the same switch on comes first, then the moved contact's
     other flips (:func:`_near_first`), so a switch that pays to move by many steps costs
     about one QP per step.  Every point visited is feasible for ``prob``, so the result is a MIP start
@@ -173,6 +183,13 @@ def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100, qp: FixedMo
         Scan the moved contact's flips first after a move (the default); False scans every
         neighbourhood in the order of :func:`mode_neighbors` (``benchmarks/polish.py``
         compares the two).
+    ends : bool
+        Count the last step as a switch of every contact (:func:`mode_neighbors`), so that a
+        phase that lasts to the end of the horizon may end a step earlier; the default since
+        round 6 of issue 18 (False: as before).  On the dual manipulators' twin the polish
+        of the rollout heuristic's point then reaches the optimum (1455.966 in 109 QPs)
+        instead of stopping at 1677.65 (12 QPs), and the refined tree shrinks from 49-104 to
+        14-26 nodes (``benchmarks/polish.py --compare ends``, docs/solve_speed.md).
 
     Returns
     -------
@@ -194,7 +211,7 @@ def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100, qp: FixedMo
     last: tuple[int, int] | None = None
     for _ in range(max(int(max_steps), 0)):
         moved = False
-        for zz in _near_first(mode_neighbors(z), z, last if near_first else None):
+        for zz in _near_first(mode_neighbors(z, ends=ends), z, last if near_first else None):
             vv, _ = qp.solve(x0, zz)
             n_qp += 1
             if vv is None:
