@@ -62,7 +62,10 @@ Variants
 ``default-aggregation`` the separator in the first solve and off in the refined one (SCIP
                only): the round-4 behaviour, the before of round 5 (off in the first and the
                refined solve of a default model, ``sdlcs.solvers.scip.STRENGTHENED_PARAMS``;
-               the racing roots keep it).
+               the racing roots keep it);
+``default-rollout`` the defaults without the rollout heuristic (SCIP only,
+               ``sdlcs/rollout_tries = 0``): the round-5 behaviour, the before of round 6
+               (``sdlcs.formulations.rollout``).
 
 Baselines (issue 4): ``--baselines on`` also solves ERM [13] at β ∈ {1e3, 1e4, 1e5} and the
 chance complementarity of [14] at Δ_z = 0.5 on IPOPT, per preset, from the deterministic MIQP
@@ -116,6 +119,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default-search": {},
     "default-refined": {},
     "default-aggregation": {},
+    "default-rollout": {},
 }
 #: variants that differ in the backend's parameters, not the formulation (SCIP only):
 #: ``default-convex`` is the defaults without ``sdlcs.solvers.scip.CONVEX_PARAMS`` (SCIP not
@@ -125,13 +129,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
 #: ``default-refined`` the defaults with SCIP's aggregation separator in every solve (its
 #: default frequency, 10), as before round 4; ``default-aggregation`` the separator in the
 #: first solve and off in the restart's refined solve, as in round 4 (the before of round 5,
-#: which turned it off in the first solve too, ``sdlcs.solvers.scip.STRENGTHENED_PARAMS``)
+#: which turned it off in the first solve too, ``sdlcs.solvers.scip.STRENGTHENED_PARAMS``);
+#: ``default-rollout`` the defaults without the rollout heuristic, as in round 5 (the before
+#: of round 6, ``sdlcs.formulations.rollout``)
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
     "default-search": {"sdlcs/search_nodes": 0},
     "default-refined": {"separating/aggregation/freq": 10},
     "default-aggregation": {"separating/aggregation/freq": 10,
                             "sdlcs/refined_params": {"separating/aggregation/freq": -1}},
+    "default-rollout": {"sdlcs/rollout_tries": 0},
 }
 CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)
@@ -294,6 +301,8 @@ def run_one(case: Case, variant: str, solver: str, seed: int, time_limit: float,
             "bound": res.bound, "gap": res.gap, "nodes": int(res.nodes),
             "lp_iterations": int(res.info.get("lp_iterations", 0)), "restart": "restart" in res.info,
             "incumbent_from": _incumbent_from(res.info),
+            # the first model's rollout heuristic (calls, rejected points, the candidate SCIP took)
+            "rollout": (res.info.get("restart") or {}).get("rollout") or res.info.get("rollout"),
             "branchings": res.info.get("branchings"),
             "solver_version": res.solver_version, "compile_time": compile_time,
             "bounds_time": bd.get("bounds", 0.0), "start_time": bd.get("start", 0.0),
@@ -679,19 +688,23 @@ def branchings_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-#: The committed run of round 4 of issue 18: the page's round-4 section is generated from it,
-#: so that its text and its tables stay one run.
+#: The committed runs of rounds 4 and 5 of issue 18: the page's round-4 and round-5 sections
+#: (and round 2's branchings, measured again in round 5 with ``default-convex``) are
+#: generated from them, so that each section's text and its tables stay one run.
 ROUND4 = ROOT / "benchmarks" / "results" / "solve_times_round4.json"
+ROUND5 = ROOT / "benchmarks" / "results" / "solve_times_round5.json"
 
 #: Generated blocks of docs/solve_speed.md that compare a "before" variant with an "after"
 #: one in the same run (:func:`variants_table`), by block name: (before, after, the run's
 #: JSON, None for the run being written).  Round 4's two changes come from its own run.
 VARIANT_BLOCKS: dict[str, tuple[str, str, Path | None]] = {
     "search": ("default-search", "default", ROUND4), "refined": ("default-refined", "default", ROUND4),
-    "aggregation": ("default-aggregation", "default", None)}
+    "aggregation": ("default-aggregation", "default", ROUND5), "rollout": ("default-rollout", "default", None)}
 #: The run of the ``incumbents`` block (where the restart rule found its point), part of the
 #: round-4 section (None: the run being written).
 INCUMBENTS_SOURCE: Path | None = ROUND4
+#: The run of the ``branchings`` block (round 2's section; it needs the ``default-convex`` variant).
+BRANCHINGS_SOURCE: Path | None = ROUND5
 
 
 def _rows_of(path: Path | None, payload: dict[str, Any]) -> list[dict[str, Any]]:
@@ -781,8 +794,8 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
         table = variants_table(summaries[source], before, after)
         if table:
             d = replace_block(d, block, table)
-    if "<!-- solve_times:branchings -->" in d:
-        d = replace_block(d, "branchings", branchings_table(payload["rows"]))
+    if "<!-- solve_times:branchings -->" in d and (BRANCHINGS_SOURCE is None or BRANCHINGS_SOURCE.is_file()):
+        d = replace_block(d, "branchings", branchings_table(_rows_of(BRANCHINGS_SOURCE, payload)))
     if BEFORE.is_file() and "<!-- solve_times:before -->" in d:
         d = replace_block(d, "before", compare_table(json.loads(BEFORE.read_text())["rows"], payload["rows"]))
     docs.write_text(d, encoding="utf-8")

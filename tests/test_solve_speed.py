@@ -439,15 +439,17 @@ def test_the_round4_blocks_come_from_the_round4_run(tmp_path, monkeypatch):
     st = _harness()
     old = [{**_row("sliding_box/Δ=0.5", v, "scip", seed, w, w, system="sliding_box"), "incumbent_from": "root"}
            for v, waits in (("default-search", (4.0, 6.0)), ("default", (2.0, 3.0))) for seed, w in enumerate(waits)]
+    old[0]["branchings"] = {"lp": 7, "external": 0, "pseudo": 0}
     src = tmp_path / "round4.json"
     src.write_text(json.dumps({"rows": old}))
     monkeypatch.setattr(st, "VARIANT_BLOCKS", {"search": ("default-search", "default", src)})
     monkeypatch.setattr(st, "INCUMBENTS_SOURCE", src)
+    monkeypatch.setattr(st, "BRANCHINGS_SOURCE", src)
     rows = [_row("sliding_box/Δ=0.5", v, "scip", 0, 1.0, 1.0, system="sliding_box") for v in ("default-search", "default")]
     rows = [{**r, "incumbent_from": "race"} for r in rows]
     docs = tmp_path / "d.md"
     docs.write_text("".join(f"<!-- solve_times:{b} -->\n<!-- /solve_times:{b} -->\n" for b in
-                            ("goals", "presets", "cases", "search", "incumbents")))
+                            ("goals", "presets", "cases", "search", "incumbents", "branchings")))
     readme = tmp_path / "r.md"
     readme.write_text("<!-- solve_times:readme -->\n<!-- /solve_times:readme -->\n")
     st.write_docs({"machine": {"date": "d", "cpu": "c", "cores": 2}, "seeds": [0], "rows": rows,
@@ -456,6 +458,8 @@ def test_the_round4_blocks_come_from_the_round4_run(tmp_path, monkeypatch):
     assert "| sliding_box Δ=0.5 | 5.00 → 2.50 | 6.00 → 3.00 |" in search
     incumbents = docs.read_text().split("<!-- solve_times:incumbents -->")[1]
     assert "| sliding_box Δ=0.5 | 2 | 2 | 0 | 0 |" in incumbents       # the old run's: two seeds, both at the root
+    branchings = docs.read_text().split("<!-- solve_times:branchings -->")[1]
+    assert "| sliding_box Δ=0.5 | default-search | 10 (10) | 7 (7) | 0 (0) | 1/1 |" in branchings   # the old run's
 
 
 def test_harness_records_where_the_restart_rule_found_its_point():
