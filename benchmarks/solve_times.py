@@ -609,10 +609,15 @@ def cases_table(summary: dict[str, Any], pair: tuple[str, str] = DEFAULT_PAIRS[0
 
 
 def readme_table(summary: dict[str, Any]) -> str:
-    """Per preset and group: the distribution of the whole wait of default / scip."""
+    """Per preset and group: the distribution of the whole wait of default / scip.
+
+    Each column is the median over the group's cases of each case's median over seeds, and
+    in brackets the worst single run; the goals table pools the runs instead (the median
+    over every case and seed), so its median ratio may differ from this one."""
     pair = DEFAULT_PAIRS[0]
-    lines = ["| system | cases | Gurobi (paper) s, median | **default / SCIP** wait s, median (worst) "
-             "| ratio to Gurobi, median (worst) | nodes, median (max) |", "|---|---|---|---|---|---|"]
+    lines = ["| system | cases | Gurobi (paper) s, median of the cases | **default / SCIP** wait s, median of the "
+             "cases' medians (worst run) | ratio to Gurobi, median of the cases' medians (worst run) "
+             "| nodes, median of the cases' medians (max) |", "|---|---|---|---|---|---|"]
     groups = list(dict.fromkeys((c["system"], c["group"], c["N"]) for c in summary["cells"]))
     for name, group, N in groups:
         cs = [c for c in summary["cells"] if (c["system"], c["group"], c["N"]) == (name, group, N)
