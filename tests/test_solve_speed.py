@@ -132,7 +132,9 @@ def _spy_optimize(monkeypatch):
         real(model, settings)
         calls.append({"model": id(model), "nodes_limit": model.getParam("limits/nodes"),
                       "sols_limit": model.getParam("limits/solutions"), "nodes": model.getNNodes(),
-                      "sols": model.getNSols(), "aggregation": model.getParam("separating/aggregation/freq")})
+                      "sols": model.getNSols(), "aggregation": model.getParam("separating/aggregation/freq"),
+                      "rens": model.getParam("heuristics/rens/freq"),
+                      "shifting": model.getParam("heuristics/shifting/freq")})
 
     monkeypatch.setattr(scip_backend, "_optimize", spy)
     return calls
@@ -235,6 +237,41 @@ def test_the_refined_params_win_over_the_users_other_options(monkeypatch):
     assert _refined_aggregation(monkeypatch, {"separating/aggregation/freq": 5}) == (5, 5)
 
 
+def _refined_heuristics(monkeypatch, options):
+    """Two of SCIP's primal heuristics' frequencies (RENS, shifting) in the first and in the
+    restart's refined model of the dual manipulators at Δ = 0.3 (real SCIP end to end)."""
+    calls = _spy_optimize(monkeypatch)
+    c = _compiled("dual_manipulators", 0.3)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options=options))
+    assert r.termination is Termination.OPTIMAL and "restart" in r.info, r.message
+    assert calls[-1]["model"] != calls[0]["model"]                    # the refined model
+    ref = REFERENCE[("dual_manipulators", 0.3)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+    return (calls[0]["rens"], calls[0]["shifting"]), (calls[-1]["rens"], calls[-1]["shifting"])
+
+
+def test_the_refined_solve_runs_without_primal_heuristics_unless_asked(monkeypatch):
+    """Round 7: the restart's refined solve has SCIP's heuristics off (its start is the point to
+    beat), the first solve keeps them; "default" gives round 6's behaviour back, and a user's
+    own heuristic parameter wins over the emphasis in both solves."""
+    from sdlcs.solvers.scip import REFINED_HEURISTICS
+
+    assert REFINED_HEURISTICS == "off"
+    first, refined = _refined_heuristics(monkeypatch, {})
+    assert first[0] >= 0 and first[1] >= 0 and refined == (-1, -1)
+    first, refined = _refined_heuristics(monkeypatch, {"sdlcs/refined_heuristics": "default"})
+    assert refined == first
+    first, refined = _refined_heuristics(monkeypatch, {"heuristics/rens/freq": 7})
+    assert first[0] == refined[0] == 7 and refined[1] == -1
+
+
+@pytest.mark.parametrize("bad", ["none", None, 0, "OFF"])
+def test_bad_refined_heuristics_is_a_clear_error(bad):
+    c = _compiled("cartpole", 0.1)
+    with pytest.raises(SolverError, match="sdlcs/refined_heuristics"):
+        get_backend("scip").solve(c.problem, SolverSettings(options={"sdlcs/refined_heuristics": bad}))
+
+
 def test_the_papers_formulation_keeps_the_aggregation_separator():
     from sdlcs.solvers.scip import ScipBackend
 
@@ -303,6 +340,7 @@ def test_gurobi_ignores_the_scip_only_options():
     r = get_backend("gurobi").solve(c.problem, SolverSettings(options={"sdlcs/race_roots": 0,
                                                                        "sdlcs/search_nodes": 0,
                                                                        "sdlcs/refined_params": {},
+                                                                       "sdlcs/refined_heuristics": "off",
                                                                        "sdlcs/restart_gap": None}))
     assert r.termination is Termination.OPTIMAL
     assert r.info["lp_iterations"] >= 0

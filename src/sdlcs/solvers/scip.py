@@ -63,7 +63,10 @@ LPs (:mod:`sdlcs.formulations.miqpcc`), and that problem is solved.  Otherwise t
 SCIP run simply continues, so a problem that the root nearly closes pays nothing.  The
 restart keeps the optimum: the cutoff removes only plans worse than a known one, so the
 refined problem's bound is valid for the original.  The refined solve runs with the same
-parameters as the first, and ``settings.options["sdlcs/refined_params"]`` (a dict, default
+parameters as the first, except SCIP's primal heuristics (:data:`REFINED_HEURISTICS`, off:
+the polished start is the point to beat and the solve is there to prove it;
+``settings.options["sdlcs/refined_heuristics"]`` one of "off", "fast", "default",
+"aggressive", SCIP's emphasis settings), and ``settings.options["sdlcs/refined_params"]`` (a dict, default
 :data:`REFINED_PARAMS`: none) on top of all of them, the user's other options included.  ``settings.options["sdlcs/restart_gap"]``
 sets the threshold (None: never restart), ``settings.options["sdlcs/search_nodes"]`` the
 nodes of the first short search, the root included (0: none, the racing roots come first;
@@ -91,7 +94,8 @@ from sdlcs.solvers.miqp import MIQP, drop_negligible_terms, is_diagonal
 from sdlcs.solvers.base import (SolverResult, SolverSettings, Termination, relative_gap, solver_output,
                                 solver_parameters)
 
-__all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "CONVEX_PARAMS", "REFINED_PARAMS", "RACE_PARAMS",
+__all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "CONVEX_PARAMS", "REFINED_PARAMS",
+           "REFINED_HEURISTICS", "HEURISTIC_SETTINGS", "RACE_PARAMS",
            "ROLLOUT_TRIES",
            "RESTART_GAP",
            "SEARCH_NODES", "RACE_ROOTS", "seed_params",
@@ -225,6 +229,17 @@ SEARCH_NODES = 30
 #: {"separating/aggregation/freq": -1}}`` (the harness's ``default-aggregation`` variant).
 REFINED_PARAMS: dict[str, Any] = {}
 
+#: SCIP's primal heuristics in the restart's refined solve (SCIP's emphasis setting, applied
+#: before every parameter of the solve, so a user's ``heuristics/...`` option still wins):
+#: off.  The refined problem starts from the polished point, whose cost is also its
+#: objective cutoff; on the dual manipulators that point is the optimum at every case and
+#: seed measured, and SCIP's heuristics spent about a third of the refined solve looking for a
+#: better one (round 7 of issue 18, docs/solve_speed.md).
+REFINED_HEURISTICS = "off"
+
+#: The values of ``settings.options["sdlcs/refined_heuristics"]``: SCIP's emphasis settings.
+HEURISTIC_SETTINGS = ("off", "fast", "default", "aggressive")
+
 #: SCIP parameters of the racing roots, on top of the others (the user's options win): SCIP's
 #: aggregation separator at SCIP 10's default frequency, 10.  A racing root is there to find a feasible
 #: point where the seed's own root and first nodes found none, and its cuts move the LP
@@ -285,6 +300,15 @@ def _refined_params(settings: SolverSettings) -> dict[str, Any]:
                           "alone (it would replace the time left of the whole solve); set limits with "
                           "SolverSettings.time_limit or the options of the whole solve")
     return dict(raw)
+
+
+def _refined_heuristics(settings: SolverSettings) -> str:
+    """``settings.options["sdlcs/refined_heuristics"]`` (default :data:`REFINED_HEURISTICS`), checked."""
+    raw = settings.options.get("sdlcs/refined_heuristics", REFINED_HEURISTICS)
+    if raw not in HEURISTIC_SETTINGS:
+        raise SolverError(f"option sdlcs/refined_heuristics must be one of {', '.join(HEURISTIC_SETTINGS)} "
+                          f"(SCIP's primal heuristics in the restart's refined solve), got {raw!r}")
+    return str(raw)
 
 
 def _check_refined_params(model: Any, settings: SolverSettings) -> None:
@@ -523,6 +547,9 @@ class ScipBackend:
         extra = dict(STRENGTHENED_PARAMS) if prob.meta.get("strengthened") else {}
         if prob.meta.get("strengthened") and convex_objective(prob.P):
             extra.update(CONVEX_PARAMS)
+        emphasis = prob.meta.get("scip_heuristics")
+        if emphasis is not None:         # the refined solve's (_restarted); parameters below win
+            model.setHeuristics(getattr(scip.SCIP_PARAMSETTING, str(emphasis).upper()))
         for k, val in {**DEFAULT_PARAMS, **extra, **options}.items():
             model.setParam(k, val)
         # (not with indicator constraints: the LP reader gives them columns of their own, which
@@ -562,6 +589,7 @@ class ScipBackend:
         _rollout_tries(settings)
         _search_nodes(settings)
         _refined_params(settings)
+        _refined_heuristics(settings)
         t0 = time.perf_counter()
         try:
             model, v = self.build(prob, settings)
@@ -709,6 +737,7 @@ class ScipBackend:
                 return None
             sub = settings.replace(time_limit=left)
         sub = sub.replace(options={**settings.options, **_refined_params(settings)})
+        new = dataclasses.replace(new, meta={**new.meta, "scip_heuristics": _refined_heuristics(settings)})
         r = self.solve(new, sub)
         if r.x is None or r.termination not in (Termination.OPTIMAL, Termination.FEASIBLE):
             log.warning("SCIP restart: the refined problem returned %s (%s); continuing the original search",
