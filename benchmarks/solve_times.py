@@ -65,7 +65,14 @@ Variants
                the racing roots keep it);
 ``default-rollout`` the defaults without the rollout heuristic (SCIP only,
                ``sdlcs/rollout_tries = 0``): the round-5 behaviour, the before of round 6
-               (``sdlcs.formulations.rollout``).
+               (``sdlcs.formulations.rollout``);
+``default-heuristics`` the defaults with SCIP's primal heuristics on in the restart's refined
+               solve (SCIP only, ``sdlcs/refined_heuristics = "default"``): the round-6
+               behaviour, the before of round 7 (``sdlcs.solvers.scip.REFINED_HEURISTICS``);
+``default-polish`` the defaults without the polish of the restart's start (``polish=False``):
+               the refined solve starts from the root's incumbent as it is, so its start is
+               far from the optimum; with ``default-polish-heuristics`` (the same, heuristics
+               on in the refined solve) it tests the round-7 default where the start is poor.
 
 Baselines (issue 4): ``--baselines on`` also solves ERM [13] at β ∈ {1e3, 1e4, 1e5} and the
 chance complementarity of [14] at Δ_z = 0.5 on IPOPT, per preset, from the deterministic MIQP
@@ -120,6 +127,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default-refined": {},
     "default-aggregation": {},
     "default-rollout": {},
+    "default-heuristics": {},
+    "default-polish": {"polish": False},
+    "default-polish-heuristics": {"polish": False},
 }
 #: variants that differ in the backend's parameters, not the formulation (SCIP only):
 #: ``default-convex`` is the defaults without ``sdlcs.solvers.scip.CONVEX_PARAMS`` (SCIP not
@@ -131,7 +141,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
 #: first solve and off in the restart's refined solve, as in round 4 (the before of round 5,
 #: which turned it off in the first solve too, ``sdlcs.solvers.scip.STRENGTHENED_PARAMS``);
 #: ``default-rollout`` the defaults without the rollout heuristic, as in round 5 (the before
-#: of round 6, ``sdlcs.formulations.rollout``)
+#: of round 6, ``sdlcs.formulations.rollout``); ``default-heuristics`` SCIP's primal heuristics
+#: on in the refined solve, as in round 6 (the before of round 7,
+#: ``sdlcs.solvers.scip.REFINED_HEURISTICS``), also with the polish off
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
     "default-search": {"sdlcs/search_nodes": 0},
@@ -139,6 +151,8 @@ SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-aggregation": {"separating/aggregation/freq": 10,
                             "sdlcs/refined_params": {"separating/aggregation/freq": -1}},
     "default-rollout": {"sdlcs/rollout_tries": 0},
+    "default-heuristics": {"sdlcs/refined_heuristics": "default"},
+    "default-polish-heuristics": {"sdlcs/refined_heuristics": "default"},
 }
 CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)
@@ -693,18 +707,25 @@ def branchings_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-#: The committed runs of rounds 4 and 5 of issue 18: the page's round-4 and round-5 sections
+
+#: The committed runs of rounds 4, 5 and 6 of issue 18: the page's round-4, 5 and 6 sections
 #: (and round 2's branchings, measured again in round 5 with ``default-convex``) are
 #: generated from them, so that each section's text and its tables stay one run.
 ROUND4 = ROOT / "benchmarks" / "results" / "solve_times_round4.json"
 ROUND5 = ROOT / "benchmarks" / "results" / "solve_times_round5.json"
+ROUND6 = ROOT / "benchmarks" / "results" / "solve_times_round6.json"
+#: Round 7's run of the restart's refined solve from an unpolished start (the dual manipulators,
+#: ``--variants default-polish,default-polish-heuristics``).
+POOR_START = ROOT / "benchmarks" / "results" / "solve_times_poor_start.json"
 
 #: Generated blocks of docs/solve_speed.md that compare a "before" variant with an "after"
 #: one in the same run (:func:`variants_table`), by block name: (before, after, the run's
 #: JSON, None for the run being written).  Round 4's two changes come from its own run.
 VARIANT_BLOCKS: dict[str, tuple[str, str, Path | None]] = {
     "search": ("default-search", "default", ROUND4), "refined": ("default-refined", "default", ROUND4),
-    "aggregation": ("default-aggregation", "default", ROUND5), "rollout": ("default-rollout", "default", None)}
+    "aggregation": ("default-aggregation", "default", ROUND5), "rollout": ("default-rollout", "default", ROUND6),
+    "heuristics": ("default-heuristics", "default", None),
+    "poor-start": ("default-polish-heuristics", "default-polish", POOR_START)}
 #: The run of the ``incumbents`` block (where the restart rule found its point), part of the
 #: round-4 section (None: the run being written).
 INCUMBENTS_SOURCE: Path | None = ROUND4
