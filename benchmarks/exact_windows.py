@@ -1,10 +1,13 @@
-"""The shrinking-horizon controller's exact-contact windows, with and without the rollout heuristic.
+"""The shrinking-horizon controller's exact-contact windows, with and without the rollout heuristic
+(or, with ``--compare heuristics``, with and without SCIP's heuristics in the refined solve).
 
 Usage::
 
     python benchmarks/exact_windows.py [--seeds 0-4] [--time-limit 30]
         [--out benchmarks/results/exact_windows.json] [--docs docs/solve_speed.md]
     python benchmarks/exact_windows.py --docs-only
+    python benchmarks/exact_windows.py --compare heuristics     # round 7 of issue 18
+        [--out benchmarks/results/exact_windows_heuristics.json]
 
 The controller of ``mode="shrinking"`` plans with the exact contact (``contact="exact"``,
 :func:`sdlcs.control.mpc.contact_task`: ε = 1e-6, no complementarity margin), so a window's
@@ -21,10 +24,15 @@ such windows as the controller compiles them (:func:`sdlcs.control.mpc.window_ta
 Each window is solved under every SCIP seed of ``--seeds`` (one thread, gap 1e-6) twice,
 interleaved: with the defaults (``rollout``) and with the rollout heuristic off
 (``sdlcs/rollout_tries = 0``, the behaviour before round 6 of issue 18).  Recorded: the
-whole wait (compile and solve), SCIP's nodes, the termination, where the restart rule's
-point came from, the heuristic's calls and the objective.  The JSON holds the machine and
-the load; the table between the ``exact-windows`` markers of docs/solve_speed.md is
-rewritten from it (``--docs-only``: without computing).
+whole wait (compile and solve), SCIP's nodes, the termination, whether the restart rule
+acted and where its point came from, the heuristic's calls and the objective.  The JSON holds
+the machine and the load; the table between the ``exact-windows`` markers of
+docs/solve_speed.md is rewritten from it (``--docs-only``: without computing).
+
+``--compare heuristics`` pairs the defaults (``off``: SCIP's primal heuristics off in the
+restart's refined solve, round 7) with ``heuristics`` (``sdlcs/refined_heuristics =
+"default"``, as before round 7); its JSON and its table (the ``exact-windows-heuristics``
+markers) are separate.  Only a solve that restarts can differ.
 """
 
 from __future__ import annotations
@@ -52,6 +60,22 @@ BEGIN, END = "<!-- exact-windows:begin -->", "<!-- exact-windows:end -->"
 SYSTEMS = ("cartpole", "sliding_box", "dual_manipulators", "examples/soft_landing.toml",
            "benchmarks/systems/two_boxes.toml", "examples/block_wall.toml")
 VARIANTS = {"rollout": {}, "no-rollout": {"sdlcs/rollout_tries": 0}}
+#: The compared pairs (``--compare``): (after, before) variant names and their SCIP options,
+#: the table's column heads, its markers and the default JSON.
+COMPARISONS: dict[str, dict[str, Any]] = {
+    "rollout": {"variants": VARIANTS, "heads": ("rollout", "off"), "markers": (BEGIN, END),
+                "out": "benchmarks/results/exact_windows.json",
+                "after": "Each window under every seed, with the rollout heuristic (the default) and "
+                         "without it; a solve that is not optimal is counted at the time limit it reached."},
+    "heuristics": {"variants": {"off": {}, "heuristics": {"sdlcs/refined_heuristics": "default"}},
+                   "heads": ("refined heuristics off", "on"),
+                   "markers": ("<!-- exact-windows-heuristics:begin -->", "<!-- exact-windows-heuristics:end -->"),
+                   "out": "benchmarks/results/exact_windows_heuristics.json",
+                   "after": "Each window under every seed, with SCIP's primal heuristics off in the restart's "
+                            "refined solve (the default since round 7) and on (before); only a solve that "
+                            "restarts can differ; a solve that is not optimal is counted at the time limit it "
+                            "reached."},
+}
 DRAWS = (0, 1)
 
 
@@ -97,6 +121,7 @@ def solve_once(system: Any, task: Any, seed: int, options: dict[str, Any], time_
     src = (r.info.get("restart") or r.info.get("probe") or {}).get("incumbent_from", "root")
     roll = (r.info.get("restart") or {}).get("rollout") or r.info.get("rollout") or {}
     return {"seed": seed, "wait": wait, "nodes": int(r.nodes), "termination": r.termination.value,
+            "restart": "restart" in r.info,
             "objective": float(r.objective), "gap": float(r.gap), "incumbent_from": src,
             "rollout_calls": int(roll.get("calls", 0)), "rollout_rejected": int(roll.get("rejected", 0)),
             "rollout_found": roll.get("found", "")}
@@ -106,26 +131,30 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0-4")
     ap.add_argument("--time-limit", type=float, default=30.0)
-    ap.add_argument("--out", default="benchmarks/results/exact_windows.json")
+    ap.add_argument("--compare", choices=sorted(COMPARISONS), default="rollout")
+    ap.add_argument("--out", default=None, help="the JSON (default: the comparison's own)")
     ap.add_argument("--docs", default="docs/solve_speed.md")
     ap.add_argument("--docs-only", action="store_true")
     a = ap.parse_args(argv)
+    comp = COMPARISONS[a.compare]
+    a.out = a.out or comp["out"]
     if a.docs_only:
-        write_docs(json.loads(Path(a.out).read_text(encoding="utf-8")), Path(a.docs))
+        write_docs(json.loads(Path(a.out).read_text(encoding="utf-8")), Path(a.docs), Path(a.out))
         return 0
+    variants = comp["variants"]
     lo, _, hi = a.seeds.partition("-")
     seeds = list(range(int(lo), int(hi or lo) + 1))
     data: dict[str, Any] = {"machine": machine_info(), "load_start": os.getloadavg()[0], "seeds": seeds,
-                            "time_limit": a.time_limit, "variants": VARIANTS, "results": {}}
+                            "time_limit": a.time_limit, "compare": a.compare, "variants": variants, "results": {}}
     # one untimed solve first: the process's one-time imports and compiled-code caches
     p = sdlcs.get_preset("cartpole")
     solve_once(p.system, p.task, 0, {}, a.time_limit)
     for system_name in SYSTEMS:
         for label, system, task in windows(system_name):
             key = f"{_name(system_name)} {label}"
-            rows: dict[str, list[dict[str, Any]]] = {v: [] for v in VARIANTS}
+            rows: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
             for seed in seeds:
-                for v, opts in VARIANTS.items():
+                for v, opts in variants.items():
                     r = solve_once(system, task, seed, opts, a.time_limit)
                     rows[v].append(r)
                     print(f"  {key} seed {seed} {v}: {r['termination']} {r['wait']:.2f} s {r['nodes']} nodes "
@@ -133,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
             data["results"][key] = rows
             data["load_end"] = os.getloadavg()[0]
             write_json(Path(a.out), data)
-    write_docs(data, Path(a.docs))
+    write_docs(data, Path(a.docs), Path(a.out))
     return 0
 
 
@@ -145,33 +174,48 @@ def _cell(rows: list[dict[str, Any]]) -> str:
     return txt + (f", **{bad} not optimal**" if bad else "")
 
 
+def _comparison(data: dict[str, Any]) -> dict[str, Any]:
+    """The comparison a JSON holds (round 6's JSON predates ``compare``: the rollout's)."""
+    return COMPARISONS[data.get("compare", "rollout")]
+
+
 def table(data: dict[str, Any]) -> str:
-    lines = ["| window | seeds | rollout: wait s median / worst (nodes) | off: wait s median / worst (nodes) | "
-             "points from the heuristic | same optimum |",
-             "|---|---|---|---|---|---|"]
-    tot = {v: 0.0 for v in VARIANTS}
+    comp = _comparison(data)
+    first, second = comp["variants"]
+    head_a, head_b = comp["heads"]
+    restarts = "compare" in data and data["compare"] != "rollout"
+    lines = [f"| window | seeds | {head_a}: wait s median / worst (nodes) | {head_b}: wait s median / worst (nodes) | "
+             + ("restarted | " if restarts else "") + "points from the heuristic | same optimum |",
+             "|---|---|---|---|" + ("---|" if restarts else "") + "---|---|"]
+    tot = {v: 0.0 for v in comp["variants"]}
     for key, rows in data["results"].items():
-        on, off = rows["rollout"], rows["no-rollout"]
-        for v in VARIANTS:
+        on, off = rows[first], rows[second]
+        for v in comp["variants"]:
             tot[v] += sum(r["wait"] for r in rows[v])
         found = sum(1 for r in on if r["rollout_found"])
         both = [(x["objective"], y["objective"]) for x, y in zip(on, off)
                 if x["termination"] == "optimal" and y["termination"] == "optimal"]
         same = all(abs(x - y) <= 1e-6 * max(1.0, abs(y)) for x, y in both)
         verdict = "n/a" if not both else "yes" if same else "NO"
-        lines.append(f"| {key} | {len(on)} | {_cell(on)} | {_cell(off)} | {found} of {len(on)} | "
+        rs = f"{sum(1 for r in on if r.get('restart'))} of {len(on)} | " if restarts else ""
+        lines.append(f"| {key} | {len(on)} | {_cell(on)} | {_cell(off)} | {rs}{found} of {len(on)} | "
                      f"{verdict} ({len(both)} pairs) |")
-    lines.append(f"| **sum of waits** | | {tot['rollout']:.1f} s | {tot['no-rollout']:.1f} s | | |")
+    lines.append(f"| **sum of waits** | | {tot[first]:.1f} s | {tot[second]:.1f} s | " + ("| " if restarts else "") + "| |")
     return "\n".join(lines)
 
 
-def write_docs(data: dict[str, Any], path: Path) -> None:
-    """Rewrite the table between the markers of ``path``."""
-    write_generated_table(path, BEGIN, END, script="benchmarks/exact_windows.py",
-                          source="benchmarks/results/exact_windows.json", data=data, table=table(data),
-                          detail=f"time limit {data['time_limit']:g} s",
-                          after="Each window under every seed, with the rollout heuristic (the default) and "
-                                "without it; a solve that is not optimal is counted at the time limit it reached.")
+def write_docs(data: dict[str, Any], path: Path, source: Path | None = None) -> None:
+    """Rewrite the table between the comparison's markers of ``path``."""
+    comp = _comparison(data)
+    src = Path(source or comp["out"])
+    try:
+        src = src.resolve().relative_to(ROOT)
+    except ValueError:
+        pass
+    script = "benchmarks/exact_windows.py" + ("" if "compare" not in data or data["compare"] == "rollout"
+                                              else f" --compare {data['compare']}")
+    write_generated_table(path, *comp["markers"], script=script, source=str(src), data=data, table=table(data),
+                          detail=f"time limit {data['time_limit']:g} s", after=comp["after"])
     print(f"wrote {path}", file=sys.stderr)
 
 

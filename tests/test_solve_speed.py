@@ -550,6 +550,37 @@ def test_refined_params_benchmark_table_from_its_json():
     assert "| **all** | 3 |" in table
 
 
+def test_exact_windows_tables_from_their_json(tmp_path):
+    """Both comparisons of benchmarks/exact_windows.py: round 6's JSON (no ``compare`` key, the
+    rollout's) keeps its table, and the heuristics comparison counts the solves that restarted
+    and writes between its own markers."""
+    spec = importlib.util.spec_from_file_location("exact_windows_bench", ROOT / "benchmarks" / "exact_windows.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def runs(ts, restart=False, obj=2.0):
+        return [{"seed": i, "wait": t, "nodes": 3 + i, "termination": "optimal", "objective": obj,
+                 "restart": restart, "rollout_found": ""} for i, t in enumerate(ts)]
+
+    old = {"machine": {"cpu": "c", "cores": 2}, "seeds": [0, 1], "time_limit": 30,
+           "results": {"dual t=0": {"rollout": runs((1.0, 3.0)), "no-rollout": runs((2.0, 4.0))}}}
+    t = mod.table(old)
+    assert "| dual t=0 | 2 | 2.00 / 3.00 (4 / 4) | 3.00 / 4.00 (4 / 4) | 0 of 2 | yes (2 pairs) |" in t
+    assert "| **sum of waits** | | 4.0 s | 6.0 s | | |" in t
+    new = {**old, "compare": "heuristics",
+           "results": {"dual t=0": {"off": runs((1.0, 3.0), True), "heuristics": runs((2.0, 4.0), True, 2.5)}}}
+    t = mod.table(new)
+    assert "refined heuristics off: wait s" in t
+    assert "| dual t=0 | 2 | 2.00 / 3.00 (4 / 4) | 3.00 / 4.00 (4 / 4) | 2 of 2 | 0 of 2 | NO (2 pairs) |" in t
+    doc = tmp_path / "d.md"
+    doc.write_text("<!-- exact-windows:begin -->\nold\n<!-- exact-windows:end -->\n"
+                   "<!-- exact-windows-heuristics:begin -->\n<!-- exact-windows-heuristics:end -->\n")
+    mod.write_docs(new, doc)
+    text = doc.read_text()
+    assert "old" in text and "exact_windows.py --compare heuristics --docs-only" in text
+    assert "benchmarks/results/exact_windows_heuristics.json" in text
+
+
 def test_harness_cases_cover_the_issue():
     st = _harness()
     cs = st.cases(["cartpole", "sliding_box", "dual_manipulators"], ["table", "horizon", "own"])
