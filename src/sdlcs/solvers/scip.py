@@ -232,9 +232,10 @@ REFINED_PARAMS: dict[str, Any] = {}
 #: SCIP's primal heuristics in the restart's refined solve (SCIP's emphasis setting, applied
 #: before every parameter of the solve, so a user's ``heuristics/...`` option still wins):
 #: off.  The refined problem starts from the polished point, whose cost is also its
-#: objective cutoff; on the dual manipulators that point is the optimum at every case and
-#: seed measured, and SCIP's heuristics spent about a third of the refined solve looking for a
-#: better one (round 7 of issue 18, docs/solve_speed.md).
+#: objective cutoff: on the dual manipulators that point is the optimum or within 5 % of it
+#: (15 % at one seed of N = 30; ``benchmarks/results/polish_ends.json``), the tree finds the
+#: rest through its LP solutions, and SCIP's heuristics cost more of the refined solve than they
+#: find (round 7 of issue 18, docs/solve_speed.md, also from an unpolished start).
 REFINED_HEURISTICS = "off"
 
 #: The values of ``settings.options["sdlcs/refined_heuristics"]``: SCIP's emphasis settings.
