@@ -515,3 +515,18 @@ def test_closed_loop_on_the_landing_file_needs_no_slack():
     assert old.summary()["slack_steps"] == sm["decided_steps"] and not old.decided.any()
     assert np.allclose(old.inputs, res.inputs, rtol=0, atol=1e-7)
     assert res.info["keep_decided"] is False and old.info["keep_decided"] is True
+
+
+def test_states_are_solved_by_a_dense_lu_and_a_singular_block_is_refused():
+    # the condensation's state solve against numpy's own solve, and a block that does not
+    # determine the states (a zero row) is a ShapeError, not a LAPACK warning or NaNs
+    import scipy.sparse as sp
+
+    from sdlcs.solvers.condensed import _solve_states
+    rng = np.random.default_rng(1)
+    E = np.eye(12) - np.tril(rng.normal(size=(12, 12)) * 0.3, -1)
+    B = rng.normal(size=(12, 40))
+    assert np.allclose(_solve_states(sp.csc_matrix(E), B), np.linalg.solve(E, B), atol=1e-12)
+    E[5] = 0.0
+    with pytest.raises(ShapeError, match="do not determine the states"):
+        _solve_states(sp.csc_matrix(E), B)

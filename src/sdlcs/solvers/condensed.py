@@ -32,12 +32,12 @@ from __future__ import annotations
 
 import logging
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from sdlcs.errors import ShapeError, SolverNotAvailableError
 from sdlcs.solvers.miqp import MIQP
@@ -143,13 +143,10 @@ class CondensedQP:
             raise ShapeError(f"cannot condense: {prob.A_eq.shape[0]} equalities for {xr.size} eliminated states")
         Aeq = sp.csc_matrix(prob.A_eq)
         pc = np.concatenate([x0, zc])
-        lu = spla.splu(sp.csc_matrix(Aeq[:, xr]))
-        # x̄_r = -E_r^{-1} (E_w w + E_p p) + E_r^{-1} b
-        Tw = -lu.solve(Aeq[:, wc].toarray()) if wc.size else np.zeros((xr.size, 0))
-        Tp = -lu.solve(Aeq[:, pc].toarray())
-        t0 = lu.solve(np.asarray(prob.b_eq, float))
-        if not (np.all(np.isfinite(Tw)) and np.all(np.isfinite(Tp)) and np.all(np.isfinite(t0))):
-            raise ShapeError("cannot condense: the dynamics do not determine the states")
+        # x̄_r = -E_r^{-1} (E_w w + E_p p) + E_r^{-1} b, one solve with every right-hand side
+        rhs = np.hstack([Aeq[:, wc].toarray(), Aeq[:, pc].toarray(), np.asarray(prob.b_eq, float)[:, None]])
+        T = _solve_states(sp.csc_matrix(Aeq[:, xr]), rhs)
+        Tw, Tp, t0 = -T[:, :wc.size], -T[:, wc.size:wc.size + pc.size], T[:, -1]
         Sw = np.zeros((n, wc.size))
         Sw[xr] = Tw
         Sw[wc, np.arange(wc.size)] = 1.0
@@ -272,6 +269,36 @@ class CondensedQP:
     def setup_time(self) -> float:
         """Seconds the backend spent on its one-time setup (0 before the first solve)."""
         return self._setup_time
+
+
+def _solve_states(E: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
+    """E^{-1} rhs for the square dynamics block E of the eliminated states, by a dense LU.
+
+    The right-hand sides are dense and number in the hundreds (one per input, force and
+    mode), where SuperLU's solve costs about 0.3 ms per column (0.13 s on the dual
+    manipulators' twin, 120 states and 346 columns) and LAPACK's under 2 ms in all.
+
+    Raises
+    ------
+    ShapeError
+        If E is singular (the dynamics do not determine the states).
+    """
+    import scipy.linalg as sla
+
+    Ed = E.toarray()
+    fail = ShapeError("cannot condense: the dynamics do not determine the states")
+    if Ed.size == 0:
+        return np.zeros((0, rhs.shape[1]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sla.LinAlgWarning)
+        lu, piv = sla.lu_factor(Ed, check_finite=False)
+    d = np.abs(np.diag(lu))
+    if not np.all(np.isfinite(lu)) or d.min() <= 1e-14 * max(d.max(), 1.0):
+        raise fail
+    T = sla.lu_solve((lu, piv), rhs, check_finite=False)
+    if not np.all(np.isfinite(T)):
+        raise fail
+    return T
 
 
 # ------------------------------------------------------------------------------------
