@@ -130,6 +130,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default-heuristics": {},
     "default-polish": {"polish": False},
     "default-polish-heuristics": {"polish": False},
+    "default-polish-qp": {"polish_qp": "highs"},
 }
 #: variants that differ in the backend's parameters, not the formulation (SCIP only):
 #: ``default-convex`` is the defaults without ``sdlcs.solvers.scip.CONVEX_PARAMS`` (SCIP not
@@ -143,7 +144,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
 #: ``default-rollout`` the defaults without the rollout heuristic, as in round 5 (the before
 #: of round 6, ``sdlcs.formulations.rollout``); ``default-heuristics`` SCIP's primal heuristics
 #: on in the refined solve, as in round 6 (the before of round 7,
-#: ``sdlcs.solvers.scip.REFINED_HEURISTICS``), also with the polish off
+#: ``sdlcs.solvers.scip.REFINED_HEURISTICS``), also with the polish off.  ``default-polish-qp``
+#: (a compiler option) polishes the restart's start on HiGHS's sparse QPs, as in round 7 (the
+#: before of round 8, ``sdlcs.solvers.modesearch.POLISH_QP``)
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
     "default-search": {"sdlcs/search_nodes": 0},

@@ -209,3 +209,56 @@ def test_the_polish_of_the_twins_rollout_point_reaches_the_optimum():
     v, cost, _ = polish_modes(prob, z0)
     assert cost == pytest.approx(1455.96608, rel=1e-6) and cost < inner - 100
     assert _violation(prob, v) <= 1e-6
+
+
+def test_the_condensed_polish_walks_the_same_path_as_highs():
+    # the default polish (condensed QPs on DAQP, HiGHS deciding what DAQP does not solve)
+    # against the sparse model on HiGHS alone, an independent model and solver: from the
+    # twin's rollout point both solve the same QPs and end at the same cost
+    from sdlcs.solvers.modesearch import CondensedFixedModeQP, FixedModeQP, fixed_mode_qp, polish_modes
+    p = sdlcs.get_preset("dual_manipulators")
+    prob = compile_(p.system, p.task, "deterministic").problem
+    point, _ = prob.guess(prob, None)
+    z0 = point[prob.layout["z"].slice].reshape(p.task.N, p.system.nc)
+    qp = fixed_mode_qp(prob)
+    assert isinstance(qp, CondensedFixedModeQP)
+    v, cost, n = polish_modes(prob, z0, qp=qp)
+    vh, cost_h, n_h = polish_modes(prob, z0, qp=fixed_mode_qp(prob, "highs"))
+    assert isinstance(fixed_mode_qp(prob, "highs"), FixedModeQP)
+    assert n == n_h == qp.counts["qps"] and cost == pytest.approx(cost_h, rel=1e-7)
+    assert cost == pytest.approx(1455.96608, rel=1e-6)
+    assert _violation(prob, v) <= 1e-6
+    # infeasible modes are the QPs handed on (HiGHS decides them), and some were met
+    assert 0 < qp.counts["to_highs"] < n
+
+
+def test_condensed_fixed_mode_qp_hands_unsolved_qps_to_highs(monkeypatch):
+    # DAQP can call a feasible QP with a semidefinite Hessian infeasible (seen on the dual at
+    # Δ = 0.5); such an answer is never final: HiGHS on the sparse model solves it
+    from sdlcs.solvers.condensed import QPSolution
+    from sdlcs.solvers.modesearch import FixedModeQP, fixed_mode_qp
+    p = sdlcs.get_preset("dual_manipulators")
+    prob = compile_(p.system, p.task, "deterministic").problem
+    point, _ = prob.guess(prob, None)
+    z = point[prob.layout["z"].slice]
+    x0 = p.task.x0
+    qp = fixed_mode_qp(prob)
+    v_daqp, _ = qp.solve(x0, z)
+    assert v_daqp is not None and qp.counts["to_highs"] == 0
+    monkeypatch.setattr(qp.condensed, "solve", lambda *a, **k: QPSolution(None, "infeasible", 0, 0.0))
+    v, _ = qp.solve(x0, z)
+    ref, _ = FixedModeQP(prob).solve(x0, z)
+    assert v is not None and qp.counts == {"qps": 2, "to_highs": 1, "solved_by_highs": 1}
+    assert prob.objective(v) == pytest.approx(prob.objective(ref), rel=1e-9)
+    assert prob.objective(v_daqp) == pytest.approx(prob.objective(ref), rel=1e-6)
+
+
+def test_fixed_mode_qp_names_its_backends():
+    from sdlcs.errors import TaskError
+    from sdlcs.solvers.modesearch import fixed_mode_qp
+    p = sdlcs.get_preset("cartpole")
+    prob = compile_(p.system, p.task.with_delta(0.1), "miqpcc").problem
+    with pytest.raises(TaskError, match="'highs' or one of"):
+        fixed_mode_qp(prob, "gurobi")
+    with pytest.raises(TaskError, match="polish_qp must be one of"):
+        compile_(p.system, p.task.with_delta(0.1), "miqpcc", polish_qp="osqp-sparse")

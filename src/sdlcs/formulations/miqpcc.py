@@ -62,7 +62,7 @@ import scipy.sparse as sp
 
 from sdlcs.errors import TaskError
 from sdlcs.solvers.miqp import MIQP, Indicators, is_diagonal
-from sdlcs.solvers.modesearch import polish_modes
+from sdlcs.solvers.modesearch import fixed_mode_qp, polish_modes
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.formulations.base import Compiled
@@ -80,12 +80,12 @@ log = logging.getLogger(__name__)
 #: The options of the paper's formulation (one M, nothing added).
 PAPER_OPTIONS: dict[str, Any] = {"big_m": "paper", "bounds": None, "bound_rounds": 0, "fix_modes": False,
                                  "cuts": None, "indicators": False, "priorities": False, "start": None,
-                                 "polish": False, "cutoff": False, "rollout": False}
+                                 "polish": False, "polish_qp": "daqp", "cutoff": False, "rollout": False}
 
 #: The strengthened combination that measured fastest (docs/solve_speed.md).
 STRENGTHENED_OPTIONS: dict[str, Any] = {"big_m": "tight", "bounds": "lp", "bound_rounds": 2, "fix_modes": True,
                                         "cuts": "hull", "indicators": False, "priorities": False, "start": None,
-                                        "polish": True, "cutoff": True, "rollout": True}
+                                        "polish": True, "polish_qp": "daqp", "cutoff": True, "rollout": True}
 
 #: The default: the strengthened formulation.  Its bounds were checked against the exact
 #: maxima over the paper's MIQP (tests/test_formulation_options.py and docs/solve_speed.md).
@@ -95,7 +95,8 @@ DEFAULT_OPTIONS: dict[str, Any] = dict(STRENGTHENED_OPTIONS)
 FORMULATIONS: dict[str, dict[str, Any]] = {"default": DEFAULT_OPTIONS, "paper": PAPER_OPTIONS,
                                            "strengthened": STRENGTHENED_OPTIONS}
 
-_CHOICES = {"big_m": ("paper", "tight"), "bounds": (None, "interval", "lp"), "cuts": (None, "hull")}
+_CHOICES = {"big_m": ("paper", "tight"), "bounds": (None, "interval", "lp"), "cuts": (None, "hull"),
+            "polish_qp": ("daqp", "highs")}
 
 
 def x0_free_options() -> dict[str, Any]:
@@ -293,10 +294,12 @@ def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndar
     if opts["polish"]:
         t0 = time.perf_counter()
         zs = start[lay["z"].slice].reshape(task.N, system.nc)
-        pv, pcost, n_qp = polish_modes(ref, zs)
+        qp = fixed_mode_qp(ref, opts["polish_qp"])
+        pv, pcost, n_qp = polish_modes(ref, zs, qp=qp)
         if pv is not None and pcost < cost and _feasible(ref, pv):
             v, cost = pv, pcost
-        info.update(polished_cost=float(cost), polish_qps=n_qp, polish_time=time.perf_counter() - t0)
+        info.update(polished_cost=float(cost), polish_qps=n_qp, polish_time=time.perf_counter() - t0,
+                    polish_qp=type(qp).__name__, **({"polish_counts": dict(qp.counts)} if hasattr(qp, "counts") else {}))
     cutoff = None
     if _cutoff_applies(opts):
         if _violation(ref, v) > CUTOFF_FEAS_TOL:
@@ -480,6 +483,13 @@ def compile_miqpcc(system: SDLCS, task: Task, *, propagation: str = "paper", ref
         Branch on earlier steps first.
     start : Plan, ndarray or None
         A MIP start (a full point or modes only).
+    polish : bool
+        Improve a full start by moving its mode switches (fixed-mode QPs,
+        :func:`~sdlcs.solvers.modesearch.polish_modes`) before it serves.
+    polish_qp : {"daqp", "highs"}
+        The polish's QPs: the condensed problem on DAQP, HiGHS deciding what DAQP does not
+        solve (default since round 8 of issue 18), or the sparse problem on HiGHS alone
+        (:func:`~sdlcs.solvers.modesearch.fixed_mode_qp`).
     propagation : {"paper", "mode-aware"}
         How Σ_x and ψ are computed: eq. (13) at λ_wc (default), or through the affine
         dynamics of the modes of ``reference`` with the parameter sensitivities at its

@@ -16,10 +16,12 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from sdlcs.errors import ShapeError, SolverNotAvailableError, TaskError
 from sdlcs.solvers.miqp import MIQP
 from sdlcs.solvers.highs import highs_qp
 
-__all__ = ["FixedModeQP", "solve_fixed_modes", "mode_neighbors", "polish_modes"]
+__all__ = ["FixedModeQP", "CondensedFixedModeQP", "fixed_mode_qp", "POLISH_QP", "solve_fixed_modes",
+           "mode_neighbors", "polish_modes"]
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +78,96 @@ class FixedModeQP:
             v[self._zidx] = zf
             v[self._x0idx] = x0
         return v, time.perf_counter() - t0
+
+
+class CondensedFixedModeQP:
+    """The fixed-mode QP of :class:`FixedModeQP` on the condensed problem (states eliminated).
+
+    The same ``solve(x0, z) -> (v, seconds)`` as :class:`FixedModeQP`, on a
+    :class:`~sdlcs.solvers.condensed.CondensedQP`: a dense QP in the inputs and forces whose
+    Hessian and rows do not depend on the modes, re-solved by a hot-started backend (DAQP's
+    dual active set by default) with new bounds and right-hand sides.  Its points satisfy the
+    dynamics exactly (the states are rebuilt from them) and the other rows to the backend's
+    tolerance; :func:`polish_modes` checks its result against the MIQP's rows, as before.
+
+    A QP that the backend does not solve is solved again by :class:`FixedModeQP` (HiGHS on
+    the sparse problem), which has the last word: the condensed Hessian is only semidefinite
+    (a force has no cost of its own), and on such a QP DAQP can report infeasible where a
+    feasible point exists (seen on the dual manipulators at Δ = 0.5, seed 0: the start's own
+    modes).  An infeasible fixed-mode QP costs HiGHS a fraction of a millisecond (its
+    presolve decides most), a solved one several.
+
+    Parameters
+    ----------
+    prob : MIQP
+        A problem whose equalities are the dynamics (:class:`~sdlcs.solvers.condensed.CondensedQP`).
+    backend : str
+        A backend of :data:`sdlcs.solvers.condensed.QP_BACKENDS`.
+
+    Raises
+    ------
+    ShapeError
+        If ``prob`` cannot be condensed.
+    SolverNotAvailableError
+        If the backend is not installed.
+    """
+
+    def __init__(self, prob: MIQP, backend: str = "daqp") -> None:
+        from sdlcs.solvers.condensed import CondensedQP
+
+        self.prob = prob
+        self.condensed = CondensedQP(prob, backend)
+        self._x0idx = np.asarray(self.condensed.x0c, dtype=np.int32)
+        self._sparse: FixedModeQP | None = None
+        #: QPs solved, and of those passed on to HiGHS and solved there
+        self.counts = {"qps": 0, "to_highs": 0, "solved_by_highs": 0}
+
+    def solve(self, x0: np.ndarray, z: np.ndarray, time_limit: float | None = None) -> tuple[np.ndarray | None, float]:
+        """Solve with x̄_0 = ``x0`` and the binaries fixed to ``z``; as :meth:`FixedModeQP.solve`."""
+        t0 = time.perf_counter()
+        self.counts["qps"] += 1
+        s = self.condensed.solve(x0, z, time_limit=time_limit)
+        if s.v is not None:
+            return s.v, s.seconds
+        if self._sparse is None:
+            self._sparse = FixedModeQP(self.prob)
+        left = None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-3)
+        v, _ = self._sparse.solve(x0, z, time_limit=left)
+        self.counts["to_highs"] += 1
+        self.counts["solved_by_highs"] += v is not None
+        return v, time.perf_counter() - t0
+
+
+#: The QP that :func:`polish_modes` solves unless it is given one: "daqp", the condensed
+#: problem on DAQP (:class:`CondensedFixedModeQP`), or "highs", the sparse problem on HiGHS
+#: (:class:`FixedModeQP`, the choice before round 8 of issue 18).  On the restarts of the dual
+#: manipulators the condensed DAQP polish visits the same modes to the same costs in less
+#: than half the time (``benchmarks/polish.py --compare qp``, docs/solve_speed.md).
+POLISH_QP = "daqp"
+
+
+def fixed_mode_qp(prob: MIQP, backend: str = POLISH_QP) -> FixedModeQP | CondensedFixedModeQP:
+    """The fixed-mode QP of ``prob`` on ``backend`` ("highs": :class:`FixedModeQP`; a backend of
+    :data:`~sdlcs.solvers.condensed.QP_BACKENDS`: :class:`CondensedFixedModeQP`).  A problem that
+    cannot be condensed, or a backend that is not installed, falls back to HiGHS on the sparse
+    problem (logged).
+
+    Raises
+    ------
+    TaskError
+        If ``backend`` is neither "highs" nor a condensed backend.
+    """
+    from sdlcs.solvers.condensed import QP_BACKENDS
+
+    if backend == "highs":
+        return FixedModeQP(prob)
+    if backend not in QP_BACKENDS:
+        raise TaskError(f"the fixed-mode QP backend must be 'highs' or one of {sorted(QP_BACKENDS)}, got {backend!r}")
+    try:
+        return CondensedFixedModeQP(prob, backend)
+    except (ShapeError, SolverNotAvailableError) as exc:
+        log.debug("fixed-mode QP on HiGHS (sparse): %s", exc)
+        return FixedModeQP(prob)
 
 
 def solve_fixed_modes(prob: MIQP, z: np.ndarray, x0: np.ndarray | None = None) -> tuple[np.ndarray | None, float]:
@@ -155,8 +247,9 @@ def _near_first(neighbors: list[np.ndarray], z: np.ndarray, last: tuple[int, int
     return [zz for _, zz in keyed]
 
 
-def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100, qp: FixedModeQP | None = None,
-                 near_first: bool = True, ends: bool = True) -> tuple[np.ndarray | None, float, int]:
+def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100,
+                 qp: FixedModeQP | CondensedFixedModeQP | None = None, near_first: bool = True,
+                 ends: bool = True, backend: str = POLISH_QP) -> tuple[np.ndarray | None, float, int]:
     """First-improvement local search over the modes of a feasible point.
 
     From the modes ``z`` (N, nc), solve the fixed-mode QPs of the sequences in
@@ -177,8 +270,8 @@ def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100, qp: FixedMo
         Starting modes.
     max_steps : int
         Most descent moves.
-    qp : FixedModeQP, optional
-        A QP of ``prob`` to reuse.
+    qp : FixedModeQP or CondensedFixedModeQP, optional
+        A QP of ``prob`` to reuse (default: :func:`fixed_mode_qp` on ``backend``).
     near_first : bool
         Scan the moved contact's flips first after a move (the default); False scans every
         neighbourhood in the order of :func:`mode_neighbors` (``benchmarks/polish.py``
@@ -190,6 +283,8 @@ def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100, qp: FixedMo
         of the rollout heuristic's point then reaches the optimum (1455.966 in 109 QPs)
         instead of stopping at 1677.65 (12 QPs), and the refined tree shrinks from 49-104 to
         14-26 nodes (``benchmarks/polish.py --compare ends``, docs/solve_speed.md).
+    backend : str
+        The QP when ``qp`` is not given (:data:`POLISH_QP`, :func:`fixed_mode_qp`).
 
     Returns
     -------
@@ -200,7 +295,7 @@ def polish_modes(prob: MIQP, z: np.ndarray, *, max_steps: int = 100, qp: FixedMo
     n_qp : int
         QPs solved.
     """
-    qp = qp if qp is not None else FixedModeQP(prob)
+    qp = qp if qp is not None else fixed_mode_qp(prob, backend)
     x0 = prob.lb[qp._x0idx]
     z = np.round(np.asarray(z, float))
     v, _ = qp.solve(x0, z)
