@@ -262,3 +262,18 @@ def test_fixed_mode_qp_names_its_backends():
         fixed_mode_qp(prob, "gurobi")
     with pytest.raises(TaskError, match="polish_qp must be one of"):
         compile_(p.system, p.task.with_delta(0.1), "miqpcc", polish_qp="osqp-sparse")
+
+
+def test_the_condensed_polish_gives_scip_the_start_of_the_sparse_one():
+    # the polish walks on DAQP, but SCIP starts from HiGHS's point at the polished modes: the
+    # condensed QP's optimum has other forces (they cost nothing, so the optimum is not unique),
+    # and such a start grew the twin's refined tree from 22 to 140 nodes at seed 0
+    p = sdlcs.get_preset("dual_manipulators")
+    prob = compile_(p.system, p.task, "deterministic").problem
+    point, _ = prob.guess(prob, None)
+    a = compile_(p.system, p.task, "deterministic", start=point)
+    b = compile_(p.system, p.task, "deterministic", start=point, polish_qp="highs")
+    assert a.info["start"]["polish_qp"] == "CondensedFixedModeQP" and b.info["start"]["polish_qp"] == "FixedModeQP"
+    assert a.info["start"]["polish_qps"] == b.info["start"]["polish_qps"]
+    assert np.allclose(a.problem.start, b.problem.start, rtol=0, atol=1e-9)
+    assert np.array_equal(a.problem.b_in, b.problem.b_in)

@@ -137,12 +137,27 @@ class CondensedFixedModeQP:
         self.counts["solved_by_highs"] += v is not None
         return v, time.perf_counter() - t0
 
+    def sparse_point(self, x0: np.ndarray, z: np.ndarray, v: np.ndarray, cost: float) -> tuple[np.ndarray, float]:
+        """HiGHS's optimum of the sparse QP at the modes ``z``, or (``v``, ``cost``) if HiGHS
+        does not solve it or its cost is not within 1e-9 (relative) of ``cost``."""
+        if self._sparse is None:
+            self._sparse = FixedModeQP(self.prob)
+        w, _ = self._sparse.solve(x0, z)
+        if w is None:
+            return v, cost
+        c = self.prob.objective(w)
+        return (w, float(c)) if c <= cost + 1e-9 * max(1.0, abs(cost)) else (v, cost)
+
 
 #: The QP that :func:`polish_modes` solves unless it is given one: "daqp", the condensed
 #: problem on DAQP (:class:`CondensedFixedModeQP`), or "highs", the sparse problem on HiGHS
 #: (:class:`FixedModeQP`, the choice before round 8 of issue 18).  On the restarts of the dual
-#: manipulators the condensed DAQP polish visits the same modes to the same costs in less
-#: than half the time (``benchmarks/polish.py --compare qp``, docs/solve_speed.md).
+#: manipulators the condensed polish visits the same modes to the same costs; on the twin
+#: (109 QPs) in about a third of the time (docs/solve_speed.md).  The point that a restart
+#: then starts SCIP from is HiGHS's at the polished modes
+#: (:meth:`CondensedFixedModeQP.sparse_point`): the forces cost nothing, so the optimum of a
+#: fixed-mode QP is not unique, and DAQP's (an interior one) grew the twin's refined tree
+#: from 22 to 140 nodes at seed 0 (86-140 at seeds 0-4, against 20-29).
 POLISH_QP = "daqp"
 
 
