@@ -53,11 +53,13 @@ def test_guess_of_an_exact_window_is_a_feasible_plan_the_lcp_reproduces(name):
         if point is None:
             assert source == "none"
             continue
-        found += 1
-        assert source in ("relaxation", "zero")
+        assert source in ("relaxation", "zero", "rounded")
         assert _violation(prob, point) <= 1e-6
         z = point[lay["z"].slice]
         assert np.array_equal(z, np.round(z))
+        if source == "rounded":          # the relaxation's modes rounded: feasible, not a rollout
+            continue
+        found += 1
         d = prob.extract(point)
         # eps = 1e-6 and no margin on the pairs: the plan is what the exact LCP does
         assert _replay_error(p.system, d["x"], d["u"]) < 1e-4
@@ -277,3 +279,40 @@ def test_the_condensed_polish_gives_scip_the_start_of_the_sparse_one():
     assert a.info["start"]["polish_qps"] == b.info["start"]["polish_qps"]
     assert np.allclose(a.problem.start, b.problem.start, rtol=0, atol=1e-9)
     assert np.array_equal(a.problem.b_in, b.problem.b_in)
+
+
+def test_rounded_relaxation_modes_are_the_last_candidate(monkeypatch):
+    # where neither rollout gives a feasible mode sequence (the dual at Δ = 0.2, seed 4), the
+    # relaxation's modes rounded: here a relaxation point near the optimum (its modes moved
+    # by 0.3 towards the other mode) gives the optimum's modes back, and a feasible point
+    import sdlcs.formulations.rollout as ro
+    p = sdlcs.get_preset("sliding_box")
+    task = p.task.with_delta(0.1)
+    plan = sdlcs.solve(p.system, task, settings=SolverSettings(threads=1, time_limit=60))
+    prob = compile_(p.system, task, "miqpcc").problem
+    lay = prob.layout
+    v = np.zeros(prob.n)
+    z = np.asarray(plan.z, float).ravel()
+    v[lay["z"].slice] = np.where(z > 0.5, 0.7, 0.3)
+    v[lay["u"].slice] = np.asarray(plan.u, float).ravel()
+    monkeypatch.setattr(ro, "rollout_modes", lambda *a, **k: None)
+    point, source = RolloutGuess(p.system, np.zeros((task.N, p.system.nc)), np.zeros((task.N, p.system.nc)))(prob, v)
+    assert source == "rounded"
+    zr = point[lay["z"].slice]
+    lo, hi = prob.lb[lay["z"].slice], prob.ub[lay["z"].slice]
+    assert np.array_equal(zr, np.clip(np.round(v[lay["z"].slice]), lo, hi))
+    assert _violation(prob, point) <= 1e-6
+    assert prob.objective(point) >= plan.objective * (1 - 1e-6)      # a feasible point: no better than the optimum
+    assert RolloutGuess(p.system, np.zeros((task.N, p.system.nc)), np.zeros((task.N, p.system.nc)))(prob, None) == (None, "none")
+
+
+@pytest.mark.parametrize("bad", ["rounded", (), ("zero", "zero"), ("relaxation", "lp")])
+def test_rollout_candidates_are_checked_and_reach_the_guess(bad):
+    from sdlcs.errors import TaskError
+    p = sdlcs.get_preset("cartpole")
+    task = p.task.with_delta(0.1)
+    with pytest.raises(TaskError, match="rollout_candidates"):
+        compile_(p.system, task, "miqpcc", rollout_candidates=bad)
+    prob = compile_(p.system, task, "miqpcc", rollout_candidates=["zero"]).problem
+    assert prob.guess.candidates == ("zero",)
+    assert pickle.loads(pickle.dumps(prob.guess)).candidates == ("zero",)

@@ -67,7 +67,7 @@ from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.formulations.base import Compiled
 from sdlcs.formulations.allocation import ALLOCATIONS, add_joint_allocation, joint_budget, loosest_margins
-from sdlcs.formulations.rollout import RolloutGuess
+from sdlcs.formulations.rollout import CANDIDATES, RolloutGuess
 from sdlcs.formulations.common import Margins, layout, linear_blocks, mode_aware_spread, precheck, prepare
 from sdlcs.formulations.strengthen import (Cutoff, ModeBounds, hull_cuts, lp_bounds, reachability_bounds,
                                            trivial_bounds)
@@ -80,12 +80,14 @@ log = logging.getLogger(__name__)
 #: The options of the paper's formulation (one M, nothing added).
 PAPER_OPTIONS: dict[str, Any] = {"big_m": "paper", "bounds": None, "bound_rounds": 0, "fix_modes": False,
                                  "cuts": None, "indicators": False, "priorities": False, "start": None,
-                                 "polish": False, "polish_qp": "daqp", "cutoff": False, "rollout": False}
+                                 "polish": False, "polish_qp": "daqp", "cutoff": False, "rollout": False,
+                                 "rollout_candidates": CANDIDATES}
 
 #: The strengthened combination that measured fastest (docs/solve_speed.md).
 STRENGTHENED_OPTIONS: dict[str, Any] = {"big_m": "tight", "bounds": "lp", "bound_rounds": 2, "fix_modes": True,
                                         "cuts": "hull", "indicators": False, "priorities": False, "start": None,
-                                        "polish": True, "polish_qp": "daqp", "cutoff": True, "rollout": True}
+                                        "polish": True, "polish_qp": "daqp", "cutoff": True, "rollout": True,
+                                        "rollout_candidates": CANDIDATES}
 
 #: The default: the strengthened formulation.  Its bounds were checked against the exact
 #: maxima over the paper's MIQP (tests/test_formulation_options.py and docs/solve_speed.md).
@@ -133,6 +135,12 @@ def resolve_options(formulation: str | None = None, **options: Any) -> dict[str,
         if not isinstance(out[k], (bool, np.bool_)):
             raise TaskError(f"{k} must be True or False, got {out[k]!r}")
         out[k] = bool(out[k])
+    cand = out["rollout_candidates"]
+    if isinstance(cand, str) or not isinstance(cand, (tuple, list)) or not cand \
+            or any(c not in CANDIDATES for c in cand) or len(set(cand)) != len(cand):
+        raise TaskError(f"rollout_candidates must be a non-empty sequence of distinct names from {CANDIDATES}, "
+                        f"got {cand!r}")
+    out["rollout_candidates"] = tuple(cand)
     try:
         out["bound_rounds"] = int(out["bound_rounds"])
     except (TypeError, ValueError):
@@ -407,7 +415,8 @@ def _build(system: SDLCS, task: Task, stochastic: bool, method: str, *, margins:
     if opts["rollout"]:
         open_band = hi_c >= lo_c                   # contact is possible at all
         guess = RolloutGuess(system, np.where(open_band, (hi_c + lo_f) / 2.0, -np.inf).reshape(N, nc),
-                             np.where(open_band, np.maximum((lo_c + hi_c) / 2.0, 0.0), 0.0).reshape(N, nc))
+                             np.where(open_band, np.maximum((lo_c + hi_c) / 2.0, 0.0), 0.0).reshape(N, nc),
+                             candidates=opts["rollout_candidates"])
     prob = MIQP(P=P, q=np.zeros(n), c=0.0, A_eq=blk["dyn"], b_eq=blk["dyn_rhs"], A_in=A_in, b_in=b_in,
                 lb=lb, ub=ub, integer=integer, layout=lay, row_names_in=names, priority=priority, start=start,
                 indicators=indicators, refine=refine, guess=guess,
@@ -493,6 +502,11 @@ def compile_miqpcc(system: SDLCS, task: Task, *, propagation: str = "paper", ref
         The polish's QPs: the condensed problem on DAQP, HiGHS deciding what DAQP does not
         solve (default since round 8 of issue 18), or the sparse problem on HiGHS alone
         (:func:`~sdlcs.solvers.modesearch.fixed_mode_qp`).
+    rollout : bool
+        Give the backend the rollout heuristic (:mod:`~.rollout`) as the model's guess.
+    rollout_candidates : sequence of str
+        The heuristic's candidates, tried in turn (default all of
+        :data:`~sdlcs.formulations.rollout.CANDIDATES`).
     propagation : {"paper", "mode-aware"}
         How Σ_x and ψ are computed: eq. (13) at λ_wc (default), or through the affine
         dynamics of the modes of ``reference`` with the parameter sensitivities at its

@@ -16,8 +16,11 @@ bounds of the two modes, (14h)-(14i); a fixed mode stays fixed), and solve the f
 (:class:`~sdlcs.solvers.modesearch.FixedModeQP`).  The QP keeps the modes and moves the
 inputs, so where the rollout meets the state rows (14e) within their margins, it returns the
 cheapest plan of that mode sequence: a feasible point of eq. (14) whatever the relaxation's
-quality.  Where the QP is infeasible the heuristic reports nothing; the rollout of u = 0 is
-tried next (:data:`CANDIDATES`).
+quality.  Where the QP is infeasible the rollout of u = 0 is tried next, and last the
+relaxation's own modes rounded (:data:`CANDIDATES`): on the dual manipulators at Δ = 0.2
+(seed 4) neither rollout gives a feasible mode sequence at the root, where the rounded LP
+modes do, and SCIP's search then ran 16 nodes (1.2 s) for its first point.  Where every QP
+is infeasible the heuristic reports nothing.
 
 One LCP of one state is solved in NumPy (:func:`lcp_one`: every basis, each point checked by
 :func:`~sdlcs.evaluation.lcp.certify`, and the simulator's rule where there are several
@@ -45,9 +48,10 @@ __all__ = ["RolloutGuess", "rollout_modes", "lcp_one", "CANDIDATES", "ENUM_MAX"]
 
 log = logging.getLogger(__name__)
 
-#: The input sequences a guess rolls out, in turn, until one gives a feasible fixed-mode QP:
-#: the relaxation point's inputs, then no input.
-CANDIDATES = ("relaxation", "zero")
+#: The mode sequences a guess tries, in turn, until one gives a feasible fixed-mode QP: the
+#: rollout of the relaxation point's inputs, the rollout of no input, and the relaxation
+#: point's modes rounded to the nearest (within the modes' bounds; round 8 of issue 18).
+CANDIDATES = ("relaxation", "zero", "rounded")
 
 
 #: The most contacts whose LCP :func:`lcp_one` enumerates (2^n bases); beyond, the compiled
@@ -139,17 +143,25 @@ class RolloutGuess:
     shift : ndarray, shape (N, nc)
         Per step and contact, the gap that the rollout's LCP gives a contact in contact mode:
         the middle of the contact band, (ζψ + ε − ζψ)/2 = ε/2 (0 where the band is empty).
+    candidates : tuple of str
+        The candidates tried, in turn (default :data:`CANDIDATES`).
     """
 
-    def __init__(self, system: SDLCS, split: np.ndarray, shift: np.ndarray) -> None:
+    #: the candidates tried (an instance pickled before they were a parameter tries them all)
+    candidates: tuple[str, ...] = CANDIDATES
+
+    def __init__(self, system: SDLCS, split: np.ndarray, shift: np.ndarray,
+                 candidates: tuple[str, ...] = CANDIDATES) -> None:
         self.system = system
         self.split = np.asarray(split, float)
         self.shift = np.asarray(shift, float)
+        self.candidates = tuple(candidates)
         self._qp: FixedModeQP | None = None
         self._zero: tuple[np.ndarray | None] | None = None     # the zero-input candidate's outcome
 
     def __getstate__(self) -> dict[str, Any]:
-        return {"system": self.system, "split": self.split, "shift": self.shift, "_qp": None, "_zero": None}
+        return {"system": self.system, "split": self.split, "shift": self.shift, "candidates": self.candidates,
+                "_qp": None, "_zero": None}
 
     def _fixed_qp(self, prob: MIQP) -> FixedModeQP:
         if self._qp is None or self._qp.prob is not prob:
@@ -184,9 +196,14 @@ class RolloutGuess:
         z_hi = prob.ub[zs].reshape(N, -1)
         u_lo = prob.lb[lay["u"].slice].reshape(N, nu)
         u_hi = prob.ub[lay["u"].slice].reshape(N, nu)
-        for name in CANDIDATES:
+        for name in self.candidates:
             if name == "zero" and self._zero is not None:
                 point = self._zero[0]
+            elif name == "rounded":
+                if v is None or not np.all(np.isfinite(np.asarray(v, float)[zs])):
+                    continue
+                z = np.clip(np.round(np.asarray(v, float)[zs]).reshape(N, -1), z_lo, z_hi)
+                point = qp.solve(x0, z)[0]
             else:
                 if name == "relaxation":
                     if v is None:
