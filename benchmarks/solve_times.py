@@ -132,6 +132,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default-polish-heuristics": {"polish": False},
     "default-polish-qp": {"polish_qp": "highs"},
     "default-round7": {"polish_qp": "highs", "rollout_candidates": ("relaxation", "zero")},
+    "default-lns": {},
 }
 #: variants that differ in the backend's parameters, not the formulation (SCIP only):
 #: ``default-convex`` is the defaults without ``sdlcs.solvers.scip.CONVEX_PARAMS`` (SCIP not
@@ -149,7 +150,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
 #: (a compiler option) polishes the restart's start on HiGHS's sparse QPs, as in round 7 (the
 #: before of round 8's polish, ``sdlcs.solvers.modesearch.POLISH_QP``); ``default-round7`` also
 #: leaves out the rollout heuristic's rounded candidate (``sdlcs.formulations.rollout.CANDIDATES``):
-#: round 7's code, the before of round 8
+#: round 7's code, the before of round 8; ``default-lns`` keeps SCIP's large-neighbourhood
+#: heuristics in a search that continues after the root, as before round 9
+#: (``sdlcs.solvers.scip.CONTINUE_HEURISTICS``)
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
     "default-search": {"sdlcs/search_nodes": 0},
@@ -159,6 +162,7 @@ SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-rollout": {"sdlcs/rollout_tries": 0},
     "default-heuristics": {"sdlcs/refined_heuristics": "default"},
     "default-polish-heuristics": {"sdlcs/refined_heuristics": "default"},
+    "default-lns": {"sdlcs/continue_heuristics": "default"},
 }
 CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)
@@ -714,13 +718,14 @@ def branchings_table(rows: list[dict[str, Any]]) -> str:
 
 
 
-#: The committed runs of rounds 4-7 of issue 18: the page's round-4 to 7 sections (and
+#: The committed runs of rounds 4-8 of issue 18: the page's round-4 to 8 sections (and
 #: round 2's branchings, measured again in round 5 with ``default-convex``) are generated
 #: from them, so that each section's text and its tables stay one run.
 ROUND4 = ROOT / "benchmarks" / "results" / "solve_times_round4.json"
 ROUND5 = ROOT / "benchmarks" / "results" / "solve_times_round5.json"
 ROUND6 = ROOT / "benchmarks" / "results" / "solve_times_round6.json"
 ROUND7 = ROOT / "benchmarks" / "results" / "solve_times_round7.json"
+ROUND8 = ROOT / "benchmarks" / "results" / "solve_times_round8.json"
 #: Round 7's run of the restart's refined solve from an unpolished start (the dual manipulators,
 #: ``--variants default-polish,default-polish-heuristics``).
 POOR_START = ROOT / "benchmarks" / "results" / "solve_times_poor_start.json"
@@ -731,8 +736,8 @@ POOR_START = ROOT / "benchmarks" / "results" / "solve_times_poor_start.json"
 VARIANT_BLOCKS: dict[str, tuple[str, str, Path | None]] = {
     "search": ("default-search", "default", ROUND4), "refined": ("default-refined", "default", ROUND4),
     "aggregation": ("default-aggregation", "default", ROUND5), "rollout": ("default-rollout", "default", ROUND6),
-    "heuristics": ("default-heuristics", "default", ROUND7), "polish-qp": ("default-polish-qp", "default", None),
-    "round8": ("default-round7", "default", None),
+    "heuristics": ("default-heuristics", "default", ROUND7), "polish-qp": ("default-polish-qp", "default", ROUND8),
+    "round8": ("default-round7", "default", ROUND8), "continue": ("default-lns", "default", None),
     "poor-start": ("default-polish-heuristics", "default-polish", POOR_START)}
 #: The run of the ``incumbents`` block (where the restart rule found its point), part of the
 #: round-4 section (None: the run being written).

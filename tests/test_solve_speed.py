@@ -711,3 +711,54 @@ def test_dual_at_40_steps_seed_1_is_solved():
     assert plan.status == "optimal"
     assert "restart" in plan.info and plan.info["negligible_terms"]["dropped"] > 0   # the refined model's
     assert abs(plan.objective - HORIZON_REFERENCE[("dual_manipulators", 0.3, 40)]) <= 1e-6 * plan.objective
+
+
+def _continued_heuristics(monkeypatch, options):
+    """RINS's and shifting's frequencies in the root probe and in the continued search of the
+    sliding box at Δ = 0.1 (its root has a point and a small gap: no restart), real SCIP."""
+    calls = _spy_optimize(monkeypatch)
+    real = {}
+    from sdlcs.solvers import scip as scip_backend
+    spy = scip_backend._optimize
+
+    def spy2(model, settings):
+        spy(model, settings)
+        calls[-1]["rins"] = model.getParam("heuristics/rins/freq")
+        calls[-1]["crossover"] = model.getParam("heuristics/crossover/freq")
+
+    monkeypatch.setattr(scip_backend, "_optimize", spy2)
+    c = _compiled("sliding_box", 0.1)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, threads=1, options=options))
+    assert r.termination is Termination.OPTIMAL and "restart" not in r.info, r.message
+    assert len({k["model"] for k in calls}) == 1 and len(calls) >= 2 and calls[0]["sols"] > 0
+    ref = REFERENCE[("sliding_box", 0.1)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+    real["probe"] = (calls[0]["rins"], calls[0]["crossover"], calls[0]["shifting"])
+    real["continued"] = (calls[-1]["rins"], calls[-1]["crossover"], calls[-1]["shifting"])
+    return real["probe"], real["continued"]
+
+
+def test_the_continued_search_runs_without_lns_heuristics_unless_asked(monkeypatch):
+    """Round 9: after a root with a point and no restart, the same search goes on without
+    SCIP's large-neighbourhood heuristics (RINS, crossover, ...) and keeps the others
+    (shifting); "default" keeps them all, "off" turns every heuristic off, and a user's own
+    heuristic parameter wins."""
+    from sdlcs.solvers.scip import CONTINUE_HEURISTICS
+
+    assert CONTINUE_HEURISTICS == "no-lns"
+    probe, cont = _continued_heuristics(monkeypatch, {})
+    assert probe[0] > 0 and probe[1] > 0 and probe[2] >= 0
+    assert cont == (-1, -1, probe[2])
+    probe, cont = _continued_heuristics(monkeypatch, {"sdlcs/continue_heuristics": "default"})
+    assert cont == probe
+    probe, cont = _continued_heuristics(monkeypatch, {"sdlcs/continue_heuristics": "off"})
+    assert cont[0] == cont[1] == cont[2] == -1
+    probe, cont = _continued_heuristics(monkeypatch, {"heuristics/rins/freq": 7})
+    assert probe[0] == cont[0] == 7 and cont[1] == -1
+
+
+@pytest.mark.parametrize("bad", ["none", None, "lns", "OFF"])
+def test_bad_continue_heuristics_is_a_clear_error(bad):
+    c = _compiled("cartpole", 0.1)
+    with pytest.raises(SolverError, match="sdlcs/continue_heuristics"):
+        get_backend("scip").solve(c.problem, SolverSettings(options={"sdlcs/continue_heuristics": bad}))

@@ -218,11 +218,11 @@ def available_backends(kind: str | None = None) -> list[str]:
 
 
 #: Options of sdlcs's own search rules around the MIQP solver (the SCIP backend's restart,
-#: racing roots, first short search, refined-solve parameters and heuristics, rollout heuristic; the harness's statistics
+#: racing roots, first short search, refined-solve parameters and heuristics, the continued search's heuristics, rollout heuristic; the harness's statistics
 #: flag), not parameters of any solver: every backend drops them before it passes
 #: ``settings.options`` on.
 SEARCH_OPTIONS = ("sdlcs/restart_gap", "sdlcs/race_roots", "sdlcs/search_nodes", "sdlcs/refined_params",
-                  "sdlcs/refined_heuristics", "sdlcs/rollout_tries", "sdlcs/statistics")
+                  "sdlcs/refined_heuristics", "sdlcs/continue_heuristics", "sdlcs/rollout_tries", "sdlcs/statistics")
 
 
 def solver_parameters(options: dict[str, Any]) -> dict[str, Any]:

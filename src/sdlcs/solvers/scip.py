@@ -60,7 +60,9 @@ root's bound is above :data:`RESTART_GAP` (the bound proves less than a tenth of
 the relaxation is weak), the point is polished by mode moves and the
 problem re-compiled with it as the start and its cost as an objective cutoff of the bound
 LPs (:mod:`sdlcs.formulations.miqpcc`), and that problem is solved.  Otherwise the same
-SCIP run simply continues, so a problem that the root nearly closes pays nothing.  The
+SCIP run simply continues, so a problem that the root nearly closes pays nothing; with a
+point in hand it continues without SCIP's large-neighbourhood heuristics
+(:data:`CONTINUE_HEURISTICS`, ``settings.options["sdlcs/continue_heuristics"]``).  The
 restart keeps the optimum: the cutoff removes only plans worse than a known one, so the
 refined problem's bound is valid for the original.  The refined solve runs with the same
 parameters as the first, except SCIP's primal heuristics (:data:`REFINED_HEURISTICS`, off:
@@ -238,6 +240,24 @@ REFINED_PARAMS: dict[str, Any] = {}
 #: find (round 7 of issue 18, docs/solve_speed.md, also from an unpolished start).
 REFINED_HEURISTICS = "off"
 
+#: SCIP's large-neighbourhood heuristics: each solves a sub-MIP around the incumbent or the LP
+#: solution, so on a tree of hundreds of nodes they cost much of the search.
+LNS_HEURISTICS = ("alns", "crossover", "dins", "gins", "localbranching", "lpface", "mutation", "proximity",
+                  "rens", "rins", "trustregion")
+
+#: SCIP's primal heuristics when the root's point was good enough not to restart and the same
+#: search continues (``settings.options["sdlcs/continue_heuristics"]``): "no-lns" turns
+#: :data:`LNS_HEURISTICS` off for the rest of the search and keeps the others (rounding,
+#: diving); "off" and "default" are SCIP's emphasis settings.  Only a search that has an
+#: incumbent after the root is changed.  On the sliding box at N = 40 the LNS heuristics ran
+#: for about a third of the tree's time and found nothing after the root's point; without them
+#: the trees keep their nodes (round 9 of issue 18, docs/solve_speed.md).  "off" shortened the
+#: medians further but grew some seeds' trees several-fold.
+CONTINUE_HEURISTICS = "no-lns"
+
+#: The values of ``settings.options["sdlcs/continue_heuristics"]``.
+CONTINUE_SETTINGS = ("no-lns", "off", "default")
+
 #: The values of ``settings.options["sdlcs/refined_heuristics"]``: SCIP's emphasis settings.
 HEURISTIC_SETTINGS = ("off", "fast", "default", "aggressive")
 
@@ -309,6 +329,15 @@ def _refined_heuristics(settings: SolverSettings) -> str:
     if raw not in HEURISTIC_SETTINGS:
         raise SolverError(f"option sdlcs/refined_heuristics must be one of {', '.join(HEURISTIC_SETTINGS)} "
                           f"(SCIP's primal heuristics in the restart's refined solve), got {raw!r}")
+    return str(raw)
+
+
+def _continue_heuristics(settings: SolverSettings) -> str:
+    """``settings.options["sdlcs/continue_heuristics"]`` (default :data:`CONTINUE_HEURISTICS`), checked."""
+    raw = settings.options.get("sdlcs/continue_heuristics", CONTINUE_HEURISTICS)
+    if raw not in CONTINUE_SETTINGS:
+        raise SolverError(f"option sdlcs/continue_heuristics must be one of {', '.join(CONTINUE_SETTINGS)} "
+                          f"(SCIP's primal heuristics when the search continues after the root), got {raw!r}")
     return str(raw)
 
 
@@ -591,6 +620,7 @@ class ScipBackend:
         _search_nodes(settings)
         _refined_params(settings)
         _refined_heuristics(settings)
+        _continue_heuristics(settings)
         t0 = time.perf_counter()
         try:
             model, v = self.build(prob, settings)
@@ -775,7 +805,21 @@ class ScipBackend:
     def _continue(model: Any, settings: SolverSettings, t1: float) -> None:
         """Continue the stopped search: no node limit, and a time limit on SCIP's own clock
         (which the Python work of a skipped restart did not advance) that ends the whole
-        solve at ``settings.time_limit``."""
+        solve at ``settings.time_limit``.  With an incumbent, SCIP's primal heuristics as
+        :data:`CONTINUE_HEURISTICS` says (the user's own ``heuristics/...`` options win)."""
+        how = _continue_heuristics(settings)
+        if how != "default" and model.getNSols() > 0:
+            import pyscipopt as scip
+
+            with solver_output(settings.verbose, "SCIP"):
+                if how == "off":
+                    model.setHeuristics(scip.SCIP_PARAMSETTING.OFF)
+                else:
+                    for h in LNS_HEURISTICS:
+                        model.setParam(f"heuristics/{h}/freq", -1)
+                for k, val in solver_parameters(settings.options).items():
+                    if k.startswith("heuristics/"):
+                        model.setParam(k, val)
         model.setParam("limits/nodes", -1)
         model.setParam("limits/solutions", -1)
         if settings.time_limit is not None:
