@@ -133,6 +133,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default-polish-qp": {"polish_qp": "highs"},
     "default-round7": {"polish_qp": "highs", "rollout_candidates": ("relaxation", "zero")},
     "default-lns": {},
+    "default-continue-off": {},
 }
 #: variants that differ in the backend's parameters, not the formulation (SCIP only):
 #: ``default-convex`` is the defaults without ``sdlcs.solvers.scip.CONVEX_PARAMS`` (SCIP not
@@ -152,7 +153,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
 #: leaves out the rollout heuristic's rounded candidate (``sdlcs.formulations.rollout.CANDIDATES``):
 #: round 7's code, the before of round 8; ``default-lns`` keeps SCIP's large-neighbourhood
 #: heuristics in a search that continues after the root, as before round 9
-#: (``sdlcs.solvers.scip.CONTINUE_HEURISTICS``)
+#: (``sdlcs.solvers.scip.CONTINUE_HEURISTICS``), and ``default-continue-off`` turns every
+#: heuristic off there (measured, not the default)
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
     "default-search": {"sdlcs/search_nodes": 0},
@@ -163,6 +165,7 @@ SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-heuristics": {"sdlcs/refined_heuristics": "default"},
     "default-polish-heuristics": {"sdlcs/refined_heuristics": "default"},
     "default-lns": {"sdlcs/continue_heuristics": "default"},
+    "default-continue-off": {"sdlcs/continue_heuristics": "off"},
 }
 CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)

@@ -249,9 +249,9 @@ LNS_HEURISTICS = ("alns", "crossover", "dins", "gins", "localbranching", "lpface
 #: search continues (``settings.options["sdlcs/continue_heuristics"]``): "no-lns" turns
 #: :data:`LNS_HEURISTICS` off for the rest of the search and keeps the others (rounding,
 #: diving); "off" and "default" are SCIP's emphasis settings.  Only a search that has an
-#: incumbent after the root is changed.  On the sliding box at N = 40 the LNS heuristics ran
-#: for about a third of the tree's time and found nothing after the root's point; without them
-#: the trees keep their nodes (round 9 of issue 18, docs/solve_speed.md).  "off" shortened the
+#: incumbent after the root is changed.  On the sliding box at N = 40 the LNS heuristics found
+#: nothing after the root's point; without them the same trees take 0.83x in the median and
+#: 0.77x at the worst seed (round 9 of issue 18, docs/solve_speed.md).  "off" shortened the
 #: medians further but grew some seeds' trees several-fold.
 CONTINUE_HEURISTICS = "no-lns"
 
