@@ -75,6 +75,14 @@ COMPARISONS: dict[str, dict[str, Any]] = {
                             "refined solve (the default since round 7) and on (before); only a solve that "
                             "restarts can differ; a solve that is not optimal is counted at the time limit it "
                             "reached."},
+    "continue": {"variants": {"no-lns": {}, "lns": {"sdlcs/continue_heuristics": "default"}},
+                 "heads": ("continued search without LNS heuristics", "with"),
+                 "markers": ("<!-- exact-windows-continue:begin -->", "<!-- exact-windows-continue:end -->"),
+                 "out": "benchmarks/results/exact_windows_continue.json",
+                 "after": "Each window under every seed, with SCIP's large-neighbourhood heuristics off in a "
+                          "search that continues after a root with a point (the default since round 9) and on "
+                          "(before); only a solve that continues with a point can differ; a solve that is not "
+                          "optimal is counted at the time limit it reached."},
 }
 DRAWS = (0, 1)
 

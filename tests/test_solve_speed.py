@@ -579,6 +579,15 @@ def test_exact_windows_tables_from_their_json(tmp_path):
     text = doc.read_text()
     assert "old" in text and "exact_windows.py --compare heuristics --docs-only" in text
     assert "benchmarks/results/exact_windows_heuristics.json" in text
+    # round 9's comparison: its own variants, heads and markers
+    cont = {**old, "compare": "continue",
+            "results": {"box t=0": {"no-lns": runs((1.0, 2.0)), "lns": runs((1.5, 2.5))}}}
+    t = mod.table(cont)
+    assert "continued search without LNS heuristics: wait s" in t
+    assert "| box t=0 | 2 | 1.50 / 2.00 (4 / 4) | 2.00 / 2.50 (4 / 4) | 0 of 2 | 0 of 2 | yes (2 pairs) |" in t
+    doc.write_text("<!-- exact-windows-continue:begin -->\n<!-- exact-windows-continue:end -->\n")
+    mod.write_docs(cont, doc)
+    assert "exact_windows.py --compare continue --docs-only" in doc.read_text()
 
 
 def test_harness_cases_cover_the_issue():
