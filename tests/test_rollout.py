@@ -225,8 +225,9 @@ def test_the_condensed_polish_walks_the_same_path_as_highs():
     qp = fixed_mode_qp(prob)
     assert isinstance(qp, CondensedFixedModeQP)
     v, cost, n = polish_modes(prob, z0, qp=qp)
-    vh, cost_h, n_h = polish_modes(prob, z0, qp=fixed_mode_qp(prob, "highs"))
-    assert isinstance(fixed_mode_qp(prob, "highs"), FixedModeQP)
+    sparse = fixed_mode_qp(prob, "highs")
+    assert isinstance(sparse, FixedModeQP)
+    vh, cost_h, n_h = polish_modes(prob, z0, qp=sparse)
     assert n == n_h == qp.counts["qps"] and cost == pytest.approx(cost_h, rel=1e-7)
     assert cost == pytest.approx(1455.96608, rel=1e-6)
     assert _violation(prob, v) <= 1e-6

@@ -134,7 +134,9 @@ def _spy_optimize(monkeypatch):
                       "sols_limit": model.getParam("limits/solutions"), "nodes": model.getNNodes(),
                       "sols": model.getNSols(), "aggregation": model.getParam("separating/aggregation/freq"),
                       "rens": model.getParam("heuristics/rens/freq"),
-                      "shifting": model.getParam("heuristics/shifting/freq")})
+                      "shifting": model.getParam("heuristics/shifting/freq"),
+                      "rins": model.getParam("heuristics/rins/freq"),
+                      "crossover": model.getParam("heuristics/crossover/freq")})
 
     monkeypatch.setattr(scip_backend, "_optimize", spy)
     return calls
@@ -209,9 +211,9 @@ def test_no_short_search_means_the_racing_roots_come_first(monkeypatch):
     assert abs(r.objective - ref) <= 1e-6 * ref
 
 
-def _refined_aggregation(monkeypatch, options):
-    """The aggregation separator's frequency in the first and in the restart's refined SCIP
-    model of the dual manipulators at Δ = 0.3 (real SCIP end to end), and the result."""
+def _first_and_refined(monkeypatch, options, *keys):
+    """The recorded parameters ``keys`` of the first and of the restart's refined SCIP model of
+    the dual manipulators at Δ = 0.3 (real SCIP end to end; the optimum checked)."""
     calls = _spy_optimize(monkeypatch)
     c = _compiled("dual_manipulators", 0.3)
     r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options=options))
@@ -219,7 +221,13 @@ def _refined_aggregation(monkeypatch, options):
     assert calls[-1]["model"] != calls[0]["model"]                    # the refined model
     ref = REFERENCE[("dual_manipulators", 0.3)]
     assert abs(r.objective - ref) <= 1e-6 * ref
-    return calls[0]["aggregation"], calls[-1]["aggregation"]
+    return tuple(calls[0][k] for k in keys), tuple(calls[-1][k] for k in keys)
+
+
+def _refined_aggregation(monkeypatch, options):
+    """The aggregation separator's frequency in the first and in the refined model."""
+    (first,), (refined,) = _first_and_refined(monkeypatch, options, "aggregation")
+    return first, refined
 
 
 def test_every_solve_of_a_default_model_runs_without_the_aggregation_separator(monkeypatch):
@@ -239,15 +247,8 @@ def test_the_refined_params_win_over_the_users_other_options(monkeypatch):
 
 def _refined_heuristics(monkeypatch, options):
     """Two of SCIP's primal heuristics' frequencies (RENS, shifting) in the first and in the
-    restart's refined model of the dual manipulators at Δ = 0.3 (real SCIP end to end)."""
-    calls = _spy_optimize(monkeypatch)
-    c = _compiled("dual_manipulators", 0.3)
-    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options=options))
-    assert r.termination is Termination.OPTIMAL and "restart" in r.info, r.message
-    assert calls[-1]["model"] != calls[0]["model"]                    # the refined model
-    ref = REFERENCE[("dual_manipulators", 0.3)]
-    assert abs(r.objective - ref) <= 1e-6 * ref
-    return (calls[0]["rens"], calls[0]["shifting"]), (calls[-1]["rens"], calls[-1]["shifting"])
+    refined model."""
+    return _first_and_refined(monkeypatch, options, "rens", "shifting")
 
 
 def test_the_refined_solve_runs_without_primal_heuristics_unless_asked(monkeypatch):
@@ -723,28 +724,18 @@ def test_dual_at_40_steps_seed_1_is_solved():
 
 
 def _continued_heuristics(monkeypatch, options):
-    """RINS's and shifting's frequencies in the root probe and in the continued search of the
-    sliding box at Δ = 0.1 (its root has a point and a small gap: no restart), real SCIP."""
+    """RINS's, crossover's and shifting's frequencies in the root probe and in the continued
+    search of the sliding box at Δ = 0.1 (its root has a point and a small gap: no restart),
+    real SCIP end to end."""
     calls = _spy_optimize(monkeypatch)
-    real = {}
-    from sdlcs.solvers import scip as scip_backend
-    spy = scip_backend._optimize
-
-    def spy2(model, settings):
-        spy(model, settings)
-        calls[-1]["rins"] = model.getParam("heuristics/rins/freq")
-        calls[-1]["crossover"] = model.getParam("heuristics/crossover/freq")
-
-    monkeypatch.setattr(scip_backend, "_optimize", spy2)
     c = _compiled("sliding_box", 0.1)
     r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, threads=1, options=options))
     assert r.termination is Termination.OPTIMAL and "restart" not in r.info, r.message
     assert len({k["model"] for k in calls}) == 1 and len(calls) >= 2 and calls[0]["sols"] > 0
     ref = REFERENCE[("sliding_box", 0.1)]
     assert abs(r.objective - ref) <= 1e-6 * ref
-    real["probe"] = (calls[0]["rins"], calls[0]["crossover"], calls[0]["shifting"])
-    real["continued"] = (calls[-1]["rins"], calls[-1]["crossover"], calls[-1]["shifting"])
-    return real["probe"], real["continued"]
+    keys = ("rins", "crossover", "shifting")
+    return tuple(calls[0][k] for k in keys), tuple(calls[-1][k] for k in keys)
 
 
 def test_the_continued_search_runs_without_lns_heuristics_unless_asked(monkeypatch):

@@ -62,7 +62,7 @@ import scipy.sparse as sp
 
 from sdlcs.errors import TaskError
 from sdlcs.solvers.miqp import MIQP, Indicators, is_diagonal
-from sdlcs.solvers.modesearch import CondensedFixedModeQP, fixed_mode_qp, polish_modes
+from sdlcs.solvers.modesearch import fixed_mode_qp, polish_modes
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.formulations.base import Compiled
@@ -304,9 +304,9 @@ def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndar
         zs = start[lay["z"].slice].reshape(task.N, system.nc)
         qp = fixed_mode_qp(ref, opts["polish_qp"])
         pv, pcost, n_qp = polish_modes(ref, zs, qp=qp)
-        if pv is not None and isinstance(qp, CondensedFixedModeQP):
+        if pv is not None:
             # the point SCIP starts from: HiGHS's at the polished modes (see POLISH_QP)
-            pv, pcost = qp.sparse_point(ref.lb[qp._x0idx], pv[lay["z"].slice], pv, pcost)
+            pv, pcost = qp.start_point(ref.lb[qp._x0idx], pv[lay["z"].slice], pv, pcost)
         if pv is not None and pcost < cost and _feasible(ref, pv):
             v, cost = pv, pcost
         info.update(polished_cost=float(cost), polish_qps=n_qp, polish_time=time.perf_counter() - t0,

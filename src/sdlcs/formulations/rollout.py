@@ -200,10 +200,10 @@ class RolloutGuess:
             if name == "zero" and self._zero is not None:
                 point = self._zero[0]
             elif name == "rounded":
-                if v is None or not np.all(np.isfinite(np.asarray(v, float)[zs])):
+                zv = None if v is None else np.asarray(v, float)[zs]
+                if zv is None or not np.all(np.isfinite(zv)):
                     continue
-                z = np.clip(np.round(np.asarray(v, float)[zs]).reshape(N, -1), z_lo, z_hi)
-                point = qp.solve(x0, z)[0]
+                point = qp.solve(x0, np.clip(np.round(zv).reshape(N, -1), z_lo, z_hi))[0]
             else:
                 if name == "relaxation":
                     if v is None:

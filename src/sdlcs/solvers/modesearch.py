@@ -79,6 +79,10 @@ class FixedModeQP:
             v[self._x0idx] = x0
         return v, time.perf_counter() - t0
 
+    def start_point(self, x0: np.ndarray, z: np.ndarray, v: np.ndarray, cost: float) -> tuple[np.ndarray, float]:
+        """The point to start a solver from at the modes ``z``: ``v`` itself (already HiGHS's)."""
+        return v, cost
+
 
 class CondensedFixedModeQP:
     """The fixed-mode QP of :class:`FixedModeQP` on the condensed problem (states eliminated).
@@ -137,9 +141,10 @@ class CondensedFixedModeQP:
         self.counts["solved_by_highs"] += v is not None
         return v, time.perf_counter() - t0
 
-    def sparse_point(self, x0: np.ndarray, z: np.ndarray, v: np.ndarray, cost: float) -> tuple[np.ndarray, float]:
-        """HiGHS's optimum of the sparse QP at the modes ``z``, or (``v``, ``cost``) if HiGHS
-        does not solve it or its cost is not within 1e-9 (relative) of ``cost``."""
+    def start_point(self, x0: np.ndarray, z: np.ndarray, v: np.ndarray, cost: float) -> tuple[np.ndarray, float]:
+        """The point to start a solver from at the modes ``z``: HiGHS's optimum of the sparse QP
+        (see :data:`POLISH_QP`), or (``v``, ``cost``) if HiGHS does not solve it or its cost is
+        not within 1e-9 (relative) of ``cost``."""
         if self._sparse is None:
             self._sparse = FixedModeQP(self.prob)
         w, _ = self._sparse.solve(x0, z)
@@ -155,7 +160,7 @@ class CondensedFixedModeQP:
 #: manipulators the condensed polish visits the same modes to the same costs; on the twin
 #: (109 QPs) in about a third of the time (docs/solve_speed.md).  The point that a restart
 #: then starts SCIP from is HiGHS's at the polished modes
-#: (:meth:`CondensedFixedModeQP.sparse_point`): the forces cost nothing, so the optimum of a
+#: (:meth:`CondensedFixedModeQP.start_point`): the forces cost nothing, so the optimum of a
 #: fixed-mode QP is not unique, and DAQP's (an interior one) grew the twin's refined tree
 #: from 22 to 140 nodes at seed 0 (86-140 at seeds 0-4, against 20-29).
 POLISH_QP = "daqp"

@@ -323,22 +323,24 @@ def _refined_params(settings: SolverSettings) -> dict[str, Any]:
     return dict(raw)
 
 
+def _choice_option(settings: SolverSettings, name: str, default: str, allowed: tuple[str, ...], what: str) -> str:
+    """The option ``sdlcs/<name>`` of ``settings.options`` (default ``default``), one of ``allowed``."""
+    raw = settings.options.get(f"sdlcs/{name}", default)
+    if raw not in allowed:
+        raise SolverError(f"option sdlcs/{name} must be one of {', '.join(allowed)} ({what}), got {raw!r}")
+    return str(raw)
+
+
 def _refined_heuristics(settings: SolverSettings) -> str:
     """``settings.options["sdlcs/refined_heuristics"]`` (default :data:`REFINED_HEURISTICS`), checked."""
-    raw = settings.options.get("sdlcs/refined_heuristics", REFINED_HEURISTICS)
-    if raw not in HEURISTIC_SETTINGS:
-        raise SolverError(f"option sdlcs/refined_heuristics must be one of {', '.join(HEURISTIC_SETTINGS)} "
-                          f"(SCIP's primal heuristics in the restart's refined solve), got {raw!r}")
-    return str(raw)
+    return _choice_option(settings, "refined_heuristics", REFINED_HEURISTICS, HEURISTIC_SETTINGS,
+                          "SCIP's primal heuristics in the restart's refined solve")
 
 
 def _continue_heuristics(settings: SolverSettings) -> str:
     """``settings.options["sdlcs/continue_heuristics"]`` (default :data:`CONTINUE_HEURISTICS`), checked."""
-    raw = settings.options.get("sdlcs/continue_heuristics", CONTINUE_HEURISTICS)
-    if raw not in CONTINUE_SETTINGS:
-        raise SolverError(f"option sdlcs/continue_heuristics must be one of {', '.join(CONTINUE_SETTINGS)} "
-                          f"(SCIP's primal heuristics when the search continues after the root), got {raw!r}")
-    return str(raw)
+    return _choice_option(settings, "continue_heuristics", CONTINUE_HEURISTICS, CONTINUE_SETTINGS,
+                          "SCIP's primal heuristics when the search continues after the root")
 
 
 def _check_refined_params(model: Any, settings: SolverSettings) -> None:
