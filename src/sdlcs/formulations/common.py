@@ -24,7 +24,8 @@ from sdlcs.model.risk import complementarity_margins, lemma_iv1, state_margin
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import StateInequalities, Task
 
-__all__ = ["Margins", "prepare", "mode_aware_spread", "layout", "linear_blocks", "check_options", "interval_gap_bounds", "precheck"]
+__all__ = ["Margins", "prepare", "mode_aware_spread", "layout", "linear_blocks", "check_options", "interval_gap_bounds", "precheck",
+           "snap_outward"]
 
 log = logging.getLogger(__name__)
 
@@ -280,6 +281,23 @@ def linear_blocks(system: SDLCS, N: int, lay: dict[str, Block]) -> dict[str, Any
 
     return {"dyn": dyn.tocsr(), "dyn_rhs": np.tile(system.g, N), "Y": Y.tocsr(), "h": np.tile(system.h, N),
             "Z": Z, "L": L, "X": X, "n": n}
+
+
+def snap_outward(x: np.ndarray, up: bool, bits: int = 36) -> np.ndarray:
+    """Round ``x`` up (``up``) or down to a power-of-two grid of 2^-``bits`` relative to 1 + |x|.
+
+    Bounds and right-hand sides that the compiler derives pass through BLAS and LAPACK, whose
+    last bits differ between CPU kernels (OpenBLAS picks one per machine).  On the grid the
+    same model comes out on every machine but where a value lies within a few ulps of a grid
+    point (odds of about 2^-16 per value at 36 bits), and the bound only loosens (by at most
+    2^-36 relative), so it stays valid.  Infinite and NaN entries are returned as they are.
+    """
+    x = np.asarray(x, float)
+    fin = np.isfinite(x)
+    _, e = np.frexp(1.0 + np.abs(np.where(fin, x, 0.0)))
+    g = np.ldexp(1.0, e - bits)
+    r = (np.ceil if up else np.floor)(np.where(fin, x, 0.0) / g) * g
+    return np.where(fin, r, x)
 
 
 def check_options(opts: dict[str, Any], allowed: set[str], method: str) -> None:

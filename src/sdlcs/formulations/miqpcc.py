@@ -68,7 +68,8 @@ from sdlcs.model.task import Task
 from sdlcs.formulations.base import Compiled
 from sdlcs.formulations.allocation import ALLOCATIONS, add_joint_allocation, joint_budget, loosest_margins
 from sdlcs.formulations.rollout import CANDIDATES, RolloutGuess
-from sdlcs.formulations.common import Margins, layout, linear_blocks, mode_aware_spread, precheck, prepare
+from sdlcs.formulations.common import (Margins, layout, linear_blocks, mode_aware_spread, precheck, prepare,
+                                      snap_outward)
 from sdlcs.formulations.strengthen import (Cutoff, ModeBounds, hull_cuts, lp_bounds, reachability_bounds,
                                            trivial_bounds)
 
@@ -249,8 +250,9 @@ def _assemble(system: SDLCS, task: Task, m: Any, blk: dict[str, Any], lay: dict[
         # hair-thin box only invites rounding trouble
         use = np.isfinite(xl) & np.isfinite(xh) & (xh - xl > 1e-6 * mag)
         pad = 1e-7 * mag
-        lb[sx] = np.maximum(lb[sx], np.where(use, xl - pad, -np.inf))
-        ub[sx] = np.minimum(ub[sx], np.where(use, xh + pad, np.inf))
+        # (on a power-of-two grid, outward: the same bounds whatever the BLAS kernel)
+        lb[sx] = np.maximum(lb[sx], snap_outward(np.where(use, xl - pad, -np.inf), up=False))
+        ub[sx] = np.minimum(ub[sx], snap_outward(np.where(use, xh + pad, np.inf), up=True))
         lb[sx.start:sx.start + nx] = ub[sx.start:sx.start + nx] = task.x0
     if opts["fix_modes"]:
         zl, zu = lb[sz].copy(), ub[sz].copy()
@@ -318,7 +320,8 @@ def _polish_and_cutoff(system: SDLCS, task: Task, m: Any, pre: dict[str, np.ndar
         elif not is_diagonal(P):
             info["cutoff_skipped"] = "the cost is not diagonal"
         else:
-            U = float(cost) + CUTOFF_SLACK * max(abs(float(cost)), 1e-6)
+            # (rounded up on a power-of-two grid: the cost's last bits depend on the BLAS kernel)
+            U = float(snap_outward(float(cost) + CUTOFF_SLACK * max(abs(float(cost)), 1e-6), up=True))
             cutoff = Cutoff(diag=np.asarray(P.diagonal(), float), value=U, ref=np.asarray(v, float))
             info["cutoff"] = U
     return v, cutoff, info

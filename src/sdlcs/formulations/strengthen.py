@@ -19,6 +19,7 @@ optimum is unchanged.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -26,13 +27,15 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from sdlcs.formulations.common import Margins, layout, linear_blocks
+from sdlcs.formulations.common import Margins, layout, linear_blocks, snap_outward
 from sdlcs.model.system import SDLCS
 from sdlcs.model.task import Task
 from sdlcs.solvers.miqp import Block
 
 __all__ = ["ModeBounds", "mode_levels", "trivial_bounds", "reachability_bounds", "lp_bounds", "Cutoff",
            "cutoff_rows", "contact_blocks", "hull_cuts"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -515,46 +518,100 @@ def _mode_vertices(G: np.ndarray, FB: np.ndarray, h: np.ndarray, lo: dict[str, n
     return np.unique(np.round(P, 12), axis=0)
 
 
+#: Qhull options tried in turn by :func:`_hull_inequalities`.  ``C-0`` merges facets that are
+#: coplanar within roundoff (Qhull's default below five dimensions; above, its default ``Qx``
+#: gave precision errors on 11-20 of the 27 mode hulls of the presets' tables, depending on the
+#: scaling); ``Q12`` allows the wide merges that a nearly degenerate facet can need.
+QHULL_OPTIONS = ("C-0", "Q12")
+
+#: The grid, relative to a row's largest coefficient, on which :func:`_hull_inequalities`
+#: rounds the coefficients of a facet (its right-hand side is rounded up on a grid of the
+#: same fineness, :func:`~.common.snap_outward`, so the row stays valid): far above the
+#: last-bit noise of LAPACK, far below any coefficient that matters, so that the same points
+#: give the same rows whatever the BLAS kernel.
+HULL_GRID = 2.0 ** -36
+
+
 def _hull_inequalities(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Facets ``a'p <= b`` of conv(P) (affine equalities as two inequalities), deduplicated."""
+    """Facets ``a'p <= b`` of conv(P) (affine equalities as two inequalities), deduplicated.
+
+    The same points give the same rows, in the same order, on every machine and in any order
+    of the points (they are sorted first).  Qhull works on the points restricted to a set of independent coordinates (chosen in order, by rank
+    tests far from their threshold; the others are affine in them, rows of the affine hull)
+    and scaled to unit spread per coordinate, by elementwise arithmetic, so on the same bits
+    everywhere.  Principal axes (an SVD) would depend on LAPACK's last bits, and with them
+    and Qhull's defaults the hull of the sliding box's friction block failed under one BLAS
+    kernel and not under another, and the block got no cuts.  :data:`QHULL_OPTIONS` are
+    tried in turn.  The coefficients are rounded to :data:`HULL_GRID`, the right-hand side is
+    the largest value over ``P`` rounded up (plus a small safety margin, so every point of
+    conv(P) satisfies the row), and the rows are sorted.  A hull that Qhull cannot compute
+    with any option gives no facets (a warning; the model is then only weaker).
+    """
     from scipy.spatial import ConvexHull, QhullError
 
+    d = P.shape[1]
+    P = np.unique(P, axis=0)                       # sorted: Qhull's facets follow the order of the points
     c = P.mean(axis=0)
     X = P - c
     if X.shape[0] < 2:
-        return np.zeros((0, P.shape[1])), np.zeros(0)
-    _, S, Vt = np.linalg.svd(X, full_matrices=True)
-    smax = S[0] if S.size and S[0] > 0 else 1.0
-    rank = int((S > 1e-9 * smax).sum())
-    Bs, Es = Vt[:rank], Vt[rank:]
-    rows, rhs = [], []
-    for e in Es:                                   # affine hull: e'(p - c) = 0
+        return np.zeros((0, d)), np.zeros(0)
+    smax = float(np.linalg.norm(X, 2)) or 1.0
+
+    def rank(cols: list[int]) -> int:
+        S = np.linalg.svd(X[:, cols], compute_uv=False)
+        return int((S > 1e-9 * smax).sum())
+
+    J: list[int] = []
+    for j in range(d):                             # independent coordinates, in order
+        if rank(J + [j]) > len(J):
+            J.append(j)
+    rows: list[np.ndarray] = []
+    for j in sorted(set(range(d)) - set(J)):       # affine hull: p_j - c_j = t'(p_J - c_J)
+        e = np.zeros(d)
+        e[j] = 1.0
+        if J:
+            e[J] = -np.linalg.lstsq(X[:, J], X[:, j], rcond=None)[0]
         rows += [e, -e]
-        rhs += [e @ c, -(e @ c)]
-    if rank == 1:
-        y = X @ Bs[0]
-        rows += [Bs[0], -Bs[0]]
-        rhs += [Bs[0] @ c + y.max(), -(Bs[0] @ c) - y.min()]
-    elif rank >= 2:
-        try:
-            hull = ConvexHull(X @ Bs.T)
-        except QhullError:
-            return np.zeros((0, P.shape[1])), np.zeros(0)
-        a = hull.equations[:, :-1] @ Bs
-        rows += list(a)
-        rhs += list(-hull.equations[:, -1] + a @ c)
-    A = np.array(rows).reshape(-1, P.shape[1])
-    b = np.array(rhs)
+    r = len(J)
+    sd = np.sqrt((X[:, J] * X[:, J]).mean(axis=0))
+    Y = X[:, J] / sd
+
+    def back(a: np.ndarray) -> np.ndarray:
+        """a'y <= b in the scaled coordinates is (a / sd)'p_J."""
+        out = np.zeros((a.shape[0], d))
+        out[:, J] = a / sd
+        return out
+
+    if r == 1:
+        rows += list(back(np.array([[1.0], [-1.0]])))
+    elif r >= 2:
+        eq = None
+        for opt in QHULL_OPTIONS:
+            try:
+                eq = ConvexHull(Y, qhull_options=opt).equations
+                break
+            except QhullError as exc:
+                log.debug("Qhull (%s) failed on %d points in %d dimensions: %s", opt, Y.shape[0], r,
+                          str(exc).splitlines()[0])
+        if eq is None:
+            log.warning("hull cuts: Qhull failed on a mode hull of %d points (rank %d) with every option in "
+                        "%s; that block and step get no cuts", Y.shape[0], r, QHULL_OPTIONS)
+            return np.zeros((0, d)), np.zeros(0)
+        rows += list(back(eq[:, :-1]))
+    if not rows:
+        return np.zeros((0, d)), np.zeros(0)
+    A = np.array(rows).reshape(-1, d)
     nrm = np.abs(A).max(axis=1)
-    keep = nrm > 1e-12
-    A, b = A[keep] / nrm[keep, None], b[keep] / nrm[keep]
+    A = A[nrm > 1e-12] / nrm[nrm > 1e-12, None]
+    A = np.round(A / HULL_GRID) * HULL_GRID
     A[np.abs(A) < 1e-11] = 0.0
-    # valid for every point, with a small safety margin
-    b = np.maximum(b, (P @ A.T).max(axis=0)) + 1e-9 * (1.0 + np.abs(b))
-    key = np.round(np.hstack([A, b[:, None]]), 8)
-    _, idx = np.unique(key, axis=0, return_index=True)
-    idx = np.sort(idx)
-    return A[idx], b[idx]
+    A = np.unique(A, axis=0)                       # sorted: the order no longer follows Qhull's
+    # one row per facet (Qhull splits a facet into simplices whose normals differ in the last bits)
+    _, first = np.unique(np.round(A, 8), axis=0, return_index=True)
+    A = A[np.sort(first)]
+    # valid for every point (the largest value over P, rounded up), with a small safety margin
+    top = (P[:, None, :] * A[None, :, :]).sum(axis=2).max(axis=0)
+    return A, snap_outward(top + 1e-9 * (1.0 + np.abs(top)), up=True)
 
 
 def hull_cuts(system: SDLCS, task: Task, m: Margins, bounds: ModeBounds, lay: dict[str, Block],
