@@ -1,0 +1,128 @@
+"""The same tree on every machine: nodes and objectives under each OpenBLAS kernel (issue 18).
+
+Usage::
+
+    python benchmarks/kernels.py [--kernels Prescott,Sandybridge,Haswell,SkylakeX] [--seeds 0-2]
+        [--out benchmarks/results/kernels.json]
+
+OpenBLAS (numpy's and SciPy's BLAS) picks a CPU kernel per machine, and the kernels round
+differently in the last bits.  Each kernel runs in a subprocess with ``OPENBLAS_CORETYPE`` set
+(the kernels this CPU cannot run are left out), and compiles and solves the same cases with
+the default SCIP path (one thread, gap 1e-6) under each SCIP seed.  A case whose node counts
+differ between kernels has a tree that depends on the machine, not on the model.  The JSON
+records, per kernel, the OpenBLAS core that actually ran, and per case and seed the nodes,
+the objective and the number of rows of the compiled model.
+
+To measure another commit's code (say the one before round 10), run this script with that
+commit's ``src`` first on ``PYTHONPATH`` (``git worktree add``); the subprocesses inherit it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "src"))
+
+from sdlcs.io.machine import write_json  # noqa: E402
+
+#: (system, Δ, preset overrides): the box's table and its long horizon, the dual at one Δ.
+CASES = [("sliding_box", d, {}) for d in (0.002, 0.01, 0.1, 0.5)] + [
+    ("sliding_box", 0.1, {"N": 40}), ("dual_manipulators", 0.3, {}), ("cartpole", 0.1, {})]
+
+#: The kernels tried, with the CPU flag each needs (Prescott runs on every x86-64).
+KERNELS = {"Prescott": None, "Sandybridge": "avx", "Haswell": "avx2", "SkylakeX": "avx512f"}
+
+_CHILD = r"""
+import json, pickle, sys
+import threadpoolctl
+import sdlcs
+from sdlcs.api import compile as compile_
+from sdlcs.solvers.base import SolverSettings, get_backend
+
+cases, seeds = json.loads(sys.argv[1]), json.loads(sys.argv[2])
+arch = sorted({str(i.get("architecture")) for i in threadpoolctl.threadpool_info() if i.get("internal_api") == "openblas"})
+rows = []
+for name, delta, kw in cases:
+    p = sdlcs.get_preset(name, **kw)
+    c = compile_(p.system, p.task.with_delta(delta), "miqpcc")
+    for seed in seeds:
+        r = get_backend("scip", kind="miqp").solve(c.problem, SolverSettings(mip_gap=1e-6, threads=1, seed=seed, time_limit=60))
+        rows.append({"case": f"{name}/{delta}" + "".join(f"/{k}={v}" for k, v in kw.items()), "seed": seed,
+                     "nodes": int(r.nodes), "objective": r.objective, "termination": r.termination.value,
+                     "rows": int(c.problem.A_in.shape[0]), "cuts": int(c.info["cuts"].get("cuts", 0))})
+pickle.dump({"arch": arch, "rows": rows}, sys.stdout.buffer)
+"""
+
+
+def _flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def _seeds(text: str) -> list[int]:
+    out: list[int] = []
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        out += list(range(int(a), int(b) + 1)) if b else [int(a)]
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--kernels", default=",".join(KERNELS))
+    ap.add_argument("--seeds", default="0-2")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "kernels.json"))
+    ap.add_argument("--label", default="this commit", help="what code ran (recorded in the JSON)")
+    args = ap.parse_args(argv)
+    flags = _flags()
+    kernels = [k for k in args.kernels.split(",") if KERNELS.get(k) is None or KERNELS[k] in flags]
+    seeds = _seeds(args.seeds)
+    results = {}
+    for k in kernels:
+        env = {**os.environ, "OPENBLAS_CORETYPE": k}
+        r = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(CASES), json.dumps(seeds)],
+                           capture_output=True, env=env, timeout=3600)
+        if r.returncode:
+            print(f"kernel {k} failed:\n{r.stderr.decode()[-2000:]}", file=sys.stderr)
+            return 1
+        results[k] = pickle.loads(r.stdout)
+        print(f"{k} (OpenBLAS core {results[k]['arch']}): done", file=sys.stderr)
+    by = {(row["case"], row["seed"]): {} for res in results.values() for row in res["rows"]}
+    for k, res in results.items():
+        for row in res["rows"]:
+            by[(row["case"], row["seed"])][k] = row
+    table = []
+    for (case, seed), per in by.items():
+        nodes = {k: v["nodes"] for k, v in per.items()}
+        table.append({"case": case, "seed": seed, "nodes": nodes, "rows": {k: v["rows"] for k, v in per.items()},
+                      "cuts": {k: v["cuts"] for k, v in per.items()},
+                      "objective": {k: v["objective"] for k, v in per.items()},
+                      "same_tree": len(set(nodes.values())) == 1})
+    lines = ["| case | seed | nodes per kernel | rows per kernel | same tree |", "|---|---|---|---|---|"]
+    for t in table:
+        lines.append(f"| {t['case']} | {t['seed']} | {' / '.join(str(v) for v in t['nodes'].values())} | "
+                     f"{' / '.join(str(v) for v in t['rows'].values())} | {'yes' if t['same_tree'] else 'no'} |")
+    payload = {"benchmark": "kernels", "kernels": {k: r["arch"] for k, r in results.items()}, "seeds": seeds,
+               "code": args.label, "table": table,
+               "same_tree": sum(t["same_tree"] for t in table), "cases": len(table), "markdown": "\n".join(lines)}
+    write_json(Path(args.out), payload)
+    print("\n".join(lines))
+    print(f"same tree under every kernel: {payload['same_tree']} of {payload['cases']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
