@@ -35,6 +35,9 @@ from sdlcs.io.machine import write_json  # noqa: E402
 #: (system, Δ, preset overrides): the box's table and its long horizon, the dual at one Δ.
 CASES = [("sliding_box", d, {}) for d in (0.002, 0.01, 0.1, 0.5)] + [
     ("sliding_box", 0.1, {"N": 40}), ("dual_manipulators", 0.3, {}), ("cartpole", 0.1, {})]
+#: More cases for ``--cases``, by name.
+EXTRA_CASES = {"dual_manipulators/0.3/N=40": ("dual_manipulators", 0.3, {"N": 40}),
+               "dual_manipulators/0.2": ("dual_manipulators", 0.2, {})}
 
 #: The kernels tried, with the CPU flag each needs (Prescott runs on every x86-64).
 KERNELS = {"Prescott": None, "Sandybridge": "avx", "Haswell": "avx2", "SkylakeX": "avx512f"}
@@ -86,14 +89,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="0-2")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "kernels.json"))
     ap.add_argument("--label", default="this commit", help="what code ran (recorded in the JSON)")
+    ap.add_argument("--cases", default="", help="comma-separated case names instead of the default set "
+                    "(e.g. sliding_box/0.5, " + ", ".join(EXTRA_CASES) + ")")
     args = ap.parse_args(argv)
     flags = _flags()
     kernels = [k for k in args.kernels.split(",") if KERNELS.get(k) is None or KERNELS[k] in flags]
     seeds = _seeds(args.seeds)
+    named = {f"{n}/{d}" + "".join(f"/{k}={v}" for k, v in kw.items()): (n, d, kw) for n, d, kw in CASES}
+    named.update(EXTRA_CASES)
+    if args.cases:
+        bad = [c for c in args.cases.split(",") if c not in named]
+        if bad:
+            ap.error(f"unknown cases {bad}; choose from {', '.join(named)}")
+    case_list = [named[c] for c in args.cases.split(",")] if args.cases else CASES
     results = {}
     for k in kernels:
         env = {**os.environ, "OPENBLAS_CORETYPE": k}
-        r = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(CASES), json.dumps(seeds)],
+        r = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(case_list), json.dumps(seeds)],
                            capture_output=True, env=env, timeout=3600)
         if r.returncode:
             print(f"kernel {k} failed:\n{r.stderr.decode()[-2000:]}", file=sys.stderr)
@@ -119,6 +131,11 @@ def main(argv: list[str] | None = None) -> int:
                "code": args.label, "table": table,
                "same_tree": sum(t["same_tree"] for t in table), "cases": len(table), "markdown": "\n".join(lines)}
     write_json(Path(args.out), payload)
+    ran = ", ".join(f"{k} ({a[0] if a else '?'})" for k, a in payload["kernels"].items())
+    Path(args.out).with_suffix(".md").write_text(
+        f"# Nodes per OpenBLAS kernel ({args.label}; seeds {seeds}, default SCIP path, 1 thread, gap 1e-6)\n\n"
+        f"Kernels (OpenBLAS core that ran): {ran}.\n\n" + "\n".join(lines) + f"\n\nSame tree under every kernel: {payload['same_tree']} of {payload['cases']}.\n",
+        encoding="utf-8")
     print("\n".join(lines))
     print(f"same tree under every kernel: {payload['same_tree']} of {payload['cases']}")
     return 0

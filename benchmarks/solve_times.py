@@ -721,7 +721,7 @@ def branchings_table(rows: list[dict[str, Any]]) -> str:
 
 
 
-#: The committed runs of rounds 4-8 of issue 18: the page's round-4 to 8 sections (and
+#: The committed runs of rounds 4-9 of issue 18: the page's round-4 to 9 sections (and
 #: round 2's branchings, measured again in round 5 with ``default-convex``) are generated
 #: from them, so that each section's text and its tables stay one run.
 ROUND4 = ROOT / "benchmarks" / "results" / "solve_times_round4.json"
@@ -729,6 +729,7 @@ ROUND5 = ROOT / "benchmarks" / "results" / "solve_times_round5.json"
 ROUND6 = ROOT / "benchmarks" / "results" / "solve_times_round6.json"
 ROUND7 = ROOT / "benchmarks" / "results" / "solve_times_round7.json"
 ROUND8 = ROOT / "benchmarks" / "results" / "solve_times_round8.json"
+ROUND9 = ROOT / "benchmarks" / "results" / "solve_times_round9.json"
 #: Round 7's run of the restart's refined solve from an unpolished start (the dual manipulators,
 #: ``--variants default-polish,default-polish-heuristics``).
 POOR_START = ROOT / "benchmarks" / "results" / "solve_times_poor_start.json"
@@ -740,8 +741,13 @@ VARIANT_BLOCKS: dict[str, tuple[str, str, Path | None]] = {
     "search": ("default-search", "default", ROUND4), "refined": ("default-refined", "default", ROUND4),
     "aggregation": ("default-aggregation", "default", ROUND5), "rollout": ("default-rollout", "default", ROUND6),
     "heuristics": ("default-heuristics", "default", ROUND7), "polish-qp": ("default-polish-qp", "default", ROUND8),
-    "round8": ("default-round7", "default", ROUND8), "continue": ("default-lns", "default", None),
+    "round8": ("default-round7", "default", ROUND8), "continue": ("default-lns", "default", ROUND9),
     "poor-start": ("default-polish-heuristics", "default-polish", POOR_START)}
+#: Generated blocks that compare the nodes of the run being written with an earlier run
+#: (:func:`compare_table`): the commit before issue 18, and round 9's run (round 10 changed the
+#: model, not the search, so it has no "before" variant; its nodes compare across runs on the
+#: same machine and environment).
+COMPARE_BLOCKS: dict[str, Path] = {"before": BEFORE, "round10": ROUND9}
 #: The run of the ``incumbents`` block (where the restart rule found its point), part of the
 #: round-4 section (None: the run being written).
 INCUMBENTS_SOURCE: Path | None = ROUND4
@@ -838,8 +844,9 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
             d = replace_block(d, block, table)
     if "<!-- solve_times:branchings -->" in d and (BRANCHINGS_SOURCE is None or BRANCHINGS_SOURCE.is_file()):
         d = replace_block(d, "branchings", branchings_table(_rows_of(BRANCHINGS_SOURCE, payload)))
-    if BEFORE.is_file() and "<!-- solve_times:before -->" in d:
-        d = replace_block(d, "before", compare_table(json.loads(BEFORE.read_text())["rows"], payload["rows"]))
+    for block, path in COMPARE_BLOCKS.items():
+        if path.is_file() and f"<!-- solve_times:{block} -->" in d:
+            d = replace_block(d, block, compare_table(json.loads(path.read_text())["rows"], payload["rows"]))
     docs.write_text(d, encoding="utf-8")
     r = readme.read_text(encoding="utf-8")
     r = replace_block(r, "readme", stamp + "\n\n" + readme_table(summary) + "\n\n" + goals_table(summary))
