@@ -135,3 +135,50 @@ def test_consistent_method_offers_no_refine_and_ignores_polish():
     assert r.termination is Termination.OPTIMAL
     r0 = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, time_limit=60))
     assert abs(r.objective - r0.objective) <= 1e-6 * abs(r0.objective)
+
+
+def test_refined_search_that_spends_its_lp_budget_starts_again_under_another_seed():
+    # a budget of 1 LP iteration per row and column (about 1 000 here) is spent by the first
+    # refined search at any seed, so the retries are forced, not left to a tree's tail
+    c = _compiled("dual_manipulators", 0.2)
+    n_size = c.problem.n
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=3,
+                                                            options={"sdlcs/refined_lp_budget": 1}))
+    assert r.termination is Termination.OPTIMAL, r.message
+    info = r.info["restart"]
+    assert info["refined_attempts"] >= 2
+    assert info["refined_lp_budget"] > n_size                   # per row and column, times the size
+    ref = REFERENCE[("dual_manipulators", 0.2)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+    assert r.bound <= ref * (1 + 1e-9)                          # every attempt's bound is valid
+    assert r.info["lp_iterations"] > info["refined_lp_budget"]  # the attempts' iterations, summed
+    plan_from_result(c, r)
+
+
+def test_refined_lp_budget_zero_is_one_search():
+    c = _compiled("dual_manipulators", 0.2)
+    r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, options={"sdlcs/refined_lp_budget": 0}))
+    assert r.termination is Termination.OPTIMAL
+    assert "refined_attempts" not in r.info["restart"] and "lp_budget_hit" not in r.info
+    ref = REFERENCE[("dual_manipulators", 0.2)]
+    assert abs(r.objective - ref) <= 1e-6 * ref
+
+
+def test_retries_stop_at_the_time_limit_with_the_gap_reported():
+    # a node limit, not a clock: a search that stops at SCIP's "limits/totalnodes" (3 nodes
+    # per search here) did not spend its budget, so the retries end there, with a point and its gap
+    c = _compiled("dual_manipulators", None)
+    r = get_backend("scip").solve(c.problem, SolverSettings(
+        mip_gap=1e-6, options={"sdlcs/refined_lp_budget": 1, "limits/totalnodes": 3, "sdlcs/search_nodes": 0}))
+    assert "restart" in r.info and "totalnodelimit" in r.message
+    assert r.termination is Termination.FEASIBLE and r.gap > 1e-6
+    assert plan_from_result(c, r).status == "feasible"
+
+
+@pytest.mark.parametrize("bad", [-1, 2.5, "many", True])
+def test_bad_refined_lp_budget_is_a_clear_error(bad):
+    from sdlcs.errors import SolverError
+
+    c = _compiled("cartpole", 0.1)
+    with pytest.raises(SolverError, match="sdlcs/refined_lp_budget"):
+        get_backend("scip").solve(c.problem, SolverSettings(options={"sdlcs/refined_lp_budget": bad}))

@@ -222,7 +222,8 @@ def available_backends(kind: str | None = None) -> list[str]:
 #: flag), not parameters of any solver: every backend drops them before it passes
 #: ``settings.options`` on.
 SEARCH_OPTIONS = ("sdlcs/restart_gap", "sdlcs/race_roots", "sdlcs/search_nodes", "sdlcs/refined_params",
-                  "sdlcs/refined_heuristics", "sdlcs/continue_heuristics", "sdlcs/rollout_tries", "sdlcs/statistics")
+                  "sdlcs/refined_heuristics", "sdlcs/continue_heuristics", "sdlcs/rollout_tries", "sdlcs/statistics",
+                  "sdlcs/refined_lp_budget")
 
 
 def solver_parameters(options: dict[str, Any]) -> dict[str, Any]:

@@ -73,9 +73,14 @@ the polished start is the point to beat and the solve is there to prove it;
 sets the threshold (None: never restart), ``settings.options["sdlcs/search_nodes"]`` the
 nodes of the first short search, the root included (0: none, the racing roots come first;
 a user's node limit below it can end the solve there without a plan) and
-``settings.options["sdlcs/race_roots"]`` the number of racing roots (0: none).  If the refined solve returns no point, or no
-time is left, the original search continues; the reported bound is the better of the root's
-and the refined one.  Measured in ``docs/solve_speed.md``.
+``settings.options["sdlcs/race_roots"]`` the number of racing roots (0: none).  The refined
+search has an LP-iteration budget (:data:`REFINED_LP_BUDGET` per row and column,
+``settings.options["sdlcs/refined_lp_budget"]``, 0: none): a search that spends it is
+interrupted and started again under the next seed from its best point, with twice the
+budget, so that a heavy-tailed tree at one seed costs one budget, not the tree.  If the
+refined solve returns no point, or no time is left, the original search continues; the
+reported bound is the best of the root's and the refined searches'.  Measured in
+``docs/solve_speed.md``.
 """
 
 from __future__ import annotations
@@ -98,7 +103,7 @@ from sdlcs.solvers.base import (SolverResult, SolverSettings, Termination, relat
 
 __all__ = ["ScipBackend", "DEFAULT_PARAMS", "STRENGTHENED_PARAMS", "CONVEX_PARAMS", "REFINED_PARAMS",
            "REFINED_HEURISTICS", "HEURISTIC_SETTINGS", "RACE_PARAMS",
-           "ROLLOUT_TRIES",
+           "ROLLOUT_TRIES", "REFINED_LP_BUDGET",
            "RESTART_GAP",
            "SEARCH_NODES", "RACE_ROOTS", "seed_params",
            "convex_objective", "branching_counts"]
@@ -271,6 +276,19 @@ HEURISTIC_SETTINGS = ("off", "fast", "default", "aggressive")
 #: that seed, so this restores round 4's diversity, it does not cure that case).
 RACE_PARAMS: dict[str, Any] = {"separating/aggregation/freq": 10}
 
+#: The LP-iteration budget of the restart's refined solve, per row and column of the refined
+#: model (``settings.options["sdlcs/refined_lp_budget"]``; 0: one search without a budget).  A
+#: search that spends it is interrupted and the refined solve starts again under the next
+#: seed (:func:`_race_seed`) from the best point so far, with twice the budget, until a search
+#: ends within its budget or the time is up.  The refined tree has a heavy tail over seeds: on
+#: the dual manipulators (table, N = 30 and 40, seeds 0-9) 66 of 70 solves take 2-10 LP
+#: iterations per row and column in all (the first model's root included) and 6-35 nodes, and
+#: four take 118-8171 nodes and 184-1479 iterations per row and column; 16 (1.6 times the
+#: most of the 66) interrupted only those four, and their waits fell from 5.7-53 s to
+#: 2.3-4.8 s, against 2.5-6.7 s with 32 and 3.1-6.7 s with 64 (round 11 of issue 18,
+#: docs/solve_speed.md).
+REFINED_LP_BUDGET = 16
+
 #: Restart when the root node's relative gap exceeds this (module docstring).
 RESTART_GAP = 0.9
 
@@ -302,6 +320,11 @@ def _count_option(settings: SolverSettings, name: str, default: int, zero: str) 
     if isinstance(raw, bool) or not isinstance(raw, (int, np.integer)) or raw < 0:
         raise SolverError(f"option sdlcs/{name} must be an integer >= 0 (0: {zero}), got {raw!r}")
     return int(raw)
+
+
+def _refined_lp_budget(settings: SolverSettings) -> int:
+    """``settings.options["sdlcs/refined_lp_budget"]`` (default :data:`REFINED_LP_BUDGET`), checked."""
+    return _count_option(settings, "refined_lp_budget", REFINED_LP_BUDGET, "no budget")
 
 
 def _race_roots(settings: SolverSettings) -> int:
@@ -597,6 +620,10 @@ class ScipBackend:
                               priority=-2_000_000, freq=1, freqofs=0, maxdepth=-1,   # after SCIP's own
                               timingmask=scip.SCIP_HEURTIMING.AFTERLPLOOP)
             model.data["rollout"] = heur
+        budget = prob.meta.get("scip_lp_budget")
+        if budget:                       # the refined solve's (_restarted)
+            model.includeEventhdlr(_lp_budget_handler(int(budget)), "sdlcs_lp_budget",
+                                   "interrupts the search when it has spent its LP iterations")
         if prob.start is not None:
             st = np.asarray(prob.start, float)
             given = np.isfinite(st)
@@ -623,6 +650,7 @@ class ScipBackend:
         _refined_params(settings)
         _refined_heuristics(settings)
         _continue_heuristics(settings)
+        _refined_lp_budget(settings)
         t0 = time.perf_counter()
         try:
             model, v = self.build(prob, settings)
@@ -683,6 +711,7 @@ class ScipBackend:
                             message=f"SCIP status {status}",
                             info={"n_solutions": int(nsols), "lp_iterations": int(model.getNLPIterations()),
                                   "negligible_terms": dict(model.data.get("negligible_terms", {})),
+                                  **({"lp_budget_hit": True} if model.data.get("lp_budget_hit") else {}),
                                   **({"probe": probe_info} if probe_info else {}), **_rollout_info(model), **stats})
 
     # ------------------------------------------------------------------ restart
@@ -759,23 +788,52 @@ class ScipBackend:
                    version: str) -> SolverResult | None:
         """Solve the refined problem; times and nodes include the root and the re-compile.
 
-        None (the caller continues the original search) when no time is left or the refined
-        solve returns no point.  The bound is the better of the root's and the refined one
-        (both are valid for the original problem)."""
+        The refined search runs under an LP-iteration budget (:data:`REFINED_LP_BUDGET`); one
+        that spends it is searched again under the next seed from its best point, with twice
+        the budget.  None (the caller continues the original search) when no time is left or
+        no refined search returns a point.  The bound is the best of the root's and the
+        refined searches' (all are valid for the original problem); nodes, LP iterations and
+        branchings are summed over the searches."""
         new, info = refined
-        sub = settings
-        if settings.time_limit is not None:
-            left = settings.time_limit - (time.perf_counter() - t1)
-            if left <= 0:
-                return None
-            sub = settings.replace(time_limit=left)
-        sub = sub.replace(options={**settings.options, **_refined_params(settings)})
         new = dataclasses.replace(new, meta={**new.meta, "scip_heuristics": _refined_heuristics(settings)})
-        r = self.solve(new, sub)
-        if r.x is None or r.termination not in (Termination.OPTIMAL, Termination.FEASIBLE):
-            log.warning("SCIP restart: the refined problem returned %s (%s); continuing the original search",
-                        r.termination.value, r.message)
+        budget = _refined_lp_budget(settings) * (new.n + new.A_in.shape[0] + new.A_eq.shape[0])
+        attempts: list[SolverResult] = []
+        while True:
+            sub = settings
+            if settings.time_limit is not None:
+                left = settings.time_limit - (time.perf_counter() - t1)
+                if left <= 0:
+                    break
+                sub = settings.replace(time_limit=left)
+            if attempts:                  # a search that spent its budget: the next seed, twice the budget
+                sub = sub.replace(seed=_race_seed(settings.seed, len(attempts)))
+            sub = sub.replace(options={**settings.options, **_refined_params(settings)})
+            meta = {**new.meta, "scip_lp_budget": budget * 2 ** len(attempts)} if budget else new.meta
+            r = self.solve(dataclasses.replace(new, meta=meta), sub)
+            attempts.append(r)
+            if not r.info.get("lp_budget_hit"):
+                break
+            full = new.start is not None and bool(np.all(np.isfinite(new.start)))
+            if r.x is not None and (not full or r.objective < new.objective(new.start)):
+                new = dataclasses.replace(new, start=r.x)      # the next search starts from its best point
+            log.info("SCIP restart: the refined search spent its %d LP iterations (%d nodes, gap %.3g); "
+                     "searching again under another seed", budget * 2 ** (len(attempts) - 1), r.nodes, r.gap)
+        found = [a for a in attempts if a.x is not None and a.termination in (Termination.OPTIMAL, Termination.FEASIBLE)]
+        if not found:
+            if attempts:
+                log.warning("SCIP restart: the refined problem returned %s (%s); continuing the original search",
+                            attempts[-1].termination.value, attempts[-1].message)
             return None
+        r = min(reversed(found), key=lambda a: a.objective)    # ties: the later search
+        if len(attempts) > 1:
+            info = {**info, "refined_attempts": len(attempts), "refined_lp_budget": budget}
+        bounds = [_finite_bound(a.bound) for a in attempts if np.isfinite(_finite_bound(a.bound))]
+        r = dataclasses.replace(r, bound=max(bounds) if bounds else r.bound, nodes=sum(a.nodes for a in attempts),
+                                message=attempts[-1].message,          # why the last search ended
+                                info={**r.info, "lp_iterations": sum(a.info.get("lp_iterations", 0) for a in attempts),
+                                      **({"branchings": {k: sum(a.info["branchings"][k] for a in attempts)
+                                                         for k in r.info["branchings"]}}
+                                         if all("branchings" in a.info for a in attempts) else {})})
         bound = max(_finite_bound(r.bound), _finite_bound(info["root_bound"]))
         gap = relative_gap(r.objective, bound)
         term = r.termination
@@ -901,6 +959,26 @@ def _rollout_heuristic(prob: MIQP, v: list[Any], byname: dict[str, Any], tries: 
             return {"result": scip.SCIP_RESULT.DIDNOTFIND}
 
     return RolloutHeuristic()
+
+
+def _lp_budget_handler(budget: int) -> Any:
+    """An event handler that interrupts the search after a node whose LP iterations (all of
+    the model's so far) reach ``budget``, and notes it in ``model.data["lp_budget_hit"]``."""
+    import pyscipopt as scip
+
+    class LPBudget(scip.Eventhdlr):
+        def eventinit(self) -> None:
+            self.model.catchEvent(scip.SCIP_EVENTTYPE.NODESOLVED, self)
+
+        def eventexit(self) -> None:
+            self.model.dropEvent(scip.SCIP_EVENTTYPE.NODESOLVED, self)
+
+        def eventexec(self, event: Any) -> None:
+            if self.model.getNLPIterations() >= budget and not self.model.data.get("lp_budget_hit"):
+                self.model.data["lp_budget_hit"] = True
+                self.model.interruptSolve()
+
+    return LPBudget()
 
 
 def _optimize(model: Any, settings: SolverSettings) -> None:
