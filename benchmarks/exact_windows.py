@@ -8,6 +8,7 @@ Usage::
     python benchmarks/exact_windows.py --docs-only
     python benchmarks/exact_windows.py --compare heuristics     # round 7 of issue 18
         [--out benchmarks/results/exact_windows_heuristics.json]
+    python benchmarks/exact_windows.py --compare budget         # round 11 of issue 18
 
 The controller of ``mode="shrinking"`` plans with the exact contact (``contact="exact"``,
 :func:`sdlcs.control.mpc.contact_task`: ε = 1e-6, no complementarity margin), so a window's
@@ -83,6 +84,14 @@ COMPARISONS: dict[str, dict[str, Any]] = {
                           "search that continues after a root with a point (the default since round 9) and on "
                           "(before); only a solve that continues with a point can differ; a solve that is not "
                           "optimal is counted at the time limit it reached."},
+    "budget": {"variants": {"budget": {}, "single": {"sdlcs/refined_lp_budget": 0}},
+               "heads": ("refined search with an LP budget", "one search"),
+               "markers": ("<!-- exact-windows-budget:begin -->", "<!-- exact-windows-budget:end -->"),
+               "out": "benchmarks/results/exact_windows_budget.json",
+               "after": "Each window under every seed, with the restart's refined search under an LP-iteration "
+                        "budget and searched again under another seed when it spends it (the default since "
+                        "round 11) and as one search (before); only a solve that restarts can differ; a solve "
+                        "that is not optimal is counted at the time limit it reached."},
 }
 DRAWS = (0, 1)
 

@@ -72,7 +72,10 @@ Variants
 ``default-polish`` the defaults without the polish of the restart's start (``polish=False``):
                the refined solve starts from the root's incumbent as it is, so its start is
                far from the optimum; with ``default-polish-heuristics`` (the same, heuristics
-               on in the refined solve) it tests the round-7 default where the start is poor.
+               on in the refined solve) it tests the round-7 default where the start is poor;
+``default-single`` the restart's refined solve as one search without an LP-iteration budget
+               (round 10's behaviour, the before of round 11); ``default-budget32`` and
+               ``default-budget64`` twice and four times round 11's budget.
 
 Baselines (issue 4): ``--baselines on`` also solves ERM [13] at β ∈ {1e3, 1e4, 1e5} and the
 chance complementarity of [14] at Δ_z = 0.5 on IPOPT, per preset, from the deterministic MIQP
@@ -134,6 +137,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "default-round7": {"polish_qp": "highs", "rollout_candidates": ("relaxation", "zero")},
     "default-lns": {},
     "default-continue-off": {},
+    "default-single": {},
+    "default-budget32": {},
+    "default-budget64": {},
 }
 #: variants that differ in the backend's parameters, not the formulation (SCIP only):
 #: ``default-convex`` is the defaults without ``sdlcs.solvers.scip.CONVEX_PARAMS`` (SCIP not
@@ -154,7 +160,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
 #: round 7's code, the before of round 8; ``default-lns`` keeps SCIP's large-neighbourhood
 #: heuristics in a search that continues after the root, as before round 9
 #: (``sdlcs.solvers.scip.CONTINUE_HEURISTICS``), and ``default-continue-off`` turns every
-#: heuristic off there (measured, not the default)
+#: heuristic off there (measured, not the default).  ``default-single`` runs the restart's
+#: refined solve as one search without an LP-iteration budget, as before round 11
+#: (``sdlcs.solvers.scip.REFINED_LP_BUDGET``); ``default-budget32`` and ``default-budget64``
+#: double and quadruple the budget (measured, not the default)
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-convex": {"constraints/nonlinear/assumeconvex": False, "heuristics/rens/maxnodes": 5000},
     "default-search": {"sdlcs/search_nodes": 0},
@@ -166,6 +175,9 @@ SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "default-polish-heuristics": {"sdlcs/refined_heuristics": "default"},
     "default-lns": {"sdlcs/continue_heuristics": "default"},
     "default-continue-off": {"sdlcs/continue_heuristics": "off"},
+    "default-single": {"sdlcs/refined_lp_budget": 0},
+    "default-budget32": {"sdlcs/refined_lp_budget": 32},
+    "default-budget64": {"sdlcs/refined_lp_budget": 64},
 }
 CORE = ("paper", "default", "sweep", "sweep-plain")
 #: backends that run only the core variants (slow or experimental)
@@ -721,7 +733,7 @@ def branchings_table(rows: list[dict[str, Any]]) -> str:
 
 
 
-#: The committed runs of rounds 4-9 of issue 18: the page's round-4 to 9 sections (and
+#: The committed runs of rounds 4-10 of issue 18: the page's round-4 to 10 sections (and
 #: round 2's branchings, measured again in round 5 with ``default-convex``) are generated
 #: from them, so that each section's text and its tables stay one run.
 ROUND4 = ROOT / "benchmarks" / "results" / "solve_times_round4.json"
@@ -730,6 +742,10 @@ ROUND6 = ROOT / "benchmarks" / "results" / "solve_times_round6.json"
 ROUND7 = ROOT / "benchmarks" / "results" / "solve_times_round7.json"
 ROUND8 = ROOT / "benchmarks" / "results" / "solve_times_round8.json"
 ROUND9 = ROOT / "benchmarks" / "results" / "solve_times_round9.json"
+#: Round 11's run of the refined search's LP-iteration budget (the dual manipulators, seeds 0-9,
+#: ``--variants default,default-single,default-budget32,default-budget64``).
+BUDGET_RUN = ROOT / "benchmarks" / "results" / "solve_times_budget.json"
+ROUND10 = ROOT / "benchmarks" / "results" / "solve_times_round10.json"
 #: Round 7's run of the restart's refined solve from an unpolished start (the dual manipulators,
 #: ``--variants default-polish,default-polish-heuristics``).
 POOR_START = ROOT / "benchmarks" / "results" / "solve_times_poor_start.json"
@@ -742,12 +758,13 @@ VARIANT_BLOCKS: dict[str, tuple[str, str, Path | None]] = {
     "aggregation": ("default-aggregation", "default", ROUND5), "rollout": ("default-rollout", "default", ROUND6),
     "heuristics": ("default-heuristics", "default", ROUND7), "polish-qp": ("default-polish-qp", "default", ROUND8),
     "round8": ("default-round7", "default", ROUND8), "continue": ("default-lns", "default", ROUND9),
+    "budget": ("default-single", "default", BUDGET_RUN),
     "poor-start": ("default-polish-heuristics", "default-polish", POOR_START)}
-#: Generated blocks that compare the nodes of the run being written with an earlier run
-#: (:func:`compare_table`): the commit before issue 18, and round 9's run (round 10 changed the
-#: model, not the search, so it has no "before" variant; its nodes compare across runs on the
-#: same machine and environment).
-COMPARE_BLOCKS: dict[str, Path] = {"before": BEFORE, "round10": ROUND9}
+#: Generated blocks that compare the nodes of two runs (:func:`compare_table`): (before, after;
+#: None for the run being written): the commit before issue 18 against the committed run, and
+#: round 9's run against round 10's (round 10 changed the model, not the search, so it has no
+#: "before" variant; its nodes compare across runs on the same machine and environment).
+COMPARE_BLOCKS: dict[str, tuple[Path, Path | None]] = {"before": (BEFORE, None), "round10": (ROUND9, ROUND10)}
 #: The run of the ``incumbents`` block (where the restart rule found its point), part of the
 #: round-4 section (None: the run being written).
 INCUMBENTS_SOURCE: Path | None = ROUND4
@@ -844,9 +861,9 @@ def write_docs(payload: dict[str, Any], docs: Path = ROOT / "docs" / "solve_spee
             d = replace_block(d, block, table)
     if "<!-- solve_times:branchings -->" in d and (BRANCHINGS_SOURCE is None or BRANCHINGS_SOURCE.is_file()):
         d = replace_block(d, "branchings", branchings_table(_rows_of(BRANCHINGS_SOURCE, payload)))
-    for block, path in COMPARE_BLOCKS.items():
-        if path.is_file() and f"<!-- solve_times:{block} -->" in d:
-            d = replace_block(d, block, compare_table(json.loads(path.read_text())["rows"], payload["rows"]))
+    for block, (first, then) in COMPARE_BLOCKS.items():
+        if first.is_file() and (then is None or then.is_file()) and f"<!-- solve_times:{block} -->" in d:
+            d = replace_block(d, block, compare_table(json.loads(first.read_text())["rows"], _rows_of(then, payload)))
     docs.write_text(d, encoding="utf-8")
     r = readme.read_text(encoding="utf-8")
     r = replace_block(r, "readme", stamp + "\n\n" + readme_table(summary) + "\n\n" + goals_table(summary))
