@@ -229,3 +229,23 @@ def test_highs_outer_approximation_honours_its_time_limit_on_the_dual():
     r = HighsBackend().solve(c.problem, SolverSettings(mip_gap=1e-6, time_limit=10))
     assert r.termination in (Termination.FEASIBLE, Termination.TIME_LIMIT_NO_INCUMBENT)
     assert "time limit" in r.message and r.gap > 1e-6
+
+
+def test_a_rounded_point_off_its_rows_is_repaired_at_its_integers(solved):
+    """A point whose continuous part misses the rows (as after rounding binaries that a solver
+    accepted within its integrality tolerance) is re-solved for its integers: feasible to the
+    repair tolerance, and at the optimal modes it is the optimum again."""
+    import dataclasses
+
+    from sdlcs.solvers.miqp import needs_repair, repair_at_integers
+
+    c, r = solved("sliding_box", 0.01)
+    x = r.x.copy()
+    cont = ~c.problem.integer
+    x[cont] += 1e-4 * np.random.default_rng(0).standard_normal(int(cont.sum()))
+    assert needs_repair(c.problem, x)
+    y = repair_at_integers(c.problem, x)
+    assert y is not None and not needs_repair(c.problem, y)
+    assert np.array_equal(y[c.problem.integer], np.round(x[c.problem.integer]))
+    assert abs(c.problem.objective(y) - r.objective) <= 1e-6 * abs(r.objective)
+    plan_from_result(c, dataclasses.replace(r, x=y, objective=c.problem.objective(y)))

@@ -141,13 +141,14 @@ def test_refined_search_that_spends_its_lp_budget_starts_again_under_another_see
     # a budget of 1 LP iteration per row and column (about 1 000 here) is spent by the first
     # refined search at any seed, so the retries are forced, not left to a tree's tail
     c = _compiled("dual_manipulators", 0.2)
-    n_size = c.problem.n
+    size = c.problem.n + c.problem.A_in.shape[0] + c.problem.A_eq.shape[0]   # the first model's
     r = get_backend("scip").solve(c.problem, SolverSettings(mip_gap=1e-6, seed=3,
                                                             options={"sdlcs/refined_lp_budget": 1}))
     assert r.termination is Termination.OPTIMAL, r.message
     info = r.info["restart"]
     assert info["refined_attempts"] >= 2
-    assert info["refined_lp_budget"] > n_size                   # per row and column, times the size
+    # 1 per row and column of the refined model, which has the first model's columns and about its rows
+    assert 0.5 * size <= info["refined_lp_budget"] <= 2 * size
     ref = REFERENCE[("dual_manipulators", 0.2)]
     assert abs(r.objective - ref) <= 1e-6 * ref
     assert r.bound <= ref * (1 + 1e-9)                          # every attempt's bound is valid
@@ -164,7 +165,7 @@ def test_refined_lp_budget_zero_is_one_search():
     assert abs(r.objective - ref) <= 1e-6 * ref
 
 
-def test_retries_stop_at_the_time_limit_with_the_gap_reported():
+def test_retries_end_at_a_user_node_limit_with_the_gap_reported():
     # a node limit, not a clock: a search that stops at SCIP's "limits/totalnodes" (3 nodes
     # per search here) did not spend its budget, so the retries end there, with a point and its gap
     c = _compiled("dual_manipulators", None)

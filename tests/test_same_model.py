@@ -168,7 +168,7 @@ def test_same_model_under_every_openblas_kernel():
     dumps = {}
     for k in kernels:
         env = {**os.environ, "OPENBLAS_CORETYPE": k}
-        r = subprocess.run([sys.executable, "-c", _DUMP], capture_output=True, env=env, timeout=300)
+        r = subprocess.run([sys.executable, "-c", _DUMP], capture_output=True, env=env, timeout=120)
         assert r.returncode == 0, r.stderr.decode()[-2000:]
         dumps[k] = pickle.loads(r.stdout)
     archs = {tuple(d["arch"]) for d in dumps.values()}

@@ -284,13 +284,14 @@ def linear_blocks(system: SDLCS, N: int, lay: dict[str, Block]) -> dict[str, Any
 
 
 def snap_outward(x: np.ndarray, up: bool, bits: int = 36) -> np.ndarray:
-    """Round ``x`` up (``up``) or down to a power-of-two grid of 2^-``bits`` relative to 1 + |x|.
+    """Round ``x`` up (``up``) or down to a power-of-two grid of 2^-``bits`` to 2^(1-``bits``)
+    relative to 1 + |x| (the grid is 2^(e - ``bits``) for 2^(e-1) <= 1 + |x| < 2^e).
 
     Bounds and right-hand sides that the compiler derives pass through BLAS and LAPACK, whose
     last bits differ between CPU kernels (OpenBLAS picks one per machine).  On the grid the
     same model comes out on every machine but where a value lies within a few ulps of a grid
     point (odds of about 2^-16 per value at 36 bits), and the bound only loosens (by at most
-    2^-36 relative), so it stays valid.  Infinite and NaN entries are returned as they are.
+    2^-35 relative to 1 + |x|), so it stays valid.  Infinite and NaN entries are returned as they are.
     """
     x = np.asarray(x, float)
     fin = np.isfinite(x)

@@ -545,7 +545,8 @@ def _hull_inequalities(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     tried in turn.  The coefficients are rounded to :data:`HULL_GRID`, the right-hand side is
     the largest value over ``P`` rounded up (plus a small safety margin, so every point of
     conv(P) satisfies the row), and the rows are sorted.  A hull that Qhull cannot compute
-    with any option gives no facets (a warning; the model is then only weaker).
+    with any option gives only the rows of the affine hull (a warning; the model is then only
+    weaker).
     """
     from scipy.spatial import ConvexHull, QhullError
 
@@ -595,16 +596,16 @@ def _hull_inequalities(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                           str(exc).splitlines()[0])
         if eq is None:
             log.warning("hull cuts: Qhull failed on a mode hull of %d points (rank %d) with every option in "
-                        "%s; that block and step get no cuts", Y.shape[0], r, QHULL_OPTIONS)
-            return np.zeros((0, d)), np.zeros(0)
-        rows += list(back(eq[:, :-1]))
+                        "%s; that block and step get only the rows of its affine hull", Y.shape[0], r,
+                        QHULL_OPTIONS)
+        else:
+            rows += list(back(eq[:, :-1]))
     if not rows:
         return np.zeros((0, d)), np.zeros(0)
     A = np.array(rows).reshape(-1, d)
     nrm = np.abs(A).max(axis=1)
     A = A[nrm > 1e-12] / nrm[nrm > 1e-12, None]
-    A = np.round(A / HULL_GRID) * HULL_GRID
-    A[np.abs(A) < 1e-11] = 0.0
+    A = np.round(A / HULL_GRID) * HULL_GRID          # (entries below half the grid become 0)
     A = np.unique(A, axis=0)                       # sorted: the order no longer follows Qhull's
     # one row per facet (Qhull splits a facet into simplices whose normals differ in the last bits)
     _, first = np.unique(np.round(A, 8), axis=0, return_index=True)

@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from sdlcs.errors import SolverError, SolverLicenseError
-from sdlcs.solvers.miqp import MIQP
+from sdlcs.solvers.miqp import MIQP, needs_repair, repair_at_integers
 from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap, solver_parameters
 
 __all__ = ["GurobiBackend"]
@@ -131,9 +131,14 @@ class GurobiBackend:
             status = m.Status
             xs = None
             obj = float("nan")
+            repaired = False
             if m.SolCount > 0:
                 xs = np.array(x.X, dtype=float)
                 xs[prob.integer] = np.round(xs[prob.integer])
+                if needs_repair(prob, xs):     # binaries within IntFeasTol of 0/1, big-M rows off by M times it
+                    fixed = repair_at_integers(prob, xs)
+                    if fixed is not None and not needs_repair(prob, fixed):
+                        xs, repaired = fixed, True
                 obj = prob.objective(xs)
             try:
                 bound = float(m.ObjBound)
@@ -154,7 +159,8 @@ class GurobiBackend:
             else:
                 term = Termination.ERROR
             return SolverResult(term, xs, obj, bound, gap, nodes, build, solve, self.name, version,
-                                message=f"Gurobi status {status}", info={"lp_iterations": int(m.IterCount)})
+                                message=f"Gurobi status {status}", info={"lp_iterations": int(m.IterCount),
+                                      **({"repaired_at_integers": True} if repaired else {})})
         finally:
             try:
                 m.dispose()  # type: ignore[possibly-undefined]

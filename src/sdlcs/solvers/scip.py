@@ -711,7 +711,9 @@ class ScipBackend:
                             message=f"SCIP status {status}",
                             info={"n_solutions": int(nsols), "lp_iterations": int(model.getNLPIterations()),
                                   "negligible_terms": dict(model.data.get("negligible_terms", {})),
-                                  **({"lp_budget_hit": True} if model.data.get("lp_budget_hit") else {}),
+                                  # (only a search the handler stopped: one that ends on its last node is done)
+                                  **({"lp_budget_hit": True} if model.data.get("lp_budget_hit")
+                                     and status == "userinterrupt" else {}),
                                   **({"probe": probe_info} if probe_info else {}), **_rollout_info(model), **stats})
 
     # ------------------------------------------------------------------ restart
@@ -790,7 +792,8 @@ class ScipBackend:
 
         The refined search runs under an LP-iteration budget (:data:`REFINED_LP_BUDGET`); one
         that spends it is searched again under the next seed from its best point, with twice
-        the budget.  None (the caller continues the original search) when no time is left or
+        the budget.  A user's own SCIP limits (``limits/nodes``, ``limits/totalnodes``, ...)
+        apply to each search; ``settings.time_limit`` to all of them together.  None (the caller continues the original search) when no time is left or
         no refined search returns a point.  The bound is the best of the root's and the
         refined searches' (all are valid for the original problem); nodes, LP iterations and
         branchings are summed over the searches."""
@@ -798,11 +801,13 @@ class ScipBackend:
         new = dataclasses.replace(new, meta={**new.meta, "scip_heuristics": _refined_heuristics(settings)})
         budget = _refined_lp_budget(settings) * (new.n + new.A_in.shape[0] + new.A_eq.shape[0])
         attempts: list[SolverResult] = []
+        out_of_time = False
         while True:
             sub = settings
             if settings.time_limit is not None:
                 left = settings.time_limit - (time.perf_counter() - t1)
                 if left <= 0:
+                    out_of_time = bool(attempts)
                     break
                 sub = settings.replace(time_limit=left)
             if attempts:                  # a search that spent its budget: the next seed, twice the budget
@@ -829,7 +834,8 @@ class ScipBackend:
             info = {**info, "refined_attempts": len(attempts), "refined_lp_budget": budget}
         bounds = [_finite_bound(a.bound) for a in attempts if np.isfinite(_finite_bound(a.bound))]
         r = dataclasses.replace(r, bound=max(bounds) if bounds else r.bound, nodes=sum(a.nodes for a in attempts),
-                                message=attempts[-1].message,          # why the last search ended
+                                message=("time limit reached between the refined searches" if out_of_time
+                                         else attempts[-1].message),   # why the last search ended
                                 info={**r.info, "lp_iterations": sum(a.info.get("lp_iterations", 0) for a in attempts),
                                       **({"branchings": {k: sum(a.info["branchings"][k] for a in attempts)
                                                          for k in r.info["branchings"]}}
