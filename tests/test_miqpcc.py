@@ -237,7 +237,8 @@ def test_a_rounded_point_off_its_rows_is_repaired_at_its_integers(solved):
     repair tolerance, and at the optimal modes it is the optimum again."""
     import dataclasses
 
-    from sdlcs.solvers.miqp import needs_repair, repair_at_integers
+    from sdlcs.solvers.highs import repair_at_integers
+    from sdlcs.solvers.miqp import needs_repair
 
     c, r = solved("sliding_box", 0.01)
     x = r.x.copy()

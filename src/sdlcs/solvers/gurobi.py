@@ -14,7 +14,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from sdlcs.errors import SolverError, SolverLicenseError
-from sdlcs.solvers.miqp import MIQP, needs_repair, repair_at_integers
+from sdlcs.solvers.highs import repair_at_integers
+from sdlcs.solvers.miqp import MIQP, needs_repair
 from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap, solver_parameters
 
 __all__ = ["GurobiBackend"]

@@ -28,7 +28,7 @@ import scipy.sparse as sp
 from sdlcs.solvers.miqp import MIQP, is_diagonal
 from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap
 
-__all__ = ["HighsBackend", "new_highs", "highs_qp"]
+__all__ = ["HighsBackend", "new_highs", "highs_qp", "repair_at_integers"]
 
 log = logging.getLogger(__name__)
 
@@ -117,6 +117,33 @@ def highs_qp(A: Any, P: Any, cost: np.ndarray, col_lower: np.ndarray, col_upper:
     h.setOptionValue("qp_iteration_limit", int(QP_ITERATIONS_PER_SIZE * (n + m) + 1000))
     h.passModel(model)
     return h
+
+
+def repair_at_integers(prob: MIQP, v: np.ndarray) -> np.ndarray | None:
+    """``v`` with its continuous part re-solved for its rounded integers (a QP on HiGHS).
+
+    A MIQP solver accepts a binary within its integrality tolerance of 0 or 1 (Gurobi's
+    default: 1e-5); rounded, a big-M row (eq. 14g-14i) then holds only to M times that
+    (3e-5 on the sliding box at Δ = 0.01, beyond the plan's 1e-6 verification).  With the
+    integers fixed at their rounded values the rest is a convex QP, whose optimum is feasible
+    to HiGHS's 1e-7 and costs no more than the solver's point up to that tolerance.  Returns
+    None if the QP has no optimum (the point is then left to the verification to refuse).
+    """
+    import highspy
+
+    z = np.round(np.asarray(v, float)[prob.integer])
+    lb, ub = prob.lb.copy(), prob.ub.copy()
+    lb[prob.integer] = ub[prob.integer] = z
+    A = sp.vstack([sp.csr_matrix(prob.A_eq), sp.csr_matrix(prob.A_in)], format="csr")
+    lo = np.concatenate([prob.b_eq, np.full(prob.A_in.shape[0], -np.inf)])
+    hi = np.concatenate([prob.b_eq, prob.b_in])
+    h = highs_qp(A, prob.P, prob.q, lb, ub, lo, hi, prob.c)
+    h.run()
+    if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+        return None
+    x = np.asarray(h.getSolution().col_value, float)
+    x[prob.integer] = z
+    return x
 
 
 class HighsBackend:
