@@ -30,7 +30,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
 
-from sdlcs.io.machine import write_json  # noqa: E402
+from sdlcs.io.machine import OPENBLAS_KERNELS, openblas_kernels, write_json  # noqa: E402
 
 #: (system, Δ, preset overrides): the box's table and its long horizon, the dual at one Δ.
 CASES = [("sliding_box", d, {}) for d in (0.002, 0.01, 0.1, 0.5)] + [
@@ -39,18 +39,15 @@ CASES = [("sliding_box", d, {}) for d in (0.002, 0.01, 0.1, 0.5)] + [
 EXTRA_CASES = {"dual_manipulators/0.3/N=40": ("dual_manipulators", 0.3, {"N": 40}),
                "dual_manipulators/0.2": ("dual_manipulators", 0.2, {})}
 
-#: The kernels tried, with the CPU flag each needs (Prescott runs on every x86-64).
-KERNELS = {"Prescott": None, "Sandybridge": "avx", "Haswell": "avx2", "SkylakeX": "avx512f"}
-
 _CHILD = r"""
 import json, pickle, sys
-import threadpoolctl
 import sdlcs
 from sdlcs.api import compile as compile_
 from sdlcs.solvers.base import SolverSettings, get_backend
 
 cases, seeds = json.loads(sys.argv[1]), json.loads(sys.argv[2])
-arch = sorted({str(i.get("architecture")) for i in threadpoolctl.threadpool_info() if i.get("internal_api") == "openblas"})
+from sdlcs.io.machine import openblas_core
+arch = openblas_core()
 rows = []
 for name, delta, kw in cases:
     p = sdlcs.get_preset(name, **kw)
@@ -64,17 +61,6 @@ pickle.dump({"arch": arch, "rows": rows}, sys.stdout.buffer)
 """
 
 
-def _flags() -> set[str]:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
-
-
 def _seeds(text: str) -> list[int]:
     out: list[int] = []
     for part in text.split(","):
@@ -85,15 +71,17 @@ def _seeds(text: str) -> list[int]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--kernels", default=",".join(KERNELS))
+    ap.add_argument("--kernels", default=",".join(OPENBLAS_KERNELS))
     ap.add_argument("--seeds", default="0-2")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "kernels.json"))
     ap.add_argument("--label", default="this commit", help="what code ran (recorded in the JSON)")
     ap.add_argument("--cases", default="", help="comma-separated case names instead of the default set "
                     "(e.g. sliding_box/0.5, " + ", ".join(EXTRA_CASES) + ")")
     args = ap.parse_args(argv)
-    flags = _flags()
-    kernels = [k for k in args.kernels.split(",") if KERNELS.get(k) is None or KERNELS[k] in flags]
+    bad = [k for k in args.kernels.split(",") if k not in OPENBLAS_KERNELS]
+    if bad:
+        ap.error(f"unknown kernels {bad}; choose from {', '.join(OPENBLAS_KERNELS)}")
+    kernels = openblas_kernels(args.kernels.split(","))
     seeds = _seeds(args.seeds)
     named = {f"{n}/{d}" + "".join(f"/{k}={v}" for k, v in kw.items()): (n, d, kw) for n, d, kw in CASES}
     named.update(EXTRA_CASES)

@@ -262,11 +262,7 @@ def test_hull_cuts_hold_on_the_mode_polytopes(name, delta):
     lev = st.mode_levels(task, m)
     rng = np.random.default_rng(1)
     for B in st.contact_blocks(s):
-        others = np.setdiff1d(np.arange(s.nc), B)
-        L = np.hstack([s.D[B], s.E[B], s.F[np.ix_(B, others)]])
-        U, S, Vt = np.linalg.svd(L, full_matrices=False)
-        r = int((S > 1e-10 * S.max()).sum())
-        G = U[:, :r] * S[:r]
+        G, _ = st.block_input(s, B)
         for k in (0, task.N // 2, task.N - 1):
             modes = list(itertools.product((0, 1), repeat=B.size))
             lo = {key: lev[key][k, B] for key in ("lo_c", "hi_c", "lo_f")}

@@ -237,16 +237,15 @@ def test_a_rounded_point_off_its_rows_is_repaired_at_its_integers(solved):
     repair tolerance, and at the optimal modes it is the optimum again."""
     import dataclasses
 
-    from sdlcs.solvers.highs import repair_at_integers
-    from sdlcs.solvers.miqp import needs_repair
+    from sdlcs.solvers.highs import feasible, fixed_integer_qp
 
     c, r = solved("sliding_box", 0.01)
     x = r.x.copy()
     cont = ~c.problem.integer
     x[cont] += 1e-4 * np.random.default_rng(0).standard_normal(int(cont.sum()))
-    assert needs_repair(c.problem, x)
-    y = repair_at_integers(c.problem, x)
-    assert y is not None and not needs_repair(c.problem, y)
+    assert not feasible(c.problem, x)
+    y = fixed_integer_qp(c.problem, x)
+    assert y is not None and feasible(c.problem, y)
     assert np.array_equal(y[c.problem.integer], np.round(x[c.problem.integer]))
     assert abs(c.problem.objective(y) - r.objective) <= 1e-6 * abs(r.objective)
     plan_from_result(c, dataclasses.replace(r, x=y, objective=c.problem.objective(y)))

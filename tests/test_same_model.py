@@ -27,6 +27,7 @@ from scipy.optimize import linprog
 import sdlcs
 from sdlcs.formulations import common as cm
 from sdlcs.formulations import strengthen as st
+from sdlcs.io.machine import openblas_core, openblas_kernels
 
 
 def _mode_hulls(name: str, delta: float) -> list[np.ndarray]:
@@ -38,11 +39,7 @@ def _mode_hulls(name: str, delta: float) -> list[np.ndarray]:
     lev = st.mode_levels(task, m)
     out = []
     for B in st.contact_blocks(s):
-        others = np.setdiff1d(np.arange(s.nc), B)
-        L = np.hstack([s.D[B], s.E[B], s.F[np.ix_(B, others)]])
-        U, S, _ = np.linalg.svd(L, full_matrices=False)
-        r = int((S > 1e-10 * S.max()).sum())
-        G = U[:, :r] * S[:r]
+        G, _ = st.block_input(s, B)
         for k in (0, task.N // 2):
             lo = {key: lev[key][k, B] for key in ("lo_c", "hi_c", "lo_f")}
             modes = [z for z in itertools.product((0, 1), repeat=B.size)
@@ -121,14 +118,13 @@ def test_snap_outward_loosens_by_at_most_the_grid_and_absorbs_last_bits():
 _DUMP = r"""
 import pickle, sys
 import numpy as np
-import threadpoolctl
 import sdlcs
+from sdlcs.io.machine import openblas_core
 from sdlcs.api import compile as compile_
 from sdlcs.solvers.base import SolverSettings
 from sdlcs.solvers.scip import ScipBackend
 
-arch = sorted({str(i.get("architecture")) for i in threadpoolctl.threadpool_info() if i.get("internal_api") == "openblas"})
-out = {"arch": arch}
+out = {"arch": openblas_core()}
 for name, delta in [("sliding_box", 0.5), ("dual_manipulators", 0.3), ("cartpole", 0.1)]:
     p = sdlcs.get_preset(name)
     pr = compile_(p.system, p.task.with_delta(delta), "miqpcc").problem
@@ -146,25 +142,10 @@ pickle.dump(out, sys.stdout.buffer)
 """
 
 
-def _cpu_flags() -> set[str]:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
-
-
 def test_same_model_under_every_openblas_kernel():
-    import threadpoolctl
-
-    if not any(i.get("internal_api") == "openblas" for i in threadpoolctl.threadpool_info()):
+    if not openblas_core():
         pytest.skip("numpy is not linked against OpenBLAS")
-    flags = _cpu_flags()
-    kernels = ["Prescott"] + [k for k, need in (("Sandybridge", "avx"), ("Haswell", "avx2"), ("SkylakeX", "avx512f"))
-                              if need in flags]
+    kernels = openblas_kernels()
     dumps = {}
     for k in kernels:
         env = {**os.environ, "OPENBLAS_CORETYPE": k}

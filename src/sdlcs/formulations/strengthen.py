@@ -461,6 +461,16 @@ def contact_blocks(system: SDLCS, max_size: int = 4) -> list[np.ndarray]:
     return out
 
 
+def block_input(system: SDLCS, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The block's external input: L_B = G W, a rank factorisation (SVD) of the gaps' dependence
+    L_B = [D_B, E_B, F_B,others] on w = (x̄_k, u_k, λ outside B), so that s = W w (G: |B| x r)."""
+    others = np.setdiff1d(np.arange(system.nc), B)
+    L = np.hstack([system.D[B], system.E[B], system.F[np.ix_(B, others)]])
+    U, S, Vt = np.linalg.svd(L, full_matrices=False)
+    r = int((S > 1e-10 * max(S.max(initial=0.0), 1e-300)).sum())
+    return U[:, :r] * S[:r], Vt[:r]
+
+
 def _mode_vertices(G: np.ndarray, FB: np.ndarray, h: np.ndarray, lo: dict[str, np.ndarray], lam_hi: np.ndarray,
                    yf: np.ndarray, modes: list[tuple[int, ...]]) -> np.ndarray:
     """Vertices (s, λ_B, z_B) of the mode polytopes of one block (brute-force vertex enumeration).
@@ -536,10 +546,10 @@ def _hull_inequalities(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Facets ``a'p <= b`` of conv(P) (affine equalities as two inequalities), deduplicated.
 
     The same points give the same rows, in the same order, on every machine and in any order
-    of the points (they are sorted first).  Qhull works on the points restricted to a set of independent coordinates (chosen in order, by rank
-    tests far from their threshold; the others are affine in them, rows of the affine hull)
-    and scaled to unit spread per coordinate, by elementwise arithmetic, so on the same bits
-    everywhere.  Principal axes (an SVD) would depend on LAPACK's last bits, and with them
+    of the points (they are sorted first).  Qhull works on the points restricted to a set of
+    independent coordinates (chosen in order, by rank tests far from their threshold; the
+    others are affine in them, rows of the affine hull) and scaled to unit spread per
+    coordinate, by elementwise arithmetic, so on the same bits everywhere.  Principal axes (an SVD) would depend on LAPACK's last bits, and with them
     and Qhull's defaults the hull of the sliding box's friction block failed under one BLAS
     kernel and not under another, and the block got no cuts.  :data:`QHULL_OPTIONS` are
     tried in turn.  The coefficients are rounded to :data:`HULL_GRID`, the right-hand side is
@@ -647,13 +657,10 @@ def hull_cuts(system: SDLCS, task: Task, m: Margins, bounds: ModeBounds, lay: di
     info: dict[str, Any] = {"blocks": [], "cuts": 0, "hulls": 0}
     for B in contact_blocks(system, max_size):
         others = np.setdiff1d(np.arange(nc), B)
-        L = np.hstack([system.D[B], system.E[B], system.F[np.ix_(B, others)]])
-        U, S, Vt = np.linalg.svd(L, full_matrices=False)
-        r = int((S > 1e-10 * max(S.max(initial=0.0), 1e-300)).sum())
+        G, W = block_input(system, B)                        # s = W w
+        r = G.shape[1]
         if r + B.size > max_dim:
             continue
-        G = U[:, :r] * S[:r]
-        W = Vt[:r]                                           # s = W w
         FB = system.F[np.ix_(B, B)]
         info["blocks"].append([int(i) for i in B])
         cols_x = lambda k: lay["x"].offset + k * nx + np.arange(nx)  # noqa: E731

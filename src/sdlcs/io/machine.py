@@ -10,7 +10,39 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["machine_info", "write_json", "write_results", "write_between_markers", "write_generated_table"]
+__all__ = ["machine_info", "openblas_kernels", "openblas_core", "OPENBLAS_KERNELS", "write_json", "write_results",
+           "write_between_markers", "write_generated_table"]
+
+
+#: OpenBLAS kernels (``OPENBLAS_CORETYPE``) and the CPU flag each needs (Prescott runs on
+#: every x86-64): the kernels round differently in the last bits, which is how a model or a
+#: tree can depend on the machine (``benchmarks/kernels.py``, ``tests/test_same_model.py``).
+OPENBLAS_KERNELS: dict[str, str | None] = {"Prescott": None, "Sandybridge": "avx", "Haswell": "avx2",
+                                           "SkylakeX": "avx512f"}
+
+
+def openblas_kernels(names: list[str] | None = None) -> list[str]:
+    """The kernels of ``names`` (default all of :data:`OPENBLAS_KERNELS`) that this CPU can run,
+    by the flags of ``/proc/cpuinfo`` (none needing a flag where it cannot be read)."""
+    flags: set[str] = set()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    break
+    except OSError:
+        pass
+    return [k for k in (names if names is not None else list(OPENBLAS_KERNELS))
+            if k in OPENBLAS_KERNELS and (OPENBLAS_KERNELS[k] is None or OPENBLAS_KERNELS[k] in flags)]
+
+
+def openblas_core() -> list[str]:
+    """The OpenBLAS core(s) this process runs (threadpoolctl's ``architecture``; empty without OpenBLAS)."""
+    import threadpoolctl
+
+    return sorted({str(i.get("architecture")) for i in threadpoolctl.threadpool_info()
+                   if i.get("internal_api") == "openblas"})
 
 
 def machine_info() -> dict[str, Any]:

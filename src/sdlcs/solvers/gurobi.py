@@ -14,8 +14,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from sdlcs.errors import SolverError, SolverLicenseError
-from sdlcs.solvers.highs import repair_at_integers
-from sdlcs.solvers.miqp import MIQP, needs_repair
+from sdlcs.solvers.highs import feasible, fixed_integer_qp
+from sdlcs.solvers.miqp import MIQP
 from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap, solver_parameters
 
 __all__ = ["GurobiBackend"]
@@ -136,9 +136,9 @@ class GurobiBackend:
             if m.SolCount > 0:
                 xs = np.array(x.X, dtype=float)
                 xs[prob.integer] = np.round(xs[prob.integer])
-                if needs_repair(prob, xs):     # binaries within IntFeasTol of 0/1, big-M rows off by M times it
-                    fixed = repair_at_integers(prob, xs)
-                    if fixed is not None and not needs_repair(prob, fixed):
+                if not feasible(prob, xs):     # binaries within IntFeasTol of 0/1, big-M rows off by M times it
+                    fixed = fixed_integer_qp(prob, xs)
+                    if fixed is not None:
                         xs, repaired = fixed, True
                 obj = prob.objective(xs)
             try:

@@ -28,7 +28,7 @@ import scipy.sparse as sp
 from sdlcs.solvers.miqp import MIQP, is_diagonal
 from sdlcs.solvers.base import SolverResult, SolverSettings, Termination, relative_gap
 
-__all__ = ["HighsBackend", "new_highs", "highs_qp", "repair_at_integers"]
+__all__ = ["HighsBackend", "new_highs", "highs_qp", "fixed_integer_qp", "feasible"]
 
 log = logging.getLogger(__name__)
 
@@ -119,31 +119,46 @@ def highs_qp(A: Any, P: Any, cost: np.ndarray, col_lower: np.ndarray, col_upper:
     return h
 
 
-def repair_at_integers(prob: MIQP, v: np.ndarray) -> np.ndarray | None:
-    """``v`` with its continuous part re-solved for its rounded integers (a QP on HiGHS).
+def fixed_integer_qp(prob: MIQP, x: np.ndarray, deadline: float | None = None) -> np.ndarray | None:
+    """The convex QP of ``prob`` with its integers fixed at ``x``'s, rounded: its optimal
+    point if it satisfies ``prob`` (:func:`feasible`), else None (also when ``deadline``, a
+    ``time.perf_counter()`` value, passes first).
 
-    A MIQP solver accepts a binary within its integrality tolerance of 0 or 1 (Gurobi's
-    default: 1e-5); rounded, a big-M row (eq. 14g-14i) then holds only to M times that
-    (3e-5 on the sliding box at Δ = 0.01, beyond the plan's 1e-6 verification).  With the
-    integers fixed at their rounded values the rest is a convex QP, whose optimum is feasible
-    to HiGHS's 1e-7 and costs no more than the solver's point up to that tolerance.  Returns
-    None if the QP has no optimum (the point is then left to the verification to refuse).
+    The HiGHS backend's QP step, and the repair of a Gurobi point: a MIQP solver accepts a
+    binary within its integrality tolerance of 0 or 1 (Gurobi's default: 1e-5); rounded, a
+    big-M row (eq. 14g-14i) then holds only to M times that (3e-5 on the sliding box at
+    Δ = 0.01, beyond the plan's 1e-6 verification), and this QP gives the continuous part
+    that the rounded modes call for.
     """
     import highspy
 
-    z = np.round(np.asarray(v, float)[prob.integer])
+    if deadline is not None and deadline - time.perf_counter() <= 0:
+        return None
+    z = np.round(np.asarray(x, float)[prob.integer])
     lb, ub = prob.lb.copy(), prob.ub.copy()
     lb[prob.integer] = ub[prob.integer] = z
     A = sp.vstack([sp.csr_matrix(prob.A_eq), sp.csr_matrix(prob.A_in)], format="csr")
     lo = np.concatenate([prob.b_eq, np.full(prob.A_in.shape[0], -np.inf)])
     hi = np.concatenate([prob.b_eq, prob.b_in])
+    # HiGHS's own tolerances: at 1e-9 its QP solver ended in "Solve error" on the sliding box's
+    # fixed-mode QP (Δ = 0.01); the point is checked against the rows at 1e-7 below
     h = highs_qp(A, prob.P, prob.q, lb, ub, lo, hi, prob.c)
+    if deadline is not None:  # HiGHS's QP solver may take minutes (the dual manipulators)
+        h.setOptionValue("time_limit", max(deadline - time.perf_counter(), 1e-3))
     h.run()
     if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
         return None
-    x = np.asarray(h.getSolution().col_value, float)
-    x[prob.integer] = z
-    return x
+    xq = np.asarray(h.getSolution().col_value, float)
+    xq[prob.integer] = z
+    return xq if feasible(prob, xq) else None
+
+
+def feasible(prob: MIQP, x: np.ndarray, tol: float = 1e-7) -> bool:
+    """Whether ``x`` satisfies the rows and bounds of ``prob`` to ``tol`` (relative to its
+    largest entry) and its integers to 1e-9."""
+    r = prob.residuals(x)
+    scale = max(1.0, float(np.abs(x).max(initial=0.0)))
+    return max(r["eq"], r["ineq"], r["bounds"]) <= tol * scale and r["integrality"] <= 1e-9
 
 
 class HighsBackend:
@@ -299,9 +314,9 @@ class HighsBackend:
             if xm is not None:
                 xm[prob.integer] = np.round(xm[prob.integer])
                 fm = prob.objective(xm)
-                if fm < best and _feasible(prob, xm):
+                if fm < best and feasible(prob, xm):
                     best, best_x = fm, xm.copy()
-                xq = self._fixed_qp(prob, xm, settings, deadline)
+                xq = fixed_integer_qp(prob, xm, deadline)
                 if xq is not None:
                     fq = prob.objective(xq)
                     if fq < best:
@@ -338,61 +353,3 @@ class HighsBackend:
         s.col_value = list(np.concatenate([x, t]))
         s.value_valid = True
         return s
-
-    def _fixed_qp(self, prob: MIQP, x: np.ndarray, settings: SolverSettings,
-                  deadline: float | None = None) -> np.ndarray | None:
-        """The convex QP with the integers fixed at ``x``: its optimal point, or None (also when
-        ``deadline``, a ``time.perf_counter()`` value, passes first)."""
-        import highspy
-
-        if deadline is not None and deadline - time.perf_counter() <= 0:
-            return None
-
-        n = prob.n
-        inf = highspy.kHighsInf
-        h = self._new(settings)
-        A = sp.vstack([sp.csr_matrix(prob.A_eq), sp.csr_matrix(prob.A_in)], format="csc")
-        lb = np.where(np.isfinite(prob.lb), prob.lb, -inf)
-        ub = np.where(np.isfinite(prob.ub), prob.ub, inf)
-        lb = np.where(prob.integer, x, lb)
-        ub = np.where(prob.integer, x, ub)
-        lp = highspy.HighsLp()
-        lp.num_col_ = n
-        lp.num_row_ = A.shape[0]
-        lp.col_cost_ = np.asarray(prob.q, float)
-        lp.offset_ = float(prob.c)
-        lp.col_lower_ = lb
-        lp.col_upper_ = ub
-        lp.row_lower_ = np.concatenate([prob.b_eq, np.full(prob.A_in.shape[0], -inf)])
-        lp.row_upper_ = np.concatenate([prob.b_eq, prob.b_in])
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = A.indptr
-        lp.a_matrix_.index_ = A.indices
-        lp.a_matrix_.value_ = A.data
-        model = highspy.HighsModel()
-        model.lp_ = lp
-        Pl = sp.tril(sp.csc_matrix(prob.P), format="csc")
-        hess = highspy.HighsHessian()
-        hess.dim_ = n
-        hess.format_ = highspy.HessianFormat.kTriangular
-        hess.start_ = Pl.indptr
-        hess.index_ = Pl.indices
-        hess.value_ = Pl.data
-        model.hessian_ = hess
-        h.passModel(model)
-        h.setOptionValue("primal_feasibility_tolerance", 1e-9)
-        h.setOptionValue("dual_feasibility_tolerance", 1e-9)
-        if deadline is not None:  # HiGHS's QP solver may take minutes (the dual manipulators)
-            h.setOptionValue("time_limit", max(deadline - time.perf_counter(), 1e-3))
-        h.run()
-        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-            return None
-        xq = np.asarray(h.getSolution().col_value, float)
-        xq[prob.integer] = x[prob.integer]
-        return xq if _feasible(prob, xq) else None
-
-
-def _feasible(prob: MIQP, x: np.ndarray, tol: float = 1e-7) -> bool:
-    r = prob.residuals(x)
-    scale = max(1.0, float(np.abs(x).max(initial=0.0)))
-    return max(r["eq"], r["ineq"], r["bounds"]) <= tol * scale and r["integrality"] <= 1e-9

@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["MIQP", "Block", "Indicators", "drop_negligible_terms", "needs_repair", "REPAIR_TOL"]
+__all__ = ["MIQP", "Block", "Indicators", "drop_negligible_terms"]
 
 
 @dataclass(frozen=True)
@@ -232,15 +232,3 @@ class MIQP:
             "bounds": float(max(np.maximum(self.lb - v, 0.0).max(initial=0.0), np.maximum(v - self.ub, 0.0).max(initial=0.0))),
             "integrality": float(np.abs(ints - np.round(ints)).max(initial=0.0)),
         }
-
-
-#: A point whose rows or bounds are violated by more than this (relative to 1 + its largest
-#: entry) after its integers are rounded is repaired
-#: (:func:`sdlcs.solvers.highs.repair_at_integers`).
-REPAIR_TOL = 1e-7
-
-
-def needs_repair(prob: MIQP, v: np.ndarray) -> bool:
-    """Whether ``v`` (integers rounded) violates a row or bound of ``prob`` beyond :data:`REPAIR_TOL`."""
-    r = prob.residuals(v)
-    return max(r["eq"], r["ineq"], r["bounds"]) > REPAIR_TOL * (1.0 + float(np.abs(v).max(initial=0.0)))
