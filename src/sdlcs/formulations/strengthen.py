@@ -461,14 +461,80 @@ def contact_blocks(system: SDLCS, max_size: int = 4) -> list[np.ndarray]:
     return out
 
 
+#: Relative threshold of the rank tests of :func:`block_input` (singular values, relative to
+#: the largest): the tests only decide which rows and columns are independent, and on the
+#: presets' and own systems' blocks they are decided by many orders of magnitude.
+BLOCK_RANK_TOL = 1e-10
+
+
+def _independent(M: np.ndarray, axis: int) -> list[int]:
+    """Indices of rows (``axis=0``) or columns (``axis=1``) of ``M``, chosen in order, each
+    independent of those before it (rank tests relative to ``M``'s largest singular value)."""
+    top = float(np.linalg.norm(M, 2)) if M.size else 0.0
+    if top == 0.0:
+        return []
+    J: list[int] = []
+    for j in range(M.shape[axis]):
+        S = np.linalg.svd(np.take(M, J + [j], axis=axis), compute_uv=False)
+        if int((S > BLOCK_RANK_TOL * top).sum()) > len(J):
+            J.append(j)
+    return J
+
+
+def _solve_left(C: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """X with X C = R for a small invertible square C: Gaussian elimination with partial
+    pivoting, in elementwise arithmetic in a fixed order (no BLAS or LAPACK call), so the same
+    inputs give the same bits on every machine."""
+    r = C.shape[0]
+    A = np.array(C.T, dtype=float)                 # C' X' = R'
+    Y = np.array(R.T, dtype=float).reshape(r, -1)
+    for c in range(r):
+        p = c + int(np.argmax(np.abs(A[c:, c])))
+        if p != c:
+            A[[c, p]], Y[[c, p]] = A[[p, c]], Y[[p, c]]
+        for i in range(c + 1, r):
+            f = A[i, c] / A[c, c]
+            A[i, c:] = A[i, c:] - f * A[c, c:]
+            Y[i] = Y[i] - f * Y[c]
+    for c in range(r - 1, -1, -1):
+        for j in range(c + 1, r):
+            Y[c] = Y[c] - A[c, j] * Y[j]
+        Y[c] = Y[c] / A[c, c]
+    return Y.T
+
+
+def ordered_product(a: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """``a @ W`` summed over the inner index in order, elementwise (no BLAS kernel, whose
+    summation order depends on the CPU), so the lifted cut rows have the same bits everywhere."""
+    out = np.zeros((a.shape[0], W.shape[1]))
+    for t in range(W.shape[0]):
+        out = out + a[:, t:t + 1] * W[t][None, :]
+    return out
+
+
 def block_input(system: SDLCS, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The block's external input: L_B = G W, a rank factorisation (SVD) of the gaps' dependence
-    L_B = [D_B, E_B, F_B,others] on w = (x̄_k, u_k, λ outside B), so that s = W w (G: |B| x r)."""
+    """The block's external input: L_B = G W, a rank factorisation of the gaps' dependence
+    L_B = [D_B, E_B, F_B,others] on w = (x̄_k, u_k, λ outside B), so that s = W w (G: |B| x r).
+
+    Canonical, so that the hull cuts do not depend on LAPACK's last bits: W is the rows of
+    L_B that are independent of the rows before them (the system's own numbers), G is the
+    identity on those rows and, on the others, the solution of G_i W = L_i on independent
+    columns of W by elimination in a fixed order (:func:`_solve_left`).  Only the rank tests
+    call LAPACK, and they decide far from their threshold.  (An SVD gave W orthonormal rows
+    whose signs and last bits varied with the BLAS kernel.)
+    """
     others = np.setdiff1d(np.arange(system.nc), B)
-    L = np.hstack([system.D[B], system.E[B], system.F[np.ix_(B, others)]])
-    U, S, Vt = np.linalg.svd(L, full_matrices=False)
-    r = int((S > 1e-10 * max(S.max(initial=0.0), 1e-300)).sum())
-    return U[:, :r] * S[:r], Vt[:r]
+    L = np.hstack([system.D[B], system.E[B], system.F[np.ix_(B, others)]]).astype(float)
+    rows = _independent(L, axis=0)
+    W = L[rows].copy()
+    G = np.zeros((L.shape[0], len(rows)))
+    if rows:
+        cols = _independent(W, axis=1)
+        rest = [i for i in range(L.shape[0]) if i not in rows]
+        if rest:
+            G[rest] = _solve_left(W[:, cols], L[np.ix_(rest, cols)])
+        G[rows, np.arange(len(rows))] = 1.0
+    return G, W
 
 
 def _mode_vertices(G: np.ndarray, FB: np.ndarray, h: np.ndarray, lo: dict[str, np.ndarray], lam_hi: np.ndarray,
@@ -689,7 +755,7 @@ def hull_cuts(system: SDLCS, task: Task, m: Margins, bounds: ModeBounds, lay: di
             # columns of w = (x_k, u_k, λ_others) and their coefficients a_s W
             wcols = np.concatenate([cols_x(k), lay["u"].offset + k * nu + np.arange(nu),
                                     lay["lam"].offset + k * nc + others])
-            cw = a_s @ W
+            cw = ordered_product(a_s, W)
             cl = lay["lam"].offset + k * nc + B
             cz = lay["z"].offset + k * nc + B
             allc = np.concatenate([wcols, cl, cz])
