@@ -183,3 +183,42 @@ def test_bad_refined_lp_budget_is_a_clear_error(bad):
     c = _compiled("cartpole", 0.1)
     with pytest.raises(SolverError, match="sdlcs/refined_lp_budget"):
         get_backend("scip").solve(c.problem, SolverSettings(options={"sdlcs/refined_lp_budget": bad}))
+
+
+def test_time_limit_reached_between_refined_searches_returns_the_point_with_its_gap(monkeypatch):
+    # The clock, not the search, ends this solve: once the first refined search (which spends
+    # its budget of 1 LP iteration per row and column, as above) is back, the backend's clock
+    # is moved past the time limit.  Only the clock of sdlcs.solvers.scip moves; SCIP's runs.
+    from sdlcs.solvers import scip
+
+    class Clock:
+        offset = 0.0
+
+        @staticmethod
+        def perf_counter():
+            return _time.perf_counter() + Clock.offset
+
+    import time as _time
+
+    calls = {"n": 0}
+    solve = scip.ScipBackend.solve
+
+    def counted(self, prob, settings):
+        calls["n"] += 1
+        first = calls["n"] == 2                  # call 1 is the user's; call 2 the first refined search
+        r = solve(self, prob, settings)
+        if first:
+            Clock.offset = 1e6
+        return r
+
+    monkeypatch.setattr(scip, "time", Clock)
+    monkeypatch.setattr(scip.ScipBackend, "solve", counted)
+    c = _compiled("dual_manipulators", 0.2)
+    r = scip.ScipBackend().solve(c.problem, SolverSettings(mip_gap=1e-6, seed=3, time_limit=600,
+                                                            options={"sdlcs/refined_lp_budget": 1}))
+    assert calls["n"] == 2                       # no second refined search was started
+    assert "time limit reached between the refined searches" in r.message
+    assert r.termination is Termination.FEASIBLE and r.gap > 1e-6
+    ref = REFERENCE[("dual_manipulators", 0.2)]
+    assert r.bound <= ref * (1 + 1e-9) <= r.objective * (1 + 2e-9)   # a valid bracket, not a proof
+    assert plan_from_result(c, r).status == "feasible"

@@ -8,6 +8,9 @@ axes), and every kernel gave the box and the dual manipulators other rows, so ot
 - the hull rows are exact (an LP oracle: support values over the rows equal those over the
   points), do not depend on the order of the points, and survive a bad scaling;
 - :func:`snap_outward` only loosens, by at most its grid, and absorbs last-bit noise;
+- the blocks' input factorisation L = G W takes W from the system's own rows and G from an
+  elimination in a fixed order (round 12: an SVD's W varied in sign and last bits), and the
+  lifted rows are summed in a fixed order;
 - the compiled first and refined models are bit-identical under every OpenBLAS kernel this
   CPU can run (in subprocesses with ``OPENBLAS_CORETYPE``).
 """
@@ -113,6 +116,47 @@ def test_snap_outward_loosens_by_at_most_the_grid_and_absorbs_last_bits():
     special = np.array([np.inf, -np.inf, np.nan])
     out = cm.snap_outward(special, up=True)
     assert out[0] == np.inf and out[1] == -np.inf and np.isnan(out[2])
+
+
+def _block_L(s, B):
+    others = np.setdiff1d(np.arange(s.nc), B)
+    return np.hstack([s.D[B], s.E[B], s.F[np.ix_(B, others)]])
+
+
+def test_block_input_is_the_systems_own_rows():
+    systems = [sdlcs.get_preset(n).system for n in ("sliding_box", "dual_manipulators")]
+    systems.append(sdlcs.load_system(os.path.join(os.path.dirname(__file__), "..", "benchmarks", "systems",
+                                                   "two_boxes.toml")))
+    n_blocks = 0
+    for s in systems:
+        for B in st.contact_blocks(s):
+            L = _block_L(s, B)
+            G, W = st.block_input(s, B)
+            n_blocks += 1
+            assert G.shape == (B.size, W.shape[0]) and W.shape[0] == np.linalg.matrix_rank(L)
+            for w in W:                                   # each row of W is a row of L, bit for bit
+                assert any(np.array_equal(w, row) for row in L)
+            assert np.array_equal(G @ W, L)               # exact on these blocks (G holds 0 and ±1)
+    assert n_blocks == 4
+
+
+def test_block_factorisation_of_a_dependent_block_without_lapack_products():
+    rng = np.random.default_rng(3)
+    W0 = rng.standard_normal((2, 6))
+    C = np.array([[1.0, 0.0], [0.5, -2.0], [0.0, 1.0], [3.0, 1.0]])
+    L = C @ W0                                            # rank 2, rows 2 and 4 dependent
+    rows = st._independent(L, axis=0)
+    assert rows == [0, 1]
+    W = L[rows]
+    cols = st._independent(W, axis=1)
+    G = st._solve_left(W[:, cols], L[np.ix_([2, 3], cols)])
+    ref = np.linalg.lstsq(W.T, L[[2, 3]].T, rcond=None)[0].T
+    np.testing.assert_allclose(G, ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(G @ W, L[[2, 3]], rtol=0, atol=1e-12)
+    a = rng.standard_normal((5, 2))
+    assert np.array_equal(st.ordered_product(a, W), a[:, :1] * W[0] + a[:, 1:] * W[1])
+    np.testing.assert_allclose(st.ordered_product(a, W), a @ W, rtol=1e-14, atol=1e-14)
+    assert st._independent(np.zeros((3, 4)), axis=0) == []
 
 
 _DUMP = r"""
