@@ -746,6 +746,8 @@ ROUND9 = ROOT / "benchmarks" / "results" / "solve_times_round9.json"
 #: ``--variants default,default-single,default-budget32,default-budget64``).
 BUDGET_RUN = ROOT / "benchmarks" / "results" / "solve_times_budget.json"
 ROUND10 = ROOT / "benchmarks" / "results" / "solve_times_round10.json"
+#: Round 11's committed run (the refined LP budget), the before of round 12's model change.
+ROUND11 = ROOT / "benchmarks" / "results" / "solve_times_round11.json"
 #: Round 7's run of the restart's refined solve from an unpolished start (the dual manipulators,
 #: ``--variants default-polish,default-polish-heuristics``).
 POOR_START = ROOT / "benchmarks" / "results" / "solve_times_poor_start.json"
@@ -762,9 +764,11 @@ VARIANT_BLOCKS: dict[str, tuple[str, str, Path | None]] = {
     "poor-start": ("default-polish-heuristics", "default-polish", POOR_START)}
 #: Generated blocks that compare the nodes of two runs (:func:`compare_table`): (before, after;
 #: None for the run being written): the commit before issue 18 against the committed run, and
-#: round 9's run against round 10's (round 10 changed the model, not the search, so it has no
-#: "before" variant; its nodes compare across runs on the same machine and environment).
-COMPARE_BLOCKS: dict[str, tuple[Path, Path | None]] = {"before": (BEFORE, None), "round10": (ROUND9, ROUND10)}
+#: round 9's run against round 10's, and round 11's against the committed run (rounds 10 and 12
+#: changed the model, not the search, so they have no "before" variant; their nodes compare
+#: across runs on the same machine and environment).
+COMPARE_BLOCKS: dict[str, tuple[Path, Path | None]] = {"before": (BEFORE, None), "round10": (ROUND9, ROUND10),
+                                                       "round12": (ROUND11, None)}
 #: The run of the ``incumbents`` block (where the restart rule found its point), part of the
 #: round-4 section (None: the run being written).
 INCUMBENTS_SOURCE: Path | None = ROUND4
