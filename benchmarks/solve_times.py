@@ -313,6 +313,11 @@ def _backend(name: str) -> Any:
     return get_backend(name, kind="miqp")
 
 
+#: What a row keeps of the restart's information (``info["restart"]`` of the SCIP backend).
+RESTART_PHASES = ("root_time", "root_nodes", "root_gap", "refine_time", "polish_time", "polish_qps",
+                  "start_cost", "polished_cost", "refined_attempts")
+
+
 def run_one(case: Case, variant: str, solver: str, seed: int, time_limit: float, start: Any = None) -> dict[str, Any]:
     """One whole wait: compile, backend build, solve, verification."""
     p, task, method = case.problem()
@@ -342,6 +347,9 @@ def run_one(case: Case, variant: str, solver: str, seed: int, time_limit: float,
             "incumbent_from": _incumbent_from(res.info),
             # the first model's rollout heuristic (calls, rejected points, the candidate SCIP took)
             "rollout": (res.info.get("restart") or {}).get("rollout") or res.info.get("rollout"),
+            # the restart's fixed phases (the first model's root, the re-compile with its polish)
+            "restart_phases": {k: v for k, v in (res.info.get("restart") or {}).items()
+                               if k in RESTART_PHASES} or None,
             "branchings": res.info.get("branchings"),
             "solver_version": res.solver_version, "compile_time": compile_time,
             "bounds_time": bd.get("bounds", 0.0), "start_time": bd.get("start", 0.0),
@@ -769,6 +777,7 @@ VARIANT_BLOCKS: dict[str, tuple[str, str, Path | None]] = {
 #: across runs on the same machine and environment).
 COMPARE_BLOCKS: dict[str, tuple[Path, Path | None]] = {"before": (BEFORE, None), "round10": (ROUND9, ROUND10),
                                                        "round12": (ROUND11, None)}
+# (when round 12's run is archived, pin it here as "round12": (ROUND11, ROUND12), as round 10's was)
 #: The run of the ``incumbents`` block (where the restart rule found its point), part of the
 #: round-4 section (None: the run being written).
 INCUMBENTS_SOURCE: Path | None = ROUND4

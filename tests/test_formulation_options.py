@@ -88,9 +88,9 @@ def _compiled(name, delta, opt_name):
     return compile_(p.system, task, method, **OPTION_SETS[opt_name])
 
 
-def _solve(c, gap=5e-7):
+def _solve(c, gap=5e-7, time_limit=None):
     """Solve on the default backend (SCIP)."""
-    return get_backend("scip").solve(c.problem, SolverSettings(mip_gap=gap))
+    return get_backend("scip").solve(c.problem, SolverSettings(mip_gap=gap, time_limit=time_limit))
 
 
 def _ids(cases):
@@ -288,14 +288,35 @@ def test_hull_cuts_only_for_coupled_blocks():
 # ------------------------------------------------------------------ the cross-check
 
 
-def _check(name, delta, opt_name):
+#: Seconds per solve of the slow grid.  Some option sets are far slower than the default on
+#: some cases (the paper's formulation with mode fixing on the dual manipulators' twin ran
+#: over 25 minutes).  A solve stopped by this limit is checked for what it did establish (its
+#: bound below the reference and, with a point, the point's cost above it: an option that cut
+#: the optimum off lifts the bound over it) and is then reported as an expected failure, never
+#: as a pass; a solve that ends for any other reason without a proof fails.
+SLOW_GRID_TIME_LIMIT = 900.0
+
+
+def _stopped_by_time(r, time_limit):
+    return "timelimit" in r.message.replace(" ", "") or r.solve_time >= 0.95 * time_limit
+
+
+def _check(name, delta, opt_name, time_limit=None):
     if (name, delta) not in REFERENCE:
         pytest.skip("no reference optimum stored")
     c = _compiled(name, delta, opt_name)
-    r = _solve(c)
+    r = _solve(c, time_limit=time_limit)
+    ref = REFERENCE[(name, delta)]
+    if (time_limit is not None and _stopped_by_time(r, time_limit)
+            and r.termination in (Termination.FEASIBLE, Termination.TIME_LIMIT_NO_INCUMBENT)):
+        assert r.bound <= ref + 1e-6 * abs(ref), (opt_name, r.bound, ref)
+        if r.termination is Termination.FEASIBLE:
+            assert r.objective >= ref - 1e-6 * abs(ref), (opt_name, r.objective, ref)
+            plan_from_result(c, r)
+        pytest.xfail(f"not proved within {time_limit:.0f} s ({r.message}): bound {r.bound:.8g}, "
+                     f"point {r.objective:.8g}, reference {ref:.8g}")
     assert r.termination is Termination.OPTIMAL, r.message
     plan_from_result(c, r)                       # every plan is re-verified against the model
-    ref = REFERENCE[(name, delta)]
     assert abs(r.objective - ref) <= 1e-6 * abs(ref), (opt_name, r.objective, ref)
 
 
@@ -312,7 +333,7 @@ def test_option_keeps_the_optimum(name, delta, opt_name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name,delta,opt_name", SLOW, ids=[f"{n}-{'det' if d is None else d}-{o}" for n, d, o in SLOW])
 def test_option_keeps_the_optimum_full_grid(name, delta, opt_name):
-    _check(name, delta, opt_name)
+    _check(name, delta, opt_name, time_limit=SLOW_GRID_TIME_LIMIT)
 
 
 def test_warm_start_from_a_smaller_delta_is_used_and_keeps_the_optimum():

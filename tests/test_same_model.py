@@ -9,7 +9,7 @@ axes), and every kernel gave the box and the dual manipulators other rows, so ot
   points), do not depend on the order of the points, and survive a bad scaling;
 - :func:`snap_outward` only loosens, by at most its grid, and absorbs last-bit noise;
 - the blocks' input factorisation L = G W takes W from the system's own rows and G from an
-  elimination in a fixed order (round 12: an SVD's W varied in sign and last bits), and the
+  elimination in a fixed order (round 12: an SVD's W has LAPACK's signs and last bits), and the
   lifted rows are summed in a fixed order;
 - the compiled first and refined models are bit-identical under every OpenBLAS kernel this
   CPU can run (in subprocesses with ``OPENBLAS_CORETYPE``).
@@ -157,6 +157,46 @@ def test_block_factorisation_of_a_dependent_block_without_lapack_products():
     assert np.array_equal(st.ordered_product(a, W), a[:, :1] * W[0] + a[:, 1:] * W[1])
     np.testing.assert_allclose(st.ordered_product(a, W), a @ W, rtol=1e-14, atol=1e-14)
     assert st._independent(np.zeros((3, 4)), axis=0) == []
+
+
+def _block_system(L):
+    """A stand-in with the fields block_input reads: the block is contacts 0..|B|-1, and L is
+    laid out as [D_B, E_B, F_B,others] with one state, one input and the other contacts."""
+    from types import SimpleNamespace
+
+    nb, n = L.shape
+    no = n - 2
+    F = np.zeros((nb + no, nb + no))
+    F[:nb, nb:] = L[:, 2:]
+    return SimpleNamespace(nc=nb + no, D=np.vstack([L[:, :1], np.zeros((no, 1))]),
+                           E=np.vstack([L[:, 1:2], np.zeros((no, 1))]), F=F), np.arange(nb)
+
+
+@pytest.mark.parametrize("case", ["rank0", "rank2of4", "full", "dependent-first-row"])
+def test_block_input_factorises_every_rank(case):
+    rng = np.random.default_rng(7)
+    W0 = rng.standard_normal((3, 6))
+    L = {"rank0": np.zeros((3, 6)),
+         "rank2of4": np.array([[0.0] * 6, list(W0[0]), list(W0[1]), list(2.0 * W0[0] - 0.5 * W0[1])]),
+         "full": W0,
+         "dependent-first-row": np.vstack([W0[:2], -3.0 * W0[1]])}[case]
+    s, B = _block_system(L)
+    G, W = st.block_input(s, B)
+    r = np.linalg.matrix_rank(L)
+    assert G is not None and G.shape == (L.shape[0], r) and W.shape == (r, 6)
+    assert np.abs(st.ordered_product(G, W) - L).max(initial=0.0) <= 1e-14 * max(np.abs(L).max(), 1.0)
+    if r:
+        assert np.linalg.matrix_rank(G) == r          # _mode_vertices needs full column rank
+
+
+def test_block_input_refuses_a_nearly_rank_deficient_block():
+    # the rows pass the rank test against L's scale, but W has no well-conditioned columns
+    L = np.zeros((2, 21))
+    L[0, 0] = 1.0
+    L[1, 2:] = 5e-11
+    s, B = _block_system(L)
+    G, _ = st.block_input(s, B)
+    assert G is None
 
 
 _DUMP = r"""

@@ -512,16 +512,45 @@ def ordered_product(a: np.ndarray, W: np.ndarray) -> np.ndarray:
     return out
 
 
-def block_input(system: SDLCS, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _pivot_columns(W: np.ndarray) -> list[int]:
+    """Columns of ``W`` (full row rank r) that make an invertible r x r block: Gaussian
+    elimination with complete pivoting (the largest remaining entry, the first on a tie), in
+    elementwise arithmetic, so the choice is well conditioned and the same on every machine.
+    Fewer than r columns when a pivot falls below :data:`BLOCK_RANK_TOL` of the largest entry."""
+    A = np.array(W, dtype=float)
+    r = A.shape[0]
+    top = float(np.abs(A).max(initial=0.0))
+    cols: list[int] = []
+    for c in range(r):
+        sub = np.abs(A[c:])
+        sub[:, cols] = -1.0
+        i, j = np.unravel_index(int(np.argmax(sub)), sub.shape)
+        if sub[i, j] <= BLOCK_RANK_TOL * top:
+            break
+        i += c
+        if i != c:
+            A[[c, i]] = A[[i, c]]
+        A[c + 1:] = A[c + 1:] - (A[c + 1:, j] / A[c, j])[:, None] * A[c][None, :]
+        cols.append(int(j))
+    return cols
+
+
+def block_input(system: SDLCS, B: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
     """The block's external input: L_B = G W, a rank factorisation of the gaps' dependence
     L_B = [D_B, E_B, F_B,others] on w = (x̄_k, u_k, λ outside B), so that s = W w (G: |B| x r).
 
-    Canonical, so that the hull cuts do not depend on LAPACK's last bits: W is the rows of
-    L_B that are independent of the rows before them (the system's own numbers), G is the
-    identity on those rows and, on the others, the solution of G_i W = L_i on independent
-    columns of W by elimination in a fixed order (:func:`_solve_left`).  Only the rank tests
-    call LAPACK, and they decide far from their threshold.  (An SVD gave W orthonormal rows
-    whose signs and last bits varied with the BLAS kernel.)
+    Canonical, so that lifting the hull cuts (:func:`ordered_product`) does not depend on
+    LAPACK's last bits: W is the rows of L_B that are independent of the rows before them (the
+    system's own numbers), G is the identity on those rows and, on the others, the solution of
+    G_i W = L_i on well-conditioned columns of W (:func:`_pivot_columns`) by elimination in a
+    fixed order (:func:`_solve_left`).  Only the rank tests that choose W's rows call LAPACK,
+    and they decide far from their threshold.  (An SVD's W has orthonormal rows whose signs
+    and last bits are LAPACK's: the same under the OpenBLAS kernels of one CPU, as round 10's
+    test showed, but nothing makes them so on another LAPACK.)
+
+    G is None when the factorisation cannot be trusted to rounding (a nearly rank-deficient
+    block: no well-conditioned columns, or G W off L_B by more than 1e-12 of L_B's largest
+    entry); :func:`hull_cuts` then gives that block no cuts.
     """
     others = np.setdiff1d(np.arange(system.nc), B)
     L = np.hstack([system.D[B], system.E[B], system.F[np.ix_(B, others)]]).astype(float)
@@ -529,11 +558,15 @@ def block_input(system: SDLCS, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     W = L[rows].copy()
     G = np.zeros((L.shape[0], len(rows)))
     if rows:
-        cols = _independent(W, axis=1)
+        cols = _pivot_columns(W)
+        if len(cols) < len(rows):
+            return None, W
         rest = [i for i in range(L.shape[0]) if i not in rows]
         if rest:
             G[rest] = _solve_left(W[:, cols], L[np.ix_(rest, cols)])
         G[rows, np.arange(len(rows))] = 1.0
+    if np.abs(ordered_product(G, W) - L).max(initial=0.0) > 1e-12 * max(float(np.abs(L).max(initial=0.0)), 1e-300):
+        return None, W
     return G, W
 
 
@@ -724,6 +757,10 @@ def hull_cuts(system: SDLCS, task: Task, m: Margins, bounds: ModeBounds, lay: di
     for B in contact_blocks(system, max_size):
         others = np.setdiff1d(np.arange(nc), B)
         G, W = block_input(system, B)                        # s = W w
+        if G is None:
+            log.warning("hull cuts: the input of contact block %s is nearly rank-deficient (no factorisation "
+                        "L = G W exact to rounding); that block gets no hull cuts", [int(i) for i in B])
+            continue
         r = G.shape[1]
         if r + B.size > max_dim:
             continue
