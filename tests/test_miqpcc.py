@@ -221,12 +221,16 @@ def test_cartpole_reference_optima_on_highs_outer_approximation(delta):
 @pytest.mark.slow
 def test_highs_outer_approximation_honours_its_time_limit_on_the_dual():
     """Its fixed-mode QPs ran without a limit (minutes on the dual manipulators): the limit is
-    now passed on, so a time-limited solve comes back, reported as time-limited, with a gap."""
+    now passed on, so a time-limited solve comes back, reported as time-limited, with a gap.
+
+    The limit is far inside the solve: HiGHS now proves this case in 4-5 s on a 2-core machine
+    (the models of rounds 11 and 12 of issue 18 alike), so the 10 s limit this test had let it
+    finish and the test failed; 0.5 s stops it in its second MILP round."""
     from sdlcs.solvers.highs import HighsBackend
 
     p = sdlcs.get_preset("dual_manipulators")
     c = compile_(p.system, p.task.with_delta(0.5))
-    r = HighsBackend().solve(c.problem, SolverSettings(mip_gap=1e-6, time_limit=10))
+    r = HighsBackend().solve(c.problem, SolverSettings(mip_gap=1e-6, time_limit=0.5))
     assert r.termination in (Termination.FEASIBLE, Termination.TIME_LIMIT_NO_INCUMBENT)
     assert "time limit" in r.message and r.gap > 1e-6
 
