@@ -63,35 +63,36 @@ SYSTEMS = ("cartpole", "sliding_box", "dual_manipulators", "examples/soft_landin
 VARIANTS = {"rollout": {}, "no-rollout": {"sdlcs/rollout_tries": 0}}
 #: The compared pairs (``--compare``): (after, before) variant names and their SCIP options,
 #: the table's column heads, its markers and the default JSON.
+def _comparison(key: str, variants: dict[str, dict[str, Any]], heads: tuple[str, str], after: str) -> dict[str, Any]:
+    """A comparison after round 6's: its markers and JSON are named after ``key``."""
+    return {"variants": variants, "heads": heads,
+            "markers": (f"<!-- exact-windows-{key}:begin -->", f"<!-- exact-windows-{key}:end -->"),
+            "out": f"benchmarks/results/exact_windows_{key}.json", "after": after}
+
+
+_NOT_OPTIMAL = "a solve that is not optimal is counted at the time limit it reached."
 COMPARISONS: dict[str, dict[str, Any]] = {
     "rollout": {"variants": VARIANTS, "heads": ("rollout", "off"), "markers": (BEGIN, END),
                 "out": "benchmarks/results/exact_windows.json",
                 "after": "Each window under every seed, with the rollout heuristic (the default) and "
-                         "without it; a solve that is not optimal is counted at the time limit it reached."},
-    "heuristics": {"variants": {"off": {}, "heuristics": {"sdlcs/refined_heuristics": "default"}},
-                   "heads": ("refined heuristics off", "on"),
-                   "markers": ("<!-- exact-windows-heuristics:begin -->", "<!-- exact-windows-heuristics:end -->"),
-                   "out": "benchmarks/results/exact_windows_heuristics.json",
-                   "after": "Each window under every seed, with SCIP's primal heuristics off in the restart's "
-                            "refined solve (the default since round 7) and on (before); only a solve that "
-                            "restarts can differ; a solve that is not optimal is counted at the time limit it "
-                            "reached."},
-    "continue": {"variants": {"no-lns": {}, "lns": {"sdlcs/continue_heuristics": "default"}},
-                 "heads": ("continued search without LNS heuristics", "with"),
-                 "markers": ("<!-- exact-windows-continue:begin -->", "<!-- exact-windows-continue:end -->"),
-                 "out": "benchmarks/results/exact_windows_continue.json",
-                 "after": "Each window under every seed, with SCIP's large-neighbourhood heuristics off in a "
-                          "search that continues after a root with a point (the default since round 9) and on "
-                          "(before); only a solve that continues with a point can differ; a solve that is not "
-                          "optimal is counted at the time limit it reached."},
-    "budget": {"variants": {"budget": {}, "single": {"sdlcs/refined_lp_budget": 0}},
-               "heads": ("refined search with an LP budget", "one search"),
-               "markers": ("<!-- exact-windows-budget:begin -->", "<!-- exact-windows-budget:end -->"),
-               "out": "benchmarks/results/exact_windows_budget.json",
-               "after": "Each window under every seed, with the restart's refined search under an LP-iteration "
-                        "budget and searched again under another seed when it spends it (the default since "
-                        "round 11) and as one search (before); only a solve that restarts can differ; a solve "
-                        "that is not optimal is counted at the time limit it reached."},
+                         "without it; " + _NOT_OPTIMAL},
+    "heuristics": _comparison(
+        "heuristics", {"off": {}, "heuristics": {"sdlcs/refined_heuristics": "default"}},
+        ("refined heuristics off", "on"),
+        "Each window under every seed, with SCIP's primal heuristics off in the restart's refined solve (the "
+        "default since round 7) and on (before); only a solve that restarts can differ; " + _NOT_OPTIMAL),
+    "continue": _comparison(
+        "continue", {"no-lns": {}, "lns": {"sdlcs/continue_heuristics": "default"}},
+        ("continued search without LNS heuristics", "with"),
+        "Each window under every seed, with SCIP's large-neighbourhood heuristics off in a search that "
+        "continues after a root with a point (the default since round 9) and on (before); only a solve that "
+        "continues with a point can differ; " + _NOT_OPTIMAL),
+    "budget": _comparison(
+        "budget", {"budget": {}, "single": {"sdlcs/refined_lp_budget": 0}},
+        ("refined search with an LP budget", "one search"),
+        "Each window under every seed, with the restart's refined search under an LP-iteration budget and "
+        "searched again under another seed when it spends it (the default since round 11) and as one search "
+        "(before); only a solve that restarts can differ; " + _NOT_OPTIMAL),
 }
 DRAWS = (0, 1)
 

@@ -83,8 +83,9 @@ def compare(case: Any) -> dict[str, Any]:
         old = compile_(p.system, task, method).problem
     An, bn, kn = _scaled_rows(new.A_in, new.b_in)
     Ao, bo, ko = _scaled_rows(old.A_in, old.b_in)
-    only_old = [i for i, k in enumerate(ko) if k not in set(kn)]
-    only_new = [i for i, k in enumerate(kn) if k not in set(ko)]
+    set_n, set_o = set(kn), set(ko)
+    only_old = [i for i, k in enumerate(ko) if k not in set_n]
+    only_new = [i for i, k in enumerate(kn) if k not in set_o]
     return {"case": case.label, "rows_round11": int(old.A_in.shape[0]), "rows_round12": int(new.A_in.shape[0]),
             "only_round11": len(only_old), "only_round12": len(only_new),
             "excess_round11_rows_over_round12": _excess(Ao[only_old], bo[only_old], new) if only_old else None,

@@ -467,16 +467,17 @@ def contact_blocks(system: SDLCS, max_size: int = 4) -> list[np.ndarray]:
 BLOCK_RANK_TOL = 1e-10
 
 
-def _independent(M: np.ndarray, axis: int) -> list[int]:
+def _independent(M: np.ndarray, axis: int, tol: float = BLOCK_RANK_TOL) -> list[int]:
     """Indices of rows (``axis=0``) or columns (``axis=1``) of ``M``, chosen in order, each
-    independent of those before it (rank tests relative to ``M``'s largest singular value)."""
+    independent of those before it (rank tests: singular values above ``tol`` times ``M``'s
+    largest)."""
     top = float(np.linalg.norm(M, 2)) if M.size else 0.0
     if top == 0.0:
         return []
     J: list[int] = []
     for j in range(M.shape[axis]):
         S = np.linalg.svd(np.take(M, J + [j], axis=axis), compute_uv=False)
-        if int((S > BLOCK_RANK_TOL * top).sum()) > len(J):
+        if int((S > tol * top).sum()) > len(J):
             J.append(j)
     return J
 
@@ -665,16 +666,7 @@ def _hull_inequalities(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     X = P - c
     if X.shape[0] < 2:
         return np.zeros((0, d)), np.zeros(0)
-    smax = float(np.linalg.norm(X, 2)) or 1.0
-
-    def rank(cols: list[int]) -> int:
-        S = np.linalg.svd(X[:, cols], compute_uv=False)
-        return int((S > 1e-9 * smax).sum())
-
-    J: list[int] = []
-    for j in range(d):                             # independent coordinates, in order
-        if rank(J + [j]) > len(J):
-            J.append(j)
+    J = _independent(X, axis=1, tol=1e-9)          # independent coordinates, in order
     rows: list[np.ndarray] = []
     for j in sorted(set(range(d)) - set(J)):       # affine hull: p_j - c_j = t'(p_J - c_J)
         e = np.zeros(d)
